@@ -1,4 +1,4 @@
-# Quick start: `make demo` and `make test` work from nothing (Python >= 3.10 and the package registry).
+# Quick start: `make demo` and `make test` work from nothing (Python >= 3.11 and the package registry).
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin

@@ -1,0 +1,1 @@
+"""Thin CLI subcommands of the core package (each: ``configure(parser)``, ``run(args)``)."""

@@ -1,0 +1,259 @@
+"""Experiment logs: the CSV data contract of DESIGN.md, and atomic file writing.
+
+One file per experiment, one row per sample, a header row with units in the
+column names, ``#`` comment lines (``# key: value``) allowed before the header.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["DataError", "ExperimentLog", "read_log", "write_csv", "atomic_write_text",
+           "MEASUREMENT_COLUMNS", "KNOWN_COLUMNS"]
+
+#: Measured channels a log may carry, in the order the fit uses them.
+MEASUREMENT_COLUMNS = ("temperature_C", "resistance_ohm", "position_mm", "current_A")
+KNOWN_COLUMNS = ("time_s", "voltage_V", "duty", "martensite_fraction", *MEASUREMENT_COLUMNS)
+
+
+class DataError(InputError):
+    """Bad input data; ``str(err)`` is one line naming the file, row and column."""
+
+    def __init__(self, path, message: str, row: int | None = None, column: str | None = None):
+        where = str(path)
+        if row is not None:
+            where += f", row {row}"
+        if column is not None:
+            where += f", column {column}"
+        super().__init__(f"{where}: {message}")
+
+
+@dataclass
+class ExperimentLog:
+    """One experiment read from a CSV log.
+
+    Attributes
+    ----------
+    path : Path
+        Where it was read from.
+    time : ndarray
+        Sample times [s], strictly increasing.
+    voltage : ndarray
+        Heating-equivalent voltage [V] held from ``time[k]`` to ``time[k+1]``;
+        from a ``duty`` column this is ``supply·√duty`` (same mean power).
+    channels : dict of str to ndarray
+        Measured channels present (``temperature_C``, ``position_mm``, …), NaN where a
+        cell was empty.
+    meta : dict of str to str
+        ``# key: value`` comment lines.
+    ignored_columns : list of str
+        Columns not in the contract (ignored, with a notice by the CLI).
+    """
+
+    path: Path
+    time: np.ndarray
+    voltage: np.ndarray
+    channels: dict[str, np.ndarray] = field(default_factory=dict)
+    meta: dict[str, str] = field(default_factory=dict)
+    ignored_columns: list[str] = field(default_factory=list)
+
+    @property
+    def n_samples(self) -> int:
+        """Number of rows."""
+        return len(self.time)
+
+    @property
+    def name(self) -> str:
+        """File stem, used to label per-experiment results."""
+        return self.path.stem
+
+
+def _parse_float(text: str, path, row: int, column: str) -> float:
+    text = text.strip()
+    if text == "":
+        return math.nan
+    try:
+        value = float(text)
+    except ValueError:
+        raise DataError(path, f"{text!r} is not a number", row, column) from None
+    if math.isinf(value):
+        raise DataError(path, f"{text!r} is not a finite number", row, column)
+    return value
+
+
+def read_log(path: str | Path, supply: float | None = None,
+             require_measurement: bool = False) -> ExperimentLog:
+    """Read an experiment log following the CSV data contract.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+    supply : float, optional
+        PWM supply voltage [V] for logs with a ``duty`` column; overrides a
+        ``# supply_V:`` comment line.
+    require_measurement : bool
+        Raise if no measured channel (temperature, resistance, position, current) is present.
+
+    Returns
+    -------
+    ExperimentLog
+
+    Raises
+    ------
+    DataError
+        With a one-line message naming the file, row and column.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(path, "file not found")
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise DataError(path, "not a text (UTF-8) CSV file") from None
+    lines = text.splitlines()
+    meta: dict[str, str] = {}
+    header_row = None
+    for i, line in enumerate(lines):
+        stripped = line.strip()
+        if stripped.startswith("#"):
+            key, sep, value = stripped.lstrip("#").partition(":")
+            if sep:
+                meta[key.strip()] = value.strip()
+            continue
+        if stripped == "":
+            continue
+        header_row = i
+        break
+    if header_row is None:
+        raise DataError(path, "empty file: expected a header row with time_s and voltage_V")
+    reader = csv.reader(io.StringIO("\n".join(lines[header_row:])))
+    header = [h.strip() for h in next(reader)]
+    header_line = header_row + 1
+    if "time_s" not in header:
+        raise DataError(path, "required column missing (header has: "
+                        + ", ".join(header) + ")", header_line, "time_s")
+    if "voltage_V" not in header and "duty" not in header:
+        raise DataError(path, "required column missing (or give duty with a supply)",
+                        header_line, "voltage_V")
+    for name in header:
+        if header.count(name) > 1:
+            raise DataError(path, "column appears twice", header_line, name)
+    used = [h for h in header if h in KNOWN_COLUMNS]
+    ignored = [h for h in header if h not in KNOWN_COLUMNS]
+    values: dict[str, list[float]] = {h: [] for h in used}
+    row_numbers = []
+    for offset, fields_ in enumerate(reader, start=1):
+        row = header_line + offset
+        if not fields_ or all(f.strip() == "" for f in fields_):
+            continue
+        if fields_[0].lstrip().startswith("#"):
+            continue
+        if len(fields_) != len(header):
+            raise DataError(path, f"expected {len(header)} fields, found {len(fields_)}", row)
+        for name, cell in zip(header, fields_, strict=True):
+            if name in values:
+                values[name].append(_parse_float(cell, path, row, name))
+        row_numbers.append(row)
+    if not row_numbers:
+        raise DataError(path, "header only: no data rows", header_line + 1)
+    time = np.asarray(values["time_s"])
+    for k, t in enumerate(time):
+        if math.isnan(t):
+            raise DataError(path, "time is missing or NaN", row_numbers[k], "time_s")
+        if k and t <= time[k - 1]:
+            raise DataError(path, f"time must be strictly increasing ({t} after {time[k - 1]})",
+                            row_numbers[k], "time_s")
+    input_column = "voltage_V" if "voltage_V" in values else "duty"
+    raw_input = np.asarray(values[input_column])
+    for k, u in enumerate(raw_input):
+        if math.isnan(u):
+            raise DataError(path, "the input is required in every row", row_numbers[k],
+                            input_column)
+        if input_column == "duty" and not 0.0 <= u <= 1.0:
+            raise DataError(path, f"duty {u} outside [0, 1]", row_numbers[k], "duty")
+    if input_column == "duty":
+        if supply is None:
+            if "supply_V" not in meta:
+                raise DataError(path, "duty given but no supply voltage: add a '# supply_V: 24'"
+                                " line or pass --supply", header_line, "duty")
+            try:
+                supply = float(meta["supply_V"])
+            except ValueError:
+                raise DataError(path, f"supply_V comment {meta['supply_V']!r} is not a number"
+                                ) from None
+        voltage = supply * np.sqrt(raw_input)
+    else:
+        voltage = raw_input
+    channels = {name: np.asarray(values[name]) for name in MEASUREMENT_COLUMNS if name in values}
+    if require_measurement and not any(np.isfinite(c).any() for c in channels.values()):
+        raise DataError(path, "no measured channel: need one of " + ", ".join(MEASUREMENT_COLUMNS),
+                        header_line)
+    return ExperimentLog(path=path, time=time, voltage=voltage, channels=channels, meta=meta,
+                         ignored_columns=ignored)
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write text to ``path`` through a temporary file and a rename (never half-written).
+
+    Parameters
+    ----------
+    path : str or Path
+    text : str
+
+    Returns
+    -------
+    Path
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_csv(path: str | Path, columns: dict[str, np.ndarray], comments: dict | None = None,
+              ) -> Path:
+    """Write named columns as a contract CSV (atomically).
+
+    Parameters
+    ----------
+    path : str or Path
+    columns : dict of str to array
+        Equal-length columns, written in the given order; NaN becomes an empty cell.
+    comments : dict, optional
+        Written first as ``# key: value`` lines.
+
+    Returns
+    -------
+    Path
+    """
+    names = list(columns)
+    arrays = [np.asarray(columns[n], dtype=float).ravel() for n in names]
+    lengths = {len(a) for a in arrays}
+    if len(lengths) > 1:
+        raise ValueError(f"columns have different lengths: {sorted(lengths)}")
+    out = io.StringIO()
+    for key, value in (comments or {}).items():
+        out.write(f"# {key}: {value}\n")
+    out.write(",".join(names) + "\n")
+    for row in zip(*arrays, strict=True):
+        out.write(",".join("" if math.isnan(v) else repr(float(v)) for v in row) + "\n")
+    return atomic_write_text(path, out.getvalue())

@@ -1,0 +1,92 @@
+"""Duhem hysteresis of the martensite fraction (Dutta & Ghorbel 2005).
+
+ξ is the martensite fraction. The major heating curve is ξ_H = 1 − h+(T) and the
+major cooling curve ξ_C = 1 − h−(T), with h± Gaussian cumulative distributions.
+Every function here works on CasADi symbols and on plain floats.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+
+__all__ = ["austenite_curve", "curve_slope", "major_curves", "martensite_rate_per_kelvin",
+           "switch_weight", "martensite_rate"]
+
+#: Floor on the band width D = ξ_H − ξ_C: in float64 the erf form gives D = 0
+#: exactly in both tails, and the literal formula would return 0/0.
+BAND_FLOOR = 1e-12
+
+
+def austenite_curve(temperature, mu, sigma):
+    """Austenite fraction on a major curve, h(T) = ½[1 + erf((T − μ)/(σ√2))]."""
+    return 0.5 * (1.0 + ca.erf((temperature - mu) / (sigma * math.sqrt(2.0))))
+
+
+def curve_slope(temperature, mu, sigma):
+    """Slope g(T) = dh/dT of a major curve (a Gaussian density) [1/°C]."""
+    return ca.exp(-0.5 * ((temperature - mu) / sigma) ** 2) / (sigma * math.sqrt(2.0 * math.pi))
+
+
+def major_curves(temperature, mu_plus, sigma_plus, mu_minus, sigma_minus):
+    """Martensite fraction on the major heating and cooling curves.
+
+    Returns
+    -------
+    (xi_heating, xi_cooling)
+        ξ_H = 1 − h+(T) and ξ_C = 1 − h−(T); ξ_H ≥ ξ_C when μ+ > μ− and σ+ = σ−
+        (on heating, the wire stays martensitic up to higher temperatures).
+    """
+    return (1.0 - austenite_curve(temperature, mu_plus, sigma_plus),
+            1.0 - austenite_curve(temperature, mu_minus, sigma_minus))
+
+
+def _clamp01(x):
+    return ca.fmin(ca.fmax(x, 0.0), 1.0)
+
+
+def martensite_rate_per_kelvin(temperature, xi, mu_plus, sigma_plus, mu_minus, sigma_minus):
+    """dξ/dT on the heating and on the cooling branch (seed Eq. 3, corrected).
+
+    heating: dξ/dT = −g+(T)·(ξ − ξ_C)/D,  cooling: dξ/dT = −g−(T)·(ξ_H − ξ)/D, D = ξ_H − ξ_C.
+    The ratios to the band width are clamped to [0, 1], which keeps the band
+    ξ_C ≤ ξ ≤ ξ_H forward-invariant and the rate NaN-free where D underflows to 0.
+
+    Returns
+    -------
+    (slope_heating, slope_cooling)
+    """
+    xi_heat, xi_cool = major_curves(temperature, mu_plus, sigma_plus, mu_minus, sigma_minus)
+    # D from the difference of erf's, not of 1 − h's, to avoid one needless cancellation.
+    band = ca.fmax(austenite_curve(temperature, mu_minus, sigma_minus)
+                   - austenite_curve(temperature, mu_plus, sigma_plus), BAND_FLOOR)
+    # Heating follows ξ_H when on it and leaves ξ_C flat; cooling the converse.
+    heating = -curve_slope(temperature, mu_plus, sigma_plus) * _clamp01((xi - xi_cool) / band)
+    cooling = -curve_slope(temperature, mu_minus, sigma_minus) * _clamp01((xi_heat - xi) / band)
+    return heating, cooling
+
+
+def switch_weight(temperature_rate, smoothing):
+    """Weight of the heating branch, w = ½(1 + tanh(Ṫ/ε))."""
+    return 0.5 * (1.0 + ca.tanh(temperature_rate / smoothing))
+
+
+def martensite_rate(temperature, temperature_rate, xi, mu_plus, sigma_plus, mu_minus,
+                    sigma_minus, smoothing):
+    """dξ/dt = Ṫ · [w S+ + (1 − w) S−], the smoothed Duhem switch.
+
+    Parameters
+    ----------
+    temperature, temperature_rate, xi
+        T [°C], Ṫ [°C/s] from the thermal balance, martensite fraction ξ.
+    mu_plus, sigma_plus, mu_minus, sigma_minus
+        Major curve parameters [°C].
+    smoothing : float
+        Switch width ε [°C/s]. Ṫ multiplies the whole bracket, so an isothermal
+        hold (Ṫ = 0) leaves ξ exactly unchanged whatever ε.
+    """
+    heating, cooling = martensite_rate_per_kelvin(temperature, xi, mu_plus, sigma_plus,
+                                                  mu_minus, sigma_minus)
+    weight = switch_weight(temperature_rate, smoothing)
+    return temperature_rate * (weight * heating + (1.0 - weight) * cooling)

@@ -1,0 +1,151 @@
+"""The symbolic SMA wire model (seed Eq. 1–8), built once in CasADi.
+
+States x = (T [°C], ξ martensite fraction), input v [V], parameters θ: the full
+vector of canonical parameters in :meth:`Parameters.names` order. Identification,
+autotuning and NMPC call these functions with symbolic sub-vectors of θ.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+
+from .hysteresis import martensite_rate
+from .parameters import Parameters
+
+__all__ = ["ModelSettings", "SMAModel", "OUTPUT_NAMES", "STATE_NAMES"]
+
+STATE_NAMES = ("temperature_C", "martensite_fraction")
+#: Rows of the output map y(x, v, θ), named as CSV columns.
+OUTPUT_NAMES = ("temperature_C", "martensite_fraction", "resistance_ohm", "current_A",
+                "position_mm")
+
+
+@dataclass(frozen=True)
+class ModelSettings:
+    """Numerical settings of the model, not physical parameters.
+
+    Parameters
+    ----------
+    switch_smoothing : float
+        Width ε [°C/s] of the tanh switch between the heating and cooling
+        branches. The bias it causes is confined to |Ṫ| ≲ ε, where the rate of ξ
+        is itself ∝ Ṫ; at the default it is far below any sensor's noise
+        (see ``tests/test_model.py::test_smoothing_converges``).
+    max_step : float
+        Largest RK4 step [s] used by simulations; intervals are split to respect it.
+    """
+
+    switch_smoothing: float = 0.01
+    max_step: float = 1e-3
+
+
+class SMAModel:
+    """Continuous dynamics, outputs and RK4 steps of an SMA wire.
+
+    Parameters
+    ----------
+    settings : ModelSettings, optional
+
+    Attributes
+    ----------
+    dynamics : casadi.Function
+        ``xdot = dynamics(x, v, theta)``.
+    outputs : casadi.Function
+        ``y = outputs(x, v, theta)``, rows :data:`OUTPUT_NAMES`.
+    rk4 : casadi.Function
+        One RK4 step of length h with v held: ``x_next = rk4(x, v, theta, h)``.
+    """
+
+    n_states = 2
+    n_parameters = len(Parameters.names())
+
+    def __init__(self, settings: ModelSettings | None = None):
+        self.settings = settings or ModelSettings()
+        x = ca.SX.sym("x", self.n_states)
+        v = ca.SX.sym("v")
+        theta = ca.SX.sym("theta", self.n_parameters)
+        h = ca.SX.sym("h")
+        xdot = self.rate(x, v, theta)
+        self.dynamics = ca.Function("sma_dynamics", [x, v, theta], [xdot],
+                                    ["x", "v", "theta"], ["xdot"])
+        self.outputs = ca.Function("sma_outputs", [x, v, theta], [self.output_expr(x, v, theta)],
+                                   ["x", "v", "theta"], ["y"])
+        k1 = self.dynamics(x, v, theta)
+        k2 = self.dynamics(x + h / 2 * k1, v, theta)
+        k3 = self.dynamics(x + h / 2 * k2, v, theta)
+        k4 = self.dynamics(x + h * k3, v, theta)
+        self.rk4 = ca.Function("sma_rk4", [x, v, theta, h],
+                               [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)],
+                               ["x", "v", "theta", "h"], ["x_next"])
+
+    @staticmethod
+    def unpack(theta) -> dict:
+        """Split a parameter vector (numeric or symbolic) into named entries."""
+        return {name: theta[i] for i, name in enumerate(Parameters.names())}
+
+    @staticmethod
+    def wire_length(p) -> object:
+        """Current wire length l = l_M − stroke·(1 − ξ) needs l_M = A_s²/(4πV)."""
+        return p["surface_area"] ** 2 / (4.0 * math.pi * p["volume"])
+
+    def resistance(self, x, theta):
+        """Resistance R = ρ_e l² / V (seed Eq. 6–8) [Ω]."""
+        p = self.unpack(theta)
+        xi = x[1]
+        resistivity = xi * p["rho_martensite"] + (1 - xi) * p["rho_austenite"]
+        length = self.wire_length(p) - p["stroke"] * (1 - xi)
+        return resistivity * length**2 / p["volume"]
+
+    def rate(self, x, v, theta):
+        """Right-hand side f(x, v, θ) of the thermal balance and the Duhem model."""
+        p = self.unpack(theta)
+        temperature, xi = x[0], x[1]
+        convection = p["h0"] + p["h1"] * temperature + p["h2"] * temperature**2
+        heat_in = v**2 / self.resistance(x, theta)
+        heat_out = convection * p["surface_area"] * (temperature - p["ambient_temperature"])
+        temperature_rate = (heat_in - heat_out) / (p["density"] * p["specific_heat"] * p["volume"])
+        xi_rate = martensite_rate(temperature, temperature_rate, xi, p["mu_plus"],
+                                  p["sigma_plus"], p["mu_minus"], p["sigma_minus"],
+                                  self.settings.switch_smoothing)
+        return ca.vertcat(temperature_rate, xi_rate)
+
+    def output_expr(self, x, v, theta):
+        """Outputs (T, ξ, R, i, position in mm) as a CasADi expression."""
+        p = self.unpack(theta)
+        resistance = self.resistance(x, theta)
+        position_mm = 1e3 * p["stroke"] * (1 - x[1])
+        return ca.vertcat(x[0], x[1], resistance, v / resistance, position_mm)
+
+    def discrete_step(self, sample_time: float, substeps: int | None = None) -> ca.Function:
+        """Plant over one sample with v held (zero-order hold): ``x_next = step(x, v, theta)``.
+
+        Parameters
+        ----------
+        sample_time : float
+            Sample time [s].
+        substeps : int, optional
+            RK4 steps per sample; default ``ceil(sample_time / settings.max_step)``.
+        """
+        n = substeps or max(1, math.ceil(sample_time / self.settings.max_step - 1e-9))
+        x = ca.SX.sym("x", self.n_states)
+        v = ca.SX.sym("v")
+        theta = ca.SX.sym("theta", self.n_parameters)
+        xk = x
+        for _ in range(n):
+            xk = self.rk4(xk, v, theta, sample_time / n)
+        return ca.Function("sma_step", [x, v, theta], [xk], ["x", "v", "theta"], ["x_next"])
+
+    @cached_property
+    def rk4_accumulated(self) -> ca.Function:
+        """``rk4`` accumulated over a grid: ``X = acc(x0, V, theta, H)``, V and H rows of steps."""
+        return self.rk4.mapaccum("sma_rk4_acc", 1, [0], [0])
+
+    def initial_state(self, params: Parameters, temperature: float | None = None,
+                      martensite_fraction: float = 1.0):
+        """State (T, ξ); default ambient and fully martensitic, the design's cold start."""
+        t0 = params.ambient_temperature if temperature is None else temperature
+        return [float(t0), float(martensite_fraction)]

@@ -1,0 +1,341 @@
+"""Physical parameters of an SMA wire actuator, presets and parameter files.
+
+The canonical names are the contract shared by parameter files, fit output
+and the command line (see DESIGN.md). SI units, except temperatures in °C.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+import warnings
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+
+from .errors import InputError
+
+__all__ = [
+    "Parameters",
+    "ParameterError",
+    "PRESETS",
+    "preset",
+    "load_parameters",
+    "save_parameters",
+    "apply_overrides",
+    "parse_override",
+    "resolve_parameters",
+]
+
+
+class ParameterError(InputError):
+    """A parameter set or parameter file is invalid (message is one line)."""
+
+
+@dataclass(frozen=True)
+class Parameters:
+    """Parameters of an SMA wire actuator (seed paper Table 1 names).
+
+    Parameters
+    ----------
+    density : float
+        Alloy density ρ [kg/m³].
+    specific_heat : float
+        Specific heat c [J/(kg·°C)].
+    volume : float
+        Wire volume V [m³]; constant while the wire contracts.
+    surface_area : float
+        Wire surface area A_s [m²] exchanging heat with the ambient.
+    ambient_temperature : float
+        Ambient temperature T_e [°C].
+    h0, h1, h2 : float
+        Convection coefficient h(T) = h0 + h1 T + h2 T² [W/(m²·°C)], T in °C.
+    rho_martensite, rho_austenite : float
+        Electrical resistivity of each phase [Ω·m].
+    mu_plus, sigma_plus : float
+        Mean and spread [°C] of the heating (martensite → austenite) curve.
+    mu_minus, sigma_minus : float
+        Mean and spread [°C] of the cooling (austenite → martensite) curve.
+    stroke : float
+        Contraction at full transformation [m].
+    """
+
+    density: float = 6450.0
+    specific_heat: float = 320.0
+    volume: float = 3.10e-10
+    surface_area: float = 3.26e-5
+    ambient_temperature: float = 26.0
+    h0: float = 42.53
+    h1: float = 0.0
+    h2: float = 0.0029
+    rho_martensite: float = 80e-8
+    rho_austenite: float = 100e-8
+    mu_plus: float = 73.0
+    sigma_plus: float = 3.04
+    mu_minus: float = 47.0
+    sigma_minus: float = 3.04
+    stroke: float = 8e-3
+
+    @classmethod
+    def names(cls) -> list[str]:
+        """Return the canonical parameter names in vector order."""
+        return [f.name for f in fields(cls)]
+
+    @property
+    def wire_length(self) -> float:
+        """Martensite wire length l_M = A_s² / (4 π V) [m] (cylinder of that area and volume)."""
+        return self.surface_area**2 / (4.0 * math.pi * self.volume)
+
+    @property
+    def wire_diameter(self) -> float:
+        """Wire diameter d = 4 V / A_s [m]."""
+        return 4.0 * self.volume / self.surface_area
+
+    @property
+    def heat_capacity(self) -> float:
+        """Thermal capacity ρ c V [J/°C]."""
+        return self.density * self.specific_heat * self.volume
+
+    def to_dict(self) -> dict[str, float]:
+        """Return the parameters as a ``{name: value}`` dictionary."""
+        return asdict(self)
+
+    def to_vector(self) -> list[float]:
+        """Return the values in the order of :meth:`names`."""
+        return [getattr(self, n) for n in self.names()]
+
+    @classmethod
+    def from_vector(cls, values) -> Parameters:
+        """Build parameters from a vector ordered as :meth:`names`."""
+        values = [float(v) for v in values]
+        if len(values) != len(cls.names()):
+            raise ParameterError(f"expected {len(cls.names())} parameter values, got {len(values)}")
+        return cls(**dict(zip(cls.names(), values, strict=True)))
+
+    def replace(self, **changes: float) -> Parameters:
+        """Return a copy with some parameters changed (names are checked)."""
+        unknown = sorted(set(changes) - set(self.names()))
+        if unknown:
+            raise ParameterError(f"unknown parameter name(s): {', '.join(unknown)}; "
+                                 f"known: {', '.join(self.names())}")
+        return replace(self, **{k: float(v) for k, v in changes.items()})
+
+    def crossing_temperature(self) -> float | None:
+        """Temperature T* where the major heating and cooling curves cross, if any.
+
+        Returns
+        -------
+        float or None
+            ``(μ− σ+ − μ+ σ−) / (σ+ − σ−)``, or ``None`` when σ+ = σ− (no crossing).
+        """
+        if self.sigma_plus == self.sigma_minus:
+            return None
+        return ((self.mu_minus * self.sigma_plus - self.mu_plus * self.sigma_minus)
+                / (self.sigma_plus - self.sigma_minus))
+
+    def validate(self, operating_range: tuple[float, float] = (-40.0, 200.0)) -> Parameters:
+        """Check physical consistency; raise :class:`ParameterError` or warn.
+
+        Parameters
+        ----------
+        operating_range : (float, float)
+            Temperatures [°C] over which crossing major curves trigger a warning.
+
+        Returns
+        -------
+        Parameters
+            ``self``, so that calls can be chained.
+        """
+        positive = ["density", "specific_heat", "volume", "surface_area", "rho_martensite",
+                    "rho_austenite", "sigma_plus", "sigma_minus", "stroke"]
+        for name in self.names():
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                raise ParameterError(f"parameter {name} must be finite, got {value}")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ParameterError(f"parameter {name} must be positive, got {getattr(self, name)}")
+        if self.mu_plus <= self.mu_minus:
+            raise ParameterError(f"mu_plus ({self.mu_plus}) must exceed mu_minus ({self.mu_minus}):"
+                                 " the heating curve lies above the cooling curve")
+        if self.h0 + self.h1 * self.ambient_temperature + self.h2 * self.ambient_temperature**2 <= 0:
+            raise ParameterError("convection h(T) = h0 + h1 T + h2 T² must be positive at ambient")
+        if self.stroke >= self.wire_length:
+            raise ParameterError(f"stroke ({self.stroke} m) must be shorter than the wire "
+                                 f"({self.wire_length:.4g} m)")
+        t_cross = self.crossing_temperature()
+        if t_cross is not None and operating_range[0] <= t_cross <= operating_range[1]:
+            warnings.warn(f"major heating and cooling curves cross at T* = {t_cross:.1f} °C, inside"
+                          f" the operating range {operating_range}: the hysteresis band is"
+                          " inverted beyond it", stacklevel=2)
+        return self
+
+
+def _thick_wire(diameter: float = 0.381e-3, length: float = 0.273) -> Parameters:
+    # Geometry recomputed from d and l so that the preset stays self-consistent;
+    # hysteresis from Dutta & Ghorbel 2005, Table I (0.381 mm Flexinol).
+    volume = math.pi * diameter**2 / 4.0 * length
+    area = math.pi * diameter * length
+    return Parameters(volume=volume, surface_area=area, mu_plus=78.9, sigma_plus=11.2,
+                      mu_minus=34.0, sigma_minus=5.8)
+
+
+#: Built-in presets. ``paper`` is Table 1 of the seed paper with Flexinol 70 °C
+#: transformation temperatures; ``flexinol_381um`` a consistent 0.381 mm wire.
+PRESETS: dict[str, Parameters] = {
+    "paper": Parameters(),
+    "flexinol_381um": _thick_wire(),
+}
+
+
+def preset(name: str = "paper") -> Parameters:
+    """Return a built-in parameter preset.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`PRESETS` (``paper``, ``flexinol_381um``).
+
+    Returns
+    -------
+    Parameters
+    """
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ParameterError(f"unknown preset {name!r}; available: {', '.join(PRESETS)}") from None
+
+
+def load_parameters(path: str | Path, base: Parameters | None = None) -> Parameters:
+    """Load a TOML or JSON parameter file of canonical names.
+
+    Missing names are taken from ``base`` (default: the ``paper`` preset).
+    FIT.json files are accepted too: their ``fixed`` and ``parameters`` values are used.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``.toml`` or ``.json`` file.
+    base : Parameters, optional
+        Values for names the file does not set.
+
+    Returns
+    -------
+    Parameters
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ParameterError(f"{path}: parameter file not found")
+    try:
+        text = path.read_text()
+        data = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise ParameterError(f"{path}: not a valid {path.suffix.lstrip('.').upper()} file: "
+                             f"{str(err).splitlines()[0]}") from None
+    if isinstance(data, dict) and "parameters" in data and isinstance(data["parameters"], dict):
+        merged = dict(data.get("fixed", {}))
+        merged.update({k: (v["value"] if isinstance(v, dict) else v)
+                       for k, v in data["parameters"].items()})
+        data = merged
+    if not isinstance(data, dict):
+        raise ParameterError(f"{path}: expected a table of parameter names")
+    base = base or preset("paper")
+    unknown = sorted(set(data) - set(Parameters.names()))
+    if unknown:
+        raise ParameterError(f"{path}: unknown parameter name(s): {', '.join(unknown)}")
+    for key, value in data.items():
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ParameterError(f"{path}: parameter {key} must be a number, got {value!r}")
+    return base.replace(**data)
+
+
+def save_parameters(params: Parameters, path: str | Path) -> Path:
+    """Write parameters as TOML (or JSON if the suffix is ``.json``), atomically.
+
+    Parameters
+    ----------
+    params : Parameters
+    path : str or Path
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
+    from .data import atomic_write_text
+
+    path = Path(path)
+    values = params.to_dict()
+    if path.suffix.lower() == ".json":
+        text = json.dumps(values, indent=2) + "\n"
+    else:
+        lines = ["# sma-casadi parameter file: SI units, temperatures in °C",
+                 f"# derived: wire_length = {params.wire_length:.6g} m"]
+        lines += [f"{k} = {v!r}" for k, v in values.items()]
+        text = "\n".join(lines) + "\n"
+    return atomic_write_text(path, text)
+
+
+def parse_override(text: str) -> tuple[str, float]:
+    """Parse a ``NAME=VALUE`` override string.
+
+    Parameters
+    ----------
+    text : str
+
+    Returns
+    -------
+    (str, float)
+    """
+    name, sep, value = text.partition("=")
+    name = name.strip()
+    if not sep or not name:
+        raise ParameterError(f"--set {text!r}: expected NAME=VALUE")
+    if name not in Parameters.names():
+        raise ParameterError(f"--set {text!r}: unknown parameter name {name!r}")
+    try:
+        return name, float(value)
+    except ValueError:
+        raise ParameterError(f"--set {text!r}: value {value!r} is not a number") from None
+
+
+def apply_overrides(params: Parameters, overrides) -> Parameters:
+    """Apply ``NAME=VALUE`` strings (or ``(name, value)`` pairs) to a parameter set.
+
+    Parameters
+    ----------
+    params : Parameters
+    overrides : iterable of str or (str, float)
+
+    Returns
+    -------
+    Parameters
+    """
+    changes = {}
+    for item in overrides or []:
+        name, value = parse_override(item) if isinstance(item, str) else item
+        changes[name] = value
+    return params.replace(**changes) if changes else params
+
+
+def resolve_parameters(preset_name: str | None = None, params_file: str | Path | None = None,
+                       overrides=None) -> Parameters:
+    """Build the parameter set the command line describes and validate it.
+
+    Parameters
+    ----------
+    preset_name : str, optional
+        Preset name (default ``paper``); the base when ``params_file`` is given too.
+    params_file : str or Path, optional
+        Parameter file; its values replace the preset's.
+    overrides : iterable of str, optional
+        ``NAME=VALUE`` strings, applied last.
+
+    Returns
+    -------
+    Parameters
+    """
+    params = preset(preset_name or "paper")
+    if params_file is not None:
+        params = load_parameters(params_file, base=params)
+    return apply_overrides(params, overrides).validate()

@@ -1,0 +1,183 @@
+"""Open-loop simulation of voltage profiles (zero-order hold, fixed-step RK4)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .data import write_csv
+from .model import OUTPUT_NAMES, SMAModel
+from .parameters import Parameters
+
+__all__ = ["SimulationResult", "simulate", "step_profile", "parse_steps", "refine_grid"]
+
+
+@dataclass
+class SimulationResult:
+    """Signals of a simulation, one entry per sample time.
+
+    Attributes
+    ----------
+    time : ndarray
+        [s]
+    voltage : ndarray
+        Applied voltage held from ``time[k]`` to ``time[k+1]`` [V].
+    temperature, martensite_fraction, resistance, current, position : ndarray
+        [°C], [-], [Ω], [A], [mm] at ``time[k]``.
+    params : Parameters
+        The parameter set simulated.
+    """
+
+    time: np.ndarray
+    voltage: np.ndarray
+    temperature: np.ndarray
+    martensite_fraction: np.ndarray
+    resistance: np.ndarray
+    current: np.ndarray
+    position: np.ndarray
+    params: Parameters
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Signals under the CSV contract's column names."""
+        return {"time_s": self.time, "voltage_V": self.voltage, "current_A": self.current,
+                "temperature_C": self.temperature, "resistance_ohm": self.resistance,
+                "position_mm": self.position, "martensite_fraction": self.martensite_fraction}
+
+    def to_csv(self, path):
+        """Write the signals as a contract CSV log (atomically); returns the path."""
+        return write_csv(path, self.columns())
+
+    def plot(self, path=None, title: str | None = None):
+        """Plot voltage, temperature, position and martensite fraction against time.
+
+        Parameters
+        ----------
+        path : str or Path, optional
+            Save the figure as PNG there.
+        title : str, optional
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from .graphics import plot_signals
+
+        return plot_signals(self.time, [
+            ("voltage [V]", {"voltage": self.voltage}, "steps"),
+            ("temperature [°C]", {"temperature": self.temperature}, None),
+            ("position [mm]", {"position": self.position}, None),
+            ("martensite fraction", {"ξ": self.martensite_fraction}, None),
+        ], path=path, title=title)
+
+
+def refine_grid(time: np.ndarray, max_step: float):
+    """Split each interval of a (possibly non-uniform) grid into RK4 steps ≤ ``max_step``.
+
+    Returns
+    -------
+    (interval_of_step, step_length, end_index)
+        For each RK4 step the interval it belongs to and its length; for each
+        interval the index of its last RK4 step.
+    """
+    dt = np.diff(np.asarray(time, dtype=float))
+    counts = np.maximum(1, np.ceil(dt / max_step - 1e-9).astype(int))
+    interval = np.repeat(np.arange(len(dt)), counts)
+    lengths = np.repeat(dt / counts, counts)
+    return interval, lengths, np.cumsum(counts) - 1
+
+
+def simulate(params: Parameters, time, voltage, x0=None, model: SMAModel | None = None,
+             ) -> SimulationResult:
+    """Simulate an open-loop voltage profile.
+
+    Parameters
+    ----------
+    params : Parameters
+    time : array_like
+        Sample times [s], strictly increasing, uniform or not.
+    voltage : array_like
+        Voltage held from ``time[k]`` to ``time[k+1]`` [V] (the last one is only
+        used for the current at the last sample).
+    x0 : (float, float), optional
+        Initial (T [°C], ξ); default ambient and fully martensitic.
+    model : SMAModel, optional
+        Reuse a model (and its settings); default a new one.
+
+    Returns
+    -------
+    SimulationResult
+    """
+    model = model or SMAModel()
+    time = np.asarray(time, dtype=float).ravel()
+    voltage = np.asarray(voltage, dtype=float).ravel()
+    if time.shape != voltage.shape:
+        raise ValueError("time and voltage must have the same length")
+    if len(time) < 1 or np.any(np.diff(time) <= 0):
+        raise ValueError("time must be non-empty and strictly increasing")
+    theta = params.to_vector()
+    x0 = model.initial_state(params) if x0 is None else [float(v) for v in x0]
+    states = np.empty((2, len(time)))
+    states[:, 0] = x0
+    if len(time) > 1:
+        interval, lengths, end = refine_grid(time, model.settings.max_step)
+        accumulate = model.rk4.mapaccum(len(lengths))
+        trajectory = np.asarray(accumulate(x0, voltage[interval][None, :], theta,
+                                           lengths[None, :]))
+        states[:, 1:] = trajectory[:, end]
+    outputs = np.asarray(model.outputs.map(len(time))(states, voltage[None, :], theta))
+    signals = dict(zip(OUTPUT_NAMES, outputs, strict=True))
+    return SimulationResult(time=time, voltage=voltage, temperature=signals["temperature_C"],
+                            martensite_fraction=signals["martensite_fraction"],
+                            resistance=signals["resistance_ohm"], current=signals["current_A"],
+                            position=signals["position_mm"], params=params)
+
+
+def parse_steps(spec: str) -> list[tuple[float, float]]:
+    """Parse ``"0:0,1:5,6:0"`` into ``[(time, voltage), ...]`` breakpoints.
+
+    Parameters
+    ----------
+    spec : str
+        Comma-separated ``time:voltage`` pairs, times strictly increasing.
+
+    Returns
+    -------
+    list of (float, float)
+    """
+    points = []
+    for item in spec.split(","):
+        t, sep, v = item.strip().partition(":")
+        try:
+            if not sep:
+                raise ValueError
+            points.append((float(t), float(v)))
+        except ValueError:
+            raise ValueError(f"--steps {spec!r}: expected time:voltage pairs such as "
+                             f"'0:0,1:5,6:0', got {item.strip()!r}") from None
+    times = [p[0] for p in points]
+    if any(b <= a for a, b in zip(times, times[1:], strict=False)):
+        raise ValueError(f"--steps {spec!r}: breakpoint times must be strictly increasing")
+    if any(not math.isfinite(t) or not math.isfinite(v) for t, v in points):
+        raise ValueError(f"--steps {spec!r}: values must be finite")
+    return points
+
+
+def step_profile(points, duration: float, dt: float = 0.01):
+    """Uniform time grid and zero-order-hold voltage from ``(time, voltage)`` breakpoints.
+
+    Before the first breakpoint the voltage is zero.
+
+    Returns
+    -------
+    (time, voltage) : ndarray, ndarray
+    """
+    if duration <= 0 or dt <= 0:
+        raise ValueError("duration and dt must be positive")
+    n = int(round(duration / dt))
+    time = np.arange(n + 1) * dt
+    voltage = np.zeros_like(time)
+    for t, v in points:
+        voltage[time >= t - 1e-12] = v
+    return time, voltage
