@@ -153,12 +153,14 @@ class Parameters:
             if not math.isfinite(value):
                 raise ParameterError(f"parameter {name} must be finite, got {value}")
         for name in positive:
-            if getattr(self, name) <= 0:
-                raise ParameterError(f"parameter {name} must be positive, got {getattr(self, name)}")
+            value = getattr(self, name)
+            if value <= 0:
+                raise ParameterError(f"parameter {name} must be positive, got {value}")
         if self.mu_plus <= self.mu_minus:
             raise ParameterError(f"mu_plus ({self.mu_plus}) must exceed mu_minus ({self.mu_minus}):"
                                  " the heating curve lies above the cooling curve")
-        if self.h0 + self.h1 * self.ambient_temperature + self.h2 * self.ambient_temperature**2 <= 0:
+        t_amb = self.ambient_temperature
+        if self.h0 + self.h1 * t_amb + self.h2 * t_amb**2 <= 0:
             raise ParameterError("convection h(T) = h0 + h1 T + h2 T² must be positive at ambient")
         if self.stroke >= self.wire_length:
             raise ParameterError(f"stroke ({self.stroke} m) must be shorter than the wire "
