@@ -1,0 +1,330 @@
+"""Closed-loop runs: plant, controller, reference, sample time, measurement noise, metrics.
+
+Row k of a run holds the plant state at ``time[k]`` and the voltage held from
+``time[k]`` to ``time[k+1]``. A :class:`~sma_casadi.controllers.SymbolicController`
+runs as one CasADi ``mapaccum`` over the whole run (plant and controller in a
+single compiled graph); any other controller (NMPC, estimators) is stepped from
+Python through the same plant step function.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from .controllers import SymbolicController
+from .data import write_csv
+from .model import ModelSettings, SMAModel
+from .parameters import Parameters
+
+__all__ = ["ClosedLoopSettings", "ClosedLoopResult", "Metrics", "run_closed_loop",
+           "closed_loop_function", "TRAJECTORY_COLUMNS"]
+
+TRAJECTORY_COLUMNS = ("time_s", "reference_mm", "position_mm", "temperature_C", "voltage_V")
+_POSITION, _TEMPERATURE = 4, 0  # rows of SMAModel.outputs
+
+
+@dataclass(frozen=True)
+class ClosedLoopSettings:
+    """How a closed-loop run is set up.
+
+    Parameters
+    ----------
+    sample_time : float
+        Controller period [s] (design default 10 ms).
+    duration : float or None
+        Simulated time [s]; None: the reference's default (two periods, ≥ 20 s).
+    noise : dict of str to float
+        Measurement noise standard deviations by channel (``position_mm``,
+        ``temperature_C``, ``current_A``); absent channels are noise-free.
+    seed : int
+        Seed of the noise generator (runs are reproducible).
+    substeps : int or None
+        Plant RK4 steps per sample; None: ``ceil(sample_time / model max_step)``.
+    initial_state : (float, float) or None
+        Plant (T, ξ) at t = 0; None: ambient and fully martensitic.
+    jit : bool
+        Compile the closed-loop step with the system C compiler (about 0.5 s once,
+        then about 3× faster runs; see ``benchmarks/closed_loop_speed.py``).
+    """
+
+    sample_time: float = 0.01
+    duration: float | None = None
+    noise: dict = field(default_factory=dict)
+    seed: int = 0
+    substeps: int | None = None
+    initial_state: tuple | None = None
+    jit: bool = False
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Tracking metrics of a run.
+
+    Attributes
+    ----------
+    rmse_mm, max_abs_error_mm : float
+        Over the last full reference period.
+    max_temperature_C : float
+        Over the whole run.
+    energy_J : float
+        Electrical energy Σ v²/R · Ts over the whole run.
+    """
+
+    rmse_mm: float
+    max_abs_error_mm: float
+    max_temperature_C: float
+    energy_J: float
+
+    def to_dict(self) -> dict[str, float]:
+        """The metrics under BENCH.json's names."""
+        return {"rmse_mm": self.rmse_mm, "max_abs_error_mm": self.max_abs_error_mm,
+                "max_temperature_C": self.max_temperature_C, "energy_J": self.energy_J}
+
+
+@dataclass
+class ClosedLoopResult:
+    """Signals of a closed-loop run (true plant values, whatever the controller saw).
+
+    Attributes
+    ----------
+    controller : str
+    time, reference, position, temperature, voltage, martensite_fraction, current : ndarray
+        Per sample; position and reference [mm], temperature [°C], voltage [V], current [A].
+    inner_reference : ndarray
+        The cascade's temperature reference [°C] (NaN for controllers without one).
+    solve_times : ndarray or None
+        Wall time of each controller call [s], where measured.
+    metrics_window : float
+        Length of the trailing window the tracking metrics use [s].
+    failures : int
+        Controller steps that fell back (e.g. failed NMPC solves).
+    """
+
+    controller: str
+    time: np.ndarray
+    reference: np.ndarray
+    position: np.ndarray
+    temperature: np.ndarray
+    voltage: np.ndarray
+    martensite_fraction: np.ndarray
+    current: np.ndarray
+    inner_reference: np.ndarray
+    solve_times: np.ndarray | None
+    metrics_window: float
+    failures: int = 0
+
+    @property
+    def error(self) -> np.ndarray:
+        """Position minus reference [mm]."""
+        return self.position - self.reference
+
+    @property
+    def metrics(self) -> Metrics:
+        """Tracking metrics (see :class:`Metrics`)."""
+        sample_time = self.time[1] - self.time[0]
+        window = self.time >= self.time[-1] + sample_time - self.metrics_window - 1e-9
+        error = self.error[window]
+        power = self.voltage * self.current
+        return Metrics(rmse_mm=float(np.sqrt(np.mean(error**2))),
+                       max_abs_error_mm=float(np.max(np.abs(error))),
+                       max_temperature_C=float(np.max(self.temperature)),
+                       energy_J=float(np.sum(power) * sample_time))
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The trajectory columns of the design (``--trajectories``)."""
+        return dict(zip(TRAJECTORY_COLUMNS, (self.time, self.reference, self.position,
+                                             self.temperature, self.voltage), strict=True))
+
+    def to_csv(self, path):
+        """Write ``time_s, reference_mm, position_mm, temperature_C, voltage_V`` (atomically)."""
+        return write_csv(path, self.columns())
+
+    def plot(self, path=None, title=None, others=()):
+        """Position vs reference, temperature and voltage; ``others`` are overlaid results.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from .graphics import plot_signals
+
+        runs = [self, *others]
+        position = {"reference": self.reference}
+        position.update({r.controller: (r.time, r.position) for r in runs})
+        temperature = {r.controller: (r.time, r.temperature) for r in runs}
+        voltage = {r.controller: (r.time, r.voltage) for r in runs}
+        return plot_signals(self.time, [("position [mm]", position, None),
+                                        ("temperature [°C]", temperature, None),
+                                        ("voltage [V]", voltage, "steps")],
+                            path=path, title=title)
+
+
+@lru_cache(maxsize=1)
+def default_model() -> SMAModel:
+    """A shared :class:`SMAModel` with default settings (building one costs ~50 ms)."""
+    return SMAModel()
+
+
+@lru_cache(maxsize=32)
+def closed_loop_function(step_function: ca.Function, sample_time: float, substeps: int | None,
+                         model_settings: ModelSettings = ModelSettings(),
+                         jit: bool = False) -> ca.Function:
+    """One closed-loop sample as a CasADi function, for simulation and for tuning.
+
+    ``(z, reference, noise, gains, theta) -> (z_next, voltage, inner_reference, power)``
+    with ``z = [T, ξ, controller memory]`` and ``noise = [position, temperature]``.
+    """
+    model = SMAModel(model_settings)
+    plant = model.discrete_step(sample_time, substeps)
+    n_memory = step_function.size1_in(0)
+    z = ca.SX.sym("z", 2 + n_memory)
+    reference = ca.SX.sym("reference")
+    noise = ca.SX.sym("noise", 2)
+    gains = ca.SX.sym("gains", step_function.size1_in(3))
+    theta = ca.SX.sym("theta", model.n_parameters)
+    x, memory = z[:2], z[2:]
+    outputs = model.outputs(x, 0, theta)
+    measurement = ca.vertcat(outputs[_POSITION], outputs[_TEMPERATURE]) + noise
+    voltage, memory_next, inner = step_function(memory, measurement, reference, gains)
+    power = voltage**2 / outputs[2]
+    x_next = plant(x, voltage, theta)
+    options = {"cse": True}
+    if jit:
+        options.update(jit=True, compiler="shell", jit_options={"flags": ["-O2"]})
+    return ca.Function("closed_loop_step", [z, reference, noise, gains, theta],
+                       [ca.vertcat(x_next, memory_next), voltage, inner, power],
+                       ["z", "reference", "noise", "gains", "theta"],
+                       ["z_next", "voltage", "inner_reference", "power"], options)
+
+
+#: Samples per mapaccum call: building a mapaccum costs ~10 µs per sample, so one
+#: chunk function is built once and called repeatedly, whatever the run length.
+CHUNK = 500
+
+
+@lru_cache(maxsize=32)
+def _chunk_function(step: ca.Function) -> ca.Function:
+    return step.mapaccum(f"{step.name()}_chunk", CHUNK, [0], [0])
+
+
+def _run_chunked(step, z0, reference, noise, gains, theta):
+    n = reference.size
+    chunks = -(-n // CHUNK)
+    pad = chunks * CHUNK - n
+    reference = np.concatenate([reference, np.full(pad, reference[-1])])[None, :]
+    noise = np.hstack([noise, np.zeros((2, pad))])
+    run = _chunk_function(step)
+    z_all, v_all, inner_all = [], [], []
+    z = np.asarray(z0, dtype=float)
+    for c in range(chunks):
+        window = slice(c * CHUNK, (c + 1) * CHUNK)
+        zc, vc, ic, _ = run(z, reference[:, window], noise[:, window], gains, theta)
+        zc = np.asarray(zc)
+        z = zc[:, -1]
+        z_all.append(zc)
+        v_all.append(np.asarray(vc).ravel())
+        inner_all.append(np.asarray(ic).ravel())
+    return (np.hstack(z_all)[:, :n], np.concatenate(v_all)[:n], np.concatenate(inner_all)[:n])
+
+
+def _noise(settings: ClosedLoopSettings, n: int) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(settings.seed)
+    return {name: rng.normal(0.0, settings.noise.get(name, 0.0), n)
+            for name in ("position_mm", "temperature_C", "current_A")}
+
+
+def run_closed_loop(controller, params: Parameters, reference,
+                    settings: ClosedLoopSettings | None = None,
+                    model: SMAModel | None = None) -> ClosedLoopResult:
+    """Simulate a controller on the plant tracking a reference.
+
+    Parameters
+    ----------
+    controller : SymbolicController or object with ``reset(sample, time)`` and
+        ``step(time, sample, reference_preview) -> voltage``
+        A Python controller receives ``sample``, a dict of the measured
+        ``position_mm``, ``temperature_C``, ``current_A`` (flowing under the
+        previous voltage) and ``voltage_V`` (that previous voltage), and the
+        reference over its ``preview_length`` samples (attribute, default 1).
+    params : Parameters
+        The true plant.
+    reference : callable
+        Position reference [mm] of time, with ``period`` and ``default_duration()``
+        (see :mod:`sma_casadi.reference`).
+    settings : ClosedLoopSettings, optional
+    model : SMAModel, optional
+
+    Returns
+    -------
+    ClosedLoopResult
+    """
+    settings = settings or ClosedLoopSettings()
+    model = model or default_model()
+    ts = settings.sample_time
+    duration = settings.duration or reference.default_duration()
+    n = int(round(duration / ts))
+    time = np.arange(n) * ts
+    ref = np.asarray(reference(time), dtype=float)
+    noise = _noise(settings, n)
+    theta = params.to_vector()
+    x0 = list(settings.initial_state or model.initial_state(params))
+    window = min(reference.period, duration)
+    if isinstance(controller, SymbolicController):
+        step = closed_loop_function(controller.step_function, ts, settings.substeps,
+                                    model.settings, settings.jit)
+        y0 = np.asarray(model.outputs(x0, 0, theta)).ravel()
+        z0 = np.concatenate([x0, controller.initial_memory(
+            [y0[_POSITION] + noise["position_mm"][0], y0[_TEMPERATURE] + noise["temperature_C"][0]])])
+        z, voltage, inner = _run_chunked(step, z0, ref, np.vstack(
+            [noise["position_mm"], noise["temperature_C"]]), controller.gain_vector, theta)
+        states = np.hstack([np.asarray(z0)[:2, None], z[:2, :-1]])
+        solve_times, failures = None, 0
+    else:
+        states, voltage, inner, solve_times, failures = _step_from_python(
+            controller, model, params, reference, time, ref, noise, x0, settings)
+    outputs = np.asarray(model.outputs.map(n)(states, voltage[None, :], theta))
+    if inner is None or np.all(inner == ref):
+        inner = np.full(n, np.nan)
+    return ClosedLoopResult(controller=getattr(controller, "name", type(controller).__name__),
+                            time=time, reference=ref, position=outputs[_POSITION],
+                            temperature=outputs[_TEMPERATURE], voltage=voltage,
+                            martensite_fraction=outputs[1], current=outputs[3],
+                            inner_reference=inner, solve_times=solve_times,
+                            metrics_window=window, failures=failures)
+
+
+def _step_from_python(controller, model, params, reference, time, ref, noise, x0, settings):
+    ts = settings.sample_time
+    theta = params.to_vector()
+    plant = model.discrete_step(ts, settings.substeps)
+    preview = int(getattr(controller, "preview_length", 1))
+    n = len(time)
+    states = np.empty((2, n))
+    voltage = np.empty(n)
+    solve_times = np.empty(n)
+    x = np.asarray(x0, dtype=float)
+    previous_voltage = 0.0
+    for k in range(n):
+        states[:, k] = x
+        y = np.asarray(model.outputs(x, previous_voltage, theta)).ravel()
+        sample = {"position_mm": y[_POSITION] + noise["position_mm"][k],
+                  "temperature_C": y[_TEMPERATURE] + noise["temperature_C"][k],
+                  "current_A": y[3] + noise["current_A"][k], "voltage_V": previous_voltage}
+        if k == 0:
+            controller.reset(sample, time[0])
+        horizon = ref[k:k + preview]
+        if len(horizon) < preview:
+            horizon = np.asarray(reference(time[k] + ts * np.arange(preview)), dtype=float)
+        start = _time.perf_counter()
+        v = float(controller.step(time[k], sample, horizon))
+        solve_times[k] = _time.perf_counter() - start
+        voltage[k] = v
+        previous_voltage = v
+        x = np.asarray(plant(x, v, theta)).ravel()
+    inner = getattr(controller, "inner_references", None)
+    return states, voltage, inner, solve_times, int(getattr(controller, "failures", 0))

@@ -1,0 +1,112 @@
+"""Position references for closed-loop runs: the design's sinusoid, steps, sums."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["Sine", "Step", "parse_reference"]
+
+
+@dataclass(frozen=True)
+class Sine:
+    """``offset + amplitude · sin(2π f t)`` [mm]; the design's default is 4 + 3 sin.
+
+    Parameters
+    ----------
+    freq_hz : float
+    offset : float
+    amplitude : float
+    """
+
+    freq_hz: float
+    offset: float = 4.0
+    amplitude: float = 3.0
+
+    @property
+    def period(self) -> float:
+        """1 / f [s]."""
+        return 1.0 / self.freq_hz
+
+    def default_duration(self) -> float:
+        """Two periods, at least 20 s (design)."""
+        return max(2.0 * self.period, 20.0)
+
+    def __call__(self, t):
+        """Reference at time(s) ``t`` [mm]."""
+        return self.offset + self.amplitude * np.sin(2.0 * math.pi * self.freq_hz * np.asarray(t))
+
+    @property
+    def label(self) -> str:
+        """``sine:<freq>`` as given on the command line."""
+        return f"sine:{self.freq_hz}"
+
+
+@dataclass(frozen=True)
+class Step:
+    """``initial`` until ``at``, then ``final`` [mm].
+
+    Parameters
+    ----------
+    final : float
+    at : float
+    initial : float
+    duration : float
+    """
+
+    final: float
+    at: float = 1.0
+    initial: float = 0.0
+    duration: float = 20.0
+
+    @property
+    def period(self) -> float:
+        """Metrics window: the time after the step [s]."""
+        return self.duration - self.at
+
+    def default_duration(self) -> float:
+        """The step's duration [s]."""
+        return self.duration
+
+    def __call__(self, t):
+        """Reference at time(s) ``t`` [mm]."""
+        return np.where(np.asarray(t) >= self.at, self.final, self.initial)
+
+    @property
+    def label(self) -> str:
+        """``step:<final>@<at>`` as given on the command line."""
+        return f"step:{self.final}@{self.at}"
+
+
+def parse_reference(spec: str):
+    """Parse ``sine:FREQ_HZ[:OFFSET:AMPLITUDE]`` or ``step:FINAL_MM[@TIME_S]``.
+
+    Parameters
+    ----------
+    spec : str
+
+    Returns
+    -------
+    Sine or Step
+    """
+    kind, _, rest = spec.partition(":")
+    try:
+        if kind == "sine":
+            values = [float(v) for v in rest.split(":")]
+            if not 1 <= len(values) <= 3 or values[0] <= 0 or not all(map(math.isfinite, values)):
+                raise ValueError
+            return Sine(*values)
+        if kind == "step":
+            final, _, at = rest.partition("@")
+            step = Step(float(final), float(at) if at else 1.0)
+            if not (math.isfinite(step.final) and 0 <= step.at < step.duration):
+                raise ValueError
+            return step
+    except ValueError:
+        pass
+    raise InputError(f"--reference {spec!r}: expected sine:FREQ_HZ (FREQ_HZ > 0, optionally "
+                     ":OFFSET_MM:AMPLITUDE_MM) or step:FINAL_MM[@TIME_S]")
