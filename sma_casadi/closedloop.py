@@ -172,14 +172,14 @@ def default_model() -> SMAModel:
 
 @lru_cache(maxsize=32)
 def closed_loop_function(step_function: ca.Function, sample_time: float, substeps: int | None,
-                         model_settings: ModelSettings = ModelSettings(),
+                         model_settings: ModelSettings | None = None,
                          jit: bool = False) -> ca.Function:
     """One closed-loop sample as a CasADi function, for simulation and for tuning.
 
     ``(z, reference, noise, gains, theta) -> (z_next, voltage, inner_reference, power)``
     with ``z = [T, ξ, controller memory]`` and ``noise = [position, temperature]``.
     """
-    model = SMAModel(model_settings)
+    model = SMAModel(model_settings) if model_settings else default_model()
     plant = model.discrete_step(sample_time, substeps)
     n_memory = step_function.size1_in(0)
     z = ca.SX.sym("z", 2 + n_memory)
@@ -278,8 +278,9 @@ def run_closed_loop(controller, params: Parameters, reference,
         step = closed_loop_function(controller.step_function, ts, settings.substeps,
                                     model.settings, settings.jit)
         y0 = np.asarray(model.outputs(x0, 0, theta)).ravel()
-        z0 = np.concatenate([x0, controller.initial_memory(
-            [y0[_POSITION] + noise["position_mm"][0], y0[_TEMPERATURE] + noise["temperature_C"][0]])])
+        first = [y0[_POSITION] + noise["position_mm"][0],
+                 y0[_TEMPERATURE] + noise["temperature_C"][0]]
+        z0 = np.concatenate([x0, controller.initial_memory(first)])
         z, voltage, inner = _run_chunked(step, z0, ref, np.vstack(
             [noise["position_mm"], noise["temperature_C"]]), controller.gain_vector, theta)
         states = np.hstack([np.asarray(z0)[:2, None], z[:2, :-1]])
