@@ -1,0 +1,287 @@
+"""Reproducible controller benchmark: sinusoid tracking over a frequency sweep.
+
+Controllers are named; :data:`CONTROLLERS` maps each name to the factory that
+builds it, imported only when used, so optional packages (``mpc``) plug in
+without the core depending on them. A factory is called as
+``factory(name, model_params, limits, gains)`` and returns a controller for
+:func:`~sma_casadi.closedloop.run_closed_loop`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import platform
+import sys
+import time as _time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .closedloop import ClosedLoopResult, ClosedLoopSettings, run_closed_loop
+from .controllers import CascadePIDController, ControllerLimits, PIDController, SymbolicController
+from .data import atomic_write_text
+from .errors import InputError
+from .parameters import Parameters
+from .reference import Sine
+
+__all__ = ["BenchSettings", "BenchRow", "BenchResult", "run_benchmark", "CONTROLLERS",
+           "make_controller", "trajectory_filename", "machine_info", "step_time_stats"]
+
+#: controller name -> "module:factory"
+CONTROLLERS = {
+    "pid": "sma_casadi.bench:pid_factory",
+    "cascade": "sma_casadi.bench:pid_factory",
+    "nmpc": "mpc.nmpc:bench_factory",
+    "oracle": "mpc.oracle:bench_factory",
+    "cascade_selfsensing": "sma_casadi.estimator:bench_factory",
+    "nmpc_selfsensing": "mpc.selfsensing:bench_factory",
+}
+
+
+def pid_factory(name: str, model_params: Parameters, limits: ControllerLimits, gains=None):
+    """PID or cascade with the given gains, else the SIMC rule of :mod:`.tuning_rules`."""
+    from .tuning_rules import default_gains
+
+    gains = gains if gains is not None else default_gains(name, model_params, limits)
+    return (PIDController if name == "pid" else CascadePIDController)(gains, limits)
+
+
+def make_controller(name: str, model_params: Parameters, limits: ControllerLimits, gains=None):
+    """Build a named controller (see :data:`CONTROLLERS`).
+
+    Parameters
+    ----------
+    name : str
+    model_params : Parameters
+        The model the controller is designed on (may differ from the plant).
+    limits : ControllerLimits
+    gains : PIDGains or CascadeGains, optional
+        For ``pid`` and ``cascade`` (and controllers built on them).
+    """
+    if name not in CONTROLLERS:
+        raise InputError(f"unknown controller {name!r}; available: {', '.join(CONTROLLERS)}")
+    module, _, factory = CONTROLLERS[name].partition(":")
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError:
+        raise InputError(f"controller {name!r} is not available in this installation") from None
+    return getattr(mod, factory)(name, model_params, limits, gains)
+
+
+@dataclass(frozen=True)
+class BenchSettings:
+    """What the benchmark runs.
+
+    Parameters
+    ----------
+    controllers : tuple of str
+    freqs : tuple of float
+        Reference frequencies [Hz]; reference 4 + 3 sin(2π f t) mm.
+    sample_time : float
+        [s]
+    vmax, tmax : float
+        Supply [V] and temperature limit [°C].
+    duration : float or None
+        Per run [s]; None: two periods, at least 20 s.
+    noise : dict
+        Measurement noise std by channel (see :class:`ClosedLoopSettings`).
+    timing_samples : int
+        Controller calls timed per run for controllers simulated as one graph.
+    """
+
+    controllers: tuple = ("pid", "cascade")
+    freqs: tuple = (0.005, 0.01, 0.02)
+    sample_time: float = 0.01
+    vmax: float = 10.0
+    tmax: float = 90.0
+    duration: float | None = None
+    noise: dict = field(default_factory=dict)
+    timing_samples: int = 2000
+
+
+@dataclass
+class BenchRow:
+    """One controller at one frequency (a BENCH.json row)."""
+
+    controller: str
+    freq_hz: float
+    rmse_mm: float
+    max_abs_error_mm: float
+    max_temperature_C: float
+    energy_J: float
+    solve_time_ms: dict
+    failures: int = 0
+    build_time_s: float = 0.0
+
+    def to_dict(self) -> dict:
+        """The row as written to BENCH.json."""
+        return asdict(self)
+
+
+@dataclass
+class BenchResult:
+    """Rows and the runs behind them.
+
+    Attributes
+    ----------
+    settings : BenchSettings
+    rows : list of BenchRow
+    runs : dict of (str, float) to ClosedLoopResult
+    """
+
+    settings: BenchSettings
+    rows: list
+    runs: dict
+
+    def to_json(self) -> dict:
+        """BENCH.json content (design contract)."""
+        settings = asdict(self.settings)
+        settings["controllers"] = list(settings["controllers"])
+        settings["freqs"] = list(settings["freqs"])
+        return {"settings": settings, "machine": machine_info(),
+                "rows": [r.to_dict() for r in self.rows]}
+
+    def write(self, path) -> Path:
+        """Write BENCH.json atomically."""
+        return atomic_write_text(path, json.dumps(self.to_json(), indent=2) + "\n")
+
+    def table(self) -> str:
+        """A Markdown table of the rows."""
+        lines = ["| controller | f [Hz] | RMSE [mm] | max err [mm] | max T [°C] | energy [J] |"
+                 " step median [ms] | p99 [ms] |", "|---|---|---|---|---|---|---|---|"]
+        for r in self.rows:
+            lines.append(f"| {r.controller} | {r.freq_hz:g} | {r.rmse_mm:.3f} | "
+                         f"{r.max_abs_error_mm:.3f} | {r.max_temperature_C:.1f} | "
+                         f"{r.energy_J:.2f} | {r.solve_time_ms['median']:.3f} | "
+                         f"{r.solve_time_ms['p99']:.3f} |")
+        return "\n".join(lines)
+
+    def write_trajectories(self, directory) -> list:
+        """``DIR/<controller>_<freq>.csv`` for every run."""
+        return [run.to_csv(Path(directory) / trajectory_filename(name, freq))
+                for (name, freq), run in self.runs.items()]
+
+    def plot(self, directory) -> list:
+        """Per-frequency tracking figures and RMSE against frequency, as PNGs in ``directory``."""
+        from .graphics import _pyplot, save_figure
+
+        directory = Path(directory)
+        paths = []
+        for freq in self.settings.freqs:
+            runs = [self.runs[(c, freq)] for c in self.settings.controllers]
+            fig = runs[0].plot(others=runs[1:], title=f"sinusoid tracking at {freq:g} Hz")
+            paths.append(save_figure(fig, directory / f"tracking_{freq}.png"))
+        plt = _pyplot()
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+        for c in self.settings.controllers:
+            rows = [r for r in self.rows if r.controller == c]
+            axes[0].loglog([r.freq_hz for r in rows], [r.rmse_mm for r in rows], "o-", label=c)
+            axes[1].semilogx([r.freq_hz for r in rows], [r.max_temperature_C for r in rows],
+                             "o-", label=c)
+        axes[1].axhline(self.settings.tmax, color="k", linestyle=":", label="tmax")
+        axes[0].set(xlabel="frequency [Hz]", ylabel="RMSE, last period [mm]")
+        axes[1].set(xlabel="frequency [Hz]", ylabel="max temperature [°C]")
+        for ax in axes:
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize=8)
+        fig.tight_layout()
+        paths.append(save_figure(fig, directory / "rmse_vs_frequency.png"))
+        plt.close("all")
+        return paths
+
+
+def trajectory_filename(controller: str, freq_hz: float) -> str:
+    """``<controller>_<freq>.csv`` with the frequency as ``str(float)`` writes it."""
+    return f"{controller}_{float(freq_hz)}.csv"
+
+
+def machine_info() -> dict:
+    """CPU model, Python and CasADi versions."""
+    import casadi
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "python": sys.version.split()[0], "casadi": casadi.__version__}
+
+
+def step_time_stats(seconds) -> dict:
+    """``{"median", "p99", "max"}`` in milliseconds."""
+    ms = np.asarray(seconds, dtype=float) * 1e3
+    if ms.size == 0:
+        return {"median": float("nan"), "p99": float("nan"), "max": float("nan")}
+    return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)),
+            "max": float(np.max(ms))}
+
+
+def _time_symbolic(controller: SymbolicController, run: ClosedLoopResult, samples: int):
+    """Time the controller's step function from Python on the run's own measurements."""
+    controller.reset([run.position[0], run.temperature[0]])
+    times = []
+    for k in range(min(samples, len(run.time))):
+        start = _time.perf_counter()
+        controller.step(run.time[k], [run.position[k], run.temperature[k]], [run.reference[k]])
+        times.append(_time.perf_counter() - start)
+    return times
+
+
+def run_benchmark(settings: BenchSettings, plant_params: Parameters,
+                  model_params: Parameters | None = None, gains: dict | None = None,
+                  progress=print) -> BenchResult:
+    """Run every controller at every frequency.
+
+    Parameters
+    ----------
+    settings : BenchSettings
+    plant_params : Parameters
+        The true plant.
+    model_params : Parameters, optional
+        What the controllers are designed on (default: the plant; differ for a
+        mismatch study).
+    gains : dict of str to gains, optional
+        Gains per controller name (e.g. from ``--gains GAINS.json``).
+    progress : callable or None
+        Called with one line per finished run.
+
+    Returns
+    -------
+    BenchResult
+    """
+    model_params = model_params or plant_params
+    limits = ControllerLimits(sample_time=settings.sample_time, vmax=settings.vmax,
+                              tmax=settings.tmax,
+                              ambient_temperature=model_params.ambient_temperature)
+    loop = ClosedLoopSettings(sample_time=settings.sample_time, duration=settings.duration,
+                              noise=dict(settings.noise))
+    rows, runs = [], {}
+    for name in settings.controllers:
+        for freq in settings.freqs:
+            start = _time.perf_counter()
+            controller = make_controller(name, model_params, limits, (gains or {}).get(name))
+            build = _time.perf_counter() - start
+            run = run_closed_loop(controller, plant_params, Sine(freq), loop)
+            if run.solve_times is not None:
+                times = run.solve_times
+            else:
+                times = _time_symbolic(controller, run, settings.timing_samples)
+            m = run.metrics
+            row = BenchRow(controller=name, freq_hz=float(freq), rmse_mm=m.rmse_mm,
+                           max_abs_error_mm=m.max_abs_error_mm,
+                           max_temperature_C=m.max_temperature_C, energy_J=m.energy_J,
+                           solve_time_ms=step_time_stats(times), failures=run.failures,
+                           build_time_s=build)
+            rows.append(row)
+            runs[(name, float(freq))] = run
+            if progress:
+                progress(f"  {name:>20s} {freq:>7g} Hz  RMSE {m.rmse_mm:7.3f} mm  "
+                         f"max T {m.max_temperature_C:6.1f} °C  "
+                         f"step {row.solve_time_ms['median']:.3f} ms")
+    settings = replace(settings, freqs=tuple(float(f) for f in settings.freqs))
+    return BenchResult(settings=settings, rows=rows, runs=runs)
