@@ -33,6 +33,7 @@ from .controllers import (
 from .hysteresis import major_curves
 from .model import SMAModel
 from .parameters import Parameters
+from .reference import Step
 from .simulator import simulate
 
 __all__ = ["FirstOrderModel", "fit_first_order", "simc_pi", "operating_point", "default_gains",
@@ -160,15 +161,8 @@ def default_gains(kind: str, params: Parameters, limits: ControllerLimits | None
     d_temperature = STEP_FRACTION * (x0[0] - params.ambient_temperature)
     held = _HeldTemperature(inner, limits, x0[0] + d_temperature, v0)
 
-    class _Flat:
-        period = default_duration = None
-
-        def __call__(self, t):
-            return np.zeros_like(np.asarray(t, dtype=float))
-
-    reference = _Flat()
-    reference.period = _test_length(params)
-    reference.default_duration = lambda: reference.period
+    # The outer gains are zero, so the reference only sets the metrics window.
+    reference = Step(final=0.0, at=0.0, initial=0.0, duration=_test_length(params))
     run = run_closed_loop(held, params, reference,
                           ClosedLoopSettings(sample_time=ts, initial_state=tuple(x0)))
     outer = simc_pi(fit_first_order(run.time, run.position, d_temperature), ts)
