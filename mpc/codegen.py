@@ -1,0 +1,838 @@
+"""C code generation of the controllers for embedded targets (``sma-casadi codegen``).
+
+CasADi generates the arithmetic from the very CasADi ``Function`` the Python
+controllers run (so the C and the Python controller cannot drift apart); this
+module wraps it in a small hand-written, documented C API and an example
+harness. For a symbol prefix ``P`` (default ``sma_<controller>``) the output
+directory holds:
+
+``P_casadi.c``, ``P_casadi.h``
+    CasADi-generated: ``P_casadi_step`` (memory, measurement, reference) ->
+    (voltage, memory_next[, inner_reference]) and ``P_casadi_init`` (measurement)
+    -> memory, with gains and limits baked in as constants.
+``P.h``, ``P.c``
+    The API to call from firmware: ``P_memory``, ``P_init(&memory, measurement)``,
+    ``P_step(&memory, measurement, reference) -> voltage``. Static work arrays, no
+    dynamic allocation; PID and cascade need nothing beyond libm.
+``P_harness.c``, ``P.mk``, ``Makefile``
+    An example program (``make`` builds ``P_harness``) that reads a trajectory of
+    measurements and references, prints the voltages and optionally times the steps.
+
+The generic entry point is :func:`generate_c_code` on a :class:`CControllerSpec`;
+:func:`controller_spec` builds one from a PID or cascade controller,
+:func:`nmpc_spec` from an NMPC, and :func:`generate_controller_code` does what the
+command line does. :func:`build_harness` and :func:`run_harness` compile and run the
+result (tests and ``benchmarks/codegen_speed.py``).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from sma_casadi.controllers import (
+    CascadePIDController,
+    ControllerLimits,
+    PIDController,
+    SymbolicController,
+)
+from sma_casadi.data import atomic_write_text
+from sma_casadi.errors import InputError
+
+__all__ = ["CodegenSettings", "CControllerSpec", "GeneratedCode", "HarnessRun", "CompilerError",
+           "controller_spec", "nmpc_spec", "generate_c_code", "generate_controller_code",
+           "find_c_compiler", "build_harness", "run_harness", "write_harness_input",
+           "CONTROLLER_KINDS"]
+
+CONTROLLER_KINDS = ("pid", "cascade", "nmpc")
+_IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+class CompilerError(RuntimeError):
+    """The C compiler or the compiled harness failed; the message holds its output."""
+
+
+@dataclass(frozen=True)
+class CodegenSettings:
+    """How the C code is generated.
+
+    Parameters
+    ----------
+    prefix : str or None
+        C symbol and file prefix ``P`` (``P_step``, ``P.h``, …); None: ``sma_<controller>``.
+        Must be a C identifier.
+    real_type : {"double", "float"}
+        Floating-point type of CasADi's internal arithmetic (``casadi_real``); the API
+        always takes and returns ``double``. ``float`` suits microcontrollers with a
+        single-precision FPU, at the cost of ~1e-7 relative rounding.
+    harness : bool
+        Also write the example harness, ``P.mk`` and the ``Makefile``.
+    """
+
+    prefix: str | None = None
+    real_type: str = "double"
+    harness: bool = True
+
+
+@dataclass(frozen=True)
+class CControllerSpec:
+    """What to generate: the CasADi functions and how the C API describes them.
+
+    Parameters
+    ----------
+    kind : str
+        ``pid``, ``cascade`` or ``nmpc`` (goes into the generated comments).
+    step : casadi.Function
+        ``(memory[n], measurement[m], reference[preview]) -> (voltage, memory_next[n])``,
+        optionally a third output ``inner_reference`` (scalar).
+    init : casadi.Function
+        ``(measurement[m]) -> memory[n]``: the memory at start-up.
+    description : str
+        One line: what the controller is.
+    measurement_doc : str
+        What the measurement vector holds, with units.
+    memory_doc : str
+        What the memory vector holds.
+    reference_doc : str
+        What the reference holds, with units.
+    constants : dict of str to (float, str)
+        Baked-in values, exported as ``#define P_<NAME>`` with their description.
+    """
+
+    kind: str
+    step: ca.Function
+    init: ca.Function
+    description: str
+    measurement_doc: str
+    memory_doc: str
+    reference_doc: str
+    constants: dict = field(default_factory=dict)
+
+    @property
+    def n_memory(self) -> int:
+        """Length of the memory vector."""
+        return self.step.size1_in(0)
+
+    @property
+    def n_measurement(self) -> int:
+        """Length of the measurement vector."""
+        return self.step.size1_in(1)
+
+    @property
+    def preview(self) -> int:
+        """Number of reference samples per step (1: a scalar reference)."""
+        return self.step.size1_in(2)
+
+    @property
+    def has_inner_reference(self) -> bool:
+        """Whether the step also returns an inner (temperature) reference."""
+        return self.step.n_out() > 2
+
+
+def _affine_init(initial_memory, n_measurement: int, name: str) -> ca.Function:
+    """``initial_memory`` (a numeric Python function) as a CasADi function.
+
+    Start-up rules in this project are affine in the first measurement (constants
+    and copies of it); the map is read off at 0 and the unit vectors, checked at
+    another point, and rebuilt exactly, so no start-up logic is written twice.
+    """
+    base = np.asarray(initial_memory(np.zeros(n_measurement)), dtype=float).ravel()
+    columns = [np.asarray(initial_memory(e), dtype=float).ravel() - base
+               for e in np.eye(n_measurement)]
+    matrix = np.column_stack(columns)
+    probe = np.linspace(1.3, 47.9, n_measurement)
+    expected = np.asarray(initial_memory(probe), dtype=float).ravel()
+    if not np.allclose(expected, base + matrix @ probe, rtol=1e-12, atol=1e-12):
+        raise ValueError(f"{name}: the initial memory is not affine in the measurement; "
+                         "give the spec an explicit init function")
+    measurement = ca.SX.sym("measurement", n_measurement)
+    memory = ca.DM(base) + ca.mtimes(ca.sparsify(ca.DM(matrix)), measurement)
+    return ca.Function(name, [measurement], [memory], ["measurement"], ["memory"])
+
+
+def controller_spec(controller: SymbolicController) -> CControllerSpec:
+    """Spec of a PID or cascade controller, its gains and limits baked in.
+
+    The step is the controller's own ``step_function`` called with the gains as
+    constants (CasADi inlines it and folds the constants); nothing is re-derived.
+
+    Parameters
+    ----------
+    controller : PIDController or CascadePIDController
+
+    Returns
+    -------
+    CControllerSpec
+    """
+    if not isinstance(controller, PIDController | CascadePIDController):
+        raise TypeError(f"expected a PIDController or CascadePIDController, got "
+                        f"{type(controller).__name__}")
+    if controller.limits.smoothing != 0:
+        raise ValueError("code generation is for the exact controller: limits.smoothing must be 0")
+    f = controller.step_function
+    memory = ca.SX.sym("memory", f.size1_in(0))
+    measurement = ca.SX.sym("measurement", f.size1_in(1))
+    reference = ca.SX.sym("reference")
+    voltage, memory_next, inner = f(memory, measurement, reference, controller.gain_vector)
+    lim = controller.limits
+    constants = {"SAMPLE_TIME_S": (lim.sample_time, "controller period [s]"),
+                 "VMAX_V": (lim.vmax, "output saturation: voltage in [0, VMAX_V] [V]"),
+                 "DERIVATIVE_FILTER_S": (lim.derivative_filter,
+                                         "time constant of the derivative filter [s]")}
+    if isinstance(controller, CascadePIDController):
+        outputs = [voltage, memory_next, inner]
+        out_names = ["voltage", "memory_next", "inner_reference"]
+        constants["TMAX_C"] = (lim.tmax, "upper limit of the temperature reference [°C]")
+        constants["AMBIENT_C"] = (lim.ambient_temperature,
+                                  "lower limit of the temperature reference [°C]")
+        for loop, gains in (("OUTER", controller.gains.outer), ("INNER", controller.gains.inner)):
+            for key, value in gains.to_dict().items():
+                constants[f"{loop}_{key.upper()}"] = (value, f"{loop.lower()} loop {key}")
+        description = ("cascade PID: position error [mm] -> temperature reference [°C] -> "
+                       "voltage [V]")
+        memory_doc = ("[outer integral, outer filtered derivative, previous position_mm, "
+                      "inner integral, inner filtered derivative, previous temperature_C]")
+    else:
+        outputs, out_names = [voltage, memory_next], ["voltage", "memory_next"]
+        for key, value in controller.gains.to_dict().items():
+            constants[key.upper()] = (value, f"gain {key}")
+        description = "PID: position error [mm] -> voltage [V]"
+        memory_doc = "[integral, filtered derivative, previous position_mm]"
+    step = ca.Function("step", [memory, measurement, reference], outputs,
+                       ["memory", "measurement", "reference"], out_names)
+    init = _affine_init(controller.initial_memory, f.size1_in(1), "init")
+    return CControllerSpec(
+        kind=controller.name, step=step, init=init, description=description,
+        measurement_doc="[position_mm, temperature_C] (the PID ignores the temperature)"
+        if controller.name == "pid" else "[position_mm, temperature_C]",
+        memory_doc=memory_doc, reference_doc="position reference [mm] for this sample",
+        constants=constants)
+
+
+def nmpc_spec(nmpc) -> CControllerSpec:
+    """Spec of an NMPC from :mod:`mpc.nmpc` (its solver generated as C by CasADi).
+
+    Parameters
+    ----------
+    nmpc : mpc.nmpc.NMPC
+        Provides ``codegen_function()`` -> ``nmpc_step(state[2], reference[H], warm[n])
+        -> (voltage, warm_next)`` and ``initial_warm_start(state)``.
+
+    Returns
+    -------
+    CControllerSpec
+    """
+    f = nmpc.codegen_function()
+    state = ca.MX.sym("state", f.size1_in(0))
+    reference = ca.MX.sym("reference", f.size1_in(1))
+    warm = ca.MX.sym("warm", f.size1_in(2))
+    voltage, warm_next = f(state, reference, warm)[:2]
+    # Reorder to the uniform (memory, measurement, reference) layout of the C wrapper.
+    step = ca.Function("step", [warm, state, reference], [voltage, warm_next],
+                       ["memory", "measurement", "reference"], ["voltage", "memory_next"])
+    init = _affine_init(nmpc.initial_warm_start, f.size1_in(0), "init")
+    constants = {"HORIZON": (float(f.size1_in(1)), "reference samples per step")}
+    for name, value, doc in _nmpc_constants(nmpc):
+        constants[name] = (value, doc)
+    return CControllerSpec(
+        kind="nmpc", step=step, init=init,
+        description="NMPC (CasADi sqpmethod + qrqp, generated as C)",
+        measurement_doc="plant state [temperature_C, martensite_fraction]",
+        memory_doc="solver warm start (the previous solution, shifted)",
+        reference_doc=f"position reference [mm] over the horizon ({f.size1_in(1)} samples)",
+        constants=constants)
+
+
+def _nmpc_constants(nmpc):
+    limits = getattr(nmpc, "limits", None)
+    if isinstance(limits, ControllerLimits):
+        yield "SAMPLE_TIME_S", limits.sample_time, "controller period [s]"
+        yield "VMAX_V", limits.vmax, "voltage limit [V]"
+        yield "TMAX_C", limits.tmax, "temperature limit [°C]"
+
+
+# --------------------------------------------------------------------------- C text
+
+
+def _c_number(value: float) -> str:
+    text = repr(float(value))
+    return text if any(c in text for c in ".en") else text + ".0"
+
+
+def _header(spec: CControllerSpec, prefix: str) -> str:
+    p, P = prefix, prefix.upper()
+    reference_arg = ("double reference" if spec.preview == 1
+                     else f"const double reference[{P}_PREVIEW]")
+    defines = "\n".join(f"/** {doc} */\n#define {P}_{name} {_c_number(value)}"
+                        for name, (value, doc) in spec.constants.items())
+    inner = ("    double inner_reference;      /**< temperature reference of the last step "
+             "[°C] */\n" if spec.has_inner_reference else "")
+    return f"""/* {p}.h: {spec.description}.
+ *
+ * Generated by `sma-casadi codegen --controller {spec.kind}` (CasADi {ca.__version__}); the
+ * arithmetic is in {p}_casadi.c, generated by CasADi from the same Function the
+ * Python controller runs. Gains and limits are baked in (see the defines below).
+ *
+ * Use:
+ *     {p}_memory memory;
+ *     {p}_init(&memory, first_measurement);   once, with the first sample
+ *     every sample:  voltage = {p}_step(&memory, measurement, reference);
+ *
+ * measurement: {spec.measurement_doc}
+ * reference:   {spec.reference_doc}
+ * returns:     the voltage [V] to hold until the next sample.
+ *
+ * No dynamic allocation. {p}.c keeps CasADi's scratch arrays as static storage, so
+ * {p}_step and {p}_init are not reentrant: call them from one context only (one
+ * interrupt level or thread). Several controllers may share it one after the other:
+ * all the state is in the {p}_memory you pass.
+ */
+#ifndef {P}_H
+#define {P}_H
+
+#ifdef __cplusplus
+extern "C" {{
+#endif
+
+{defines}
+/** Length of the controller memory */
+#define {P}_N_MEMORY {spec.n_memory}
+/** Length of the measurement vector */
+#define {P}_N_MEASUREMENT {spec.n_measurement}
+/** Reference samples per step */
+#define {P}_PREVIEW {spec.preview}
+
+/** Everything the controller carries from one sample to the next. */
+typedef struct {{
+    double memory[{P}_N_MEMORY];  /**< {spec.memory_doc} */
+{inner}    int status;                  /**< 0: last call fine; else CasADi's error code */
+}} {p}_memory;
+
+/** Initialise the memory from the first measurement (no derivative kick). */
+void {p}_init({p}_memory *memory, const double measurement[{P}_N_MEASUREMENT]);
+
+/** One controller step: the voltage [V] to apply until the next sample.
+ *
+ * On an error of the generated code (status != 0) it returns 0 V, the unpowered
+ * and therefore safe output of a heated actuator, and leaves the memory as it was.
+ */
+double {p}_step({p}_memory *memory, const double measurement[{P}_N_MEASUREMENT],
+{" " * (len(p) + 13)}{reference_arg});
+
+#ifdef __cplusplus
+}} /* extern "C" */
+#endif
+
+#endif /* {P}_H */
+"""
+
+
+def _source(spec: CControllerSpec, prefix: str) -> str:
+    p, P = prefix, prefix.upper()
+    c = f"{p}_casadi"
+    reference_arg = ("double reference" if spec.preview == 1
+                     else f"const double reference[{P}_PREVIEW]")
+    reference_copy = ("    in_reference[0] = reference;" if spec.preview == 1 else
+                      f"    for (i = 0; i < {P}_PREVIEW; ++i) in_reference[i] = reference[i];")
+    inner_decl = "    casadi_real out_inner = 0;\n" if spec.has_inner_reference else ""
+    inner_res = "    res[2] = &out_inner;\n" if spec.has_inner_reference else ""
+    inner_store = ("    memory->inner_reference = out_inner;\n"
+                   if spec.has_inner_reference else "")
+    inner_init = ("    memory->inner_reference = 0.0;\n" if spec.has_inner_reference else "")
+    return f"""/* {p}.c: the C API of {p}.h around the CasADi-generated {c}.c. */
+#include "{p}.h"
+#include "{c}.h"
+
+#define {P}_MAX(a, b) ((a) > (b) ? (a) : (b))
+/* +1: C has no zero-length arrays. */
+#define {P}_SZ_ARG ({P}_MAX({c}_step_SZ_ARG, {c}_init_SZ_ARG) + 1)
+#define {P}_SZ_RES ({P}_MAX({c}_step_SZ_RES, {c}_init_SZ_RES) + 1)
+#define {P}_SZ_IW ({P}_MAX({c}_step_SZ_IW, {c}_init_SZ_IW) + 1)
+#define {P}_SZ_W ({P}_MAX({c}_step_SZ_W, {c}_init_SZ_W) + 1)
+
+/* CasADi's scratch space: static, so no allocation and no stack surprise on a
+   microcontroller (and therefore not reentrant, see {p}.h). */
+static const casadi_real *arg[{P}_SZ_ARG];
+static casadi_real *res[{P}_SZ_RES];
+static casadi_int iw[{P}_SZ_IW];
+static casadi_real w[{P}_SZ_W];
+
+void {p}_init({p}_memory *memory, const double measurement[{P}_N_MEASUREMENT]) {{
+    casadi_real in_measurement[{P}_N_MEASUREMENT], out_memory[{P}_N_MEMORY];
+    int i;
+    for (i = 0; i < {P}_N_MEASUREMENT; ++i) in_measurement[i] = measurement[i];
+    arg[0] = in_measurement;
+    res[0] = out_memory;
+    memory->status = {c}_init(arg, res, iw, w, 0);
+    for (i = 0; i < {P}_N_MEMORY; ++i) memory->memory[i] = out_memory[i];
+{inner_init}}}
+
+double {p}_step({p}_memory *memory, const double measurement[{P}_N_MEASUREMENT],
+{" " * (len(p) + 13)}{reference_arg}) {{
+    casadi_real in_memory[{P}_N_MEMORY], in_measurement[{P}_N_MEASUREMENT];
+    casadi_real in_reference[{P}_PREVIEW], out_memory[{P}_N_MEMORY];
+    casadi_real out_voltage = 0;
+{inner_decl}    int i;
+    for (i = 0; i < {P}_N_MEMORY; ++i) in_memory[i] = memory->memory[i];
+    for (i = 0; i < {P}_N_MEASUREMENT; ++i) in_measurement[i] = measurement[i];
+{reference_copy}
+    arg[0] = in_memory;
+    arg[1] = in_measurement;
+    arg[2] = in_reference;
+    res[0] = &out_voltage;
+    res[1] = out_memory;
+{inner_res}    memory->status = {c}_step(arg, res, iw, w, 0);
+    if (memory->status != 0) return 0.0;
+    for (i = 0; i < {P}_N_MEMORY; ++i) memory->memory[i] = out_memory[i];
+{inner_store}    return out_voltage;
+}}
+"""
+
+
+def _harness(spec: CControllerSpec, prefix: str) -> str:
+    p, P = prefix, prefix.upper()
+    reference = "row[2]" if spec.preview == 1 else "row + 2"
+    return f"""/* {p}_harness.c: example use of {p}.h, and the test/benchmark driver.
+ *
+ * usage: {p}_harness TRAJECTORY.txt [REPEATS]
+ *
+ * TRAJECTORY.txt: one sample per line, whitespace-separated:
+ *     measurement[0..{spec.n_measurement - 1}]  reference[0..{spec.preview - 1}]
+ * Initialises the controller with the first measurement, steps through the file and
+ * prints one voltage per line (%.17g). With REPEATS > 1 it then replays the whole
+ * trajectory REPEATS times and prints "time_per_step_ns <t> steps <n>" to stderr.
+ * (The harness reads the file with malloc; the controller itself never allocates.)
+ */
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+
+#include "{p}.h"
+
+#define COLUMNS ({P}_N_MEASUREMENT + {P}_PREVIEW)
+
+static double seconds(void) {{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}}
+
+int main(int argc, char **argv) {{
+    FILE *file;
+    double *rows = NULL, *grown, checksum = 0.0, start;
+    size_t n = 0, capacity = 0, k;
+    long repeats = argc > 2 ? atol(argv[2]) : 1, r;
+    int column;
+    {p}_memory memory;
+
+    if (argc < 2) {{
+        fprintf(stderr, "usage: %s TRAJECTORY.txt [REPEATS]\\n", argv[0]);
+        return 2;
+    }}
+    file = fopen(argv[1], "r");
+    if (!file) {{
+        perror(argv[1]);
+        return 2;
+    }}
+    for (;;) {{
+        if (n == capacity) {{
+            capacity = capacity ? 2 * capacity : 1024;
+            grown = realloc(rows, capacity * COLUMNS * sizeof *rows);
+            if (!grown) {{
+                fprintf(stderr, "out of memory\\n");
+                return 2;
+            }}
+            rows = grown;
+        }}
+        for (column = 0; column < COLUMNS; ++column)
+            if (fscanf(file, "%lf", &rows[n * COLUMNS + column]) != 1) break;
+        if (column == 0) break;
+        if (column < COLUMNS) {{
+            fprintf(stderr, "%s: line %lu: expected %d numbers\\n", argv[1],
+                    (unsigned long)(n + 1), COLUMNS);
+            return 2;
+        }}
+        ++n;
+    }}
+    fclose(file);
+    if (n == 0) {{
+        fprintf(stderr, "%s: no samples\\n", argv[1]);
+        return 2;
+    }}
+
+    {p}_init(&memory, rows);
+    for (k = 0; k < n; ++k) {{
+        const double *row = rows + k * COLUMNS;
+        printf("%.17g\\n", {p}_step(&memory, row, {reference}));
+        if (memory.status != 0) {{
+            fprintf(stderr, "step %lu: status %d\\n", (unsigned long)k, memory.status);
+            return 1;
+        }}
+    }}
+
+    if (repeats > 1) {{
+        start = seconds();
+        for (r = 0; r < repeats; ++r) {{
+            {p}_init(&memory, rows);
+            for (k = 0; k < n; ++k) {{
+                const double *row = rows + k * COLUMNS;
+                checksum += {p}_step(&memory, row, {reference});
+            }}
+        }}
+        fprintf(stderr, "time_per_step_ns %.3f steps %lu checksum %.6g\\n",
+                1e9 * (seconds() - start) / ((double)repeats * (double)n),
+                (unsigned long)(repeats * n), checksum);
+    }}
+    free(rows);
+    return 0;
+}}
+"""
+
+
+def _makefile_rule(prefix: str) -> str:
+    p = prefix
+    sources = f"{p}_harness.c {p}.c {p}_casadi.c"
+    return (f"# {p}: example harness (see {p}_harness.c)\n"
+            f"all: {p}_harness\n"
+            f"{p}_harness: {sources} {p}.h {p}_casadi.h\n"
+            f"\t$(CC) $(CFLAGS) -o $@ {sources} -lm\n")
+
+
+_MAKEFILE = """# Builds the example harness of every controller generated in this directory:
+#     make            (or: make CC=arm-none-eabi-gcc CFLAGS=... for the controller sources)
+# Each controller P adds its rule in P.mk; the firmware needs only P.c, P_casadi.c and -lm.
+CC ?= cc
+CFLAGS ?= -O2 -std=c99
+.PHONY: all
+all:
+include $(wildcard *.mk)
+"""
+
+
+# --------------------------------------------------------------------------- generation
+
+
+@dataclass(frozen=True)
+class GeneratedCode:
+    """Files written by :func:`generate_c_code`.
+
+    Attributes
+    ----------
+    kind : str
+        ``pid``, ``cascade`` or ``nmpc``.
+    prefix : str
+        The C prefix ``P``.
+    directory : Path
+    files : dict of str to Path
+        By role: ``header``, ``source``, ``casadi_source``, ``casadi_header`` and, with
+        the harness, ``harness``, ``makefile_rule``, ``makefile``.
+    n_memory, n_measurement, preview : int
+        Sizes of the API's vectors.
+    constants : dict of str to float
+        The baked-in values.
+    """
+
+    kind: str
+    prefix: str
+    directory: Path
+    files: dict
+    n_memory: int
+    n_measurement: int
+    preview: int
+    constants: dict
+
+    @property
+    def controller_sources(self) -> list[Path]:
+        """The C files firmware compiles (``P.c`` and ``P_casadi.c``)."""
+        return [self.files["source"], self.files["casadi_source"]]
+
+    @property
+    def source_bytes(self) -> int:
+        """Size of the controller's C sources and headers [bytes]."""
+        return sum(self.files[k].stat().st_size
+                   for k in ("header", "source", "casadi_source", "casadi_header"))
+
+    def summary(self) -> str:
+        """One line per file, with sizes."""
+        lines = [f"{self.kind}: {self.prefix}_step in {self.directory}"]
+        lines += [f"  {path.name:<28} {path.stat().st_size:>9} bytes  ({role})"
+                  for role, path in self.files.items()]
+        return "\n".join(lines)
+
+
+def _check_settings(settings: CodegenSettings, kind: str) -> str:
+    prefix = settings.prefix or f"sma_{kind}"
+    if not _IDENTIFIER.match(prefix):
+        raise InputError(f"prefix {prefix!r}: must be a C identifier")
+    if settings.real_type not in ("double", "float"):
+        raise InputError(f"real type {settings.real_type!r}: expected double or float")
+    return prefix
+
+
+def _renamed(function: ca.Function, name: str) -> ca.Function:
+    """The same function under the exported C name (SX stays SX, so it is inlined)."""
+    symbols = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
+    return ca.Function(name, symbols, function.call(symbols), function.name_in(),
+                       function.name_out())
+
+
+def _casadi_sources(spec: CControllerSpec, prefix: str, real_type: str) -> dict[str, str]:
+    name = f"{prefix}_casadi"
+    generator = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": real_type,
+                                               "casadi_int": "int"})
+    generator.add(_renamed(spec.step, f"{name}_step"))
+    generator.add(_renamed(spec.init, f"{name}_init"))
+    with tempfile.TemporaryDirectory() as scratch:
+        generator.generate(scratch + os.sep)
+        texts = {f"{name}.c": Path(scratch, f"{name}.c").read_text(),
+                 f"{name}.h": Path(scratch, f"{name}.h").read_text()}
+    if "malloc" in texts[f"{name}.c"] and spec.kind in ("pid", "cascade"):
+        raise RuntimeError("CasADi generated dynamic allocation for a PID: refusing")
+    return texts
+
+
+def generate_c_code(spec: CControllerSpec, directory, settings: CodegenSettings | None = None
+                    ) -> GeneratedCode:
+    """Write the C sources, header and (optionally) the harness of a controller.
+
+    Every file is first generated in memory, then written atomically; an existing
+    directory keeps its other files (several controllers can share one).
+
+    Parameters
+    ----------
+    spec : CControllerSpec
+        From :func:`controller_spec` or :func:`nmpc_spec`.
+    directory : str or Path
+        Created if needed.
+    settings : CodegenSettings, optional
+
+    Returns
+    -------
+    GeneratedCode
+    """
+    settings = settings or CodegenSettings()
+    prefix = _check_settings(settings, spec.kind)
+    directory = Path(directory)
+    texts = _casadi_sources(spec, prefix, settings.real_type)
+    roles = {"casadi_source": f"{prefix}_casadi.c", "casadi_header": f"{prefix}_casadi.h"}
+    texts[f"{prefix}.h"] = _header(spec, prefix)
+    texts[f"{prefix}.c"] = _source(spec, prefix)
+    roles.update(header=f"{prefix}.h", source=f"{prefix}.c")
+    if settings.harness:
+        texts[f"{prefix}_harness.c"] = _harness(spec, prefix)
+        texts[f"{prefix}.mk"] = _makefile_rule(prefix)
+        texts["Makefile"] = _MAKEFILE
+        roles.update(harness=f"{prefix}_harness.c", makefile_rule=f"{prefix}.mk",
+                     makefile="Makefile")
+    if directory.exists() and not directory.is_dir():
+        raise InputError(f"{directory}: exists and is not a directory")
+    for filename, text in texts.items():
+        atomic_write_text(directory / filename, text)
+    return GeneratedCode(kind=spec.kind, prefix=prefix, directory=directory,
+                         files={role: directory / name for role, name in roles.items()},
+                         n_memory=spec.n_memory, n_measurement=spec.n_measurement,
+                         preview=spec.preview,
+                         constants={k: v for k, (v, _) in spec.constants.items()})
+
+
+def generate_controller_code(kind: str, directory, model_params=None,
+                             limits: ControllerLimits | None = None, gains=None,
+                             settings: CodegenSettings | None = None, nmpc_settings=None
+                             ) -> GeneratedCode:
+    """What ``sma-casadi codegen`` does: build the controller, then :func:`generate_c_code`.
+
+    Parameters
+    ----------
+    kind : {"pid", "cascade", "nmpc"}
+    directory : str or Path
+    model_params : Parameters, optional
+        The model the default gains (pid, cascade without ``gains``) or the NMPC are
+        designed on.
+    limits : ControllerLimits, optional
+        Sample time, voltage and temperature limits, baked in.
+    gains : PIDGains or CascadeGains, optional
+        None: :func:`sma_casadi.tuning_rules.default_gains` on ``model_params``.
+    settings : CodegenSettings, optional
+    nmpc_settings : mpc.nmpc.NMPCSettings, optional
+        For ``nmpc`` only.
+
+    Returns
+    -------
+    GeneratedCode
+    """
+    if kind not in CONTROLLER_KINDS:
+        raise InputError(f"unknown controller {kind!r}: expected one of "
+                         f"{', '.join(CONTROLLER_KINDS)}")
+    if kind == "nmpc":
+        spec = nmpc_spec(_build_nmpc(model_params, limits, nmpc_settings))
+        return generate_c_code(spec, directory, settings)
+    if gains is None:
+        if model_params is None:
+            raise InputError(f"{kind}: give gains or the model parameters for the default rule")
+        from sma_casadi.tuning_rules import default_gains
+
+        limits = limits or ControllerLimits(ambient_temperature=model_params.ambient_temperature)
+        gains = default_gains(kind, model_params, limits)
+    controller = (PIDController if kind == "pid" else CascadePIDController)(gains, limits)
+    return generate_c_code(controller_spec(controller), directory, settings)
+
+
+def _build_nmpc(model_params, limits, nmpc_settings):
+    try:
+        from mpc import nmpc as nmpc_module
+    except ImportError:
+        raise InputError("nmpc code generation needs mpc.nmpc, which is not available") from None
+    if not hasattr(nmpc_module, "NMPC"):
+        raise InputError("nmpc code generation needs mpc.nmpc.NMPC")
+    if model_params is None:
+        raise InputError("nmpc: the model parameters are needed")
+    limits = limits or ControllerLimits(ambient_temperature=model_params.ambient_temperature)
+    settings = nmpc_settings if nmpc_settings is not None else nmpc_module.NMPCSettings()
+    return nmpc_module.NMPC(model_params, limits, settings)
+
+
+# --------------------------------------------------------------------------- build and run
+
+
+def find_c_compiler() -> str | None:
+    """The system C compiler: ``$CC`` if set and found, else ``cc``, ``gcc`` or ``clang``."""
+    for candidate in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if candidate and shutil.which(candidate):
+            return shutil.which(candidate)
+    return None
+
+
+def build_harness(code: GeneratedCode, compiler: str | None = None,
+                  flags=("-O2", "-std=c99", "-Wall"), output=None) -> Path:
+    """Compile the example harness of ``code`` (what ``make`` does in its directory).
+
+    Parameters
+    ----------
+    code : GeneratedCode
+        Generated with the harness.
+    compiler : str, optional
+        Default: :func:`find_c_compiler`.
+    flags : sequence of str
+    output : str or Path, optional
+        The executable; default ``<directory>/<prefix>_harness``.
+
+    Returns
+    -------
+    Path
+        The executable.
+
+    Raises
+    ------
+    CompilerError
+        No compiler, or it failed (its output in the message).
+    """
+    if "harness" not in code.files:
+        raise ValueError("generated without the harness")
+    compiler = compiler or find_c_compiler()
+    if compiler is None:
+        raise CompilerError("no C compiler found (set CC or install cc)")
+    output = Path(output) if output else code.directory / f"{code.prefix}_harness"
+    command = [compiler, *flags, "-o", str(output), str(code.files["harness"]),
+               *map(str, code.controller_sources), "-lm"]
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise CompilerError(f"{' '.join(command)} failed:\n{done.stderr.strip()}")
+    return output
+
+
+def write_harness_input(path, measurements, references) -> Path:
+    """Write a trajectory for the harness: one row per sample, measurement then reference.
+
+    Parameters
+    ----------
+    path : str or Path
+    measurements : array_like, shape (n, n_measurement)
+    references : array_like, shape (n,) or (n, preview)
+
+    Returns
+    -------
+    Path
+    """
+    measurements = np.atleast_2d(np.asarray(measurements, dtype=float))
+    references = np.asarray(references, dtype=float).reshape(len(measurements), -1)
+    rows = np.hstack([measurements, references])
+    lines = (" ".join(repr(float(v)) for v in row) for row in rows)
+    return atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+@dataclass(frozen=True)
+class HarnessRun:
+    """Voltages the compiled controller returned over a trajectory.
+
+    Attributes
+    ----------
+    voltage : ndarray
+        One per sample [V].
+    time_per_step_s : float or None
+        Mean wall time of one compiled step, when timed (``repeats > 1``).
+    steps_timed : int
+        Steps behind ``time_per_step_s``.
+    """
+
+    voltage: np.ndarray
+    time_per_step_s: float | None = None
+    steps_timed: int = 0
+
+    def plot(self, time=None, others=None, path=None, title=None):
+        """The voltages, with ``others`` ({label: voltages}, e.g. Python's) overlaid.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from sma_casadi.graphics import plot_signals
+
+        time = np.arange(self.voltage.size) if time is None else np.asarray(time)
+        series = {"compiled C": self.voltage, **(others or {})}
+        panels = [("voltage [V]", series, "steps")]
+        if others:
+            panels.append(("C − other [V]", {k: self.voltage - np.asarray(v)
+                                             for k, v in others.items()}, None))
+        return plot_signals(time, panels, path=path, title=title)
+
+
+def run_harness(executable, measurements, references, repeats: int = 1,
+                timeout: float = 120.0) -> HarnessRun:
+    """Run a compiled harness over a trajectory.
+
+    Parameters
+    ----------
+    executable : str or Path
+        From :func:`build_harness`.
+    measurements : array_like, shape (n, n_measurement)
+        ``measurements[0]`` also initialises the controller.
+    references : array_like, shape (n,) or (n, preview)
+    repeats : int
+        > 1: also time ``repeats`` replays of the trajectory inside the C program.
+    timeout : float
+        [s].
+
+    Returns
+    -------
+    HarnessRun
+    """
+    with tempfile.TemporaryDirectory() as scratch:
+        path = write_harness_input(Path(scratch, "trajectory.txt"), measurements, references)
+        done = subprocess.run([str(executable), str(path), str(int(repeats))],
+                              capture_output=True, text=True, timeout=timeout)
+    if done.returncode != 0:
+        raise CompilerError(f"{executable} exited with {done.returncode}: {done.stderr.strip()}")
+    voltage = np.array([float(line) for line in done.stdout.split()])
+    timed = re.search(r"time_per_step_ns (\S+) steps (\d+)", done.stderr)
+    if timed:
+        return HarnessRun(voltage, float(timed.group(1)) * 1e-9, int(timed.group(2)))
+    return HarnessRun(voltage)
