@@ -17,12 +17,13 @@ is fully martensitic (ξ0 = 1) for a wire starting cold.
 
 from __future__ import annotations
 
-import atexit
 import math
+import os
 import shutil
 import tempfile
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -31,7 +32,7 @@ from sma_casadi.data import MEASUREMENT_COLUMNS, ExperimentLog
 from sma_casadi.errors import InputError
 from sma_casadi.hysteresis import austenite_curve
 from sma_casadi.model import OUTPUT_NAMES, ModelSettings, SMAModel
-from sma_casadi.parameters import Parameters, ParameterError
+from sma_casadi.parameters import ParameterError, Parameters
 from sma_casadi.simulator import refine_grid
 
 from .settings import OFFSET_CHANNELS, FitSettings, default_bounds, typical_scale
@@ -103,21 +104,25 @@ def _jit_options() -> dict | None:
     if shutil.which("gcc") is None:
         return None
     if _JIT_DIR is None:
-        _JIT_DIR = tempfile.mkdtemp(prefix="sma_casadi_jit_")
-        atexit.register(shutil.rmtree, _JIT_DIR, True)
+        # one directory per user; CasADi removes its temporary files itself
+        path = Path(tempfile.gettempdir()) / f"sma_casadi_jit_{os.getuid()}"
+        path.mkdir(mode=0o700, exist_ok=True)
+        _JIT_DIR = str(path)
     return {"jit": True, "compiler": "shell",
             "jit_options": {"flags": ["-O2"], "directory": _JIT_DIR, "verbose": False}}
 
 
-def _symbolic_functions(est_index: tuple[int, ...], smoothing: float, jit: bool | None):
-    key = (est_index, smoothing, jit)
+def _symbolic_functions(est_index: tuple[int, ...], smoothing: float, jit: bool | None,
+                        initial_direction: bool = False):
+    key = (est_index, smoothing, jit, initial_direction)
     if key in _FUNCTION_CACHE:
         return _FUNCTION_CACHE[key]
     model = SMAModel(ModelSettings(switch_smoothing=smoothing))
     n_est = len(est_index)
     n_theta = SMAModel.n_parameters
     x = ca.SX.sym("x", 2)
-    sens = ca.SX.sym("S", 2, n_est)
+    n_dir = n_est + int(initial_direction)
+    sens = ca.SX.sym("S", 2, n_dir)
     v = ca.SX.sym("v")
     z = ca.SX.sym("z", n_est)
     scale = ca.SX.sym("scale", n_est)
@@ -129,15 +134,17 @@ def _symbolic_functions(est_index: tuple[int, ...], smoothing: float, jit: bool 
     for j, i in enumerate(est_index):
         entries[i] = scale[j] * z[j]
     theta = ca.vertcat(*entries)
+    # sensitivity directions: the scaled parameters, then (optionally) the initial temperature
+    directions = ca.vertcat(z, t0) if initial_direction else z
     xa = ca.vertcat(x, ca.vec(sens))
     x_next = model.rk4(x, v, theta, h)
-    sens_next = ca.jacobian(x_next, x) @ sens + ca.jacobian(x_next, z)
+    sens_next = ca.jacobian(x_next, x) @ sens + ca.jacobian(x_next, directions)
     y = model.outputs(x, v, theta)
-    dy = ca.jacobian(y, x) @ sens + ca.jacobian(y, z)
+    dy = ca.jacobian(y, x) @ sens + ca.jacobian(y, directions)
     p = SMAModel.unpack(theta)
     temp0 = use_t0 * t0 + (1 - use_t0) * p["ambient_temperature"]
     x0 = ca.vertcat(temp0, 1.0 - austenite_curve(temp0, p["mu_plus"], p["sigma_plus"]))
-    xa0 = ca.vertcat(x0, ca.vec(ca.jacobian(x0, z)))
+    xa0 = ca.vertcat(x0, ca.vec(ca.jacobian(x0, directions)))
     common = [v, z, scale, base]
     specs = {
         "step_sens": ([xa, *common, h], [ca.vertcat(x_next, ca.vec(sens_next))]),
@@ -249,6 +256,10 @@ class FitProblem:
         self.estimate = list(estimate)
         self.est_index = tuple(names.index(n) for n in self.estimate)
         self.base_vector = np.asarray(base.to_vector(), dtype=float)
+        if settings.initial_temperature not in ("first", "estimate"):
+            raise FitInputError("initial_temperature must be 'first' or 'estimate', got "
+                                f"{settings.initial_temperature!r}")
+        self.fit_initial = settings.initial_temperature == "estimate"
         self._setup_channels(logs)
         self._setup_bounds()
         model_defaults = ModelSettings()
@@ -256,7 +267,8 @@ class FitProblem:
         if not self.max_step > 0:
             raise FitInputError(f"max_step must be positive, got {self.max_step}")
         smoothing = settings.switch_smoothing or model_defaults.switch_smoothing
-        self.functions = _symbolic_functions(self.est_index, smoothing, settings.jit)
+        self.functions = _symbolic_functions(self.est_index, smoothing, settings.jit,
+                                             self.fit_initial)
         self.grids = [_Grid(e.time, self.max_step) for e in self.experiments]
         self.n_evaluations = 0
         self.n_jacobians = 0
@@ -355,10 +367,10 @@ class FitProblem:
             scale.append(s)
             lo.append(b[0] / s)
             hi.append(b[1] / s)
-        n_off = len(self.offset_keys)
+        n_nuisance = len(self.offset_keys) + self.n_initial
         self.scale = np.asarray(scale)
-        self.lower = np.r_[lo, np.full(n_off, -np.inf)]
-        self.upper = np.r_[hi, np.full(n_off, np.inf)]
+        self.lower = np.r_[lo, np.full(n_nuisance, -np.inf)]
+        self.upper = np.r_[hi, np.full(n_nuisance, np.inf)]
         self.bounds = {n: (lo[j] * scale[j], hi[j] * scale[j]) for j, n in enumerate(self.estimate)}
 
     # -- unknowns ----------------------------------------------------------------------------
@@ -368,14 +380,31 @@ class FitProblem:
         return len(self.estimate)
 
     @property
+    def n_initial(self) -> int:
+        """Number of estimated initial temperatures (one per experiment, or none)."""
+        return len(self.experiments) if self.fit_initial else 0
+
+    @property
     def n_unknowns(self) -> int:
-        """Number of unknowns (parameters and offsets)."""
-        return self.n_z + len(self.offset_keys)
+        """Number of unknowns (parameters, offsets, initial temperatures)."""
+        return self.n_z + len(self.offset_keys) + self.n_initial
+
+    def initial_guess(self, index: int) -> float:
+        """First measured temperature of an experiment, else the (base) ambient."""
+        t0 = self.experiments[index].initial_temperature
+        return self.base.ambient_temperature if t0 is None else t0
+
+    def initial_temperatures(self, u) -> dict:
+        """``{experiment: T0}`` estimated (empty unless ``initial_temperature="estimate"``)."""
+        first = self.n_z + len(self.offset_keys)
+        return {e.name: float(u[first + i]) for i, e in enumerate(self.experiments)
+                if self.fit_initial}
 
     def start_vector(self, values: dict | None = None) -> np.ndarray:
         """Unknowns for the base values (or ``values``), offsets from a linear fit to them."""
         z = np.asarray([(values or {}).get(n, getattr(self.base, n)) for n in self.estimate])
-        u = np.r_[z / self.scale, np.zeros(len(self.offset_keys))]
+        u = np.r_[z / self.scale, np.zeros(len(self.offset_keys)),
+                  [self.initial_guess(i) for i in range(self.n_initial)]]
         if self.offset_keys:
             u = self.best_offsets(u)
         return u
@@ -404,14 +433,18 @@ class FitProblem:
 
     def offsets(self, u) -> dict:
         """``{(experiment, channel): offset}`` of the unknowns ``u``."""
-        return dict(zip(self.offset_keys, np.asarray(u[self.n_z:]).tolist(), strict=True))
+        n_off = len(self.offset_keys)
+        return dict(zip(self.offset_keys, np.asarray(u[self.n_z:self.n_z + n_off]).tolist(),
+                        strict=True))
 
     # -- evaluation ----------------------------------------------------------------------------
     def _args(self, u):
         return (np.asarray(u[: self.n_z], float), self.scale, self.base_vector)
 
-    def _initial(self, e: ExperimentData, z, scale, base):
+    def _initial(self, e: ExperimentData, z, scale, base, u=None):
         t0 = e.initial_temperature
+        if self.fit_initial:
+            t0 = float(u[self.n_z + len(self.offset_keys) + self.experiments.index(e)])
         return np.asarray(self.functions["initial"](z, scale, base, 0.0 if t0 is None else t0,
                                                     0.0 if t0 is None else 1.0)).ravel()
 
@@ -422,7 +455,7 @@ class FitProblem:
         """
         z, scale, base = self._args(u)
         e, grid = self.experiments[index], self.grids[index]
-        xa0 = self._initial(e, z, scale, base)
+        xa0 = self._initial(e, z, scale, base, u)
         if sensitivities:
             states = grid.integrate(self.functions["step_sens"], "sens", xa0, e.voltage, z, scale,
                                     base)
@@ -461,6 +494,9 @@ class FitProblem:
             if jacobian:
                 rows = 5 + 5 * np.arange(self.n_z) + row
                 jac[sl, : self.n_z] = out[np.ix_(rows, idx)].T
+                if self.fit_initial:
+                    jac[sl, self.n_z + len(self.offset_keys) + i] = out[5 + 5 * self.n_z + row,
+                                                                        idx]
                 if key in offsets:
                     jac[sl, self.n_z + self.offset_keys.index(key)] = 1.0
         return (r, jac) if jacobian else r
@@ -493,7 +529,7 @@ class FitProblem:
         u = np.array(u, dtype=float)
         if not self.offset_keys:
             return u
-        u[self.n_z:] = 0.0
+        u[self.n_z:self.n_z + len(self.offset_keys)] = 0.0
         r = self.raw_residuals(u)
         for k, (name, channel) in enumerate(self.offset_keys):
             for i, c, sl in self.layout:

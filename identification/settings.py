@@ -32,6 +32,12 @@ class FitSettings:
     bounds : dict of str to (float, float)
         Bounds of estimated parameters (canonical SI units); the others use
         :func:`default_bounds`. A start outside its bounds is an error.
+    initial_temperature : str
+        ``"first"`` (default): each experiment starts at its first measured
+        temperature (else the ambient), ξ0 = 1 − h+(T0). ``"estimate"``: that value
+        only starts a per-experiment nuisance unknown T0, fitted with the rest and
+        part of the covariance; use it when the first sample is noisy and the
+        parameters are tight (a 0.3 °C error in T0 can shift μ± by several std).
     starts : int
         Number of starts. The first is the given parameter set, the others are
         drawn inside the bounds with ``seed`` (see :mod:`identification.multistart`).
@@ -78,6 +84,7 @@ class FitSettings:
     sigma: dict[str, float] = field(default_factory=dict)
     offsets: list[str] = field(default_factory=list)
     bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    initial_temperature: str = "first"
     starts: int = 1
     seed: int = 0
     max_iterations: int = 100

@@ -1,0 +1,283 @@
+"""``FitResult``: estimated parameters, uncertainty, diagnostics, FIT.json, summary and plot."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from sma_casadi.data import atomic_write_text
+from sma_casadi.model import OUTPUT_NAMES
+from sma_casadi.parameters import Parameters, save_parameters
+
+__all__ = ["FitResult", "CHANNEL_LABELS"]
+
+CHANNEL_LABELS = {"temperature_C": "temperature [°C]", "resistance_ohm": "resistance [Ω]",
+                  "position_mm": "position [mm]", "current_A": "current [A]"}
+
+
+def _num(x):
+    """JSON-safe float: non-finite becomes ``None``."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+class FitResult:
+    """Outcome of :func:`identification.fit`.
+
+    Attributes
+    ----------
+    status : str
+        ``converged``, ``max_iterations`` or ``failed``.
+    message : str
+        Why the solver stopped (the reason of a failure).
+    cost : float
+        ½ Σ (residual/σ)² at the optimum with the reported noise σ.
+    iterations : int
+        Levenberg–Marquardt iterations of the best start, including re-weighting rounds.
+    wall_time : float
+        [s].
+    estimate : list of str
+        Estimated parameter names.
+    start : dict of str to float
+        Their start values.
+    values : dict of str to float
+        Their estimates.
+    std : dict of str to float
+        Standard deviations (NaN when not identifiable).
+    at_bound : dict of str to bool
+    sigma : dict of str to float
+        Noise per channel used for the weights (given or estimated).
+    rmse : dict of str to float
+        Root-mean-square residual per channel.
+    offsets : dict
+        ``{experiment: {channel: {"value", "std"}}}`` for the nuisance offsets.
+    initial_temperatures : dict
+        ``{experiment: {"value", "std"}}`` when T0 is estimated (else empty).
+    starts : dict
+        ``{"n", "reached_best", "costs"}`` of the multi-start.
+    uncertainty : Uncertainty
+        Covariance, correlation, condition number, weakest direction.
+    warnings : list of str
+        Identifiability and at-bound warnings (one line each).
+    validation : ValidationResult or None
+        Set by :meth:`validate`.
+    profiles : list of ProfileResult
+        Set by :meth:`profile`.
+    """
+
+    def __init__(self, problem, u, status, message, cost, iterations, sigma, uncertainty,
+                 at_bound, starts, wall_time):
+        self.problem = problem
+        self.u = np.asarray(u, float)
+        self.status = status
+        self.message = message
+        self.cost = float(cost)
+        self.iterations = int(iterations)
+        self.wall_time = float(wall_time)
+        self.estimate = list(problem.estimate)
+        self.start = {n: float(getattr(problem.base, n)) for n in self.estimate}
+        self.sigma = dict(sigma or {})
+        self.uncertainty = uncertainty
+        self.starts = starts
+        self.validation = None
+        self.profiles = []
+        n_z = problem.n_z
+        if uncertainty is not None:
+            vals = problem.scale * self.u[:n_z]
+            self.values = dict(zip(self.estimate, vals.tolist(), strict=True))
+            self.std = dict(zip(self.estimate, uncertainty.std.tolist(), strict=True))
+            self.at_bound = dict(zip(self.estimate, at_bound, strict=True))
+            self.warnings = list(uncertainty.warnings)
+            self.rmse = problem.channel_rmse(problem.raw_residuals(self.u))
+            off_std = uncertainty.offset_std
+            self.offsets = {}
+            for k, ((name, channel), value) in enumerate(problem.offsets(self.u).items()):
+                self.offsets.setdefault(name, {})[channel] = {"value": value,
+                                                              "std": float(off_std[k])}
+            n_off = len(problem.offset_keys)
+            self.initial_temperatures = {
+                name: {"value": value, "std": float(off_std[n_off + k])}
+                for k, (name, value) in enumerate(problem.initial_temperatures(self.u).items())}
+        else:
+            self.values = dict(self.start)
+            self.std = dict.fromkeys(self.estimate, math.nan)
+            self.at_bound = dict.fromkeys(self.estimate, False)
+            self.warnings = []
+            self.rmse = {}
+            self.offsets = {}
+            self.initial_temperatures = {}
+        if status == "max_iterations":
+            self.warnings.append(f"the solver stopped after {self.iterations} iterations without "
+                                 "converging: raise max_iterations or improve the start")
+
+    @classmethod
+    def failed(cls, problem, reason: str, starts: int, wall_time: float) -> FitResult:
+        """A result for a fit whose solver failed (``status == "failed"``)."""
+        z = np.asarray([getattr(problem.base, n) for n in problem.estimate]) / problem.scale
+        u = np.r_[z, np.zeros(len(problem.offset_keys)),
+                  [problem.initial_guess(i) for i in range(problem.n_initial)]]
+        return cls(problem, u, "failed", reason, math.nan, 0, {}, None, [],
+                   {"n": starts, "reached_best": 0, "costs": [None] * starts}, wall_time)
+
+    # -------------------------------------------------------------------------------------
+    @property
+    def ok(self) -> bool:
+        """True unless the solver failed."""
+        return self.status != "failed"
+
+    @property
+    def parameters(self) -> Parameters:
+        """The full parameter set: fixed values and the estimates."""
+        return self.problem.base.replace(**self.values)
+
+    def ci95(self) -> dict:
+        """Wald 95 % intervals per estimated parameter (``None`` when not identifiable)."""
+        if self.uncertainty is None:
+            return dict.fromkeys(self.estimate)
+        return dict(zip(self.estimate, self.uncertainty.ci95(list(self.values.values())),
+                        strict=True))
+
+    def to_json(self) -> dict:
+        """The FIT.json document (DESIGN.md), plus diagnostic keys.
+
+        The design's keys are ``status, cost, iterations, wall_time_s, parameters,
+        fixed, correlation, channels``. Added: ``message`` (the solver's reason),
+        ``warnings``, ``offsets`` (per experiment), ``starts``, ``identifiability``,
+        ``experiments`` and, when computed, ``validation`` and ``profiles``.
+        Non-finite numbers (e.g. the std of a parameter the data cannot
+        determine) are written as ``null``.
+        """
+        ci = self.ci95()
+        params = {n: {"value": _num(self.values[n]), "std": _num(self.std[n]),
+                      "ci95": None if ci[n] is None else [_num(ci[n][0]), _num(ci[n][1])],
+                      "at_bound": bool(self.at_bound[n])} for n in self.estimate}
+        fixed = {n: float(v) for n, v in self.problem.base.to_dict().items()
+                 if n not in self.estimate}
+        if self.uncertainty is not None:
+            matrix = [[_num(c) for c in row] for row in self.uncertainty.correlation]
+        else:
+            matrix = [[None] * len(self.estimate) for _ in self.estimate]
+        doc = {
+            "status": self.status,
+            "cost": _num(self.cost),
+            "iterations": self.iterations,
+            "wall_time_s": self.wall_time,
+            "parameters": params,
+            "fixed": fixed,
+            "correlation": {"names": list(self.estimate), "matrix": matrix},
+            "channels": {c: {"rmse": _num(self.rmse.get(c)), "sigma": _num(self.sigma.get(c))}
+                         for c in self.problem.channels},
+            "message": self.message,
+            "warnings": list(self.warnings),
+            "offsets": {e: {c: {"value": _num(d["value"]), "std": _num(d["std"])}
+                            for c, d in chans.items()} for e, chans in self.offsets.items()},
+            "initial_temperatures": {e: {"value": _num(d["value"]), "std": _num(d["std"])}
+                                     for e, d in self.initial_temperatures.items()},
+            "starts": {"n": self.starts["n"], "reached_best": self.starts["reached_best"],
+                       "costs": [_num(c) for c in self.starts["costs"]]},
+            "identifiability": None if self.uncertainty is None else {
+                "identifiable": bool(self.uncertainty.identifiable),
+                "condition_number": _num(self.uncertainty.condition_number),
+                "weak_direction": {k: _num(v)
+                                   for k, v in self.uncertainty.weak_direction.items()}},
+            "experiments": [{"name": e.name, "samples": len(e.time),
+                             "channels": list(e.measured),
+                             "initial_temperature_C": (e.initial_temperature
+                                                       if e.initial_temperature is not None
+                                                       else None)}
+                            for e in self.problem.experiments],
+        }
+        if self.validation is not None:
+            doc["validation"] = self.validation.to_dict()
+        if self.profiles:
+            doc["profiles"] = {p.name: p.to_dict() for p in self.profiles}
+        return doc
+
+    def save(self, path) -> Path:
+        """Write FIT.json atomically; returns the path."""
+        return atomic_write_text(path, json.dumps(self.to_json(), indent=2) + "\n")
+
+    def save_parameters(self, path) -> Path:
+        """Write the full parameter set as TOML/JSON that ``--params`` accepts."""
+        return save_parameters(self.parameters, path)
+
+    def summary(self) -> str:
+        """A printable table: name, start, value, ± std, then channels, offsets, warnings."""
+        lines = [f"fit {self.status} after {self.iterations} iterations "
+                 f"({self.wall_time:.2f} s), cost {self.cost:.6g}"
+                 + (f": {self.message}" if self.status == "failed" else "")]
+        if self.starts["n"] > 1:
+            lines.append(f"{self.starts['reached_best']} of {self.starts['n']} starts reached "
+                         "the best cost")
+        lines.append(f"{'parameter':<20}{'start':>14}{'value':>14}{'± std':>12}")
+        for n in self.estimate:
+            std = self.std[n]
+            flag = "  at bound" if self.at_bound[n] else ""
+            lines.append(f"{n:<20}{self.start[n]:>14.6g}{self.values[n]:>14.6g}"
+                         f"{(f'{std:.3g}' if math.isfinite(std) else 'n/a'):>12}{flag}")
+        for c in self.problem.channels:
+            if c in self.rmse:
+                lines.append(f"channel {c}: rmse {self.rmse[c]:.4g}, sigma {self.sigma[c]:.4g}")
+        for e, chans in self.offsets.items():
+            for c, d in chans.items():
+                lines.append(f"offset {e} {c}: {d['value']:+.4g} ± {d['std']:.2g}")
+        for e, d in self.initial_temperatures.items():
+            lines.append(f"initial temperature {e}: {d['value']:.4g} ± {d['std']:.2g} °C")
+        if self.validation is not None:
+            lines.append(self.validation.summary())
+        for w in self.warnings:
+            lines.append(f"warning: {w}")
+        return "\n".join(lines)
+
+    def predictions(self) -> list[dict]:
+        """Per experiment: ``{"name", "time", "measured": {ch: (t, y)}, "fitted": {ch: y}}``."""
+        out = []
+        offsets = self.problem.offsets(self.u)
+        for i, e in enumerate(self.problem.experiments):
+            y = self.problem.outputs(self.u, i)
+            fitted = {}
+            measured = {}
+            for c, (idx, values) in e.measured.items():
+                fitted[c] = y[OUTPUT_NAMES.index(c)] + offsets.get((e.name, c), 0.0)
+                measured[c] = (e.time[idx], values)
+            out.append({"name": e.name, "time": e.time, "measured": measured, "fitted": fitted,
+                        "idx": {c: idx for c, (idx, _) in e.measured.items()}})
+        return out
+
+    def plot(self, path=None):
+        """Measured vs fitted signals per channel (rows) and experiment (columns), with residuals.
+
+        Parameters
+        ----------
+        path : str or Path, optional
+            Save as PNG there (atomically).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from .plots import plot_measured_vs_model
+
+        return plot_measured_vs_model(self.predictions(), self.problem.channels, path,
+                                      title=f"fit ({self.status}): "
+                                      + ", ".join(self.estimate))
+
+    def validate(self, logs, supply: float | None = None):
+        """Prediction RMSE per channel on held-out logs (see :func:`identification.validate`)."""
+        from .validation import validate
+
+        self.validation = validate(self, logs, supply=supply)
+        return self.validation
+
+    def profile(self, name: str, points: int = 13, span: float = 3.0):
+        """Profile likelihood of one parameter (see :func:`identification.profile_likelihood`)."""
+        from .profile import profile_likelihood
+
+        prof = profile_likelihood(self, name, points=points, span=span)
+        self.profiles.append(prof)
+        return prof
