@@ -13,7 +13,7 @@ from functools import cached_property
 
 import casadi as ca
 
-from .hysteresis import martensite_rate
+from .hysteresis import major_curves, martensite_rate
 from .parameters import Parameters
 
 __all__ = ["ModelSettings", "SMAModel", "OUTPUT_NAMES", "STATE_NAMES"]
@@ -37,10 +37,19 @@ class ModelSettings:
         (see ``tests/test_model.py::test_smoothing_converges``).
     max_step : float
         Largest RK4 step [s] used by simulations; intervals are split to respect it.
+    project_to_band : bool
+        Clip ξ after each RK4 step to the band between the major curves at the
+        new temperature. The continuous model keeps the band invariant, but
+        RK4 does not when the wire heats through the transformation within a
+        few steps (24 V on the paper's wire: ~5000 °C/s, ~2 ms): ξ then lags
+        ξ_H and, since the clamped rate has no restoring force outside the
+        band, stays out of it for good (up to 0.035 measured). Inside the band
+        the clip does nothing.
     """
 
     switch_smoothing: float = 0.01
     max_step: float = 1e-3
+    project_to_band: bool = True
 
 
 class SMAModel:
@@ -78,8 +87,10 @@ class SMAModel:
         k2 = self.dynamics(x + h / 2 * k1, v, theta)
         k3 = self.dynamics(x + h / 2 * k2, v, theta)
         k4 = self.dynamics(x + h * k3, v, theta)
-        self.rk4 = ca.Function("sma_rk4", [x, v, theta, h],
-                               [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)],
+        x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if self.settings.project_to_band:
+            x_next = self.project_to_band(x_next, theta)
+        self.rk4 = ca.Function("sma_rk4", [x, v, theta, h], [x_next],
                                ["x", "v", "theta", "h"], ["x_next"])
 
     @staticmethod
@@ -112,6 +123,27 @@ class SMAModel:
                                   p["sigma_plus"], p["mu_minus"], p["sigma_minus"],
                                   self.settings.switch_smoothing)
         return ca.vertcat(temperature_rate, xi_rate)
+
+    def project_to_band(self, x, theta):
+        """State with ξ clipped to the band between ξ_C(T) and ξ_H(T) (either order).
+
+        Parameters
+        ----------
+        x : casadi.SX or array_like
+            State (T [°C], ξ).
+        theta : casadi.SX or array_like
+            Parameter vector in :meth:`Parameters.names` order.
+
+        Returns
+        -------
+        casadi.SX or casadi.DM
+            ``(T, clip(ξ))``; where σ+ ≠ σ− inverts the band, its ends are swapped.
+        """
+        p = self.unpack(theta)
+        xi_heat, xi_cool = major_curves(x[0], p["mu_plus"], p["sigma_plus"], p["mu_minus"],
+                                        p["sigma_minus"])
+        low, high = ca.fmin(xi_heat, xi_cool), ca.fmax(xi_heat, xi_cool)
+        return ca.vertcat(x[0], ca.fmin(ca.fmax(x[1], low), high))
 
     def output_expr(self, x, v, theta):
         """Outputs (T, ξ, R, i, position in mm) as a CasADi expression."""
