@@ -28,6 +28,14 @@ __all__ = [
 ]
 
 
+#: Band inversion (ξ_C − ξ_H) below which crossing major curves are not warned about.
+INVERSION_TOLERANCE = 1e-6
+
+
+def _linspace(a: float, b: float, n: int) -> list[float]:
+    return [a + (b - a) * k / (n - 1) for k in range(n)]
+
+
 class ParameterError(InputError):
     """A parameter set or parameter file is invalid (message is one line)."""
 
@@ -118,7 +126,15 @@ class Parameters:
         if unknown:
             raise ParameterError(f"unknown parameter name(s): {', '.join(unknown)}; "
                                  f"known: {', '.join(self.names())}")
-        return replace(self, **{k: float(v) for k, v in changes.items()})
+        values = {}
+        for name, value in changes.items():
+            try:
+                if isinstance(value, bool):
+                    raise TypeError
+                values[name] = float(value)
+            except (TypeError, ValueError):
+                raise ParameterError(f"parameter {name} must be a number, got {value!r}") from None
+        return replace(self, **values)
 
     def crossing_temperature(self) -> float | None:
         """Temperature T* where the major heating and cooling curves cross, if any.
@@ -167,10 +183,24 @@ class Parameters:
                                  f"({self.wire_length:.4g} m)")
         t_cross = self.crossing_temperature()
         if t_cross is not None and operating_range[0] <= t_cross <= operating_range[1]:
-            warnings.warn(f"major heating and cooling curves cross at T* = {t_cross:.1f} °C, inside"
-                          f" the operating range {operating_range}: the hysteresis band is"
-                          " inverted beyond it", stacklevel=2)
+            # Beyond T* the band is inverted (ξ_C > ξ_H). Deep in the tails of both
+            # curves it is inverted by < 1e-6 (the flexinol_381um preset: ~1e-26 at
+            # −40 °C): no model output can show that, so it is not worth a warning.
+            side = "below" if self.sigma_plus > self.sigma_minus else "above"
+            end = operating_range[0] if side == "below" else operating_range[1]
+            inversion = max(self._band_inversion(t) for t in _linspace(t_cross, end, 201))
+            if inversion > INVERSION_TOLERANCE:
+                warnings.warn(f"major heating and cooling curves cross at T* = {t_cross:.1f} °C,"
+                              f" inside the operating range {operating_range}: {side} it the"
+                              f" hysteresis band is inverted (by up to {inversion:.2g})",
+                              stacklevel=2)
         return self
+
+    def _band_inversion(self, temperature: float) -> float:
+        """ξ_C − ξ_H = h+(T) − h−(T) where positive (the band is inverted there), else 0."""
+        def h(mu, sigma):
+            return 0.5 * (1.0 + math.erf((temperature - mu) / (sigma * math.sqrt(2.0))))
+        return max(h(self.mu_plus, self.sigma_plus) - h(self.mu_minus, self.sigma_minus), 0.0)
 
 
 def _thick_wire(diameter: float = 0.381e-3, length: float = 0.273) -> Parameters:
