@@ -118,7 +118,8 @@ def read_log(path: str | Path, supply: float | None = None,
     if not path.is_file():
         raise DataError(path, "file not found")
     try:
-        text = path.read_text()
+        # utf-8-sig: spreadsheets often start CSV files with a byte-order mark.
+        text = path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError:
         raise DataError(path, "not a text (UTF-8) CSV file") from None
     lines = text.splitlines()
@@ -160,7 +161,11 @@ def read_log(path: str | Path, supply: float | None = None,
         if fields_[0].lstrip().startswith("#"):
             continue
         if len(fields_) != len(header):
-            raise DataError(path, f"expected {len(header)} fields, found {len(fields_)}", row)
+            # Name the first column without a cell, or the first cell without a column.
+            column = (header[len(fields_)] if len(fields_) < len(header)
+                      else f"{len(header) + 1} (not in the header)")
+            raise DataError(path, f"expected {len(header)} fields, found {len(fields_)}", row,
+                            column)
         for name, cell in zip(header, fields_, strict=True):
             if name in values:
                 values[name].append(_parse_float(cell, path, row, name))
