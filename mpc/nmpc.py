@@ -1,0 +1,570 @@
+"""Nonlinear MPC of an SMA wire on the symbolic model.
+
+The optimal control problem over a horizon of ``N`` intervals, solved every sample:
+
+    min  Σ_j w_p (p_j − r_j)² + w_Δ (u_j − u_{j−1})² + w_g (T_j − T_g(r_j))² + ρ s_j + w_s s_j²
+    s.t. x_{j+1} = Φ(x_j, u_j)               (the pluggable transcription, RK4 multiple shooting)
+         0 ≤ u_j ≤ 1,  T_j − s_j ≤ tmax − margin,  s_j ≥ 0,  x_0 = measured state
+
+Formulation choices (see docs/nmpc.md):
+
+- **Input u = (v / vmax)²**, the normalised electrical power. The heat input is v²/R,
+  so with v itself as the decision variable every gradient vanishes at v = 0; in
+  u the thermal dynamics are affine, and 0 ≤ u ≤ 1 is exactly 0 ≤ v ≤ vmax.
+- **Temperature guide** ``T_g(r)``: the temperature at which the major heating curve
+  gives the reference. Far from the transformation the hysteresis is flat
+  (dξ/dT ≈ 1e-50 at ambient), so the position cost alone has zero gradient
+  and a gradient-based NMPC started cold stays at v = 0. The guide's weight is
+  tiny (its bias in the transformation band is ~1e-3 mm) but it never vanishes.
+- **Soft temperature limit with an exact (L1) penalty** ρ s: ρ exceeds any
+  multiplier the hard constraint would have, so the soft problem has the same
+  solution whenever the hard one is feasible, and stays solvable when it is not.
+- **Shifted warm start** of primal and dual variables (stage blocks moved one
+  interval, the last one repeated).
+
+The model state is (T, ξ) with T measured and ξ = 1 − position / stroke (clipped
+to [0, 1]) from the position sensor: the position is a direct measurement of ξ,
+so no observer is needed on the nominal benchmark.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from sma_casadi.controllers import ControllerLimits
+from sma_casadi.model import ModelSettings, SMAModel
+from sma_casadi.parameters import Parameters
+
+from .transcription import MultipleShooting
+
+__all__ = ["NMPCSettings", "NMPC", "NMPCPlan", "NMPCController", "bench_factory",
+           "SOLVERS"]
+
+#: Solver presets: nlpsol plugin and its options (``settings.solver`` picks one).
+SOLVERS = ("sqp-qrqp", "sqp-osqp", "ipopt", "fatrop")
+#: Solver statuses whose result is used; anything else (QP failure, NaN, restoration
+#: failure) falls back to the shifted previous plan.
+ACCEPTED_STATUS = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level",
+                             "Maximum_Iterations_Exceeded", "SUCCESS",
+                             "Search_Direction_Becomes_Too_Small"})
+_POWER_FLOOR = 1e-6  # v = vmax √(max(u, 0) + floor): d(v²)/du ≠ 0 at u = 0, never NaN
+
+
+@dataclass(frozen=True)
+class NMPCSettings:
+    """Settings of the NMPC (formulation, horizon, solver).
+
+    Parameters
+    ----------
+    horizon : int
+        Number of control intervals N.
+    interval : float or None
+        Length of one control interval [s]; None: the controller's sample time.
+        Must be an integer multiple of the sample time.
+    transcription : object
+        A transcription (:class:`~mpc.transcription.MultipleShooting`,
+        :class:`~mpc.transcription.DirectCollocation`) with ``discretise(...)``.
+    solver : str
+        One of :data:`SOLVERS`: ``sqp-qrqp`` (CasADi ``sqpmethod`` with ``qrqp``,
+        Gauss–Newton Hessian, code-generable), ``sqp-osqp``, ``ipopt`` (exact
+        Hessian, the reference) or ``fatrop``.
+    max_iter : int
+        Iteration limit per sample (SQP iterations, or Ipopt iterations).
+    tolerance : float
+        Primal/dual stopping tolerance of the solver.
+    position_weight : float
+        w_p [1/mm²] on the predicted position error.
+    rate_weight : float
+        w_Δ on the change of normalised power u between intervals (and from the
+        previously applied input).
+    guide_weight : float
+        w_g [1/°C²] on the distance to the heating-curve temperature of the
+        reference; breaks the flat dead zone of the hysteresis (module docstring).
+    temperature_penalty : float
+        ρ [1/°C], the exact L1 penalty on the temperature slack.
+    slack_weight : float
+        w_s [1/°C²], a small quadratic term on the slack (unique minimiser).
+    temperature_margin : float
+        The prediction keeps T ≤ tmax − margin [°C], for the discretisation error
+        of the prediction and for temperatures between nodes.
+    switch_smoothing : float
+        Width ε [°C/s] of the heating/cooling switch in the prediction model
+        (the plant uses a sharper one); a wider switch keeps the NLP smooth.
+    fallback_infeasibility : float
+        A solve whose result violates the constraints by more than this [°C or
+        fraction] is a failure (then the shifted previous plan is applied). A
+        fixed-iteration SQP is not converged at every sample (the iterates are
+        refined over the next samples, as in real-time iteration), so this only
+        catches broken solves.
+    jit : bool
+        Compile the NLP functions with the system C compiler.
+    """
+
+    horizon: int = 20
+    interval: float | None = None
+    transcription: object = field(default_factory=MultipleShooting)
+    solver: str = "sqp-qrqp"
+    max_iter: int = 3
+    tolerance: float = 1e-6
+    position_weight: float = 1.0
+    rate_weight: float = 1e-3
+    guide_weight: float = 1e-4
+    temperature_penalty: float = 1e3
+    slack_weight: float = 1.0
+    temperature_margin: float = 0.5
+    switch_smoothing: float = 0.5
+    fallback_infeasibility: float = 5.0
+    jit: bool = False
+
+
+@dataclass
+class NMPCPlan:
+    """One solve: the plan over the horizon and how the solve went.
+
+    Attributes
+    ----------
+    voltage : float
+        The voltage to apply now [V].
+    temperature, martensite_fraction, position : ndarray
+        Predicted node values over the horizon (N + 1).
+    power_fraction : ndarray
+        Planned u = (v / vmax)² per interval (N).
+    success : bool
+        False when the solve failed (the caller falls back).
+    status : str
+        Solver return status.
+    iterations : int
+    """
+
+    voltage: float
+    temperature: np.ndarray
+    martensite_fraction: np.ndarray
+    position: np.ndarray
+    power_fraction: np.ndarray
+    success: bool
+    status: str
+    iterations: int
+
+
+class NMPC:
+    """The NMPC problem and its solver (no closed-loop state; see :class:`NMPCController`).
+
+    Parameters
+    ----------
+    model_params : Parameters
+        The prediction model (nominal; the plant may differ).
+    limits : ControllerLimits
+        Sample time, vmax, tmax.
+    settings : NMPCSettings, optional
+
+    Attributes
+    ----------
+    n_warm : int
+        Length of the warm-start vector ``[w, λ_x, λ_g, u_previous]``.
+    steps_per_interval : int
+        Controller samples per control interval.
+    """
+
+    def __init__(self, model_params: Parameters, limits: ControllerLimits | None = None,
+                 settings: NMPCSettings | None = None):
+        self.params = model_params
+        self.limits = limits or ControllerLimits()
+        self.settings = settings or NMPCSettings()
+        s = self.settings
+        if s.solver not in SOLVERS:
+            raise ValueError(f"unknown NMPC solver {s.solver!r}; available: {', '.join(SOLVERS)}")
+        interval = s.interval or self.limits.sample_time
+        ratio = interval / self.limits.sample_time
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"interval {interval} s is not a multiple of the sample time "
+                             f"{self.limits.sample_time} s")
+        self.interval = interval
+        self.steps_per_interval = int(round(ratio))
+        self.model = SMAModel(ModelSettings(switch_smoothing=s.switch_smoothing))
+        self._build_nlp()
+
+    # ------------------------------------------------------------------ problem
+    def _build_nlp(self) -> None:
+        s, p = self.settings, self.params
+        theta = ca.DM(p.to_vector())
+        vmax, n = self.limits.vmax, s.horizon
+        x = ca.SX.sym("x", 2)
+        u = ca.SX.sym("u")
+        voltage = vmax * ca.sqrt(ca.fmax(u, 0) + _POWER_FLOOR)
+        dynamics = ca.Function("sma_power_dynamics", [x, u],
+                               [self.model.dynamics(x, voltage, theta)])
+        disc = s.transcription.discretise(dynamics, 2, 1, n, self.interval)
+        self._disc = disc
+        slacks = [ca.SX.sym(f"s_{k}") for k in range(n + 1)]
+        reference = ca.SX.sym("reference", n + 1)
+        previous_u = ca.SX.sym("u_previous")
+        stroke_mm = 1e3 * p.stroke
+        tlimit = self.limits.tmax - s.temperature_margin
+
+        # The heating-curve temperature of the reference (inverse of ξ_H = 1 − h+),
+        # with the logistic approximation Φ(z) ≈ 1/(1 + e^{−1.702 z}) of the Gaussian
+        # cdf: C has no erfinv, and a guide needs no precision (|ΔΦ| < 0.01).
+        fraction = ca.fmin(ca.fmax(reference / stroke_mm, 0.02), 0.98)
+        guide = ca.fmin(p.mu_plus + p.sigma_plus * ca.log(fraction / (1 - fraction)) / 1.702,
+                        tlimit)
+
+        residuals, linear = [], 0
+        blocks_w, blocks_g, lbg, ubg = [], [], [], []
+        for k in range(n + 1):
+            xk = disc.states[k]
+            path = xk[0] - slacks[k]
+            if k < n:
+                blocks_w.append(ca.vertcat(xk, disc.controls[k], slacks[k], disc.helpers[k]))
+                blocks_g.append(ca.vertcat(path, disc.defects[k]))
+                lbg += [-ca.inf] + [0.0] * disc.defects[k].numel()
+                ubg += [tlimit] + [0.0] * disc.defects[k].numel()
+            else:
+                blocks_w.append(ca.vertcat(xk, slacks[k]))
+                blocks_g.append(path)
+                lbg.append(-ca.inf)
+                ubg.append(tlimit)
+            linear += s.temperature_penalty * slacks[k]
+            residuals.append(math.sqrt(s.slack_weight) * slacks[k])
+            if k >= 1:
+                position = stroke_mm * (1 - xk[1])
+                residuals.append(math.sqrt(s.position_weight) * (position - reference[k]))
+                residuals.append(math.sqrt(s.guide_weight) * (xk[0] - guide[k]))
+            if k < n:
+                before = previous_u if k == 0 else disc.controls[k - 1]
+                residuals.append(math.sqrt(s.rate_weight) * (disc.controls[k] - before))
+        w = ca.vertcat(*blocks_w)
+        g = ca.vertcat(*blocks_g)
+        r = ca.vertcat(*residuals)
+        self._residual_count = r.numel()
+        f = ca.sumsqr(r) + linear
+        nlp_p = ca.vertcat(reference, previous_u)
+        self.n_w, self.n_g = w.numel(), g.numel()
+        self._stage_w = blocks_w[0].numel()
+        self._stage_g = blocks_g[0].numel()
+        self.n_warm = 2 * self.n_w + self.n_g + 1
+        self._lbg = np.array(lbg, dtype=float)
+        self._ubg = np.array(ubg, dtype=float)
+        # Bounds: u in [0, 1], slack ≥ 0, x_0 fixed at solve time.
+        lbx = np.full(self.n_w, -np.inf)
+        ubx = np.full(self.n_w, np.inf)
+        self._iu = np.array([k * self._stage_w + 2 for k in range(n)])
+        self._is = np.array([k * self._stage_w + 3 for k in range(n)] + [n * self._stage_w + 2])
+        self._iT = np.array([k * self._stage_w for k in range(n + 1)])
+        self._ixi = self._iT + 1
+        lbx[self._iu], ubx[self._iu] = 0.0, 1.0
+        lbx[self._is] = 0.0
+        self._lbx, self._ubx = lbx, ubx
+        self._nlp = {"x": w, "p": nlp_p, "f": f, "g": g}
+        # Gauss–Newton Hessian of the Lagrangian: 2 JᵀJ of the residuals (the
+        # linear penalty and the constraints contribute nothing), always ≥ 0 so
+        # the QPs are convex and the active-set QP solver cannot stall on them.
+        lam_f = ca.SX.sym("lam_f")
+        lam_g = ca.SX.sym("lam_g", self.n_g)
+        jac = ca.jacobian(r, w)
+        hess = lam_f * 2 * ca.mtimes(jac.T, jac)
+        self._gauss_newton = ca.Function("nlp_hess_l", [w, nlp_p, lam_f, lam_g],
+                                         [ca.triu(hess)])
+        self._gauss_newton_full = ca.Function("nlp_hess_l", [w, nlp_p, lam_f, lam_g], [hess])
+
+    def solver_options(self) -> tuple[str, dict]:
+        """The nlpsol plugin and options for ``settings.solver``.
+
+        Returns
+        -------
+        (str, dict)
+        """
+        s = self.settings
+        common = {"error_on_fail": False}
+        if s.jit:
+            common.update(jit=True, compiler="shell", jit_options={"flags": ["-O2"]})
+        if s.solver == "ipopt":
+            return "ipopt", {**common, "print_time": False,
+                             "ipopt": {"print_level": 0, "max_iter": s.max_iter, "tol": s.tolerance,
+                                       "sb": "yes", "warm_start_init_point": "yes",
+                                       "mu_init": 1e-3}}
+        if s.solver == "fatrop":
+            return "fatrop", {**common, "print_time": False, "structure_detection": "auto",
+                              "fatrop": {"print_level": 0, "max_iter": s.max_iter,
+                                         "tol": s.tolerance}}
+        qpsol = s.solver.split("-", 1)[1]
+        qp_options = ({"print_iter": False, "print_header": False, "print_info": False,
+                       "error_on_fail": False} if qpsol == "qrqp" else
+                      {"osqp": {"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7},
+                       "warm_start_primal": True, "warm_start_dual": True,
+                       "error_on_fail": False})
+        return "sqpmethod", {**common, "qpsol": qpsol, "qpsol_options": qp_options,
+                             "hess_lag": self._gauss_newton_full, "max_iter": s.max_iter,
+                             "tol_pr": s.tolerance, "tol_du": s.tolerance,
+                             "print_header": False, "print_iteration": False,
+                             "print_status": False, "print_time": False}
+
+    @cached_property
+    def solver(self) -> ca.Function:
+        """The CasADi NLP solver (built on first use)."""
+        plugin, options = self.solver_options()
+        return ca.nlpsol("nmpc", plugin, self._nlp, options)
+
+    # ------------------------------------------------------------------ warm starts
+    def model_state(self, temperature_C: float, position_mm: float) -> np.ndarray:
+        """(T, ξ) from the sensors: ξ = 1 − position / stroke, clipped to [0, 1]."""
+        xi = 1.0 - position_mm / (1e3 * self.params.stroke)
+        return np.array([float(temperature_C), min(max(xi, 0.0), 1.0)])
+
+    def initial_warm_start(self, state) -> np.ndarray:
+        """A warm-start vector for the first solve from ``state = (T, ξ)``.
+
+        The primal guess holds the state with u = 0 (a consistent, feasible plan);
+        the duals are zero. The dead zone is handled by the formulation (power
+        input and temperature guide), not by this guess.
+
+        Parameters
+        ----------
+        state : array_like
+            (T [°C], ξ).
+
+        Returns
+        -------
+        ndarray
+            ``[w (n_w), λ_x (n_w), λ_g (n_g), u_previous]``, length :attr:`n_warm`.
+        """
+        state = np.asarray(state, dtype=float).ravel()
+        w = np.zeros(self.n_w)
+        n = self.settings.horizon
+        helper = np.asarray(self._disc.helper_guess(state, 0.0), dtype=float)
+        for k in range(n):
+            base = k * self._stage_w
+            w[base:base + 2] = state
+            w[base + 4:base + self._stage_w] = helper
+        w[n * self._stage_w:n * self._stage_w + 2] = state
+        return np.concatenate([w, np.zeros(self.n_w + self.n_g), [0.0]])
+
+    @cached_property
+    def _shift_index(self) -> tuple[np.ndarray, np.ndarray]:
+        """Index maps moving every stage block one interval earlier (last one repeated)."""
+        n, sw, sg = self.settings.horizon, self._stage_w, self._stage_g
+        iw = np.concatenate([np.arange(sw) + min(k + 1, n - 1) * sw for k in range(n)])
+        # The final block [x_N, s_N] stays put (x_N is the best guess of the new x_N).
+        iw = np.concatenate([iw, n * sw + np.arange(self.n_w - n * sw)])
+        # Last stage: its state is the old x_N.
+        iw[(n - 1) * sw:(n - 1) * sw + 2] = n * sw + np.arange(2)
+        ig = np.concatenate([np.arange(sg) + min(k + 1, n - 1) * sg for k in range(n)])
+        ig = np.concatenate([ig, n * sg + np.arange(self.n_g - n * sg)])
+        return iw, ig
+
+    def shift(self, warm) -> np.ndarray:
+        """Shift a warm-start vector by one control interval (primal and dual)."""
+        warm = np.asarray(warm, dtype=float)
+        iw, ig = self._shift_index
+        w, lam_x, lam_g = np.split(warm[:-1], [self.n_w, 2 * self.n_w])
+        return np.concatenate([w[iw], lam_x[iw], lam_g[ig], warm[-1:]])
+
+    def node_reference(self, preview) -> np.ndarray:
+        """Reference at the N + 1 nodes from a per-sample preview (subsampled)."""
+        preview = np.asarray(preview, dtype=float).ravel()
+        m = self.steps_per_interval
+        nodes = preview[::m][:self.settings.horizon + 1]
+        if nodes.size < self.settings.horizon + 1:
+            nodes = np.concatenate([nodes, np.full(self.settings.horizon + 1 - nodes.size,
+                                                   preview[-1])])
+        return nodes
+
+    @property
+    def preview_length(self) -> int:
+        """Reference samples the controller needs: ``N · steps_per_interval + 1``."""
+        return self.settings.horizon * self.steps_per_interval + 1
+
+    # ------------------------------------------------------------------ solving
+    def _bounds(self, state):
+        lbx, ubx = self._lbx.copy(), self._ubx.copy()
+        lbx[:2] = ubx[:2] = state
+        return lbx, ubx
+
+    def solve(self, state, reference, warm) -> tuple[NMPCPlan, np.ndarray]:
+        """Solve once from ``state`` with the node reference and a warm start.
+
+        Parameters
+        ----------
+        state : array_like
+            (T [°C], ξ).
+        reference : array_like
+            Position reference [mm] at the N + 1 nodes (node 0 is now).
+        warm : array_like
+            Warm start (see :meth:`initial_warm_start`).
+
+        Returns
+        -------
+        plan : NMPCPlan
+        solution : ndarray
+            The unshifted solution as a warm-start vector (u_previous = the applied u).
+        """
+        state = np.asarray(state, dtype=float).ravel()
+        warm = np.asarray(warm, dtype=float)
+        w0, lam_x0, lam_g0 = np.split(warm[:-1], [self.n_w, 2 * self.n_w])
+        w0 = w0.copy()
+        w0[:2] = state
+        lbx, ubx = self._bounds(state)
+        result = self.solver(x0=w0, lam_x0=lam_x0, lam_g0=lam_g0,
+                             p=np.concatenate([np.asarray(reference, float), warm[-1:]]),
+                             lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+        stats = self.solver.stats()
+        w = np.asarray(result["x"]).ravel()
+        g = np.asarray(result["g"]).ravel()
+        infeasibility = float(np.max(np.maximum(self._lbg - g, 0) + np.maximum(g - self._ubg, 0),
+                                     initial=0.0)) if np.all(np.isfinite(g)) else np.inf
+        status = str(stats.get("return_status", ""))
+        success = bool(np.all(np.isfinite(w)) and status in ACCEPTED_STATUS
+                       and infeasibility <= self.settings.fallback_infeasibility)
+        solution = np.concatenate([w, np.asarray(result["lam_x"]).ravel(),
+                                   np.asarray(result["lam_g"]).ravel(), [0.0]])
+        u = np.clip(w[self._iu], 0.0, 1.0) if success else np.clip(w0[self._iu], 0.0, 1.0)
+        solution[-1] = u[0]
+        plan = NMPCPlan(voltage=float(self.limits.vmax * math.sqrt(u[0])),
+                        temperature=w[self._iT], martensite_fraction=w[self._ixi],
+                        position=1e3 * self.params.stroke * (1 - w[self._ixi]),
+                        power_fraction=u, success=success, status=status,
+                        iterations=int(stats.get("iter_count", -1)))
+        return plan, solution
+
+    # ------------------------------------------------------------------ code generation
+    def codegen_function(self) -> ca.Function:
+        """``nmpc_step(state[2], reference[H], warm[n]) -> (voltage, warm_next)`` for C.
+
+        One NMPC sample as a CasADi ``Function`` built on ``sqpmethod`` with
+        ``qrqp`` and the Gauss–Newton Hessian, ``settings.max_iter`` SQP
+        iterations (whatever ``settings.solver`` is), so that
+        ``Function.generate`` produces self-contained C.
+
+        - ``state``: (T [°C], ξ); ξ is clipped to [0, 1] (ξ = 1 − position/stroke).
+        - ``reference``: position reference [mm] at the H = N + 1 node times
+          t, t + interval, …, t + N·interval.
+        - ``warm``: the previous call's ``warm_next`` (first call:
+          :meth:`initial_warm_start`), ``[w, λ_x, λ_g, u_previous]``.
+        - ``voltage``: to apply now [V], in [0, vmax].
+        - ``warm_next``: the solution shifted by one interval (primal and dual).
+
+        No fallback inside: a C caller that wants one keeps the previous
+        ``warm_next`` and applies its first input when ``voltage`` is not finite.
+        """
+        s = self.settings
+        options = self.solver_options()[1] if s.solver == "sqp-qrqp" else \
+            NMPC(self.params, self.limits, _replace(s, solver="sqp-qrqp")).solver_options()[1]
+        options = {k: v for k, v in options.items() if k not in ("jit", "compiler", "jit_options")}
+        solver = ca.nlpsol("nmpc_sqp", "sqpmethod", self._nlp, options)
+        state = ca.MX.sym("state", 2)
+        reference = ca.MX.sym("reference", s.horizon + 1)
+        warm = ca.MX.sym("warm", self.n_warm)
+        clipped = ca.vertcat(state[0], ca.fmin(ca.fmax(state[1], 0), 1))
+        w0 = warm[:self.n_w]
+        lam_x0 = warm[self.n_w:2 * self.n_w]
+        lam_g0 = warm[2 * self.n_w:2 * self.n_w + self.n_g]
+        previous_u = warm[-1]
+        fixed = np.zeros(self.n_w)
+        fixed[:2] = 1
+        select = ca.DM(np.diag(fixed))
+        lbx = ca.mtimes(select, ca.vertcat(clipped, ca.DM.zeros(self.n_w - 2))) + \
+            ca.DM(np.where(fixed > 0, 0.0, self._lbx))
+        ubx = ca.mtimes(select, ca.vertcat(clipped, ca.DM.zeros(self.n_w - 2))) + \
+            ca.DM(np.where(fixed > 0, 0.0, self._ubx))
+        w0 = ca.vertcat(clipped, w0[2:])
+        result = solver(x0=w0, lam_x0=lam_x0, lam_g0=lam_g0,
+                        p=ca.vertcat(reference, previous_u), lbx=lbx, ubx=ubx,
+                        lbg=self._lbg, ubg=self._ubg)
+        u0 = ca.fmin(ca.fmax(result["x"][int(self._iu[0])], 0), 1)
+        voltage = self.limits.vmax * ca.sqrt(u0)
+        iw, ig = self._shift_index
+        warm_next = ca.vertcat(result["x"][list(iw)], result["lam_x"][list(iw)],
+                               result["lam_g"][list(ig)], u0)
+        return ca.Function("nmpc_step", [state, reference, warm], [voltage, warm_next],
+                           ["state", "reference", "warm"], ["voltage", "warm_next"])
+
+
+def _replace(settings: NMPCSettings, **changes) -> NMPCSettings:
+    from dataclasses import replace
+
+    return replace(settings, **changes)
+
+
+class NMPCController:
+    """The NMPC as a Python-stepped controller for :func:`sma_casadi.closedloop.run_closed_loop`.
+
+    Parameters
+    ----------
+    model_params : Parameters
+        The prediction model.
+    limits : ControllerLimits
+    settings : NMPCSettings, optional
+    name : str
+
+    Attributes
+    ----------
+    failures : int
+        Samples whose solve failed; the shifted previous plan was applied.
+    plans : list of NMPCPlan
+        Every solve of the current run (when ``keep_plans``).
+    cold_solve_time : float
+        Wall time of the first solve of the run [s] (first call builds caches).
+    """
+
+    def __init__(self, model_params: Parameters, limits: ControllerLimits | None = None,
+                 settings: NMPCSettings | None = None, name: str = "nmpc",
+                 keep_plans: bool = False):
+        start = _time.perf_counter()
+        self.problem = NMPC(model_params, limits, settings)
+        self.problem.solver  # noqa: B018  (build now, so that build time is not a solve)
+        self.build_time = _time.perf_counter() - start
+        self.name = name
+        self.keep_plans = keep_plans
+        self.reset()
+
+    @property
+    def preview_length(self) -> int:
+        """Reference samples needed per step (the horizon at the sample rate, plus now)."""
+        return self.problem.preview_length
+
+    def reset(self, sample=None, time: float = 0.0) -> None:
+        """Start a run: cold warm start from the first measurement (if given)."""
+        self.failures = 0
+        self.plans = []
+        self.cold_solve_time = float("nan")
+        self._warm = None
+        self._samples = 0
+        if sample is not None:
+            state = self.problem.model_state(sample["temperature_C"], sample["position_mm"])
+            self._warm = self.problem.initial_warm_start(state)
+
+    def step(self, time: float, sample, reference_preview) -> float:
+        """Voltage for this sample from the measured position and temperature."""
+        problem = self.problem
+        state = problem.model_state(sample["temperature_C"], sample["position_mm"])
+        if self._warm is None:
+            self._warm = problem.initial_warm_start(state)
+        start = _time.perf_counter()
+        plan, solution = problem.solve(state, problem.node_reference(reference_preview),
+                                       self._warm)
+        if self._samples == 0:
+            self.cold_solve_time = _time.perf_counter() - start
+        self._samples += 1
+        if self.keep_plans:
+            self.plans.append(plan)
+        if not plan.success:
+            # Fallback: the previous plan, shifted, is still a good open-loop guess.
+            self.failures += 1
+            voltage = float(problem.limits.vmax * math.sqrt(
+                np.clip(self._warm[problem._iu[0]], 0.0, 1.0)))
+            self._warm = problem.shift(self._warm) if problem.steps_per_interval == 1 \
+                else self._warm
+            self._warm[-1] = (voltage / problem.limits.vmax) ** 2
+            return voltage
+        self._warm = problem.shift(solution) if problem.steps_per_interval == 1 else solution
+        return plan.voltage
+
+
+def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits, gains=None):
+    """Bench registry entry (``nmpc``): the NMPC with default settings."""
+    return NMPCController(model_params, limits, NMPCSettings(), name=name)

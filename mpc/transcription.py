@@ -1,0 +1,141 @@
+"""Transcriptions of an optimal control problem into NLP variables and constraints.
+
+A transcription turns continuous dynamics ``xdot = f(x, u)`` over a horizon of
+``N`` intervals into per-stage decision variables and equality constraints. It
+is a pluggable object (rockit's idea): the NMPC asks for a
+:class:`Discretisation` and does not care how the interval was integrated.
+
+Both transcriptions here keep the stage-wise layout ``[x_k, u_k, z_k]`` (``z_k``
+are helper variables, e.g. collocation states), so that the shifted warm start is
+a block shift and structure-exploiting solvers (``fatrop``) see the OCP structure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["Discretisation", "MultipleShooting", "DirectCollocation"]
+
+
+@dataclass
+class Discretisation:
+    """Per-stage symbols and defect constraints of a transcribed horizon.
+
+    Attributes
+    ----------
+    states : list of casadi.SX
+        ``N + 1`` node states ``x_0 … x_N`` (each ``n_x × 1``).
+    controls : list of casadi.SX
+        ``N`` piecewise-constant inputs ``u_0 … u_{N-1}``.
+    helpers : list of casadi.SX
+        ``N`` per-interval helper variables (empty ``0 × 1`` for shooting).
+    defects : list of casadi.SX
+        ``N`` equality constraints (= 0), stage ``k`` linking ``x_k, u_k, z_k, x_{k+1}``.
+    helper_guess : callable
+        ``helper_guess(x_k, u_k) -> ndarray``: a consistent initial value of ``z_k``.
+    """
+
+    states: list
+    controls: list
+    helpers: list
+    defects: list
+    helper_guess: object = field(repr=False, default=None)
+
+
+@dataclass(frozen=True)
+class MultipleShooting:
+    """Multiple shooting: each interval integrated by ``substeps`` RK4 steps.
+
+    Parameters
+    ----------
+    substeps : int
+        RK4 steps per control interval. The defect is ``x_{k+1} − Φ(x_k, u_k)``.
+    """
+
+    substeps: int = 2
+
+    def discretise(self, dynamics: ca.Function, n_x: int, n_u: int, horizon: int,
+                   interval: float) -> Discretisation:
+        """Transcribe ``xdot = dynamics(x, u)`` over ``horizon`` intervals of ``interval`` s.
+
+        Parameters
+        ----------
+        dynamics : casadi.Function
+            ``(x, u) -> xdot``.
+        n_x, n_u : int
+            Sizes of the state and of the input.
+        horizon : int
+            Number of control intervals N.
+        interval : float
+            Length of one interval [s].
+
+        Returns
+        -------
+        Discretisation
+        """
+        h = interval / self.substeps
+        x = ca.SX.sym("x", n_x)
+        u = ca.SX.sym("u", n_u)
+        xk = x
+        for _ in range(self.substeps):
+            k1 = dynamics(xk, u)
+            k2 = dynamics(xk + h / 2 * k1, u)
+            k3 = dynamics(xk + h / 2 * k2, u)
+            k4 = dynamics(xk + h * k3, u)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        flow = ca.Function("interval_flow", [x, u], [xk])
+        states = [ca.SX.sym(f"x_{k}", n_x) for k in range(horizon + 1)]
+        controls = [ca.SX.sym(f"u_{k}", n_u) for k in range(horizon)]
+        helpers = [ca.SX(0, 1) for _ in range(horizon)]
+        defects = [states[k + 1] - flow(states[k], controls[k]) for k in range(horizon)]
+        return Discretisation(states, controls, helpers, defects,
+                              helper_guess=lambda xk, uk: np.zeros(0))
+
+
+@dataclass(frozen=True)
+class DirectCollocation:
+    """Direct collocation on Legendre points of the given degree, one element per interval.
+
+    Parameters
+    ----------
+    degree : int
+        Number of collocation points per interval; the helpers ``z_k`` are the
+        ``degree`` collocation states of interval ``k``.
+    """
+
+    degree: int = 3
+
+    def discretise(self, dynamics: ca.Function, n_x: int, n_u: int, horizon: int,
+                   interval: float) -> Discretisation:
+        """Transcribe ``xdot = dynamics(x, u)``; see :meth:`MultipleShooting.discretise`."""
+        d = self.degree
+        tau = np.append(0.0, ca.collocation_points(d, "legendre"))
+        # Lagrange basis: C[j, r] = dℓ_j/dτ at τ_r, D[j] = ℓ_j(1).
+        C = np.zeros((d + 1, d + 1))
+        D = np.zeros(d + 1)
+        for j in range(d + 1):
+            basis = np.poly1d([1.0])
+            for r in range(d + 1):
+                if r != j:
+                    basis *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
+            D[j] = basis(1.0)
+            slope = np.polyder(basis)
+            C[j] = [slope(t) for t in tau]
+        states = [ca.SX.sym(f"x_{k}", n_x) for k in range(horizon + 1)]
+        controls = [ca.SX.sym(f"u_{k}", n_u) for k in range(horizon)]
+        helpers, defects = [], []
+        for k in range(horizon):
+            z = ca.SX.sym(f"z_{k}", n_x * d)
+            points = [states[k]] + [z[i * n_x:(i + 1) * n_x] for i in range(d)]
+            residuals = []
+            for r in range(1, d + 1):
+                slope = sum(C[j, r] * points[j] for j in range(d + 1))
+                residuals.append(slope - interval * dynamics(points[r], controls[k]))
+            end = sum(D[j] * points[j] for j in range(d + 1))
+            helpers.append(z)
+            defects.append(ca.vertcat(*residuals, states[k + 1] - end))
+        return Discretisation(states, controls, helpers, defects,
+                              helper_guess=lambda xk, uk: np.tile(np.asarray(xk, float), d))
