@@ -111,7 +111,7 @@ def profile_likelihood(result, name: str, points: int = 13, span: float = 3.0) -
         for k in direction:
             u[j] = grid[k] / problem.scale[j]
             settings.report(f"profile {name} = {grid[k]:.6g}")
-            run = solve(problem, u, result.sigma, settings)
+            run = solve(problem, u, result.sigma, settings, fixed=fixed)
             if run.status != "failed":
                 costs[k] = run.cost
                 u = run.u.copy()

@@ -159,9 +159,16 @@ def fisher_uncertainty(jacobian, names, scale, values, at_bound, channels, *,
             c = full_corr[a, b]
             if math.isfinite(c) and abs(c) >= correlation_threshold:
                 pairs.append((abs(c), a, b, c))
-    for _, a, b, c in sorted(pairs, reverse=True):
+    ranked = sorted(pairs, reverse=True)
+    for _, a, b, c in ranked[:3]:
         messages.append(f"{names[a]} and {names[b]} cannot be told apart (correlation {c:+.4f}):"
                         f" fix one of them (--set, and drop it from --estimate)")
+    if len(ranked) > 3:
+        messages.append(f"{len(ranked) - 3} more pairs have |correlation| ≥ "
+                        f"{correlation_threshold:g} (see the correlation matrix)")
+    if "stroke" in names and "position_mm" not in channels:
+        messages.append("stroke is only seen through the wire length in the resistance without a "
+                        "position_mm channel: fix it (datasheet or a position measurement)")
     if condition > condition_threshold or (singular and not dead.any()):
         named = ", ".join(f"{k} {v:+.2f}" for k, v in weak.items()) or "offsets"
         messages.append(f"JᵀJ is near-singular (condition number {condition:.3g}): the direction "
