@@ -218,36 +218,53 @@ def controller_spec(controller: SymbolicController) -> CControllerSpec:
 
 
 def nmpc_spec(nmpc) -> CControllerSpec:
-    """Spec of an NMPC from :mod:`mpc.nmpc` (its solver generated as C by CasADi).
+    """Spec of an NMPC from :mod:`mpc.nmpc`, its solver generated as C by CasADi.
+
+    The step is ``nmpc.codegen_function()`` (``sqpmethod`` + ``qrqp``, horizon, limits
+    and weights baked in), fed with the state the NMPC derives from the sensors
+    (T measured, ξ = 1 − position / stroke, clipped inside the function), so that the
+    C API takes the same ``[position_mm, temperature_C]`` as the PIDs. The memory is
+    the solver's warm start.
 
     Parameters
     ----------
     nmpc : mpc.nmpc.NMPC
         Provides ``codegen_function()`` -> ``nmpc_step(state[2], reference[H], warm[n])
-        -> (voltage, warm_next)`` and ``initial_warm_start(state)``.
+        -> (voltage, warm_next)``, ``initial_warm_start(state)`` and ``params.stroke``.
 
     Returns
     -------
     CControllerSpec
     """
     f = nmpc.codegen_function()
-    state = ca.MX.sym("state", f.size1_in(0))
+    stroke_mm = 1e3 * nmpc.params.stroke
+    measurement = ca.MX.sym("measurement", 2)
     reference = ca.MX.sym("reference", f.size1_in(1))
     warm = ca.MX.sym("warm", f.size1_in(2))
+    # As NMPC.model_state: the position sensor is a direct measurement of ξ.
+    state = ca.vertcat(measurement[1], 1.0 - measurement[0] / stroke_mm)
     voltage, warm_next = f(state, reference, warm)[:2]
-    # Reorder to the uniform (memory, measurement, reference) layout of the C wrapper.
-    step = ca.Function("step", [warm, state, reference], [voltage, warm_next],
+    # Reordered to the uniform (memory, measurement, reference) layout of the C wrapper.
+    step = ca.Function("step", [warm, measurement, reference], [voltage, warm_next],
                        ["memory", "measurement", "reference"], ["voltage", "memory_next"])
-    init = _affine_init(nmpc.initial_warm_start, f.size1_in(0), "init")
-    constants = {"HORIZON": (float(f.size1_in(1)), "reference samples per step")}
+    warm_of_state = _affine_init(nmpc.initial_warm_start, f.size1_in(0), "warm_of_state")
+    sensors = ca.SX.sym("measurement", 2)
+    clipped = ca.vertcat(sensors[1], ca.fmin(ca.fmax(1.0 - sensors[0] / stroke_mm, 0), 1))
+    init = ca.Function("init", [sensors], [warm_of_state(clipped)], ["measurement"], ["memory"])
+    horizon = f.size1_in(1)
+    constants = {"HORIZON_NODES": (int(horizon), "reference values per step (N + 1 nodes)"),
+                 "INTERVAL_S": (float(getattr(nmpc, "interval", np.nan)),
+                                "time between reference nodes [s]"),
+                 "STROKE_MM": (stroke_mm, "stroke: xi = 1 - position / stroke")}
     for name, value, doc in _nmpc_constants(nmpc):
         constants[name] = (value, doc)
     return CControllerSpec(
         kind="nmpc", step=step, init=init,
         description="NMPC (CasADi sqpmethod + qrqp, generated as C)",
-        measurement_doc="plant state [temperature_C, martensite_fraction]",
-        memory_doc="solver warm start (the previous solution, shifted)",
-        reference_doc=f"position reference [mm] over the horizon ({f.size1_in(1)} samples)",
+        measurement_doc="[position_mm, temperature_C]",
+        memory_doc="solver warm start [w, lam_x, lam_g, u_previous], shifted",
+        reference_doc=f"position reference [mm] at the {horizon} node times t, t + INTERVAL_S, "
+                      "...",
         constants=constants)
 
 
@@ -262,7 +279,9 @@ def _nmpc_constants(nmpc):
 # --------------------------------------------------------------------------- C text
 
 
-def _c_number(value: float) -> str:
+def _c_number(value) -> str:
+    if isinstance(value, int | np.integer) and not isinstance(value, bool):
+        return str(int(value))
     text = repr(float(value))
     return text if any(c in text for c in ".en") else text + ".0"
 
@@ -558,8 +577,9 @@ class GeneratedCode:
     @property
     def source_bytes(self) -> int:
         """Size of the controller's C sources and headers [bytes]."""
-        return sum(self.files[k].stat().st_size
-                   for k in ("header", "source", "casadi_source", "casadi_header"))
+        return sum(self.files[k].stat().st_size for k in
+                   ("header", "source", "casadi_source", "casadi_header", "libm_extra")
+                   if k in self.files)
 
     def summary(self) -> str:
         """One line per file, with sizes."""
@@ -585,18 +605,69 @@ def _renamed(function: ca.Function, name: str) -> ca.Function:
                        function.name_out())
 
 
+#: Functions CasADi's generated code may call that the C library lacks, with C
+#: implementations that reproduce CasADi's own numerics (so C and Python agree).
+_LIBM_GAPS = {
+    # casadi/core/calculus.hpp: a rational first guess, polished by two Newton steps
+    # except in the lower tail (as CasADi does: its erfinv is not odd there).
+    "erfinv": """static double sma_casadi_erfinv(double x) {
+    double y, z;
+    if (x >= 1) return x == 1 ? INFINITY : NAN;
+    if (x <= -1) return x == -1 ? -INFINITY : NAN;
+    if (x < -0.7) {
+        z = sqrt(-log((1.0 + x) / 2.0));
+        return -(((1.641345311 * z + 3.429567803) * z - 1.624906493) * z - 1.970840454)
+            / ((1.637067800 * z + 3.543889200) * z + 1.0);
+    }
+    if (x < 0.7) {
+        z = x * x;
+        y = x * (((-0.140543331 * z + 0.914624893) * z - 1.645349621) * z + 0.886226899)
+            / ((((-0.329097515 * z + 0.012229801) * z + 1.442710462) * z - 2.118377725) * z
+               + 1.0);
+    } else {
+        z = sqrt(-log((1.0 - x) / 2.0));
+        y = (((1.641345311 * z + 3.429567803) * z - 1.624906493) * z - 1.970840454)
+            / ((1.637067800 * z + 3.543889200) * z + 1.0);
+    }
+    y = y - (erf(y) - x) / (2.0 / sqrt(3.14159265358979323846) * exp(-y * y));
+    y = y - (erf(y) - x) / (2.0 / sqrt(3.14159265358979323846) * exp(-y * y));
+    return y;
+}
+#define erfinv sma_casadi_erfinv
+""",
+}
+
+
+def _libm_extra(name: str, missing: list[str]) -> str:
+    guard = f"{name.upper()}_LIBM_EXTRA_H"
+    body = "\n".join(_LIBM_GAPS[f] for f in missing)
+    return (f"/* {name}_libm_extra.h: functions CasADi's code calls that are not in the C\n"
+            f" * library ({', '.join(missing)}), as CasADi computes them. */\n"
+            f"#ifndef {guard}\n#define {guard}\n#include <math.h>\n\n{body}\n#endif\n")
+
+
 def _casadi_sources(spec: CControllerSpec, prefix: str, real_type: str) -> dict[str, str]:
     name = f"{prefix}_casadi"
-    generator = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": real_type,
-                                               "casadi_int": "int"})
-    generator.add(_renamed(spec.step, f"{name}_step"))
-    generator.add(_renamed(spec.init, f"{name}_init"))
-    with tempfile.TemporaryDirectory() as scratch:
-        generator.generate(scratch + os.sep)
-        texts = {f"{name}.c": Path(scratch, f"{name}.c").read_text(),
-                 f"{name}.h": Path(scratch, f"{name}.h").read_text()}
-    if "malloc" in texts[f"{name}.c"] and spec.kind in ("pid", "cascade"):
-        raise RuntimeError("CasADi generated dynamic allocation for a PID: refusing")
+
+    def generate(include=None):
+        generator = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": real_type,
+                                                   "casadi_int": "int"})
+        if include:
+            generator.add_include(include, True)
+        generator.add(_renamed(spec.step, f"{name}_step"))
+        generator.add(_renamed(spec.init, f"{name}_init"))
+        with tempfile.TemporaryDirectory() as scratch:
+            generator.generate(scratch + os.sep)
+            return {f"{name}.c": Path(scratch, f"{name}.c").read_text(),
+                    f"{name}.h": Path(scratch, f"{name}.h").read_text()}
+
+    texts = generate()
+    missing = [f for f in _LIBM_GAPS if re.search(rf"\b{f}\(", texts[f"{name}.c"])]
+    if missing:
+        texts = generate(f"{name}_libm_extra.h")
+        texts[f"{name}_libm_extra.h"] = _libm_extra(name, missing)
+    if re.search(r"\b(malloc|calloc|realloc)\(", texts[f"{name}.c"]):
+        raise RuntimeError("CasADi generated dynamic allocation: refusing")
     return texts
 
 
@@ -624,6 +695,8 @@ def generate_c_code(spec: CControllerSpec, directory, settings: CodegenSettings 
     directory = Path(directory)
     texts = _casadi_sources(spec, prefix, settings.real_type)
     roles = {"casadi_source": f"{prefix}_casadi.c", "casadi_header": f"{prefix}_casadi.h"}
+    if f"{prefix}_casadi_libm_extra.h" in texts:
+        roles["libm_extra"] = f"{prefix}_casadi_libm_extra.h"
     texts[f"{prefix}.h"] = _header(spec, prefix)
     texts[f"{prefix}.c"] = _source(spec, prefix)
     roles.update(header=f"{prefix}.h", source=f"{prefix}.c")
@@ -689,7 +762,9 @@ def generate_controller_code(kind: str, directory, model_params=None,
 def _build_nmpc(model_params, limits, nmpc_settings):
     try:
         from mpc import nmpc as nmpc_module
-    except ImportError:
+    except ModuleNotFoundError as err:
+        if err.name not in ("mpc.nmpc", "mpc"):
+            raise
         raise InputError("nmpc code generation needs mpc.nmpc, which is not available") from None
     if not hasattr(nmpc_module, "NMPC"):
         raise InputError("nmpc code generation needs mpc.nmpc.NMPC")
@@ -697,7 +772,10 @@ def _build_nmpc(model_params, limits, nmpc_settings):
         raise InputError("nmpc: the model parameters are needed")
     limits = limits or ControllerLimits(ambient_temperature=model_params.ambient_temperature)
     settings = nmpc_settings if nmpc_settings is not None else nmpc_module.NMPCSettings()
-    return nmpc_module.NMPC(model_params, limits, settings)
+    try:
+        return nmpc_module.NMPC(model_params, limits, settings)
+    except ValueError as err:
+        raise InputError(f"nmpc: {err}") from None
 
 
 # --------------------------------------------------------------------------- build and run

@@ -28,6 +28,10 @@ def configure(parser):
     parser.add_argument("--vmax", type=float, default=10.0, help="supply voltage [V]")
     parser.add_argument("--tmax", type=float, default=90.0, help="temperature limit [°C]")
     parser.add_argument("--sample-time", type=float, default=0.01, help="controller period [s]")
+    nmpc = parser.add_argument_group("nmpc (defaults: mpc.nmpc.NMPCSettings)")
+    nmpc.add_argument("--horizon", type=int, help="control intervals N")
+    nmpc.add_argument("--interval", type=float, help="length of one control interval [s]")
+    nmpc.add_argument("--max-iter", type=int, help="SQP iterations per sample")
     parser.add_argument("--prefix", help="C symbol and file prefix (default sma_<controller>)")
     parser.add_argument("--real", choices=("double", "float"), default="double",
                         help="floating-point type of the generated arithmetic")
@@ -48,6 +52,22 @@ def _limits(args, params) -> ControllerLimits:
                             ambient_temperature=params.ambient_temperature)
 
 
+def _nmpc_settings(args):
+    given = {name: getattr(args, name) for name in ("horizon", "interval", "max_iter")
+             if getattr(args, name) is not None}
+    if args.controller != "nmpc":
+        if given:
+            raise InputError(f"--{next(iter(given)).replace('_', '-')}: only for nmpc")
+        return None
+    if any(not (math.isfinite(v) and v > 0) for v in given.values()):
+        raise InputError("--horizon, --interval and --max-iter must be positive")
+    try:
+        from .nmpc import NMPCSettings
+    except ModuleNotFoundError:
+        raise InputError("nmpc code generation needs mpc.nmpc, which is not available") from None
+    return NMPCSettings(**given)
+
+
 def run(args) -> int:
     """Run ``codegen``; returns the exit status."""
     params = parameters_from_args(args)
@@ -66,7 +86,8 @@ def run(args) -> int:
         raise InputError("--build: no C compiler found (set CC or install cc)")
     settings = CodegenSettings(prefix=args.prefix, real_type=args.real,
                                harness=not args.no_harness)
-    code = generate_controller_code(args.controller, args.out, params, limits, gains, settings)
+    code = generate_controller_code(args.controller, args.out, params, limits, gains, settings,
+                                    _nmpc_settings(args))
     print(code.summary())
     if args.build:
         try:

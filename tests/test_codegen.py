@@ -7,10 +7,12 @@ import re
 import shutil
 import subprocess
 
+import casadi as ca
 import numpy as np
 import pytest
 
 from mpc.codegen import (
+    CControllerSpec,
     CodegenSettings,
     GeneratedCode,
     build_harness,
@@ -207,3 +209,18 @@ def test_generate_controller_code_needs_gains_or_model(tmp_path):
         generate_controller_code("pid", tmp_path)
     code = generate_controller_code("pid", tmp_path, gains=PID_GAINS)
     assert code.constants["KI"] == PID_GAINS.ki
+
+
+@needs_compiler
+def test_functions_missing_from_libm_are_supplied_as_casadi_computes_them(tmp_path):
+    memory, measurement, reference = ca.SX.sym("m"), ca.SX.sym("y", 2), ca.SX.sym("r")
+    step = ca.Function("step", [memory, measurement, reference],
+                       [ca.erfinv(reference) + 0 * measurement[0], memory + 1])
+    init = ca.Function("init", [measurement], [ca.DM(0)])
+    spec = CControllerSpec("erfinv_probe", step, init, "erfinv probe", "y", "m", "r")
+    code = generate_c_code(spec, tmp_path, CodegenSettings(prefix="probe"))
+    assert "libm_extra" in code.files
+    references = np.concatenate([np.linspace(-0.999, 0.999, 301), [-0.7, 0.7, 0.0]])
+    compiled = run_harness(build_harness(code), np.zeros((references.size, 2)), references)
+    expected = np.asarray(ca.erfinv(ca.DM(references))).ravel()
+    np.testing.assert_allclose(compiled.voltage, expected, rtol=1e-14, atol=1e-15)
