@@ -1,0 +1,733 @@
+"""PID and cascade-PID autotuning by trajectory optimisation (single shooting, Ipopt).
+
+The closed loop — the controller's CasADi step function and the plant's RK4
+step, the very functions :func:`sma_casadi.closedloop.run_closed_loop` simulates
+with — is unrolled with ``mapaccum`` over each tuning scenario, with the gains
+as the only decision variables and θ fixed numerically. Ipopt minimises the
+tracking error plus a small effort term under ``T ≤ tmax`` along the whole
+trajectory, with exact gradients (algorithmic differentiation through the
+unrolled loop) and a limited-memory Hessian.
+
+Only the optimiser sees a smoothed controller (softplus saturations and
+anti-windup, ``ControllerLimits.smoothing``) and a coarser plant integration
+(``TuningSettings.substeps``). The result is then re-simulated with the exact
+controller on the default simulation, and accepted only if it respects tmax
+there and beats the start there; otherwise :class:`TuningFailed` is raised.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from sma_casadi.closedloop import ClosedLoopSettings, closed_loop_function, run_closed_loop
+from sma_casadi.controllers import (
+    CascadeGains,
+    CascadePIDController,
+    ControllerLimits,
+    PIDController,
+    PIDGains,
+)
+from sma_casadi.errors import InputError
+from sma_casadi.model import SMAModel
+from sma_casadi.parameters import Parameters
+from sma_casadi.reference import Sine
+from sma_casadi.tuning_rules import default_gains
+
+__all__ = ["TuningSettings", "TuningScenario", "TuningResult", "TuningFailed", "tune_gains",
+           "tuning_scenarios", "robust_variants", "evaluate_gains", "exact_objective",
+           "make_controller", "GainScaling", "TuningProblem", "CONTROLLER_KINDS"]
+
+CONTROLLER_KINDS = ("pid", "cascade")
+_STATUS_OK = {"Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
+              "Search_Direction_Becomes_Too_Small", "Feasible_Point_Found",
+              "Stalled"}
+
+
+@dataclass(frozen=True)
+class TuningSettings:
+    """What the tuner optimises and how.
+
+    Parameters
+    ----------
+    references : tuple
+        Tuning references (:class:`~sma_casadi.reference.Sine`, ``Step``); the
+        objective sums them. Default: the design's sinusoid at 0.2 Hz.
+    duration : float or None
+        Length of each scenario [s]; None: each reference's default (two periods, ≥ 20 s).
+    sample_time : float
+        Controller period Ts [s].
+    vmax, tmax : float
+        Supply [V] and temperature limit [°C] (a path constraint of the optimisation).
+    objective : {"ise", "iae"}
+        Mean squared error [mm²] or mean absolute error [mm] over each whole run
+        (the IAE is smoothed as √(e² + δ²) − δ for the optimiser only).
+    effort_weight : float
+        Weight of the effort term, mean (v / vmax)², added to each scenario's error.
+    robust : float
+        Relative perturbation p (e.g. 0.1 for ±10 %): 0 tunes on the model only;
+        > 0 also on the four corners h0·(1 ± p), μ±·(1 ± p) (see :func:`robust_variants`).
+    substeps : int
+        Plant RK4 steps per sample inside the optimisation (the verification uses
+        the simulator's default, 1 ms steps).
+    smoothing : float
+        Softplus width of the saturations and anti-windup for the optimiser [V, °C].
+    iae_smoothing : float
+        δ of the smoothed absolute value [mm].
+    temperature_margin : float
+        The optimiser keeps T ≤ tmax − margin [°C], so that the exact controller,
+        which the smoothing and the coarse integration only approximate, stays below tmax.
+    max_constraints : int
+        Temperature constraints per scenario: longer runs are split into blocks
+        whose log-sum-exp (a smooth upper bound of the block's maximum) is constrained.
+    gain_range : float
+        Gains stay within [g/R, g·R] of the SIMC rule's g (kd within [0, R·kp·Td]).
+    max_iter : int
+        Ipopt iterations.
+    stall_iterations : int
+        Stop Ipopt after this many iterations without a better feasible iterate.
+    retries : int
+        If the exact controller overshoots tmax, re-solve with the margin widened by
+        the overshoot, at most this many times.
+    verbose : bool
+        Print Ipopt's iterations.
+    """
+
+    references: tuple = (Sine(0.2),)
+    duration: float | None = None
+    sample_time: float = 0.01
+    vmax: float = 10.0
+    tmax: float = 90.0
+    objective: str = "ise"
+    effort_weight: float = 0.01
+    robust: float = 0.0
+    substeps: int = 2
+    smoothing: float = 0.05
+    iae_smoothing: float = 0.01
+    temperature_margin: float = 0.3
+    max_constraints: int = 1000
+    gain_range: float = 20.0
+    max_iter: int = 60
+    retries: int = 2
+    stall_iterations: int = 15
+    verbose: bool = True
+
+    def limits(self, params: Parameters, smoothing: float = 0.0) -> ControllerLimits:
+        """The controller limits on this model (``smoothing`` 0: the exact controller)."""
+        return ControllerLimits(sample_time=self.sample_time, vmax=self.vmax, tmax=self.tmax,
+                                ambient_temperature=params.ambient_temperature,
+                                smoothing=smoothing)
+
+    def validate(self, params: Parameters) -> TuningSettings:
+        """Raise :class:`InputError` for settings that cannot be tuned; return self."""
+        if not self.references:
+            raise InputError("tuning needs at least one reference")
+        if not self.tmax > params.ambient_temperature + self.temperature_margin:
+            raise InputError(f"tmax {self.tmax:g} °C is infeasible: it must exceed the ambient "
+                             f"temperature ({params.ambient_temperature:g} °C) by more than the "
+                             f"margin ({self.temperature_margin:g} °C)")
+        if not self.vmax > 0:
+            raise InputError(f"vmax {self.vmax:g}: must be positive")
+        if self.objective not in ("ise", "iae"):
+            raise InputError(f"objective {self.objective!r}: expected ise or iae")
+        if not 0 <= self.robust < 1:
+            raise InputError(f"robust {self.robust:g}: expected a fraction in [0, 1)")
+        if not (self.sample_time > 0 and (self.duration is None or self.duration > 0)):
+            raise InputError("sample time and duration must be positive")
+        if self.substeps < 1 or self.max_iter < 1 or self.gain_range <= 1:
+            raise InputError("substeps and max_iter must be ≥ 1, gain_range > 1")
+        return self
+
+
+@dataclass(frozen=True)
+class TuningScenario:
+    """One closed-loop run of the objective: a reference on one plant variant.
+
+    Attributes
+    ----------
+    reference : Sine or Step
+    params : Parameters
+    label : str
+        E.g. ``sine:0.2`` or ``sine:0.2 h0-10% mu-10%``.
+    duration : float
+        [s]
+    """
+
+    reference: object
+    params: Parameters
+    label: str
+    duration: float
+
+    def samples(self, sample_time: float) -> int:
+        """Number of controller samples."""
+        return int(round(self.duration / sample_time))
+
+
+def robust_variants(params: Parameters, fraction: float) -> list[tuple[str, Parameters]]:
+    """The model and, if ``fraction > 0``, four perturbed wires.
+
+    The corners perturb the convection h0 by ±fraction and both transformation
+    centres μ+ and μ− by ±fraction (relative, in °C), i.e. a wire that cools
+    better or worse and transforms earlier or later than the model.
+
+    Returns
+    -------
+    list of (label, Parameters)
+    """
+    variants = [("nominal", params)]
+    if fraction <= 0:
+        return variants
+    pct = f"{100 * fraction:g}%"
+    for sh in (-1, 1):
+        for sm in (-1, 1):
+            label = f"h0{'+' if sh > 0 else '-'}{pct} mu{'+' if sm > 0 else '-'}{pct}"
+            variants.append((label, params.replace(h0=params.h0 * (1 + sh * fraction),
+                                                   mu_plus=params.mu_plus * (1 + sm * fraction),
+                                                   mu_minus=params.mu_minus * (1 + sm * fraction))))
+    return variants
+
+
+def tuning_scenarios(params: Parameters, settings: TuningSettings) -> list[TuningScenario]:
+    """Every (reference, plant variant) pair the objective sums."""
+    scenarios = []
+    for reference in settings.references:
+        duration = settings.duration or reference.default_duration()
+        for label, variant in robust_variants(params, settings.robust):
+            name = getattr(reference, "label", str(reference))
+            scenarios.append(TuningScenario(reference, variant, name if label == "nominal"
+                                            else f"{name} {label}", float(duration)))
+    return scenarios
+
+
+def make_controller(kind: str, gains, limits: ControllerLimits):
+    """A :class:`PIDController` or :class:`CascadePIDController`."""
+    if kind == "pid":
+        return PIDController(gains, limits)
+    if kind == "cascade":
+        return CascadePIDController(gains, limits)
+    raise InputError(f"unknown controller {kind!r}: expected pid or cascade")
+
+
+def _gains_from_vector(kind: str, vector):
+    v = [float(x) for x in vector]
+    if kind == "pid":
+        return PIDGains(*v)
+    return CascadeGains(PIDGains(*v[:3]), PIDGains(*v[3:]))
+
+
+@dataclass(frozen=True)
+class GainScaling:
+    """Decision variables q ↔ gains: kp = s·e^q, ki = s·e^q (log-gains), kd = s·q.
+
+    The log-gains make the problem about equally sensitive to relative changes
+    of small and large gains; kd is linear because it may be zero (SIMC gives PI).
+
+    Attributes
+    ----------
+    scale : ndarray
+        Reference gains s (SIMC), kd's scale is kp·Td with Td = ``derivative_time``.
+    gain_range : float
+        Bounds: kp, ki in [s/R, s·R], kd in [0, s·R].
+    """
+
+    scale: np.ndarray
+    gain_range: float
+
+    @classmethod
+    def around(cls, reference_gains, gain_range: float, derivative_time: float = 0.05):
+        """Scaling around the reference gains (the SIMC rule's)."""
+        scale = np.asarray(reference_gains.to_vector(), dtype=float).copy()
+        for loop in range(len(scale) // 3):
+            kp, ki = scale[3 * loop], scale[3 * loop + 1]
+            if not (kp > 0 and ki > 0):
+                raise ValueError("reference gains must have kp > 0 and ki > 0")
+            scale[3 * loop + 2] = kp * derivative_time
+        return cls(scale=scale, gain_range=float(gain_range))
+
+    @property
+    def is_log(self) -> np.ndarray:
+        """True for the log-scaled entries (kp, ki)."""
+        return np.array([i % 3 != 2 for i in range(self.scale.size)])
+
+    def gains(self, q):
+        """Gain vector of decision variables ``q`` (numeric or CasADi)."""
+        parts = [self.scale[i] * (ca.exp(q[i]) if self.is_log[i] else q[i])
+                 for i in range(self.scale.size)]
+        return ca.vertcat(*parts) if isinstance(q, ca.MX | ca.SX) else np.array(
+            [float(p) for p in parts])
+
+    def variables(self, gain_vector) -> np.ndarray:
+        """Decision variables of a gain vector (clipped into the bounds)."""
+        g = np.asarray(gain_vector, dtype=float)
+        lower, upper = self.bounds()
+        q = np.where(self.is_log, np.log(np.maximum(g, 1e-300) / self.scale), g / self.scale)
+        return np.clip(q, lower, upper)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds of the decision variables."""
+        r = math.log(self.gain_range)
+        lower = np.where(self.is_log, -r, 0.0)
+        upper = np.where(self.is_log, r, self.gain_range)
+        return lower, upper
+
+
+def _error_cost(error, kind: str, delta: float):
+    if kind == "ise":
+        return error**2
+    return ca.sqrt(error**2 + delta**2) - delta
+
+
+def _block_maximum(temperature, block: int, sharpness: float):
+    """Smooth upper bounds (log-sum-exp) of the maxima of consecutive blocks."""
+    n = temperature.numel()
+    if block <= 1:
+        return ca.vec(temperature)
+    blocks = -(-n // block)
+    pad = blocks * block - n
+    if pad:
+        temperature = ca.horzcat(temperature, ca.repmat(temperature[-1], 1, pad))
+    matrix = ca.reshape(temperature, block, blocks)
+    top = matrix[0, :]
+    for i in range(1, block):
+        top = ca.fmax(top, matrix[i, :])
+    # exact in value and gradient: the shift by the (non-smooth) maximum cancels
+    lse = top + ca.log(ca.sum1(ca.exp(sharpness * (matrix - ca.repmat(top, block, 1))))) / \
+        sharpness
+    return ca.vec(lse)
+
+
+class _IterateRecorder(ca.Callback):
+    """Ipopt iteration callback keeping every iterate's (x, f, max g).
+
+    Single shooting through a saturated loop is flat in places and chaotic in
+    others (limit cycles make the sensitivities explode), so Ipopt may wander off
+    after a good iterate: the tuner verifies the best recorded iterates, not only
+    the last one.
+    """
+
+    def __init__(self, nx: int, ng: int, bound: float, stall_iterations: int):
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.bound, self.stall = nx, ng, bound, stall_iterations
+        self.iterates = []
+        self.best, self.since_best = math.inf, 0
+        self.construct("tuning_iterates", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        name = ca.nlpsol_out(i)
+        if name == "f":
+            return ca.Sparsity.dense(1, 1)
+        if name in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx, 1)
+        if name in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng, 1)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        g = np.asarray(arg[2]).ravel()
+        f, hottest = float(arg[1]), float(np.max(g)) if g.size else -np.inf
+        self.iterates.append((np.asarray(arg[0]).ravel().copy(), f, hottest))
+        # stop Ipopt once it has wandered for a while without a better feasible iterate
+        if hottest <= self.bound + 1e-6 and f < self.best * (1 - 1e-3):
+            self.best, self.since_best = f, 0
+        elif math.isfinite(self.best):  # infeasible starts may take long to become feasible
+            self.since_best += 1
+        return [1 if self.since_best >= self.stall else 0]
+
+
+class TuningProblem:
+    """The single-shooting NLP over the gains (built once, solved from any start).
+
+    Parameters
+    ----------
+    kind : {"pid", "cascade"}
+    params : Parameters
+        The model (the nominal plant).
+    settings : TuningSettings
+    scaling : GainScaling
+
+    Attributes
+    ----------
+    scenarios : list of TuningScenario
+    temperature_bound : float
+        tmax − margin, what the optimiser's path constraint enforces.
+    """
+
+    #: log-sum-exp sharpness for block maxima [1/°C]: overestimates by ≤ ln(block)/20
+    SHARPNESS = 20.0
+
+    def __init__(self, kind: str, params: Parameters, settings: TuningSettings,
+                 scaling: GainScaling, margin: float | None = None):
+        self.kind, self.params, self.settings, self.scaling = kind, params, settings, scaling
+        self.scenarios = tuning_scenarios(params, settings)
+        margin = settings.temperature_margin if margin is None else margin
+        self.temperature_bound = settings.tmax - margin
+        limits = settings.limits(params, smoothing=settings.smoothing)
+        controller = make_controller(kind, _gains_from_vector(kind, scaling.scale), limits)
+        step = closed_loop_function(controller.step_function, settings.sample_time,
+                                    settings.substeps)
+        model = SMAModel()
+        q = ca.MX.sym("q", scaling.scale.size)
+        gains = scaling.gains(q)
+        objective, constraints, self._trajectory_outputs = 0, [], []
+        self._accumulated = {}
+        for scenario in self.scenarios:
+            n = scenario.samples(settings.sample_time)
+            time = np.arange(n) * settings.sample_time
+            reference = np.asarray(scenario.reference(time), dtype=float)[None, :]
+            theta = scenario.params.to_vector()
+            x0 = model.initial_state(scenario.params)
+            y0 = np.asarray(model.outputs(x0, 0, theta)).ravel()
+            z0 = np.concatenate([x0, controller.initial_memory([y0[4], y0[0]])])
+            if n not in self._accumulated:
+                self._accumulated[n] = step.mapaccum("tuning_loop", n, [0], [0])
+            z, voltage, _, _ = self._accumulated[n](z0, reference, np.zeros((2, n)), gains,
+                                                   theta)
+            # z[:, k] is the state after sample k: states 0..n-1 are z0 and z[:, :-1]
+            temperature = ca.horzcat(x0[0], z[0, :-1])
+            xi = ca.horzcat(x0[1], z[1, :-1])
+            position = 1e3 * scenario.params.stroke * (1 - xi)
+            error = position - reference
+            cost = ca.sum2(_error_cost(error, settings.objective, settings.iae_smoothing)) / n
+            cost += settings.effort_weight * ca.sum2((voltage / settings.vmax) ** 2) / n
+            objective += cost
+            block = max(1, -(-n // settings.max_constraints))
+            constraints.append(_block_maximum(temperature, block, self.SHARPNESS))
+        self.q = q
+        self.objective_expr = objective
+        self.constraint_expr = ca.vertcat(*constraints)
+        self.objective_function = ca.Function("tuning_objective", [q], [objective])
+        self._normaliser = 1.0
+
+    def solver(self, normaliser: float, max_iter: int, verbose: bool, recorder=None):
+        """An Ipopt solver of this NLP with the objective divided by ``normaliser``."""
+        options = {"iteration_callback": recorder} if recorder is not None else {}
+        options |= {"ipopt.hessian_approximation": "limited-memory",
+                   "ipopt.max_iter": int(max_iter), "ipopt.tol": 1e-6,
+                   "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 5,
+                   "ipopt.print_level": 5 if verbose else 0, "print_time": False,
+                   "ipopt.sb": "yes", "ipopt.mu_strategy": "adaptive"}
+        nlp = {"x": self.q, "f": self.objective_expr / normaliser, "g": self.constraint_expr}
+        return ca.nlpsol("tune", "ipopt", nlp, options)
+
+    def solve(self, q0, max_iter: int, verbose: bool, candidates: int = 3):
+        """Run Ipopt from ``q0``.
+
+        Returns
+        -------
+        (list of (q, smoothed objective), status, iterations)
+            Up to ``candidates`` distinct iterates that satisfy the smoothed
+            temperature constraint, best first (the final one included).
+        """
+        start_objective = float(self.objective_function(q0))
+        normaliser = start_objective if start_objective > 0 else 1.0
+        recorder = _IterateRecorder(self.q.numel(), self.constraint_expr.numel(),
+                                    self.temperature_bound, self.settings.stall_iterations)
+        solver = self.solver(normaliser, max_iter, verbose, recorder)
+        lower, upper = self.scaling.bounds()
+        try:
+            solution = solver(x0=q0, lbx=lower, ubx=upper, lbg=-np.inf,
+                              ubg=self.temperature_bound)
+            final = [(np.asarray(solution["x"]).ravel(), float(solution["f"]),
+                      float(np.max(np.asarray(solution["g"]))))]
+        except RuntimeError:  # an evaluation error Ipopt could not recover from
+            final = []
+        stats = solver.stats()
+        status = stats.get("return_status", "unknown")
+        if status == "User_Requested_Stop":
+            status = "Stalled"  # our callback: no better feasible iterate for a while
+        feasible = [(x, f * normaliser) for x, f, g in recorder.iterates + final
+                    if np.isfinite(f) and g <= self.temperature_bound + 1e-6]
+        feasible.sort(key=lambda item: item[1])
+        chosen = []
+        for x, f in feasible:
+            if all(np.max(np.abs(x - y)) > 1e-6 for y, _ in chosen):
+                chosen.append((x, f))
+            if len(chosen) == candidates:
+                break
+        return chosen, status, int(stats.get("iter_count", 0))
+
+
+def evaluate_gains(kind: str, gains, params: Parameters, settings: TuningSettings):
+    """Exact re-simulation: the unsmoothed controller on the default simulation.
+
+    Returns
+    -------
+    (objective, max_temperature_C, runs)
+        The objective as the optimiser defines it but with the exact controller,
+        |e| instead of its smoothed form and 1 ms RK4 steps; the largest
+        temperature over all scenarios; one :class:`ClosedLoopResult` per scenario.
+    """
+    limits = settings.limits(params)
+    total, hottest, runs = 0.0, -np.inf, []
+    for scenario in tuning_scenarios(params, settings):
+        run = run_closed_loop(make_controller(kind, gains, limits), scenario.params,
+                              scenario.reference,
+                              ClosedLoopSettings(sample_time=settings.sample_time,
+                                                 duration=scenario.duration))
+        error = run.error
+        cost = np.mean(error**2) if settings.objective == "ise" else np.mean(np.abs(error))
+        total += float(cost + settings.effort_weight * np.mean((run.voltage / settings.vmax)**2))
+        hottest = max(hottest, float(np.max(run.temperature)))
+        runs.append(run)
+    return total, hottest, runs
+
+
+def exact_objective(kind: str, gain_vector, params: Parameters, settings: TuningSettings,
+                    penalty: float = 10.0) -> float:
+    """Exact objective plus ``penalty`` × (overshoot of tmax in °C)², for derivative-free search.
+
+    Negative gains return +inf. This is the function the Nelder–Mead baseline of
+    ``benchmarks/tune_speed.py`` minimises.
+    """
+    if np.any(np.asarray(gain_vector) < 0):
+        return math.inf
+    value, hottest, _ = evaluate_gains(kind, _gains_from_vector(kind, gain_vector), params,
+                                       settings)
+    return value + penalty * max(0.0, hottest - settings.tmax) ** 2
+
+
+class TuningFailed(RuntimeError):
+    """The tuner found no gains better than the start that respect tmax.
+
+    Attributes
+    ----------
+    result : TuningResult or None
+        What the last attempt gave, for inspection.
+    """
+
+    def __init__(self, message: str, result=None):
+        super().__init__(message)
+        self.result = result
+
+
+@dataclass
+class TuningResult:
+    """Tuned gains and how they were verified.
+
+    Attributes
+    ----------
+    controller : str
+    gains, initial_gains : PIDGains or CascadeGains
+    start : str
+        Which start the optimiser was run from (``"simc"``: the model core's default rule).
+    objective, initial_objective : float
+        Exact re-simulation objective of the tuned and of the starting gains.
+    smoothed_objective : float
+        The optimiser's own (smoothed, coarse) objective at the solution.
+    max_temperature_C, initial_max_temperature_C : float
+        Exact re-simulation, over all scenarios.
+    status : str
+        Ipopt's return status; ``iterations`` its iteration count.
+    wall_time_s : float
+    scenarios : list of str
+    references : list of str
+    runs, initial_runs : list of ClosedLoopResult
+        Exact re-simulations, one per scenario.
+    """
+
+    controller: str
+    gains: object
+    initial_gains: object
+    start: str
+    objective: float
+    initial_objective: float
+    smoothed_objective: float
+    max_temperature_C: float
+    initial_max_temperature_C: float
+    status: str
+    iterations: int
+    wall_time_s: float
+    tmax: float
+    scenarios: list = field(default_factory=list)
+    references: list = field(default_factory=list)
+    runs: list = field(default_factory=list, repr=False)
+    initial_runs: list = field(default_factory=list, repr=False)
+
+    @property
+    def improvement(self) -> float:
+        """Relative reduction of the exact objective (0.3 = 30 % lower)."""
+        return 1.0 - self.objective / self.initial_objective
+
+    def to_json(self) -> dict:
+        """GAINS.json content (design keys first, then extra ones)."""
+        return {"controller": self.controller, "gains": self.gains.to_dict(),
+                "objective": self.objective, "initial_objective": self.initial_objective,
+                "max_temperature_C": self.max_temperature_C, "wall_time_s": self.wall_time_s,
+                "start": self.start, "initial_gains": self.initial_gains.to_dict(),
+                "initial_max_temperature_C": self.initial_max_temperature_C,
+                "smoothed_objective": self.smoothed_objective, "status": self.status,
+                "iterations": self.iterations, "tmax": self.tmax,
+                "references": self.references, "scenarios": self.scenarios}
+
+    def save(self, path):
+        """Write GAINS.json atomically (:func:`sma_casadi.controllers.save_gains`)."""
+        from sma_casadi.controllers import save_gains
+
+        record = self.to_json()
+        record.pop("controller"), record.pop("gains")
+        return save_gains(path, self.controller, self.gains, **record)
+
+    def summary(self) -> str:
+        """A few lines for the terminal."""
+        def fmt(g):
+            return ", ".join(f"{k}={v:.4g}" for k, v in g.to_dict().items()) if isinstance(
+                g, PIDGains) else f"outer({fmt(g.outer)}) inner({fmt(g.inner)})"
+        return (f"{self.controller}: start {self.start}: {fmt(self.initial_gains)}\n"
+                f"  tuned: {fmt(self.gains)}\n"
+                f"  exact objective {self.initial_objective:.5g} -> {self.objective:.5g} "
+                f"({100 * self.improvement:.1f} % lower), max T "
+                f"{self.initial_max_temperature_C:.1f} -> {self.max_temperature_C:.1f} °C "
+                f"(tmax {self.tmax:g}); Ipopt {self.status}, {self.iterations} it, "
+                f"{self.wall_time_s:.1f} s")
+
+    def plot(self, path=None):
+        """Before/after tracking and temperature, one column per scenario.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from sma_casadi.graphics import _pyplot, save_figure
+
+        plt = _pyplot()
+        n = len(self.runs)
+        fig, axes = plt.subplots(2, n, figsize=(4.2 * n + 1, 5.6), squeeze=False, sharex="col")
+        for j, (before, after, label) in enumerate(zip(self.initial_runs, self.runs,
+                                                       self.scenarios, strict=True)):
+            ax = axes[0, j]
+            ax.plot(after.time, after.reference, "k:", label="reference")
+            ax.plot(before.time, before.position, label=f"start ({self.start})")
+            ax.plot(after.time, after.position, label="tuned")
+            ax.set(title=label, ylabel="position [mm]" if j == 0 else None)
+            ax = axes[1, j]
+            ax.plot(before.time, before.temperature, label=f"start ({self.start})")
+            ax.plot(after.time, after.temperature, label="tuned")
+            ax.axhline(self.tmax, color="k", linestyle=":", label="tmax")
+            ax.set(xlabel="time [s]", ylabel="temperature [°C]" if j == 0 else None)
+            for a in axes[:, j]:
+                a.grid(True, alpha=0.3)
+        axes[0, 0].legend(fontsize=8)
+        axes[1, 0].legend(fontsize=8)
+        fig.suptitle(f"{self.controller} tuning: exact objective {self.initial_objective:.4g}"
+                     f" → {self.objective:.4g}")
+        fig.tight_layout()
+        if path is not None:
+            save_figure(fig, path)
+        return fig
+
+
+def tune_gains(kind: str, params: Parameters, settings: TuningSettings | None = None,
+               initial_gains=None, start: str | None = None, progress=print) -> TuningResult:
+    """Tune PID or cascade gains on the model by trajectory optimisation.
+
+    Parameters
+    ----------
+    kind : {"pid", "cascade"}
+    params : Parameters
+        The model to tune on.
+    settings : TuningSettings, optional
+    initial_gains : PIDGains or CascadeGains, optional
+        Start of the optimisation; default the SIMC rule of
+        :func:`sma_casadi.tuning_rules.default_gains` (``start="simc"``).
+    start : str, optional
+        Name of the start in the result (default ``"simc"`` or ``"given"``).
+    progress : callable or None
+        Called with one line per phase.
+
+    Returns
+    -------
+    TuningResult
+
+    Raises
+    ------
+    InputError
+        Unknown controller or infeasible settings (e.g. tmax below ambient).
+    TuningFailed
+        Ipopt failed, or the exact re-simulation of its gains violates tmax or
+        does not beat the start (the problem is flat in places: no garbage is returned).
+    """
+    settings = (settings or TuningSettings()).validate(params)
+    if kind not in CONTROLLER_KINDS:
+        raise InputError(f"unknown controller {kind!r}: expected pid or cascade")
+    say = progress or (lambda *_: None)
+    clock = _time.perf_counter()
+    simc = default_gains(kind, params, settings.limits(params))
+    if initial_gains is None:
+        initial_gains, start = simc, start or "simc"
+    else:
+        start = start or "given"
+    scaling = GainScaling.around(simc, settings.gain_range)
+    q0 = scaling.variables(initial_gains.to_vector())
+    initial_objective, initial_hottest, initial_runs = evaluate_gains(kind, initial_gains,
+                                                                      params, settings)
+    say(f"tune {kind} from {start}: exact objective {initial_objective:.5g}, "
+        f"max T {initial_hottest:.1f} °C")
+    margin = settings.temperature_margin
+    q = q0
+    for attempt in range(settings.retries + 1):
+        problem = TuningProblem(kind, params, settings, scaling, margin)
+        say(f"  Ipopt on {len(problem.scenarios)} scenario(s), "
+            f"{sum(s.samples(settings.sample_time) for s in problem.scenarios)} samples, "
+            f"{problem.constraint_expr.numel()} temperature constraints, T ≤ "
+            f"{problem.temperature_bound:.2f} °C")
+        candidates, status, iterations = problem.solve(q, settings.max_iter, settings.verbose)
+        if not candidates:
+            raise TuningFailed(f"tuning {kind} from start {start!r}: Ipopt ({status}) found no "
+                               "iterate that respects the temperature constraint")
+        verified = []
+        for q_candidate, smoothed_candidate in candidates:
+            gains_candidate = _gains_from_vector(kind, scaling.gains(q_candidate))
+            verified.append((q_candidate, smoothed_candidate, gains_candidate,
+                             *evaluate_gains(kind, gains_candidate, params, settings)))
+        # best exact objective among those below tmax, else the coolest
+        verified.sort(key=lambda v: (v[4] > settings.tmax, v[3] if v[4] <= settings.tmax
+                                     else v[4]))
+        q, smoothed, gains, objective, hottest, runs = verified[0]
+        say(f"  Ipopt: {status} after {iterations} iterations; best of {len(verified)} "
+            f"verified iterate(s): exact objective {objective:.5g}, max T {hottest:.2f} °C")
+        if hottest <= settings.tmax or attempt == settings.retries:
+            break
+        margin += hottest - settings.tmax + 0.1
+        say(f"  exact run overshoots tmax: re-solving with margin {margin:.2f} °C")
+    result = TuningResult(
+        controller=kind, gains=gains, initial_gains=initial_gains, start=start,
+        objective=objective, initial_objective=initial_objective, smoothed_objective=smoothed,
+        max_temperature_C=hottest, initial_max_temperature_C=initial_hottest, status=status,
+        iterations=iterations, wall_time_s=_time.perf_counter() - clock, tmax=settings.tmax,
+        scenarios=[s.label for s in problem.scenarios],
+        references=[getattr(r, "label", str(r)) for r in settings.references],
+        runs=runs, initial_runs=initial_runs)
+    _check(result, settings)
+    return result
+
+
+def _check(result: TuningResult, settings: TuningSettings) -> None:
+    where = f"tuning {result.controller} from start {result.start!r}"
+    if result.status not in _STATUS_OK:
+        raise TuningFailed(f"{where}: Ipopt stopped with {result.status}", result)
+    if not np.isfinite(result.objective):
+        raise TuningFailed(f"{where}: the exact re-simulation is not finite", result)
+    if result.max_temperature_C > settings.tmax:
+        raise TuningFailed(f"{where}: the exact controller reaches {result.max_temperature_C:.2f}"
+                           f" °C > tmax {settings.tmax:g} °C", result)
+    start_feasible = result.initial_max_temperature_C <= settings.tmax
+    if start_feasible and not result.objective < result.initial_objective:
+        raise TuningFailed(f"{where}: no improvement on the exact re-simulation "
+                           f"({result.objective:.5g} vs {result.initial_objective:.5g} at the "
+                           "start; the problem is flat here)", result)
