@@ -1,0 +1,207 @@
+"""Compiled C controllers vs their Python versions: time per step and code size.
+
+    python benchmarks/codegen_speed.py --out out/bench_codegen.json
+
+For each controller (default pid, cascade, nmpc; paper preset, SIMC default gains,
+NMPC default settings unless ``--nmpc-horizon``) on sinusoid tracking 4 + 3 sin(2π f t)
+mm at a 10 ms sample time:
+
+- the C code from ``mpc.codegen`` is compiled with ``--flags`` and the example harness
+  replays a closed-loop trajectory; the compiled time per step is the mean over
+  ``repeats`` replays timed inside the C program (repeats chosen for ≥ ``--min-time`` s);
+- the Python time per step is ``controller.step`` called from Python on the same
+  measurements (pid, cascade), and for nmpc both the ``nmpc_step`` CasADi Function
+  called from Python and ``NMPCController.step`` in a closed-loop run;
+- the code size is the bytes of the controller's C sources and of the object files
+  (and their ``.text`` section where ``size`` exists);
+- ``max_abs_voltage_difference`` checks that the compiled and Python voltages agree.
+
+Timings on a shared machine are provisional; re-run on a quiet one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mpc.codegen import (
+    build_harness,
+    controller_spec,
+    find_c_compiler,
+    generate_c_code,
+    nmpc_spec,
+    run_harness,
+)
+from sma_casadi.bench import machine_info, step_time_stats
+from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
+from sma_casadi.controllers import ControllerLimits
+from sma_casadi.data import atomic_write_text
+from sma_casadi.model import SMAModel
+from sma_casadi.parameters import preset
+from sma_casadi.reference import Sine
+from sma_casadi.tuning_rules import default_controller
+
+
+def object_sizes(code, compiler, flags, scratch: Path) -> dict:
+    """Bytes of the controller's object files (and their .text, if ``size`` exists)."""
+    objects = []
+    for source in code.controller_sources:
+        obj = scratch / (source.stem + ".o")
+        subprocess.run([compiler, *flags, "-c", str(source), "-o", str(obj)], check=True,
+                       capture_output=True)
+        objects.append(obj)
+    sizes = {"object_bytes": sum(o.stat().st_size for o in objects)}
+    if shutil.which("size"):
+        done = subprocess.run(["size", *map(str, objects)], capture_output=True, text=True)
+        rows = [line.split() for line in done.stdout.splitlines()[1:]]
+        sizes["text_bytes"] = sum(int(row[0]) for row in rows if row and row[0].isdigit())
+    return sizes
+
+
+def compiled_time(executable, measurements, references, min_time: float):
+    """Mean compiled time per step [s], with repeats chosen to last ≥ ``min_time``."""
+    probe = run_harness(executable, measurements, references, repeats=2)
+    per_pass = probe.time_per_step_s * len(measurements)
+    repeats = max(2, int(np.ceil(min_time / max(per_pass, 1e-9))))
+    timed = run_harness(executable, measurements, references, repeats=repeats)
+    return probe.voltage, timed.time_per_step_s, timed.steps_timed
+
+
+def python_step_times(controller, measurements, references):
+    """Wall time of each ``controller.step`` call from Python [s], and the voltages.
+
+    The first pass warms caches up and is discarded.
+    """
+    for _ in range(2):
+        controller.reset(measurements[0])
+        times, voltages = _one_pass(controller, measurements, references)
+    return times, voltages
+
+
+def _one_pass(controller, measurements, references):
+    times, voltages = [], []
+    for m, r in zip(measurements, references, strict=True):
+        start = time.perf_counter()
+        voltages.append(controller.step(0.0, m, [r]))
+        times.append(time.perf_counter() - start)
+    return np.array(times), np.array(voltages)
+
+
+def pid_like_case(kind, params, limits, freq, duration):
+    controller = default_controller(kind, params, limits)
+    run = run_closed_loop(controller, params, Sine(freq),
+                          ClosedLoopSettings(sample_time=limits.sample_time, duration=duration))
+    measurements = np.column_stack([run.position, run.temperature])
+    times, voltages = python_step_times(controller, measurements, run.reference)
+    return controller_spec(controller), measurements, run.reference, voltages, \
+        {"python_step_ms": step_time_stats(times)}
+
+
+def nmpc_case(params, limits, freq, duration, horizon):
+    from mpc.nmpc import NMPC, NMPCController, NMPCSettings
+
+    settings = NMPCSettings() if horizon is None else NMPCSettings(horizon=horizon)
+    problem = NMPC(params, limits, settings)
+    step = problem.codegen_function()
+    model = SMAModel()
+    plant = model.discrete_step(limits.sample_time, None)
+    theta = params.to_vector()
+    reference = Sine(freq)
+    x = np.asarray(model.initial_state(params), dtype=float)
+    measurements, references, voltages, times = [], [], [], []
+    warm = None
+    for k in range(int(round(duration / limits.sample_time))):
+        y = np.asarray(model.outputs(x, 0.0, theta)).ravel()
+        measurement = np.array([y[4], y[0]])
+        state = problem.model_state(measurement[1], measurement[0])
+        warm = problem.initial_warm_start(state) if warm is None else warm
+        nodes = reference(k * limits.sample_time
+                          + problem.interval * np.arange(step.size1_in(1)))
+        start = time.perf_counter()
+        voltage, warm = step(state, nodes, warm)
+        times.append(time.perf_counter() - start)
+        warm = np.asarray(warm).ravel()
+        measurements.append(measurement)
+        references.append(nodes)
+        voltages.append(float(voltage))
+        x = np.asarray(plant(x, float(voltage), theta)).ravel()
+    controller = NMPCController(params, limits, settings)
+    run = run_closed_loop(controller, params, reference,
+                          ClosedLoopSettings(sample_time=limits.sample_time, duration=duration))
+    extra = {"python_step_ms": step_time_stats(times),
+             "python_controller_step_ms": step_time_stats(run.solve_times[1:]),
+             "horizon": settings.horizon, "max_iter": settings.max_iter}
+    return nmpc_spec(problem), np.array(measurements), np.array(references), \
+        np.array(voltages), extra
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="out/bench_codegen.json")
+    parser.add_argument("--controllers", default="pid,cascade,nmpc")
+    parser.add_argument("--freq", type=float, default=0.2, help="reference frequency [Hz]")
+    parser.add_argument("--duration", type=float, default=20.0, help="pid/cascade run [s]")
+    parser.add_argument("--nmpc-duration", type=float, default=5.0, help="nmpc run [s]")
+    parser.add_argument("--nmpc-horizon", type=int, help="default: NMPCSettings().horizon")
+    parser.add_argument("--flags", default="-O2", help="C compiler flags (space-separated)")
+    parser.add_argument("--min-time", type=float, default=0.5,
+                        help="compiled timing runs at least this long [s]")
+    args = parser.parse_args(argv)
+    compiler = find_c_compiler()
+    if compiler is None:
+        print("no C compiler found: nothing to benchmark", file=sys.stderr)
+        return 1
+    flags = tuple(args.flags.split())
+    params = preset("paper")
+    limits = ControllerLimits(ambient_temperature=params.ambient_temperature)
+    rows = []
+    with tempfile.TemporaryDirectory() as scratch:
+        scratch = Path(scratch)
+        for kind in [c.strip() for c in args.controllers.split(",") if c.strip()]:
+            print(f"{kind}: closed-loop trajectory and Python timing ...", flush=True)
+            if kind == "nmpc":
+                case = nmpc_case(params, limits, args.freq, args.nmpc_duration,
+                                 args.nmpc_horizon)
+            else:
+                case = pid_like_case(kind, params, limits, args.freq, args.duration)
+            spec, measurements, references, python_voltage, extra = case
+            code = generate_c_code(spec, scratch / kind)
+            print(f"{kind}: compiling {code.source_bytes} bytes of C with {compiler} "
+                  f"{' '.join(flags)} ...", flush=True)
+            start = time.perf_counter()
+            executable = build_harness(code, compiler, flags)
+            build_s = time.perf_counter() - start
+            voltage, per_step, steps = compiled_time(executable, measurements, references,
+                                                     args.min_time)
+            python_ms = extra["python_step_ms"]["median"]
+            row = {"controller": kind, "steps": len(measurements),
+                   "compiled_step_us": per_step * 1e6, "compiled_steps_timed": steps,
+                   **extra, "speedup_vs_python_median": python_ms * 1e-3 / per_step,
+                   "source_bytes": code.source_bytes,
+                   **object_sizes(code, compiler, flags, scratch), "build_s": build_s,
+                   "max_abs_voltage_difference": float(np.max(np.abs(voltage
+                                                                     - python_voltage)))}
+            rows.append(row)
+            print(f"{kind}: C {row['compiled_step_us']:.3f} µs/step, Python "
+                  f"{python_ms * 1e3:.1f} µs/step (median), {row['object_bytes']} object "
+                  f"bytes, |ΔV| ≤ {row['max_abs_voltage_difference']:.2e}", flush=True)
+    record = {"settings": {"freq_hz": args.freq, "duration_s": args.duration,
+                           "nmpc_duration_s": args.nmpc_duration, "flags": list(flags),
+                           "compiler": compiler, "sample_time_s": limits.sample_time,
+                           "preset": "paper"},
+              "machine": machine_info(), "rows": rows}
+    atomic_write_text(args.out, json.dumps(record, indent=2) + "\n")
+    print(f"-> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
