@@ -232,6 +232,13 @@ def _time_symbolic(controller: SymbolicController, run: ClosedLoopResult, sample
     return times
 
 
+def _gains_for(name: str, gains: dict | None):
+    """Gains given for ``name``, else for the loop it wraps (``cascade`` for
+    ``cascade_selfsensing``)."""
+    gains = gains or {}
+    return gains.get(name, gains.get(name.removesuffix("_selfsensing")))
+
+
 def run_benchmark(settings: BenchSettings, plant_params: Parameters,
                   model_params: Parameters | None = None, gains: dict | None = None,
                   progress=print) -> BenchResult:
@@ -264,7 +271,7 @@ def run_benchmark(settings: BenchSettings, plant_params: Parameters,
     for name in settings.controllers:
         for freq in settings.freqs:
             start = _time.perf_counter()
-            controller = make_controller(name, model_params, limits, (gains or {}).get(name))
+            controller = make_controller(name, model_params, limits, _gains_for(name, gains))
             build = _time.perf_counter() - start
             run = run_closed_loop(controller, plant_params, Sine(freq), loop)
             if run.solve_times is not None:
