@@ -90,9 +90,10 @@ class TuningSettings:
         Ipopt iterations.
     stall_iterations : int
         Stop Ipopt after this many iterations without a better feasible iterate.
-    retries : int
-        If the exact controller overshoots tmax, re-solve with the margin widened by
-        the overshoot, at most this many times.
+    restarts : int
+        Restarts of Ipopt from the best verified gains (fresh quasi-Newton memory),
+        while they still lower the exact objective. If the exact controller
+        overshoots tmax, the problem is re-solved with the margin widened by the overshoot.
     verbose : bool
         Print Ipopt's iterations.
     """
@@ -112,7 +113,7 @@ class TuningSettings:
     max_constraints: int = 1000
     gain_range: float = 20.0
     max_iter: int = 60
-    retries: int = 2
+    restarts: int = 1
     stall_iterations: int = 15
     verbose: bool = True
 
@@ -399,9 +400,9 @@ class TuningProblem:
             z, voltage, _, _ = self._accumulated[n](z0, reference, np.zeros((2, n)), gains,
                                                    theta)
             # z[:, k] is the state after sample k: states 0..n-1 are z0 and z[:, :-1]
-            temperature = ca.horzcat(x0[0], z[0, :-1])
-            xi = ca.horzcat(x0[1], z[1, :-1])
-            position = 1e3 * scenario.params.stroke * (1 - xi)
+            states = ca.horzcat(ca.DM(x0), z[:2, :-1])
+            outputs = model.outputs.map(n)(states, voltage, theta)
+            temperature, position = outputs[0, :], outputs[4, :]
             error = position - reference
             cost = ca.sum2(_error_cost(error, settings.objective, settings.iae_smoothing)) / n
             cost += settings.effort_weight * ca.sum2((voltage / settings.vmax) ** 2) / n
@@ -679,32 +680,49 @@ def tune_gains(kind: str, params: Parameters, settings: TuningSettings | None = 
     say(f"tune {kind} from {start}: exact objective {initial_objective:.5g}, "
         f"max T {initial_hottest:.1f} °C")
     margin = settings.temperature_margin
-    q = q0
-    for attempt in range(settings.retries + 1):
-        problem = TuningProblem(kind, params, settings, scaling, margin)
-        say(f"  Ipopt on {len(problem.scenarios)} scenario(s), "
-            f"{sum(s.samples(settings.sample_time) for s in problem.scenarios)} samples, "
-            f"{problem.constraint_expr.numel()} temperature constraints, T ≤ "
-            f"{problem.temperature_bound:.2f} °C")
+    q, best, total_iterations, problem = q0, None, 0, None
+    rounds = 0
+    while rounds <= settings.restarts:
+        if problem is None or problem.temperature_bound != settings.tmax - margin:
+            problem = TuningProblem(kind, params, settings, scaling, margin)
+            say(f"  Ipopt on {len(problem.scenarios)} scenario(s), "
+                f"{sum(s.samples(settings.sample_time) for s in problem.scenarios)} samples, "
+                f"{problem.constraint_expr.numel()} temperature constraints, T ≤ "
+                f"{problem.temperature_bound:.2f} °C")
         candidates, status, iterations = problem.solve(q, settings.max_iter, settings.verbose)
+        total_iterations += iterations
         if not candidates:
+            if best is not None:
+                break
             raise TuningFailed(f"tuning {kind} from start {start!r}: Ipopt ({status}) found no "
-                               "iterate that respects the temperature constraint")
-        verified = []
-        for q_candidate, smoothed_candidate in candidates:
-            gains_candidate = _gains_from_vector(kind, scaling.gains(q_candidate))
-            verified.append((q_candidate, smoothed_candidate, gains_candidate,
-                             *evaluate_gains(kind, gains_candidate, params, settings)))
+                               "gains that respect the temperature constraint")
+        verified = [_verify(kind, q_c, f_c, scaling, params, settings) for q_c, f_c in candidates]
         # best exact objective among those below tmax, else the coolest
-        verified.sort(key=lambda v: (v[4] > settings.tmax, v[3] if v[4] <= settings.tmax
-                                     else v[4]))
-        q, smoothed, gains, objective, hottest, runs = verified[0]
+        verified.sort(key=lambda v: (v.hottest > settings.tmax,
+                                     v.objective if v.hottest <= settings.tmax else v.hottest))
+        found = verified[0]
         say(f"  Ipopt: {status} after {iterations} iterations; best of {len(verified)} "
-            f"verified iterate(s): exact objective {objective:.5g}, max T {hottest:.2f} °C")
-        if hottest <= settings.tmax or attempt == settings.retries:
-            break
-        margin += hottest - settings.tmax + 0.1
-        say(f"  exact run overshoots tmax: re-solving with margin {margin:.2f} °C")
+            f"verified iterate(s): exact objective {found.objective:.5g}, "
+            f"max T {found.hottest:.2f} °C")
+        if found.hottest > settings.tmax:
+            if best is not None or margin > settings.temperature_margin + 10:
+                break
+            margin += found.hottest - settings.tmax + 0.1
+            say(f"  exact run overshoots tmax: re-solving with margin {margin:.2f} °C")
+            q = found.q
+            continue
+        rounds += 1
+        if best is not None and not found.objective < best.objective * (1 - 1e-3):
+            break  # a restart that no longer helps
+        best, status_best = found, status
+        q = found.q
+        if rounds <= settings.restarts:
+            say("  restarting Ipopt from the best verified gains (fresh quasi-Newton memory)")
+    if best is None:
+        best, status_best = found, status
+    q, smoothed, gains, objective, hottest, runs = (best.q, best.smoothed, best.gains,
+                                                    best.objective, best.hottest, best.runs)
+    status, iterations = status_best, total_iterations
     result = TuningResult(
         controller=kind, gains=gains, initial_gains=initial_gains, start=start,
         objective=objective, initial_objective=initial_objective, smoothed_objective=smoothed,
@@ -715,6 +733,21 @@ def tune_gains(kind: str, params: Parameters, settings: TuningSettings | None = 
         runs=runs, initial_runs=initial_runs)
     _check(result, settings)
     return result
+
+
+@dataclass
+class _Verified:
+    q: np.ndarray
+    smoothed: float
+    gains: object
+    objective: float
+    hottest: float
+    runs: list
+
+
+def _verify(kind, q, smoothed, scaling, params, settings) -> _Verified:
+    gains = _gains_from_vector(kind, scaling.gains(q))
+    return _Verified(q, smoothed, gains, *evaluate_gains(kind, gains, params, settings))
 
 
 def _check(result: TuningResult, settings: TuningSettings) -> None:
