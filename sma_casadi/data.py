@@ -27,7 +27,19 @@ KNOWN_COLUMNS = ("time_s", "voltage_V", "duty", "martensite_fraction", *MEASUREM
 
 
 class DataError(InputError):
-    """Bad input data; ``str(err)`` is one line naming the file, row and column."""
+    """Bad input data; ``str(err)`` is one line naming the file, row and column.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    message : str
+        What is wrong, one line.
+    row : int, optional
+        Line number in the file (1-based, comment lines counted).
+    column : str, optional
+        Column name.
+    """
 
     def __init__(self, path, message: str, row: int | None = None, column: str | None = None):
         where = str(path)

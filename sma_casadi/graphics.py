@@ -17,7 +17,19 @@ def _pyplot():
 
 
 def save_figure(fig, path) -> Path:
-    """Save a figure as PNG through a temporary file (never half-written)."""
+    """Save a figure as PNG through a temporary file (never half-written).
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure.
+    path : str or Path
+        Destination; missing directories are created.
+
+    Returns
+    -------
+    Path
+    """
     import os
     import tempfile
 

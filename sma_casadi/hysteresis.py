@@ -20,17 +20,52 @@ BAND_FLOOR = 1e-12
 
 
 def austenite_curve(temperature, mu, sigma):
-    """Austenite fraction on a major curve, h(T) = ½[1 + erf((T − μ)/(σ√2))]."""
+    """Austenite fraction on a major curve, h(T) = ½[1 + erf((T − μ)/(σ√2))].
+
+    Parameters
+    ----------
+    temperature : float or casadi.SX
+        T [°C].
+    mu, sigma : float or casadi.SX
+        Mean and spread of the curve [°C].
+
+    Returns
+    -------
+    float or casadi.SX
+        h(T) in [0, 1].
+    """
     return 0.5 * (1.0 + ca.erf((temperature - mu) / (sigma * math.sqrt(2.0))))
 
 
 def curve_slope(temperature, mu, sigma):
-    """Slope g(T) = dh/dT of a major curve (a Gaussian density) [1/°C]."""
+    """Slope g(T) = dh/dT of a major curve (a Gaussian density) [1/°C].
+
+    Parameters
+    ----------
+    temperature : float or casadi.SX
+        T [°C].
+    mu, sigma : float or casadi.SX
+        Mean and spread of the curve [°C].
+
+    Returns
+    -------
+    float or casadi.SX
+        g(T) [1/°C].
+    """
     return ca.exp(-0.5 * ((temperature - mu) / sigma) ** 2) / (sigma * math.sqrt(2.0 * math.pi))
 
 
 def major_curves(temperature, mu_plus, sigma_plus, mu_minus, sigma_minus):
     """Martensite fraction on the major heating and cooling curves.
+
+    Parameters
+    ----------
+    temperature : float or casadi.SX
+        T [°C].
+    mu_plus, sigma_plus : float or casadi.SX
+        Mean and spread of the heating curve [°C].
+    mu_minus, sigma_minus : float or casadi.SX
+        Mean and spread of the cooling curve [°C].
 
     Returns
     -------
@@ -53,6 +88,13 @@ def martensite_rate_per_kelvin(temperature, xi, mu_plus, sigma_plus, mu_minus, s
     The ratios to the band width are clamped to [0, 1], which keeps the band
     ξ_C ≤ ξ ≤ ξ_H forward-invariant and the rate NaN-free where D underflows to 0.
 
+    Parameters
+    ----------
+    temperature, xi : float or casadi.SX
+        T [°C] and martensite fraction ξ.
+    mu_plus, sigma_plus, mu_minus, sigma_minus : float or casadi.SX
+        Major curve parameters [°C].
+
     Returns
     -------
     (slope_heating, slope_cooling)
@@ -68,7 +110,20 @@ def martensite_rate_per_kelvin(temperature, xi, mu_plus, sigma_plus, mu_minus, s
 
 
 def switch_weight(temperature_rate, smoothing):
-    """Weight of the heating branch, w = ½(1 + tanh(Ṫ/ε))."""
+    """Weight of the heating branch, w = ½(1 + tanh(Ṫ/ε)).
+
+    Parameters
+    ----------
+    temperature_rate : float or casadi.SX
+        Ṫ [°C/s].
+    smoothing : float
+        Switch width ε [°C/s].
+
+    Returns
+    -------
+    float or casadi.SX
+        w in [0, 1]: 1 when heating, 0 when cooling.
+    """
     return 0.5 * (1.0 + ca.tanh(temperature_rate / smoothing))
 
 
@@ -85,6 +140,11 @@ def martensite_rate(temperature, temperature_rate, xi, mu_plus, sigma_plus, mu_m
     smoothing : float
         Switch width ε [°C/s]. Ṫ multiplies the whole bracket, so an isothermal
         hold (Ṫ = 0) leaves ξ exactly unchanged whatever ε.
+
+    Returns
+    -------
+    float or casadi.SX
+        dξ/dt [1/s].
     """
     heating, cooling = martensite_rate_per_kelvin(temperature, xi, mu_plus, sigma_plus,
                                                   mu_minus, sigma_minus)

@@ -95,16 +95,50 @@ class SMAModel:
 
     @staticmethod
     def unpack(theta) -> dict:
-        """Split a parameter vector (numeric or symbolic) into named entries."""
+        """Split a parameter vector (numeric or symbolic) into named entries.
+
+        Parameters
+        ----------
+        theta : casadi.SX or array_like
+            Parameter vector in :meth:`Parameters.names` order.
+
+        Returns
+        -------
+        dict
+            ``{name: theta[i]}``.
+        """
         return {name: theta[i] for i, name in enumerate(Parameters.names())}
 
     @staticmethod
     def wire_length(p) -> object:
-        """Current wire length l = l_M − stroke·(1 − ξ) needs l_M = A_s²/(4πV)."""
+        """Martensite wire length l_M = A_s²/(4πV) (the current length is l_M − stroke·(1 − ξ)).
+
+        Parameters
+        ----------
+        p : dict
+            Named parameters, as :meth:`unpack` returns them.
+
+        Returns
+        -------
+        casadi.SX or float
+            l_M [m].
+        """
         return p["surface_area"] ** 2 / (4.0 * math.pi * p["volume"])
 
     def resistance(self, x, theta):
-        """Resistance R = ρ_e l² / V (seed Eq. 6–8) [Ω]."""
+        """Resistance R = ρ_e l² / V (seed Eq. 6–8) [Ω].
+
+        Parameters
+        ----------
+        x : casadi.SX or array_like
+            State (T [°C], ξ).
+        theta : casadi.SX or array_like
+            Parameter vector.
+
+        Returns
+        -------
+        casadi.SX or casadi.DM
+        """
         p = self.unpack(theta)
         xi = x[1]
         resistivity = xi * p["rho_martensite"] + (1 - xi) * p["rho_austenite"]
@@ -112,7 +146,22 @@ class SMAModel:
         return resistivity * length**2 / p["volume"]
 
     def rate(self, x, v, theta):
-        """Right-hand side f(x, v, θ) of the thermal balance and the Duhem model."""
+        """Right-hand side f(x, v, θ) of the thermal balance and the Duhem model.
+
+        Parameters
+        ----------
+        x : casadi.SX or array_like
+            State (T [°C], ξ).
+        v : casadi.SX or float
+            Applied voltage [V].
+        theta : casadi.SX or array_like
+            Parameter vector.
+
+        Returns
+        -------
+        casadi.SX or casadi.DM
+            (Ṫ [°C/s], dξ/dt [1/s]).
+        """
         p = self.unpack(theta)
         temperature, xi = x[0], x[1]
         convection = p["h0"] + p["h1"] * temperature + p["h2"] * temperature**2
@@ -146,7 +195,22 @@ class SMAModel:
         return ca.vertcat(x[0], ca.fmin(ca.fmax(x[1], low), high))
 
     def output_expr(self, x, v, theta):
-        """Outputs (T, ξ, R, i, position in mm) as a CasADi expression."""
+        """Outputs (T, ξ, R, i, position in mm) as a CasADi expression.
+
+        Parameters
+        ----------
+        x : casadi.SX or array_like
+            State (T [°C], ξ).
+        v : casadi.SX or float
+            Applied voltage [V] (sets the current).
+        theta : casadi.SX or array_like
+            Parameter vector.
+
+        Returns
+        -------
+        casadi.SX or casadi.DM
+            Rows :data:`OUTPUT_NAMES`.
+        """
         p = self.unpack(theta)
         resistance = self.resistance(x, theta)
         position_mm = 1e3 * p["stroke"] * (1 - x[1])
@@ -161,6 +225,10 @@ class SMAModel:
             Sample time [s].
         substeps : int, optional
             RK4 steps per sample; default ``ceil(sample_time / settings.max_step)``.
+
+        Returns
+        -------
+        casadi.Function
         """
         n = substeps or max(1, math.ceil(sample_time / self.settings.max_step - 1e-9))
         x = ca.SX.sym("x", self.n_states)
@@ -178,6 +246,21 @@ class SMAModel:
 
     def initial_state(self, params: Parameters, temperature: float | None = None,
                       martensite_fraction: float = 1.0):
-        """State (T, ξ); default ambient and fully martensitic, the design's cold start."""
+        """State (T, ξ); default ambient and fully martensitic, the design's cold start.
+
+        Parameters
+        ----------
+        params : Parameters
+            Supplies the ambient temperature.
+        temperature : float, optional
+            T [°C]; default ambient.
+        martensite_fraction : float
+            ξ (default 1, fully martensitic).
+
+        Returns
+        -------
+        list of float
+            ``[T, ξ]``.
+        """
         t0 = params.ambient_temperature if temperature is None else temperature
         return [float(t0), float(martensite_fraction)]

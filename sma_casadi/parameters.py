@@ -114,14 +114,34 @@ class Parameters:
 
     @classmethod
     def from_vector(cls, values) -> Parameters:
-        """Build parameters from a vector ordered as :meth:`names`."""
+        """Build parameters from a vector ordered as :meth:`names`.
+
+        Parameters
+        ----------
+        values : sequence of float
+            One value per canonical name.
+
+        Returns
+        -------
+        Parameters
+        """
         values = [float(v) for v in values]
         if len(values) != len(cls.names()):
             raise ParameterError(f"expected {len(cls.names())} parameter values, got {len(values)}")
         return cls(**dict(zip(cls.names(), values, strict=True)))
 
     def replace(self, **changes: float) -> Parameters:
-        """Return a copy with some parameters changed (names are checked)."""
+        """Return a copy with some parameters changed (names are checked).
+
+        Parameters
+        ----------
+        **changes : float
+            New values by canonical name.
+
+        Returns
+        -------
+        Parameters
+        """
         unknown = sorted(set(changes) - set(self.names()))
         if unknown:
             raise ParameterError(f"unknown parameter name(s): {', '.join(unknown)}; "
@@ -287,7 +307,9 @@ def save_parameters(params: Parameters, path: str | Path) -> Path:
     Parameters
     ----------
     params : Parameters
+        The values to write (all canonical names).
     path : str or Path
+        Destination; ``.json`` for JSON, anything else for TOML.
 
     Returns
     -------

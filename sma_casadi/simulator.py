@@ -46,7 +46,17 @@ class SimulationResult:
                 "position_mm": self.position, "martensite_fraction": self.martensite_fraction}
 
     def to_csv(self, path):
-        """Write the signals as a contract CSV log (atomically); returns the path."""
+        """Write the signals as a contract CSV log (atomically).
+
+        Parameters
+        ----------
+        path : str or Path
+            Destination.
+
+        Returns
+        -------
+        Path
+        """
         return write_csv(path, self.columns())
 
     def plot(self, path=None, title: str | None = None):
@@ -74,6 +84,13 @@ class SimulationResult:
 
 def refine_grid(time: np.ndarray, max_step: float):
     """Split each interval of a (possibly non-uniform) grid into RK4 steps ≤ ``max_step``.
+
+    Parameters
+    ----------
+    time : ndarray
+        Sample times [s], strictly increasing.
+    max_step : float
+        Longest RK4 step [s].
 
     Returns
     -------
@@ -168,6 +185,15 @@ def step_profile(points, duration: float, dt: float = 0.01):
     """Uniform time grid and zero-order-hold voltage from ``(time, voltage)`` breakpoints.
 
     Before the first breakpoint the voltage is zero.
+
+    Parameters
+    ----------
+    points : sequence of (float, float)
+        ``(time [s], voltage [V])`` breakpoints, as :func:`parse_steps` returns them.
+    duration : float
+        Simulated time [s].
+    dt : float
+        Sample time [s].
 
     Returns
     -------

@@ -21,7 +21,13 @@ def _list(text, convert, option):
 
 
 def configure(parser):
-    """Add the options of ``bench``."""
+    """Add the options of ``bench``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The subcommand's parser.
+    """
     parser.add_argument("--controllers", default="pid,cascade",
                         help=f"comma-separated, from: {', '.join(CONTROLLERS)}")
     parser.add_argument("--freqs", default="0.005,0.01,0.02", help="reference frequencies [Hz]")
@@ -38,7 +44,18 @@ def configure(parser):
 
 
 def run(args) -> int:
-    """Run ``bench``; returns the exit status."""
+    """Run ``bench``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options.
+
+    Returns
+    -------
+    int
+        Exit status (0).
+    """
     params = parameters_from_args(args)
     controllers = _list(args.controllers, str, "--controllers")
     for name in controllers:

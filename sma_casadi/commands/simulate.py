@@ -9,7 +9,13 @@ from ..simulator import parse_steps, simulate, step_profile
 
 
 def configure(parser):
-    """Add the options of ``simulate``."""
+    """Add the options of ``simulate``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The subcommand's parser.
+    """
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--input", metavar="LOG.csv",
                         help="replay the voltage_V (or duty) column of a log on its own grid")
@@ -22,7 +28,18 @@ def configure(parser):
 
 
 def run(args) -> int:
-    """Run ``simulate``; returns the exit status."""
+    """Run ``simulate``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options.
+
+    Returns
+    -------
+    int
+        Exit status (0).
+    """
     params = parameters_from_args(args)
     if args.input:
         log = read_log(args.input, supply=args.supply)
