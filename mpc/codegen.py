@@ -105,6 +105,8 @@ class CControllerSpec:
         What the reference holds, with units.
     constants : dict of str to (float, str)
         Baked-in values, exported as ``#define P_<NAME>`` with their description.
+    init_doc : str
+        How the start-up memory is chosen (one line).
     """
 
     kind: str
@@ -115,6 +117,7 @@ class CControllerSpec:
     memory_doc: str
     reference_doc: str
     constants: dict = field(default_factory=dict)
+    init_doc: str = ""
 
     @property
     def n_memory(self) -> int:
@@ -214,7 +217,10 @@ def controller_spec(controller: SymbolicController) -> CControllerSpec:
         measurement_doc="[position_mm, temperature_C] (the PID ignores the temperature)"
         if controller.name == "pid" else "[position_mm, temperature_C]",
         memory_doc=memory_doc, reference_doc="position reference [mm] for this sample",
-        constants=constants)
+        constants=constants,
+        init_doc="integral 0, previous position = this one (no derivative kick)"
+        if controller.name == "pid" else "outer integral at ambient (no heating), inner at 0, "
+        "previous measurements = this one (no derivative kick)")
 
 
 def nmpc_spec(nmpc) -> CControllerSpec:
@@ -265,7 +271,8 @@ def nmpc_spec(nmpc) -> CControllerSpec:
         memory_doc="solver warm start [w, lam_x, lam_g, u_previous], shifted",
         reference_doc=f"position reference [mm] at the {horizon} node times t, t + INTERVAL_S, "
                       "...",
-        constants=constants)
+        constants=constants,
+        init_doc="the state held over the horizon at zero power, zero multipliers")
 
 
 def _nmpc_constants(nmpc):
@@ -292,6 +299,7 @@ def _header(spec: CControllerSpec, prefix: str) -> str:
                      else f"const double reference[{P}_PREVIEW]")
     defines = "\n".join(f"/** {doc} */\n#define {P}_{name} {_c_number(value)}"
                         for name, (value, doc) in spec.constants.items())
+    init_doc = f": {spec.init_doc}" if spec.init_doc else ""
     inner = ("    double inner_reference;      /**< temperature reference of the last step "
              "[°C] */\n" if spec.has_inner_reference else "")
     return f"""/* {p}.h: {spec.description}.
@@ -335,7 +343,7 @@ typedef struct {{
 {inner}    int status;                  /**< 0: last call fine; else CasADi's error code */
 }} {p}_memory;
 
-/** Initialise the memory from the first measurement (no derivative kick). */
+/** Initialise the memory from the first measurement{init_doc}. */
 void {p}_init({p}_memory *memory, const double measurement[{P}_N_MEASUREMENT]);
 
 /** One controller step: the voltage [V] to apply until the next sample.
@@ -866,7 +874,17 @@ class HarnessRun:
     steps_timed: int = 0
 
     def plot(self, time=None, others=None, path=None, title=None):
-        """The voltages, with ``others`` ({label: voltages}, e.g. Python's) overlaid.
+        """The voltages, with ``others`` (e.g. Python's) overlaid, and the differences.
+
+        Parameters
+        ----------
+        time : array_like, optional
+            Sample times [s]; default the sample index.
+        others : dict of str to array_like, optional
+            Voltages to compare with, by label.
+        path : str or Path, optional
+            Save as PNG there.
+        title : str, optional
 
         Returns
         -------

@@ -20,7 +20,12 @@ from .codegen import (
 
 
 def configure(parser):
-    """Add the options of ``codegen``."""
+    """Add the options of ``codegen``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+    """
     parser.add_argument("--controller", required=True, choices=CONTROLLER_KINDS)
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
     parser.add_argument("--gains", metavar="GAINS.json",
@@ -69,7 +74,13 @@ def _nmpc_settings(args):
 
 
 def run(args) -> int:
-    """Run ``codegen``; returns the exit status."""
+    """Run ``codegen``; returns the exit status.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed options of :func:`configure` and the model-parameter options.
+    """
     params = parameters_from_args(args)
     limits = _limits(args, params)
     gains = None

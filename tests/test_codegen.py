@@ -140,6 +140,8 @@ def test_single_precision_build_stays_close(tmp_path):
     error = np.max(np.abs(compiled.voltage - run.voltage))
     assert 0 < error < 1e-3 * LIMITS.vmax  # rounded differently, but the same controller
     assert compiled.time_per_step_s > 0 and compiled.steps_timed == 3 * run.voltage.size
+    figure = compiled.plot(run.time, {"Python": run.voltage}, path=tmp_path / "voltage.png")
+    assert len(figure.axes) == 2 and (tmp_path / "voltage.png").stat().st_size > 0
 
 
 @needs_compiler
