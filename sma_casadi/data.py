@@ -19,7 +19,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["DataError", "ExperimentLog", "read_log", "write_csv", "atomic_write_text",
-           "MEASUREMENT_COLUMNS", "KNOWN_COLUMNS"]
+           "new_file_mode", "write_error", "MEASUREMENT_COLUMNS", "KNOWN_COLUMNS"]
 
 #: Measured channels a log may carry, in the order the fit uses them.
 MEASUREMENT_COLUMNS = ("temperature_C", "resistance_ohm", "position_mm", "current_A")
@@ -238,12 +238,53 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     try:
         with os.fdopen(fd, "w") as handle:
             handle.write(text)
+        os.chmod(tmp, new_file_mode(path))
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
     return path
+
+
+def new_file_mode(path: str | Path) -> int:
+    """Permissions for a file written through a temporary file.
+
+    ``mkstemp`` creates files readable by their owner only; an output file should
+    get the mode an ordinary ``open(path, "w")`` would give it.
+
+    Parameters
+    ----------
+    path : str or Path
+        The destination; if it exists, its current mode is kept.
+
+    Returns
+    -------
+    int
+    """
+    try:
+        return os.stat(path).st_mode & 0o7777
+    except OSError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
+
+
+def write_error(err: OSError):
+    """An :class:`InputError` for an output file that cannot be written.
+
+    Parameters
+    ----------
+    err : OSError
+        What the file system said.
+
+    Returns
+    -------
+    InputError
+        One line: ``cannot write <file>: <reason>``.
+    """
+    where = err.filename if err.filename is not None else "output file"
+    return InputError(f"cannot write {where}: {err.strerror or err}")
 
 
 def write_csv(path: str | Path, columns: dict[str, np.ndarray], comments: dict | None = None,

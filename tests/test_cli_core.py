@@ -188,3 +188,18 @@ def test_bench_bad_input(tmp_path, capsys, case):
             "--out", out, "--trajectories", trajectories, "--quiet"]
     assert_bad_input(capsys, [out], *argv, words=words)
     assert not trajectories.exists()
+
+
+def test_unwritable_outputs(tmp_path, capsys):
+    """An output path the file system refuses: exit 2, one line, no other output left."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a directory\n")
+    out, plot = tmp_path / "sim.csv", blocker / "sim.png"
+    assert_bad_input(capsys, [out], "simulate", "--steps", "0:5", "--duration", "0.5",
+                     "--out", blocker / "sim.csv", words="cannot write")
+    assert_bad_input(capsys, [out], "simulate", "--steps", "0:5", "--duration", "0.5",
+                     "--out", out, "--plot", plot, words="cannot write")
+    bench_out = tmp_path / "B.json"
+    assert_bad_input(capsys, [bench_out], "bench", "--controllers", "pid", "--freqs", "0.2",
+                     "--duration", "1", "--out", bench_out, "--trajectories", blocker / "traj",
+                     "--quiet", words="cannot write")

@@ -134,6 +134,21 @@ def test_write_csv_round_trip(tmp_path):
     assert not (tmp_path / "bad.csv").exists()
 
 
+def test_atomic_write_gives_ordinary_permissions(tmp_path):
+    """mkstemp's owner-only mode must not leak into output files."""
+    import os
+
+    umask = os.umask(0o022)
+    try:
+        path = atomic_write_text(tmp_path / "new.txt", "x\n")
+        assert path.stat().st_mode & 0o777 == 0o644
+        path.chmod(0o600)
+        atomic_write_text(path, "y\n")   # an existing file keeps its mode
+        assert path.stat().st_mode & 0o777 == 0o600
+    finally:
+        os.umask(umask)
+
+
 def test_atomic_write_leaves_no_partial_file(tmp_path):
     path = tmp_path / "f.txt"
     atomic_write_text(path, "old\n")

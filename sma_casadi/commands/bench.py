@@ -7,6 +7,7 @@ import math
 from ..bench import CONTROLLERS, BenchSettings, run_benchmark
 from ..cli import parameters_from_args
 from ..controllers import load_gains
+from ..data import write_error
 from ..errors import InputError
 
 
@@ -83,11 +84,14 @@ def run(args) -> int:
         print(f"bench: {len(controllers)} controller(s) × {len(freqs)} frequencies")
     result = run_benchmark(settings, params, gains=gains,
                            progress=None if args.quiet else print)
-    if args.trajectories:
-        result.write_trajectories(args.trajectories)
-    if args.plot_dir:
-        result.plot(args.plot_dir)
-    result.write(args.out)
+    try:
+        if args.trajectories:
+            result.write_trajectories(args.trajectories)
+        if args.plot_dir:
+            result.plot(args.plot_dir)
+        result.write(args.out)   # last: BENCH.json exists only if everything was written
+    except OSError as err:
+        raise write_error(err) from None
     print(result.table())
     print(f"-> {args.out}")
     return 0

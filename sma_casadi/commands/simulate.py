@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ..cli import parameters_from_args
-from ..data import read_log
+from ..data import read_log, write_error
 from ..errors import InputError
 from ..simulator import parse_steps, simulate, step_profile
 
@@ -52,9 +52,19 @@ def run(args) -> int:
         except ValueError as err:
             raise InputError(str(err)) from None
     result = simulate(params, time, voltage)
-    result.to_csv(args.out)
-    if args.plot:
-        result.plot(args.plot)
+    # Render first, then write: a failure leaves neither output behind.
+    figure = result.plot() if args.plot else None
+    written = []
+    try:
+        written.append(result.to_csv(args.out))
+        if figure is not None:
+            from ..graphics import save_figure
+
+            written.append(save_figure(figure, args.plot))
+    except OSError as err:
+        for path in written:
+            path.unlink(missing_ok=True)
+        raise write_error(err) from None
     print(f"simulated {result.time[-1] - result.time[0]:.3g} s ({len(result.time)} samples): "
           f"max temperature {result.temperature.max():.1f} °C, "
           f"position {result.position.min():.2f}..{result.position.max():.2f} mm -> {args.out}")
