@@ -118,13 +118,13 @@ def nmpc_case(params, limits, freq, duration, horizon):
     x = np.asarray(model.initial_state(params), dtype=float)
     measurements, references, voltages, times = [], [], [], []
     warm = None
+    node_times = getattr(problem, "node_times", problem.interval * np.arange(step.size1_in(1)))
     for k in range(int(round(duration / limits.sample_time))):
         y = np.asarray(model.outputs(x, 0.0, theta)).ravel()
         measurement = np.array([y[4], y[0]])
         state = problem.model_state(measurement[1], measurement[0])
         warm = problem.initial_warm_start(state) if warm is None else warm
-        nodes = reference(k * limits.sample_time
-                          + problem.interval * np.arange(step.size1_in(1)))
+        nodes = reference(k * limits.sample_time + node_times)
         start = time.perf_counter()
         voltage, warm = step(state, nodes, warm)
         times.append(time.perf_counter() - start)

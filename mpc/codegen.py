@@ -107,6 +107,8 @@ class CControllerSpec:
         Baked-in values, exported as ``#define P_<NAME>`` with their description.
     init_doc : str
         How the start-up memory is chosen (one line).
+    arrays : dict of str to (sequence of float, str)
+        Baked-in vectors, exported as initialiser macros ``#define P_<NAME> {a, b, …}``.
     """
 
     kind: str
@@ -118,6 +120,7 @@ class CControllerSpec:
     reference_doc: str
     constants: dict = field(default_factory=dict)
     init_doc: str = ""
+    arrays: dict = field(default_factory=dict)
 
     @property
     def n_memory(self) -> int:
@@ -258,10 +261,11 @@ def nmpc_spec(nmpc) -> CControllerSpec:
     clipped = ca.vertcat(sensors[1], ca.fmin(ca.fmax(1.0 - sensors[0] / stroke_mm, 0), 1))
     init = ca.Function("init", [sensors], [warm_of_state(clipped)], ["measurement"], ["memory"])
     horizon = f.size1_in(1)
+    node_times = np.asarray(getattr(nmpc, "node_times", nmpc.interval * np.arange(horizon)),
+                            dtype=float)
     constants = {"HORIZON_NODES": (int(horizon), "reference values per step (N + 1 nodes)"),
-                 "INTERVAL_S": (float(getattr(nmpc, "interval", np.nan)),
-                                "time between reference nodes [s]"),
                  "STROKE_MM": (stroke_mm, "stroke: xi = 1 - position / stroke")}
+    arrays = {"NODE_TIMES_S": (node_times, "times of the reference nodes after now [s]")}
     for name, value, doc in _nmpc_constants(nmpc):
         constants[name] = (value, doc)
     return CControllerSpec(
@@ -269,9 +273,8 @@ def nmpc_spec(nmpc) -> CControllerSpec:
         description="NMPC (CasADi sqpmethod + qrqp, generated as C)",
         measurement_doc="[position_mm, temperature_C]",
         memory_doc="solver warm start [w, lam_x, lam_g, u_previous], shifted",
-        reference_doc=f"position reference [mm] at the {horizon} node times t, t + INTERVAL_S, "
-                      "...",
-        constants=constants,
+        reference_doc=f"position reference [mm] at the {horizon} node times t + NODE_TIMES_S",
+        constants=constants, arrays=arrays,
         init_doc="the state held over the horizon at zero power, zero multipliers")
 
 
@@ -299,6 +302,9 @@ def _header(spec: CControllerSpec, prefix: str) -> str:
                      else f"const double reference[{P}_PREVIEW]")
     defines = "\n".join(f"/** {doc} */\n#define {P}_{name} {_c_number(value)}"
                         for name, (value, doc) in spec.constants.items())
+    for name, (values, doc) in spec.arrays.items():
+        items = ", ".join(_c_number(float(v)) for v in values)
+        defines += f"\n/** {doc} (an initialiser) */\n#define {P}_{name} {{{items}}}"
     init_doc = f": {spec.init_doc}" if spec.init_doc else ""
     inner = ("    double inner_reference;      /**< temperature reference of the last step "
              "[°C] */\n" if spec.has_inner_reference else "")

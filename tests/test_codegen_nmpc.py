@@ -38,13 +38,14 @@ def _python_closed_loop(problem, samples=250):
     outputs = model.outputs
     measurements, references, voltages = [], [], []
     warm = None
+    node_times = getattr(problem, "node_times", problem.interval * np.arange(step.size1_in(1)))
     for k in range(samples):
         y = np.asarray(outputs(x, 0.0, theta)).ravel()
         measurement = np.array([y[4], y[0]])  # position_mm, temperature_C
         state = problem.model_state(measurement[1], measurement[0])
         if warm is None:
             warm = problem.initial_warm_start(state)
-        nodes = reference(k * LIMITS.sample_time + problem.interval * np.arange(step.size1_in(1)))
+        nodes = reference(k * LIMITS.sample_time + node_times)
         voltage, warm = step(state, nodes, warm)
         warm = np.asarray(warm).ravel()
         measurements.append(measurement)
@@ -70,6 +71,8 @@ def test_spec_bakes_in_horizon_and_limits(problem, tmp_path):
     defines = dict(re.findall(r"#define SMA_NMPC_(\w+) (\S+)", header))
     assert int(defines["HORIZON_NODES"]) == SETTINGS.horizon + 1
     assert float(defines["TMAX_C"]) == LIMITS.tmax and float(defines["VMAX_V"]) == LIMITS.vmax
+    node_times = re.search(r"#define SMA_NMPC_NODE_TIMES_S \{([^}]*)\}", header).group(1)
+    assert len(node_times.split(",")) == SETTINGS.horizon + 1
     source = code.files["casadi_source"].read_text()
     assert "casadi_qrqp" in source and "casadi_sqpmethod" in source  # the solver is in the C
     assert not re.search(r"\b(malloc|calloc|realloc)\s*\(", source)
