@@ -1,0 +1,106 @@
+"""Time to tune the cascade at 0.2 Hz: Ipopt with exact gradients vs Nelder–Mead.
+
+Both tune the same six gains on the same scenario (paper preset, 4 + 3 sin(2π 0.2 t) mm,
+20 s, tmax 90 °C) from the same start (the SIMC rule). Ipopt runs the tuner of
+:mod:`mpc.tuning` (smoothed, unrolled closed loop, then exact verification);
+Nelder–Mead (scipy) minimises the exact re-simulation objective itself
+(:func:`mpc.tuning.exact_objective`, tmax as a quadratic penalty) over the same
+decision variables, with an evaluation budget. Goal: Ipopt under 30 s.
+
+    .venv/bin/python benchmarks/tune_speed.py [--out out/bench/tune_speed.json]
+        [--preset paper] [--freq 0.2] [--nm-evaluations 1500]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mpc.tuning import GainScaling, TuningSettings, _gains_from_vector, exact_objective, tune_gains
+from sma_casadi.bench import machine_info
+from sma_casadi.data import atomic_write_text
+from sma_casadi.parameters import preset
+from sma_casadi.reference import Sine
+from sma_casadi.tuning_rules import default_gains
+
+
+def nelder_mead(kind, params, settings, budget, progress=print):
+    """Nelder–Mead on the exact objective; returns a dict with its trace."""
+    from scipy.optimize import minimize
+
+    simc = default_gains(kind, params, settings.limits(params))
+    scaling = GainScaling.around(simc, settings.gain_range)
+    lower, upper = scaling.bounds()
+    trace, start = [], time.perf_counter()
+
+    def cost(q):
+        q = np.clip(q, lower, upper)  # the same bounds as Ipopt's
+        value = exact_objective(kind, scaling.gains(q), params, settings)
+        best = min(value, trace[-1][2]) if trace else value
+        trace.append((time.perf_counter() - start, value, best))
+        if progress and len(trace) % 100 == 0:
+            progress(f"  Nelder–Mead: {len(trace)} evaluations, best {best:.5g}, "
+                     f"{trace[-1][0]:.1f} s")
+        return value
+
+    q0 = scaling.variables(simc.to_vector())
+    # initial simplex: one step of +0.5 in each log-gain, +1 in each kd
+    simplex = [q0] + [q0 + np.eye(q0.size)[i] * (0.5 if scaling.is_log[i] else 1.0)
+                      for i in range(q0.size)]
+    result = minimize(cost, q0, method="Nelder-Mead",
+                      options={"maxfev": budget, "initial_simplex": np.array(simplex),
+                               "xatol": 1e-4, "fatol": 1e-6})
+    wall = time.perf_counter() - start
+    gains = _gains_from_vector(kind, scaling.gains(np.clip(result.x, lower, upper)))
+    return {"wall_time_s": wall, "objective": float(result.fun), "evaluations": len(trace),
+            "gains": gains.to_dict(), "converged": bool(result.success),
+            "trace": [(t, b) for t, _, b in trace]}
+
+
+def main(argv=None) -> int:
+    """Run the comparison and write the JSON."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="out/bench/tune_speed.json")
+    parser.add_argument("--preset", default="paper")
+    parser.add_argument("--freq", type=float, default=0.2)
+    parser.add_argument("--controller", default="cascade", choices=("pid", "cascade"))
+    parser.add_argument("--nm-evaluations", type=int, default=1500,
+                        help="Nelder–Mead budget of exact simulations")
+    args = parser.parse_args(argv)
+    params = preset(args.preset)
+    settings = TuningSettings(references=(Sine(args.freq),), verbose=False)
+
+    print(f"Ipopt (exact gradients through the unrolled loop), {args.controller} "
+          f"at {args.freq:g} Hz on {args.preset}")
+    result = tune_gains(args.controller, params, settings)
+    ipopt = {"wall_time_s": result.wall_time_s, "objective": result.objective,
+             "initial_objective": result.initial_objective, "iterations": result.iterations,
+             "status": result.status, "max_temperature_C": result.max_temperature_C,
+             "gains": result.gains.to_dict()}
+    print(f"  -> {result.objective:.5g} in {result.wall_time_s:.1f} s")
+
+    print(f"Nelder–Mead on the exact simulation (budget {args.nm_evaluations} runs)")
+    nm = nelder_mead(args.controller, params, settings, args.nm_evaluations)
+    at_ipopt_time = [b for t, b in nm["trace"] if t <= ipopt["wall_time_s"]]
+    reached = [t for t, b in nm["trace"] if b <= ipopt["objective"]]
+    nm["objective_at_ipopt_time"] = at_ipopt_time[-1] if at_ipopt_time else None
+    nm["time_to_ipopt_objective_s"] = reached[0] if reached else None
+    trace = nm.pop("trace")
+    nm["trace_every_50"] = trace[::50]
+    print(f"  -> {nm['objective']:.5g} in {nm['wall_time_s']:.1f} s "
+          f"({nm['evaluations']} runs); at Ipopt's time: {nm['objective_at_ipopt_time']}; "
+          f"reaches Ipopt's objective after: {nm['time_to_ipopt_objective_s']} s")
+    record = {"benchmark": "tune_speed", "controller": args.controller, "preset": args.preset,
+              "freq_hz": args.freq, "goal_s": 30.0, "machine": machine_info(),
+              "ipopt": ipopt, "nelder_mead": nm}
+    atomic_write_text(Path(args.out), json.dumps(record, indent=2) + "\n")
+    print(f"-> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

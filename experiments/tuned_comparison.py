@@ -1,0 +1,183 @@
+"""The paper's PID vs cascade comparison with both controllers tuned by the same optimiser.
+
+For each preset and each reference frequency, both the PID and the cascade are
+tuned by :func:`mpc.tuning.tune_gains` on that frequency's sinusoid (4 + 3 sin mm,
+from the SIMC rule, tmax 90 °C, 10 V), then both the SIMC and the tuned gains are
+run on the benchmark's exact simulation (two periods, ≥ 20 s; RMSE over the last
+period). Question: does the cascade's advantage survive when both are tuned
+equally well?
+
+The tuning horizon is the benchmark run, capped at ``--tune-cap`` seconds
+(default 100 s: at 0.005 Hz the tuner sees the first half period, rise and fall);
+the evaluation always uses the full run.
+
+    .venv/bin/python experiments/tuned_comparison.py [--quick] [--out out/tuned_comparison]
+
+Writes ``results.json``, ``table.md`` and ``rmse_vs_frequency.png`` (and every
+tuned GAINS file under ``gains/``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from mpc.tuning import TuningFailed, TuningSettings, make_controller, tune_gains
+from sma_casadi.bench import machine_info
+from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
+from sma_casadi.data import atomic_write_text
+from sma_casadi.parameters import preset
+from sma_casadi.reference import Sine
+from sma_casadi.tuning_rules import default_gains
+
+PRESETS = ("paper", "flexinol_381um")
+FREQS = (0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
+QUICK_FREQS = (0.02, 0.2, 1.0)
+CONTROLLERS = ("pid", "cascade")
+
+
+def evaluate(kind, gains, params, settings, freq):
+    """Benchmark metrics of these gains at this frequency (exact controller)."""
+    run = run_closed_loop(make_controller(kind, gains, settings.limits(params)), params,
+                          Sine(freq), ClosedLoopSettings(sample_time=settings.sample_time))
+    return run.metrics.to_dict()
+
+
+def run_case(preset_name, freq, kind, base, cap, gains_dir, progress=print):
+    """Tune one controller at one frequency on one preset; returns a result row."""
+    params = preset(preset_name)
+    reference = Sine(freq)
+    settings = replace(base, references=(reference,),
+                       duration=min(reference.default_duration(), cap))
+    simc = default_gains(kind, params, settings.limits(params))
+    row = {"preset": preset_name, "freq_hz": freq, "controller": kind,
+           "tuning_duration_s": settings.duration, "simc": evaluate(kind, simc, params,
+                                                                   settings, freq),
+           "simc_gains": simc.to_dict()}
+    start = time.perf_counter()
+    try:
+        result = tune_gains(kind, params, settings, progress=None)
+        result.save(gains_dir / f"{preset_name}_{kind}_{freq}.json")
+        row.update(status="tuned", tuned_gains=result.gains.to_dict(),
+                   tuned=evaluate(kind, result.gains, params, settings, freq),
+                   tuning_objective=result.objective,
+                   tuning_initial_objective=result.initial_objective,
+                   ipopt_status=result.status, iterations=result.iterations)
+    except TuningFailed as err:
+        # keep the start: a failed tuning must not count as tuned gains
+        row.update(status="failed", reason=str(err), tuned_gains=simc.to_dict(),
+                   tuned=row["simc"])
+    row["tuning_time_s"] = time.perf_counter() - start
+    if progress:
+        progress(f"  {preset_name:>15s} {freq:>6g} Hz {kind:>8s}: RMSE SIMC "
+                 f"{row['simc']['rmse_mm']:.3f} -> tuned {row['tuned']['rmse_mm']:.3f} mm, "
+                 f"max T {row['tuned']['max_temperature_C']:.1f} °C "
+                 f"[{row['status']}, {row['tuning_time_s']:.0f} s]")
+    return row
+
+
+def table(rows) -> str:
+    """Markdown table: RMSE of both controllers, SIMC and tuned, and the cascade/PID ratio."""
+    lines = ["| preset | f [Hz] | PID SIMC | cascade SIMC | ratio SIMC | PID tuned | "
+             "cascade tuned | ratio tuned | max T tuned PID / cascade [°C] |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    by_key = {(r["preset"], r["freq_hz"], r["controller"]): r for r in rows}
+    for p in dict.fromkeys(r["preset"] for r in rows):
+        for f in sorted({r["freq_hz"] for r in rows if r["preset"] == p}):
+            pid, cas = by_key.get((p, f, "pid")), by_key.get((p, f, "cascade"))
+            if not (pid and cas):
+                continue
+
+            def mark(r):
+                return "" if r["status"] == "tuned" else " (failed: SIMC)"
+
+            ps, cs = pid["simc"]["rmse_mm"], cas["simc"]["rmse_mm"]
+            pt, ct = pid["tuned"]["rmse_mm"], cas["tuned"]["rmse_mm"]
+            lines.append(f"| {p} | {f:g} | {ps:.3f} | {cs:.3f} | {cs / ps:.2f} | "
+                         f"{pt:.3f}{mark(pid)} | {ct:.3f}{mark(cas)} | {ct / pt:.2f} | "
+                         f"{pid['tuned']['max_temperature_C']:.1f} / "
+                         f"{cas['tuned']['max_temperature_C']:.1f} |")
+    lines.append("")
+    lines.append("RMSE [mm] over the last period of the benchmark run; ratio = cascade / PID "
+                 "(< 1: the cascade tracks better).")
+    return "\n".join(lines)
+
+
+def plot(rows, path):
+    """RMSE against frequency, SIMC (dashed) and tuned (solid), one panel per preset."""
+    from sma_casadi.graphics import _pyplot, save_figure
+
+    plt = _pyplot()
+    presets = list(dict.fromkeys(r["preset"] for r in rows))
+    fig, axes = plt.subplots(1, len(presets), figsize=(5.2 * len(presets), 4), squeeze=False)
+    for ax, p in zip(axes[0], presets, strict=True):
+        for kind, color in zip(CONTROLLERS, ("C0", "C3"), strict=True):
+            mine = sorted((r for r in rows if r["preset"] == p and r["controller"] == kind),
+                          key=lambda r: r["freq_hz"])
+            f = [r["freq_hz"] for r in mine]
+            ax.loglog(f, [r["simc"]["rmse_mm"] for r in mine], "--", color=color, marker="o",
+                      mfc="none", label=f"{kind} SIMC")
+            ax.loglog(f, [r["tuned"]["rmse_mm"] for r in mine], "-", color=color, marker="o",
+                      label=f"{kind} tuned")
+        ax.set(title=p, xlabel="frequency [Hz]", ylabel="RMSE, last period [mm]")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    """Run the sweep and write results.json, table.md and the figure."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="out/tuned_comparison")
+    parser.add_argument("--quick", action="store_true",
+                        help=f"frequencies {QUICK_FREQS}, 20 s tuning horizons")
+    parser.add_argument("--presets", default=",".join(PRESETS))
+    parser.add_argument("--freqs", help="comma-separated [Hz] (default: the full sweep)")
+    parser.add_argument("--tune-cap", type=float, default=100.0,
+                        help="longest tuning horizon [s] (default 100)")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    freqs = tuple(float(f) for f in args.freqs.split(",")) if args.freqs else (
+        QUICK_FREQS if args.quick else FREQS)
+    cap = 20.0 if args.quick else args.tune_cap
+    base = TuningSettings(verbose=False)
+    rows, start = [], time.perf_counter()
+    cases = [(p, f, k) for p in args.presets.split(",") for f in freqs for k in CONTROLLERS]
+    print(f"tuned comparison: {len(cases)} tunings ({len(freqs)} frequencies)")
+    for i, (p, f, k) in enumerate(cases, 1):
+        print(f"[{i}/{len(cases)}]", end="")
+        rows.append(run_case(p, f, k, base, cap, out / "gains"))
+    record = {"experiment": "tuned_comparison", "machine": machine_info(),
+              "settings": {"tune_cap_s": cap, "freqs": list(freqs), "tmax": base.tmax,
+                           "vmax": base.vmax, "objective": base.objective,
+                           "effort_weight": base.effort_weight, "substeps": base.substeps},
+              "wall_time_s": time.perf_counter() - start, "rows": rows}
+    ratios = {}
+    for p in dict.fromkeys(r["preset"] for r in rows):
+        for which in ("simc", "tuned"):
+            rms = {(r["freq_hz"], r["controller"]): r[which]["rmse_mm"] for r in rows
+                   if r["preset"] == p}
+            ratio = [rms[(f, "cascade")] / rms[(f, "pid")] for f in freqs]
+            ratios[f"{p}/{which}"] = {"geometric_mean_ratio": float(np.exp(np.mean(np.log(
+                ratio)))), "cascade_better_at": [f for f, q in zip(freqs, ratio, strict=True)
+                                                 if q < 1]}
+    record["cascade_over_pid"] = ratios
+    atomic_write_text(out / "results.json", json.dumps(record, indent=2) + "\n")
+    atomic_write_text(out / "table.md", table(rows) + "\n")
+    plot(rows, out / "rmse_vs_frequency.png")
+    print(table(rows))
+    print(json.dumps(ratios, indent=1))
+    print(f"-> {out}/results.json, table.md, rmse_vs_frequency.png "
+          f"({record['wall_time_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
