@@ -244,6 +244,28 @@ class SMAModel:
         """``rk4`` accumulated over a grid: ``X = acc(x0, V, theta, H)``, V and H rows of steps."""
         return self.rk4.mapaccum("sma_rk4_acc", 1, [0], [0])
 
+    def rk4_steps(self, n: int) -> ca.Function:
+        """``rk4`` accumulated over ``n`` steps, built once per ``n`` and cached.
+
+        Building a ``mapaccum`` costs about 30 µs per step, several times what
+        evaluating it costs, so long simulations call one fixed-size block repeatedly.
+
+        Parameters
+        ----------
+        n : int
+            Steps per call.
+
+        Returns
+        -------
+        casadi.Function
+            ``X = f(x0, V, theta, H)`` with V and H of shape (1, n); X (2, n) holds the
+            state after each step.
+        """
+        cache = self.__dict__.setdefault("_rk4_steps", {})
+        if n not in cache:
+            cache[n] = self.rk4.mapaccum(f"sma_rk4_{n}", n)
+        return cache[n]
+
     def initial_state(self, params: Parameters, temperature: float | None = None,
                       martensite_fraction: float = 1.0):
         """State (T, ξ); default ambient and fully martensitic, the design's cold start.

@@ -105,6 +105,28 @@ def refine_grid(time: np.ndarray, max_step: float):
     return interval, lengths, np.cumsum(counts) - 1
 
 
+#: Largest block of RK4 steps evaluated per call (see :meth:`SMAModel.rk4_steps`).
+BLOCK = 1024
+
+
+def _integrate(model: SMAModel, x0, voltage, theta, lengths) -> np.ndarray:
+    """States after each RK4 step, in fixed-size blocks padded with zero-length steps."""
+    n = len(lengths)
+    block = min(BLOCK, 1 << max(0, (n - 1).bit_length()))   # powers of two: few sizes cached
+    blocks = -(-n // block)
+    pad = blocks * block - n
+    voltage = np.concatenate([voltage, np.zeros(pad)])
+    lengths = np.concatenate([lengths, np.zeros(pad)])
+    run = model.rk4_steps(block)
+    out = np.empty((2, blocks * block))
+    x = np.asarray(x0, dtype=float)
+    for b in range(blocks):
+        window = slice(b * block, (b + 1) * block)
+        out[:, window] = np.asarray(run(x, voltage[None, window], theta, lengths[None, window]))
+        x = out[:, window.stop - 1]
+    return out[:, :n]
+
+
 def simulate(params: Parameters, time, voltage, x0=None, model: SMAModel | None = None,
              ) -> SimulationResult:
     """Simulate an open-loop voltage profile.
@@ -139,10 +161,7 @@ def simulate(params: Parameters, time, voltage, x0=None, model: SMAModel | None 
     states[:, 0] = x0
     if len(time) > 1:
         interval, lengths, end = refine_grid(time, model.settings.max_step)
-        accumulate = model.rk4.mapaccum(len(lengths))
-        trajectory = np.asarray(accumulate(x0, voltage[interval][None, :], theta,
-                                           lengths[None, :]))
-        states[:, 1:] = trajectory[:, end]
+        states[:, 1:] = _integrate(model, x0, voltage[interval], theta, lengths)[:, end]
     outputs = np.asarray(model.outputs.map(len(time))(states, voltage[None, :], theta))
     signals = dict(zip(OUTPUT_NAMES, outputs, strict=True))
     return SimulationResult(time=time, voltage=voltage, temperature=signals["temperature_C"],

@@ -99,3 +99,18 @@ def test_result_columns_csv_and_plot(model, tmp_path):
     fig = run.plot(tmp_path / "sim.png", title="step")
     assert (tmp_path / "sim.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert len(fig.axes) == 4
+
+
+def test_blocks_do_not_change_the_result(model, monkeypatch):
+    """Long runs are integrated in fixed-size blocks; the block size is invisible."""
+    import sma_casadi.simulator as simulator
+
+    p = preset("paper")
+    time = np.sort(np.random.default_rng(2).uniform(0.0, 3.0, 200))
+    volts = np.where(time < 1.0, 6.0, 0.0)
+    whole = simulate(p, time, volts, model=model)
+    monkeypatch.setattr(simulator, "BLOCK", 7)
+    small = simulate(p, time, volts, model=model)
+    np.testing.assert_allclose(small.temperature, whole.temperature, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(small.martensite_fraction, whole.martensite_fraction, rtol=0,
+                               atol=1e-14)
