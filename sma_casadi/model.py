@@ -241,7 +241,7 @@ class SMAModel:
 
     @cached_property
     def rk4_accumulated(self) -> ca.Function:
-        """``rk4`` accumulated over a grid: ``X = acc(x0, V, theta, H)``, V and H rows of steps."""
+        """``rk4`` as a one-step ``mapaccum`` (kept for compatibility; see :meth:`rk4_steps`)."""
         return self.rk4.mapaccum("sma_rk4_acc", 1, [0], [0])
 
     def rk4_steps(self, n: int) -> ca.Function:
