@@ -66,7 +66,8 @@ class SMAModel:
     outputs : casadi.Function
         ``y = outputs(x, v, theta)``, rows :data:`OUTPUT_NAMES`.
     rk4 : casadi.Function
-        One RK4 step of length h with v held: ``x_next = rk4(x, v, theta, h)``.
+        One RK4 step of length h with v held: ``x_next = rk4(x, v, theta, h)``,
+        ξ then clipped to the hysteresis band (``ModelSettings.project_to_band``).
     """
 
     n_states = 2
