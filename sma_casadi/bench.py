@@ -103,7 +103,23 @@ class BenchSettings:
 
 @dataclass
 class BenchRow:
-    """One controller at one frequency (a BENCH.json row)."""
+    """One controller at one frequency (a BENCH.json row).
+
+    Attributes
+    ----------
+    controller : str
+    freq_hz : float
+    rmse_mm, max_abs_error_mm : float
+        Over the last full reference period.
+    max_temperature_C, energy_J : float
+        Over the whole run.
+    solve_time_ms : dict
+        ``{"median", "p99", "max"}`` of the controller's compute time per step [ms].
+    failures : int
+        Steps where the controller fell back (e.g. failed NMPC solves).
+    build_time_s : float
+        Time to build the controller (gain rule, solver construction) [s].
+    """
 
     controller: str
     freq_hz: float
@@ -144,7 +160,12 @@ class BenchResult:
                 "rows": [r.to_dict() for r in self.rows]}
 
     def write(self, path) -> Path:
-        """Write BENCH.json atomically."""
+        """Write BENCH.json atomically.
+
+        Parameters
+        ----------
+        path : str or Path
+        """
         return atomic_write_text(path, json.dumps(self.to_json(), indent=2) + "\n")
 
     def table(self) -> str:
@@ -159,12 +180,23 @@ class BenchResult:
         return "\n".join(lines)
 
     def write_trajectories(self, directory) -> list:
-        """``DIR/<controller>_<freq>.csv`` for every run."""
+        """Write ``DIR/<controller>_<freq>.csv`` for every run.
+
+        Parameters
+        ----------
+        directory : str or Path
+        """
         return [run.to_csv(Path(directory) / trajectory_filename(name, freq))
                 for (name, freq), run in self.runs.items()]
 
     def plot(self, directory) -> list:
-        """Per-frequency tracking figures and RMSE against frequency, as PNGs in ``directory``."""
+        """Per-frequency tracking figures and RMSE against frequency, as PNGs.
+
+        Parameters
+        ----------
+        directory : str or Path
+            Receives ``tracking_<freq>.png`` and ``rmse_vs_frequency.png``.
+        """
         from .graphics import _pyplot, save_figure
 
         directory = Path(directory)
@@ -193,7 +225,13 @@ class BenchResult:
 
 
 def trajectory_filename(controller: str, freq_hz: float) -> str:
-    """``<controller>_<freq>.csv`` with the frequency as ``str(float)`` writes it."""
+    """``<controller>_<freq>.csv`` with the frequency as ``str(float)`` writes it.
+
+    Parameters
+    ----------
+    controller : str
+    freq_hz : float
+    """
     return f"{controller}_{float(freq_hz)}.csv"
 
 
@@ -213,7 +251,13 @@ def machine_info() -> dict:
 
 
 def step_time_stats(seconds) -> dict:
-    """``{"median", "p99", "max"}`` in milliseconds."""
+    """``{"median", "p99", "max"}`` in milliseconds.
+
+    Parameters
+    ----------
+    seconds : array_like
+        Durations [s].
+    """
     ms = np.asarray(seconds, dtype=float) * 1e3
     if ms.size == 0:
         return {"median": float("nan"), "p99": float("nan"), "max": float("nan")}

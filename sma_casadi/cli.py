@@ -33,7 +33,12 @@ class _Parser(argparse.ArgumentParser):
 
 
 def add_parameter_options(parser: argparse.ArgumentParser) -> None:
-    """Add ``--preset``, ``--params`` and repeatable ``--set NAME=VALUE``."""
+    """Add ``--preset``, ``--params`` and repeatable ``--set NAME=VALUE``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+    """
     group = parser.add_argument_group("model parameters")
     group.add_argument("--preset", default="paper", help="built-in preset (default: paper)")
     group.add_argument("--params", metavar="FILE", help="TOML/JSON file of canonical names")
@@ -42,7 +47,12 @@ def add_parameter_options(parser: argparse.ArgumentParser) -> None:
 
 
 def parameters_from_args(args):
-    """The validated :class:`Parameters` the ``--preset/--params/--set`` options describe."""
+    """The validated :class:`Parameters` the ``--preset/--params/--set`` options describe.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+    """
     from .parameters import resolve_parameters
 
     return resolve_parameters(args.preset, args.params, args.overrides)
@@ -59,7 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (module, help_) in COMMANDS.items():
         try:
             mod = importlib.import_module(module)
-        except ModuleNotFoundError:
+        except ModuleNotFoundError as err:
+            # Skip a subcommand whose package is not installed, not one that is broken.
+            if err.name is None or not module.startswith(err.name):
+                raise
             continue
         cmd = sub.add_parser(name, help=help_, description=help_)
         add_parameter_options(cmd)
@@ -69,18 +82,37 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    """Entry point of the console script; returns the exit status."""
-    warnings.simplefilter("default")
+    """Entry point of the console script.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0 success, 2 bad input, 130 interrupted.
+    """
+    original_format = warnings.formatwarning
     warnings.formatwarning = lambda msg, cat, *a, **k: f"warning: {msg}\n"
     try:
-        args = build_parser().parse_args(argv)
-        return int(args._run(args) or 0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            args = build_parser().parse_args(argv)
+            return int(args._run(args) or 0)
     except InputError as err:
         print(f"error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"error: {where}{err.strerror or err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    finally:
+        warnings.formatwarning = original_format
 
 
 if __name__ == "__main__":

@@ -126,7 +126,7 @@ class ClosedLoopResult:
     @property
     def metrics(self) -> Metrics:
         """Tracking metrics (see :class:`Metrics`)."""
-        sample_time = self.time[1] - self.time[0]
+        sample_time = self.time[1] - self.time[0] if len(self.time) > 1 else self.metrics_window
         window = self.time >= self.time[-1] + sample_time - self.metrics_window - 1e-9
         error = self.error[window]
         power = self.voltage * self.current
@@ -141,11 +141,24 @@ class ClosedLoopResult:
                                              self.temperature, self.voltage), strict=True))
 
     def to_csv(self, path):
-        """Write ``time_s, reference_mm, position_mm, temperature_C, voltage_V`` (atomically)."""
+        """Write ``time_s, reference_mm, position_mm, temperature_C, voltage_V`` (atomically).
+
+        Parameters
+        ----------
+        path : str or Path
+        """
         return write_csv(path, self.columns())
 
     def plot(self, path=None, title=None, others=()):
-        """Position vs reference, temperature and voltage; ``others`` are overlaid results.
+        """Position vs reference, temperature and voltage.
+
+        Parameters
+        ----------
+        path : str or Path, optional
+            Save as PNG there.
+        title : str, optional
+        others : sequence of ClosedLoopResult
+            Runs overlaid on the same axes (e.g. other controllers).
 
         Returns
         -------

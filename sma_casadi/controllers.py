@@ -127,6 +127,23 @@ def pid_update(memory, measurement, reference, gains, lower, upper, sample_time,
     saturation (it is clamped to the range that keeps ``p + i + d`` within limits,
     widened to include its current value).
 
+    Parameters
+    ----------
+    memory : casadi.SX
+        ``[integral, derivative, previous_measurement]``.
+    measurement, reference : casadi.SX
+        Controlled variable and its set-point.
+    gains : casadi.SX
+        ``[kp, ki, kd]``.
+    lower, upper : float
+        Output limits.
+    sample_time : float
+        Ts [s].
+    derivative_filter : float
+        Time constant of the derivative filter [s].
+    smoothing : float
+        0: exact min/max; > 0: softplus blends of this width.
+
     Returns
     -------
     (output, memory_next)
@@ -181,7 +198,13 @@ class SymbolicController:
         raise NotImplementedError
 
     def initial_memory(self, measurement) -> np.ndarray:
-        """Controller memory at start-up from the first measurement (no derivative kick)."""
+        """Controller memory at start-up from the first measurement (no derivative kick).
+
+        Parameters
+        ----------
+        measurement : array_like
+            ``[position_mm, temperature_C]``.
+        """
         raise NotImplementedError
 
     @property
@@ -190,13 +213,33 @@ class SymbolicController:
         return self.gains.to_vector()
 
     def reset(self, measurement, time: float = 0.0) -> None:
-        """Initialise the memory from the first measurement (vector or dict)."""
+        """Initialise the memory from the first measurement.
+
+        Parameters
+        ----------
+        measurement : array_like or dict
+            ``[position_mm, temperature_C]`` or a dict with those keys.
+        time : float
+            Start time [s] (unused; part of the controller protocol).
+        """
         self._memory = self.initial_memory(_as_vector(measurement))
 
     def step(self, time: float, measurement, reference_preview) -> float:
-        """Voltage for this sample; ``reference_preview[0]`` is the current reference.
+        """Voltage for this sample.
 
-        ``measurement`` is ``[position_mm, temperature_C]`` or a dict with those keys.
+        Parameters
+        ----------
+        time : float
+            Sample time [s] (unused; part of the controller protocol).
+        measurement : array_like or dict
+            ``[position_mm, temperature_C]`` or a dict with those keys.
+        reference_preview : array_like
+            Reference [mm]; element 0 is the current one.
+
+        Returns
+        -------
+        float
+            Voltage held until the next sample [V].
         """
         measurement = _as_vector(measurement)
         voltage, memory, _ = self.step_function(self._memory, measurement,
@@ -225,7 +268,13 @@ class PIDController(SymbolicController):
         return voltage, memory_next, reference
 
     def initial_memory(self, measurement) -> np.ndarray:
-        """Integral and derivative at zero, previous measurement = first position."""
+        """Integral and derivative at zero, previous measurement = first position.
+
+        Parameters
+        ----------
+        measurement : array_like
+            ``[position_mm, temperature_C]``.
+        """
         return np.array([0.0, 0.0, float(measurement[0])])
 
 
@@ -256,7 +305,13 @@ class CascadePIDController(SymbolicController):
         return voltage, ca.vertcat(outer, inner), temperature_ref
 
     def initial_memory(self, measurement) -> np.ndarray:
-        """Outer integrator at ambient, inner at zero, previous measurements = first ones."""
+        """Outer integrator at ambient, inner at zero, previous measurements = first ones.
+
+        Parameters
+        ----------
+        measurement : array_like
+            ``[position_mm, temperature_C]``.
+        """
         return np.array([self.limits.ambient_temperature, 0.0, float(measurement[0]),
                          0.0, 0.0, float(measurement[1])])
 
@@ -298,6 +353,10 @@ def gains_from_dict(kind: str, gains: dict, source: str = "gains"):
 def load_gains(path):
     """Read a GAINS.json file.
 
+    Parameters
+    ----------
+    path : str or Path
+
     Returns
     -------
     (str, PIDGains or CascadeGains)
@@ -321,7 +380,17 @@ def load_gains(path):
 
 
 def save_gains(path, kind: str, gains, **extra):
-    """Write a GAINS.json (``controller``, ``gains`` and the ``extra`` fields), atomically."""
+    """Write a GAINS.json atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+    kind : {"pid", "cascade"}
+    gains : PIDGains or CascadeGains
+    **extra
+        Further fields (``objective``, ``initial_objective``, ``max_temperature_C``,
+        ``wall_time_s``, …).
+    """
     import json
 
     from .data import atomic_write_text

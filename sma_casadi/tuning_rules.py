@@ -84,7 +84,14 @@ def fit_first_order(time, response, input_step: float) -> FirstOrderModel:
 
 
 def simc_pi(plant: FirstOrderModel, sample_time: float) -> PIDGains:
-    """SIMC PI gains with τc = θ_e = θ + Ts (module docstring, step 3)."""
+    """SIMC PI gains with τc = θ_e = θ + Ts (module docstring, step 3).
+
+    Parameters
+    ----------
+    plant : FirstOrderModel
+    sample_time : float
+        Ts [s].
+    """
     delay = plant.delay + sample_time
     closed_loop = delay
     kc = plant.time_constant / (plant.gain * (closed_loop + delay))
@@ -93,7 +100,13 @@ def simc_pi(plant: FirstOrderModel, sample_time: float) -> PIDGains:
 
 
 def operating_point(params: Parameters, model: SMAModel | None = None):
-    """Mid-stroke on the heating curve: ``(x0, v0)`` with x0 = (μ+, ξ_H(μ+))."""
+    """Mid-stroke on the heating curve: ``(x0, v0)`` with x0 = (μ+, ξ_H(μ+)).
+
+    Parameters
+    ----------
+    params : Parameters
+    model : SMAModel, optional
+    """
     model = model or SMAModel()
     temperature = params.mu_plus
     xi = float(major_curves(temperature, params.mu_plus, params.sigma_plus, params.mu_minus,
@@ -170,7 +183,14 @@ def default_gains(kind: str, params: Parameters, limits: ControllerLimits | None
 
 
 def default_controller(kind: str, params: Parameters, limits: ControllerLimits | None = None):
-    """A :class:`PIDController` or :class:`CascadePIDController` with :func:`default_gains`."""
+    """A :class:`PIDController` or :class:`CascadePIDController` with :func:`default_gains`.
+
+    Parameters
+    ----------
+    kind : {"pid", "cascade"}
+    params : Parameters
+    limits : ControllerLimits, optional
+    """
     limits = limits or ControllerLimits(ambient_temperature=params.ambient_temperature)
     gains = default_gains(kind, params, limits)
     return (PIDController if kind == "pid" else CascadePIDController)(gains, limits)
