@@ -30,6 +30,12 @@ CHECKED_MODULES = [
     "sma_casadi.errors",
     "sma_casadi.commands.simulate",
     "sma_casadi.commands.bench",
+    "sma_casadi.controllers",
+    "sma_casadi.closedloop",
+    "sma_casadi.bench",
+    "sma_casadi.cli",
+    "sma_casadi.tuning_rules",
+    "sma_casadi.reference",
 ]
 PACKAGES = ["sma_casadi", "identification", "mpc"]
 
