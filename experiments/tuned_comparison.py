@@ -8,8 +8,8 @@ period). Question: does the cascade's advantage survive when both are tuned
 equally well?
 
 The tuning horizon is the benchmark run, capped at ``--tune-cap`` seconds
-(default 100 s: at 0.005 Hz the tuner sees the first half period, rise and fall);
-the evaluation always uses the full run.
+(default 40 s: at 0.005 and 0.01 Hz the tuner sees the start-up and the first
+rise only, at 0.02 Hz most of a period); the evaluation always uses the full run.
 
     .venv/bin/python experiments/tuned_comparison.py [--quick] [--out out/tuned_comparison]
 
@@ -140,14 +140,16 @@ def main(argv=None) -> int:
                         help=f"frequencies {QUICK_FREQS}, 20 s tuning horizons")
     parser.add_argument("--presets", default=",".join(PRESETS))
     parser.add_argument("--freqs", help="comma-separated [Hz] (default: the full sweep)")
-    parser.add_argument("--tune-cap", type=float, default=100.0,
-                        help="longest tuning horizon [s] (default 100)")
+    parser.add_argument("--tune-cap", type=float, default=40.0,
+                        help="longest tuning horizon [s] (default 40)")
+    parser.add_argument("--restarts", type=int, default=1,
+                        help="Ipopt restarts per tuning (default 1)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     freqs = tuple(float(f) for f in args.freqs.split(",")) if args.freqs else (
         QUICK_FREQS if args.quick else FREQS)
-    cap = 20.0 if args.quick else args.tune_cap
-    base = TuningSettings(verbose=False)
+    cap = min(20.0, args.tune_cap) if args.quick else args.tune_cap
+    base = TuningSettings(verbose=False, restarts=args.restarts)
     rows, start = [], time.perf_counter()
     cases = [(p, f, k) for p in args.presets.split(",") for f in freqs for k in CONTROLLERS]
     print(f"tuned comparison: {len(cases)} tunings ({len(freqs)} frequencies)")
@@ -157,7 +159,8 @@ def main(argv=None) -> int:
     record = {"experiment": "tuned_comparison", "machine": machine_info(),
               "settings": {"tune_cap_s": cap, "freqs": list(freqs), "tmax": base.tmax,
                            "vmax": base.vmax, "objective": base.objective,
-                           "effort_weight": base.effort_weight, "substeps": base.substeps},
+                           "effort_weight": base.effort_weight, "substeps": base.substeps,
+                           "restarts": base.restarts},
               "wall_time_s": time.perf_counter() - start, "rows": rows}
     ratios = {}
     for p in dict.fromkeys(r["preset"] for r in rows):

@@ -41,8 +41,8 @@ def configure(parser):
     parser.add_argument("--start", metavar="GAINS.json",
                         help="start from these gains instead of the SIMC rule")
     parser.add_argument("--max-iter", type=int, default=60, help="Ipopt iterations (default 60)")
-    parser.add_argument("--substeps", type=int, default=2,
-                        help="plant RK4 steps per sample inside the optimisation (default 2)")
+    parser.add_argument("--substeps", type=int, default=1,
+                        help="plant RK4 steps per sample inside the optimisation (default 1)")
     parser.add_argument("--out", required=True, metavar="GAINS.json")
     parser.add_argument("--plot", metavar="FILE.png", help="before/after tracking and temperature")
     parser.add_argument("--quiet", action="store_true", help="no Ipopt output or progress lines")

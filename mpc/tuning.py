@@ -106,15 +106,15 @@ class TuningSettings:
     objective: str = "ise"
     effort_weight: float = 0.01
     robust: float = 0.0
-    substeps: int = 2
+    substeps: int = 1
     smoothing: float = 0.05
     iae_smoothing: float = 0.01
     temperature_margin: float = 0.3
     max_constraints: int = 1000
     gain_range: float = 20.0
     max_iter: int = 60
-    restarts: int = 1
-    stall_iterations: int = 15
+    restarts: int = 3
+    stall_iterations: int = 10
     verbose: bool = True
 
     def limits(self, params: Parameters, smoothing: float = 0.0) -> ControllerLimits:
