@@ -7,9 +7,13 @@ run on the benchmark's exact simulation (two periods, ≥ 20 s; RMSE over the la
 period). Question: does the cascade's advantage survive when both are tuned
 equally well?
 
-The tuning horizon is the benchmark run, capped at ``--tune-cap`` seconds
-(default 40 s: at 0.005 and 0.01 Hz the tuner sees the start-up and the first
-rise only, at 0.02 Hz most of a period); the evaluation always uses the full run.
+From ``--slowest-tuned`` (0.05 Hz) up, each frequency is tuned on exactly its
+benchmark run (two periods, ≥ 20 s; 40 s at 0.05 Hz). Below it, the runs last
+100–400 s, too long to unroll cheaply, and a truncated horizon only sees the
+start-up and the first rise (tried: it trades the last period's tracking for a
+faster start-up, e.g. 0.009 → 0.42 mm at 0.005 Hz). So slower frequencies
+reuse the gains tuned at ``--slowest-tuned`` (quasi-static tracking: the same
+loop traversed more slowly); the table marks them.
 
     .venv/bin/python experiments/tuned_comparison.py [--quick] [--out out/tuned_comparison]
 
@@ -30,6 +34,7 @@ import numpy as np
 from mpc.tuning import TuningFailed, TuningSettings, make_controller, tune_gains
 from sma_casadi.bench import machine_info
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
+from sma_casadi.controllers import gains_from_dict
 from sma_casadi.data import atomic_write_text
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
@@ -48,8 +53,11 @@ def evaluate(kind, gains, params, settings, freq):
     return run.metrics.to_dict()
 
 
-def run_case(preset_name, freq, kind, base, cap, gains_dir, progress=print):
-    """Tune one controller at one frequency on one preset; returns a result row."""
+def run_case(preset_name, freq, kind, base, cap, gains_dir, progress=print, reuse=None):
+    """Tune one controller at one frequency on one preset; returns a result row.
+
+    ``reuse``: a row tuned at another frequency whose gains are evaluated here instead.
+    """
     params = preset(preset_name)
     reference = Sine(freq)
     settings = replace(base, references=(reference,),
@@ -60,6 +68,19 @@ def run_case(preset_name, freq, kind, base, cap, gains_dir, progress=print):
                                                                    settings, freq),
            "simc_gains": simc.to_dict()}
     start = time.perf_counter()
+    if reuse is not None:
+        gains = gains_from_dict(kind, reuse["tuned_gains"])
+        row.update(status=reuse["status"], tuned_at_hz=reuse["freq_hz"],
+                   tuned_gains=reuse["tuned_gains"],
+                   tuned=evaluate(kind, gains, params, settings, freq),
+                   tuning_duration_s=reuse["tuning_duration_s"])
+        row["tuning_time_s"] = 0.0
+        if progress:
+            progress(f"  {preset_name:>15s} {freq:>6g} Hz {kind:>8s}: RMSE SIMC "
+                     f"{row['simc']['rmse_mm']:.3f} -> tuned@{reuse['freq_hz']:g} Hz "
+                     f"{row['tuned']['rmse_mm']:.3f} mm")
+        return row
+    row["tuned_at_hz"] = freq
     try:
         result = tune_gains(kind, params, settings, progress=None)
         result.save(gains_dir / f"{preset_name}_{kind}_{freq}.json")
@@ -94,7 +115,9 @@ def table(rows) -> str:
                 continue
 
             def mark(r):
-                return "" if r["status"] == "tuned" else " (failed: SIMC)"
+                if r["status"] != "tuned":
+                    return " (failed: SIMC)"
+                return "" if r["tuned_at_hz"] == r["freq_hz"] else " ¹"
 
             ps, cs = pid["simc"]["rmse_mm"], cas["simc"]["rmse_mm"]
             pt, ct = pid["tuned"]["rmse_mm"], cas["tuned"]["rmse_mm"]
@@ -104,7 +127,8 @@ def table(rows) -> str:
                          f"{cas['tuned']['max_temperature_C']:.1f} |")
     lines.append("")
     lines.append("RMSE [mm] over the last period of the benchmark run; ratio = cascade / PID "
-                 "(< 1: the cascade tracks better).")
+                 "(< 1: the cascade tracks better). ¹ gains tuned at the slowest tuned "
+                 "frequency, evaluated here.")
     return "\n".join(lines)
 
 
@@ -142,6 +166,8 @@ def main(argv=None) -> int:
     parser.add_argument("--freqs", help="comma-separated [Hz] (default: the full sweep)")
     parser.add_argument("--tune-cap", type=float, default=40.0,
                         help="longest tuning horizon [s] (default 40)")
+    parser.add_argument("--slowest-tuned", type=float, default=0.05,
+                        help="slower frequencies reuse the gains tuned here [Hz] (default 0.05)")
     parser.add_argument("--restarts", type=int, default=1,
                         help="Ipopt restarts per tuning (default 1)")
     args = parser.parse_args(argv)
@@ -151,16 +177,26 @@ def main(argv=None) -> int:
     cap = min(20.0, args.tune_cap) if args.quick else args.tune_cap
     base = TuningSettings(verbose=False, restarts=args.restarts)
     rows, start = [], time.perf_counter()
-    cases = [(p, f, k) for p in args.presets.split(",") for f in freqs for k in CONTROLLERS]
-    print(f"tuned comparison: {len(cases)} tunings ({len(freqs)} frequencies)")
+    slowest = min((f for f in freqs if f >= args.slowest_tuned), default=min(freqs))
+    # tune from the slowest tuned frequency up, then evaluate its gains below it
+    order = sorted(freqs, key=lambda f: (f < slowest, f if f >= slowest else -f))
+    cases = [(p, f, k) for p in args.presets.split(",") for f in order for k in CONTROLLERS]
+    print(f"tuned comparison: {len(cases)} cases ({len(freqs)} frequencies, tuned from "
+          f"{slowest:g} Hz up)")
+    tuned = {}
     for i, (p, f, k) in enumerate(cases, 1):
         print(f"[{i}/{len(cases)}]", end="")
-        rows.append(run_case(p, f, k, base, cap, out / "gains"))
+        row = run_case(p, f, k, base, cap, out / "gains", reuse=tuned.get((p, k))
+                       if f < slowest else None)
+        if f == slowest:
+            tuned[(p, k)] = row
+        rows.append(row)
+    rows.sort(key=lambda r: (r["preset"], r["freq_hz"], r["controller"]))
     record = {"experiment": "tuned_comparison", "machine": machine_info(),
               "settings": {"tune_cap_s": cap, "freqs": list(freqs), "tmax": base.tmax,
                            "vmax": base.vmax, "objective": base.objective,
                            "effort_weight": base.effort_weight, "substeps": base.substeps,
-                           "restarts": base.restarts},
+                           "restarts": base.restarts, "slowest_tuned_hz": slowest},
               "wall_time_s": time.perf_counter() - start, "rows": rows}
     ratios = {}
     for p in dict.fromkeys(r["preset"] for r in rows):
