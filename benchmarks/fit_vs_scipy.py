@@ -1,0 +1,176 @@
+"""Benchmark: ``identification.fit`` against scipy least_squares + solve_ivp with FD Jacobians.
+
+Same data for both (3 experiments × 3000 samples at 10 ms: steps, staircase with
+minor loops, PRBS; temperature and position with noise 0.3 °C / 0.02 mm),
+same 6 estimated parameters, same start, bounds, scaling, weights and
+initial-state rule. The baseline is what a user would otherwise write: the
+model's right-hand side in Python, ``solve_ivp`` (RK45, ``max_step`` = sample
+time so that the zero-order-hold input is seen, rtol 1e-6) and
+``least_squares`` (trf, 2-point finite-difference Jacobian).
+
+Accuracy is compared on the parameter error against the truth (in units of
+the reported std) and on the cost of both answers evaluated by the same model.
+
+Run: ``.venv/bin/python benchmarks/fit_vs_scipy.py --out out/bench_fit_vs_scipy.json``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import casadi
+import numpy as np
+
+from identification import FitSettings, fit
+from identification.problem import FitProblem
+from identification.synthetic import write_synthetic_logs
+from sma_casadi.data import atomic_write_text, read_log
+from sma_casadi.parameters import Parameters
+
+TRUTH = Parameters().replace(h0=50.0, h2=0.0035, mu_plus=75.0, sigma_plus=4.0, mu_minus=45.0,
+                             sigma_minus=3.5)
+START = Parameters()  # the paper preset
+ESTIMATE = ["h0", "h2", "mu_plus", "sigma_plus", "mu_minus", "sigma_minus"]
+SIGMA = {"temperature_C": 0.3, "position_mm": 0.02}
+
+
+def make_rhs(theta, time, voltage, smoothing=0.01):
+    """The model's right-hand side in plain Python (what a scipy user writes)."""
+    (rho, c, vol, area, t_e, h0, h1, h2, r_m, r_a, mp, sp, mm, sm, stroke) = theta
+    l_m = area * area / (4 * math.pi * vol)
+    dt = time[1] - time[0]
+    n = len(time)
+    sq2 = math.sqrt(2.0)
+    sq2pi = math.sqrt(2.0 * math.pi)
+
+    def rhs(t, x):
+        temp, xi = x
+        u = voltage[min(int(t / dt + 1e-9), n - 1)]
+        length = l_m - stroke * (1 - xi)
+        resistance = (xi * r_m + (1 - xi) * r_a) * length * length / vol
+        tdot = (u * u / resistance - (h0 + h1 * temp + h2 * temp * temp) * area * (temp - t_e)) / (
+            rho * c * vol)
+        hp = 0.5 * (1 + math.erf((temp - mp) / (sp * sq2)))
+        hm = 0.5 * (1 + math.erf((temp - mm) / (sm * sq2)))
+        band = max(hm - hp, 1e-12)
+        gp = math.exp(-0.5 * ((temp - mp) / sp) ** 2) / (sp * sq2pi)
+        gm = math.exp(-0.5 * ((temp - mm) / sm) ** 2) / (sm * sq2pi)
+        heat = -gp * min(max((xi - (1 - hm)) / band, 0.0), 1.0)
+        cool = -gm * min(max(((1 - hp) - xi) / band, 0.0), 1.0)
+        w = 0.5 * (1 + math.tanh(tdot / smoothing))
+        return [tdot, tdot * (w * heat + (1 - w) * cool)]
+
+    return rhs
+
+
+def scipy_fit(logs, problem):
+    """least_squares(trf, 2-point FD) around solve_ivp(RK45): the baseline."""
+    from scipy.integrate import solve_ivp
+    from scipy.optimize import least_squares
+
+    base = problem.base_vector
+    idx = list(problem.est_index)
+    scale = problem.scale
+    n_sim = [0]
+
+    def residuals(z):
+        theta = base.copy()
+        theta[idx] = z * scale
+        out = []
+        for log in logs:
+            t0 = float(log.channels["temperature_C"][0])
+            hp = 0.5 * (1 + math.erf((t0 - theta[10]) / (theta[11] * math.sqrt(2))))
+            rhs = make_rhs(theta, log.time, log.voltage)
+            dt = log.time[1] - log.time[0]
+            sol = solve_ivp(rhs, (log.time[0], log.time[-1]), [t0, 1 - hp], t_eval=log.time,
+                            method="RK45", max_step=dt, rtol=1e-6, atol=1e-8)
+            n_sim[0] += 1
+            if not sol.success or sol.y.shape[1] != len(log.time):
+                return np.full(sum(2 * len(lg.time) for lg in logs), 1e6)
+            temp, xi = sol.y
+            pos = 1e3 * theta[14] * (1 - xi)
+            out += [(temp - log.channels["temperature_C"]) / SIGMA["temperature_C"],
+                    (pos - log.channels["position_mm"]) / SIGMA["position_mm"]]
+        return np.concatenate(out)
+
+    z0 = np.asarray([getattr(START, n) for n in ESTIMATE]) / scale
+    started = time.perf_counter()
+    sol = least_squares(residuals, z0, jac="2-point", method="trf",
+                        bounds=(problem.lower[: problem.n_z], problem.upper[: problem.n_z]),
+                        x_scale=1.0, verbose=0)
+    wall = time.perf_counter() - started
+    return {"values": dict(zip(ESTIMATE, (sol.x * scale).tolist(), strict=True)),
+            "wall_time_s": wall, "nfev": int(sol.nfev), "njev": int(sol.njev or 0),
+            "simulations": n_sim[0], "status": int(sol.status), "message": sol.message}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="out/bench_fit_vs_scipy.json")
+    parser.add_argument("--samples", type=int, default=3000, help="samples per experiment")
+    parser.add_argument("--skip-scipy", action="store_true")
+    args = parser.parse_args(argv)
+    dt = 0.01
+    duration = (args.samples - 1) * dt
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = write_synthetic_logs(TRUTH, tmp, duration=duration, dt=dt, seed=7)
+        logs = [read_log(p) for p in paths]
+    settings = FitSettings(sigma=SIGMA)
+    t = time.perf_counter()
+    ours = fit(logs, ESTIMATE, base=START, settings=settings)
+    ours_cold = time.perf_counter() - t
+    t = time.perf_counter()
+    ours = fit(logs, ESTIMATE, base=START, settings=settings)
+    ours_warm = time.perf_counter() - t
+    problem = FitProblem(logs, ESTIMATE, START, settings)
+
+    def model_cost(values):
+        u = np.r_[np.asarray([values[n] for n in ESTIMATE]) / problem.scale]
+        r = problem.raw_residuals(u) * problem.weights(SIGMA)
+        return 0.5 * float(r @ r)
+
+    def errors(values):
+        return {n: {"value": values[n], "error": values[n] - getattr(TRUTH, n),
+                    "error_in_std": (values[n] - getattr(TRUTH, n)) / ours.std[n]}
+                for n in ESTIMATE}
+
+    rows = {"casadi_lm": {"wall_time_s": ours_warm, "wall_time_cold_s": ours_cold,
+                          "iterations": ours.iterations, "status": ours.status,
+                          "cost": model_cost(ours.values), "parameters": errors(ours.values),
+                          "std": ours.std}}
+    print(f"identification.fit: {ours_warm:.2f} s (cold, incl. C compile: {ours_cold:.2f} s), "
+          f"{ours.iterations} iterations, cost {rows['casadi_lm']['cost']:.2f}")
+    if not args.skip_scipy:
+        base = scipy_fit(logs, problem)
+        base["cost"] = model_cost(base["values"])
+        base["parameters"] = errors(base["values"])
+        rows["scipy_least_squares_solve_ivp"] = base
+        print(f"scipy baseline: {base['wall_time_s']:.1f} s, {base['simulations']} simulations,"
+              f" cost {base['cost']:.2f}")
+        rows["speedup"] = base["wall_time_s"] / ours_warm
+        rows["speedup_cold"] = base["wall_time_s"] / ours_cold
+        print(f"speed-up: {rows['speedup']:.1f}x (cold {rows['speedup_cold']:.1f}x)")
+    worst = {k: max(abs(p["error_in_std"]) for p in v["parameters"].values())
+             for k, v in rows.items() if isinstance(v, dict)}
+    print("largest |error| / std:", {k: round(v, 2) for k, v in worst.items()})
+    doc = {"settings": {"experiments": len(logs), "samples_per_experiment": args.samples,
+                        "dt_s": dt, "estimate": ESTIMATE, "channels": list(SIGMA),
+                        "noise": SIGMA, "truth": {n: getattr(TRUTH, n) for n in ESTIMATE},
+                        "start": {n: getattr(START, n) for n in ESTIMATE},
+                        "baseline": "least_squares(trf, 2-point) + solve_ivp(RK45, "
+                                    "max_step=dt, rtol=1e-6, atol=1e-8)"},
+           "machine": {"cpu": platform.processor() or platform.machine(),
+                       "python": platform.python_version(), "casadi": casadi.__version__},
+           "results": rows, "max_abs_error_in_std": worst}
+    atomic_write_text(Path(args.out), json.dumps(doc, indent=2) + "\n")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
