@@ -746,6 +746,7 @@ class _Verified:
 
 
 def _verify(kind, q, smoothed, scaling, params, settings) -> _Verified:
+    q = np.clip(q, *scaling.bounds())  # Ipopt may step 1e-8 outside (bound_relax_factor)
     gains = _gains_from_vector(kind, scaling.gains(q))
     return _Verified(q, smoothed, gains, *evaluate_gains(kind, gains, params, settings))
 
