@@ -5,7 +5,8 @@ Both tune the same six gains on the same scenario (paper preset, 4 + 3 sin(2π 0
 :mod:`mpc.tuning` (smoothed, unrolled closed loop, then exact verification);
 Nelder–Mead (scipy) minimises the exact re-simulation objective itself
 (:func:`mpc.tuning.exact_objective`, tmax as a quadratic penalty) over the same
-decision variables, with an evaluation budget. Goal: Ipopt under 30 s.
+decision variables, with an evaluation budget. Goal: Ipopt under 30 s. CPU
+times are reported beside wall times: on a shared machine they are steadier.
 
     .venv/bin/python benchmarks/tune_speed.py [--out out/bench/tune_speed.json]
         [--preset paper] [--freq 0.2] [--nm-evaluations 1500]
@@ -35,7 +36,7 @@ def nelder_mead(kind, params, settings, budget, progress=print):
     simc = default_gains(kind, params, settings.limits(params))
     scaling = GainScaling.around(simc, settings.gain_range)
     lower, upper = scaling.bounds()
-    trace, start = [], time.perf_counter()
+    trace, start, cpu = [], time.perf_counter(), time.process_time()
 
     def cost(q):
         q = np.clip(q, lower, upper)  # the same bounds as Ipopt's
@@ -54,9 +55,10 @@ def nelder_mead(kind, params, settings, budget, progress=print):
     result = minimize(cost, q0, method="Nelder-Mead",
                       options={"maxfev": budget, "initial_simplex": np.array(simplex),
                                "xatol": 1e-4, "fatol": 1e-6})
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     gains = _gains_from_vector(kind, scaling.gains(np.clip(result.x, lower, upper)))
-    return {"wall_time_s": wall, "objective": float(result.fun), "evaluations": len(trace),
+    return {"wall_time_s": wall, "cpu_time_s": cpu, "objective": float(result.fun),
+            "evaluations": len(trace),
             "gains": gains.to_dict(), "converged": bool(result.success),
             "trace": [(t, b) for t, _, b in trace]}
 
@@ -76,8 +78,10 @@ def main(argv=None) -> int:
 
     print(f"Ipopt (exact gradients through the unrolled loop), {args.controller} "
           f"at {args.freq:g} Hz on {args.preset}")
+    cpu = time.process_time()
     result = tune_gains(args.controller, params, settings)
-    ipopt = {"wall_time_s": result.wall_time_s, "objective": result.objective,
+    ipopt = {"wall_time_s": result.wall_time_s, "cpu_time_s": time.process_time() - cpu,
+             "objective": result.objective,
              "initial_objective": result.initial_objective, "iterations": result.iterations,
              "status": result.status, "max_temperature_C": result.max_temperature_C,
              "gains": result.gains.to_dict()}

@@ -2,7 +2,8 @@
 
 For each preset and each reference frequency, both the PID and the cascade are
 tuned by :func:`mpc.tuning.tune_gains` on that frequency's sinusoid (4 + 3 sin mm,
-from the SIMC rule, tmax 90 °C, 10 V), then both the SIMC and the tuned gains are
+from the SIMC rule, tmax 90 °C, 10 V; best of two runs, one per Ipopt barrier
+strategy), then both the SIMC and the tuned gains are
 run on the benchmark's exact simulation (two periods, ≥ 20 s; RMSE over the last
 period). Question: does the cascade's advantage survive when both are tuned
 equally well?
@@ -82,7 +83,18 @@ def run_case(preset_name, freq, kind, base, cap, gains_dir, progress=print, reus
         return row
     row["tuned_at_hz"] = freq
     try:
-        result = tune_gains(kind, params, settings, progress=None)
+        # best of two tuning runs, one per barrier strategy of the first Ipopt solve
+        # (the landscape is rugged; both controllers get the same treatment)
+        results = []
+        for strategy in ("adaptive", "monotone"):
+            try:
+                results.append(tune_gains(kind, params, replace(settings, mu_strategy=strategy),
+                                          progress=None))
+            except TuningFailed as err:
+                failure = err
+        if not results:
+            raise failure
+        result = min(results, key=lambda r: r.objective)
         result.save(gains_dir / f"{preset_name}_{kind}_{freq}.json")
         row.update(status="tuned", tuned_gains=result.gains.to_dict(),
                    tuned=evaluate(kind, result.gains, params, settings, freq),
@@ -168,8 +180,8 @@ def main(argv=None) -> int:
                         help="longest tuning horizon [s] (default 40)")
     parser.add_argument("--slowest-tuned", type=float, default=0.05,
                         help="slower frequencies reuse the gains tuned here [Hz] (default 0.05)")
-    parser.add_argument("--restarts", type=int, default=1,
-                        help="Ipopt restarts per tuning (default 1)")
+    parser.add_argument("--restarts", type=int, default=2,
+                        help="Ipopt restarts per tuning run (default 2)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     freqs = tuple(float(f) for f in args.freqs.split(",")) if args.freqs else (

@@ -43,9 +43,6 @@ __all__ = ["TuningSettings", "TuningScenario", "TuningResult", "TuningFailed", "
            "make_controller", "GainScaling", "TuningProblem", "CONTROLLER_KINDS"]
 
 CONTROLLER_KINDS = ("pid", "cascade")
-_STATUS_OK = {"Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
-              "Search_Direction_Becomes_Too_Small", "Feasible_Point_Found",
-              "Stalled"}
 
 
 @dataclass(frozen=True)
@@ -88,6 +85,14 @@ class TuningSettings:
         Gains stay within [g/R, g·R] of the SIMC rule's g (kd within [0, R·kp·Td]).
     max_iter : int
         Ipopt iterations.
+    hessian : {"limited-memory", "exact"}
+        Ipopt's Hessian: L-BFGS, or the exact Hessian of the Lagrangian by
+        forward-over-reverse AD (about six gradients' cost per iteration).
+    mu_init, mu_strategy : float, str
+        Ipopt's initial barrier parameter and its update. The start is feasible and
+        far from tmax, and a large barrier on the many inactive temperature
+        constraints would outweigh the (normalised, ≈ 1) objective: Ipopt would trade
+        tracking for distance to tmax. Hence a small initial barrier.
     stall_iterations : int
         Stop Ipopt after this many iterations without a better feasible iterate.
     restarts : int
@@ -114,6 +119,9 @@ class TuningSettings:
     gain_range: float = 20.0
     max_iter: int = 60
     restarts: int = 3
+    hessian: str = "limited-memory"
+    mu_init: float = 1e-3
+    mu_strategy: str = "adaptive"
     stall_iterations: int = 10
     verbose: bool = True
 
@@ -133,6 +141,8 @@ class TuningSettings:
                              f"margin ({self.temperature_margin:g} °C)")
         if not self.vmax > 0:
             raise InputError(f"vmax {self.vmax:g}: must be positive")
+        if self.hessian not in ("limited-memory", "exact"):
+            raise InputError(f"hessian {self.hessian!r}: expected limited-memory or exact")
         if self.objective not in ("ise", "iae"):
             raise InputError(f"objective {self.objective!r}: expected ise or iae")
         if not 0 <= self.robust < 1:
@@ -415,19 +425,22 @@ class TuningProblem:
         self.objective_function = ca.Function("tuning_objective", [q], [objective])
         self._normaliser = 1.0
 
-    def solver(self, normaliser: float, max_iter: int, verbose: bool, recorder=None):
+    def solver(self, normaliser: float, max_iter: int, verbose: bool, recorder=None,
+               mu_strategy: str | None = None):
         """An Ipopt solver of this NLP with the objective divided by ``normaliser``."""
         options = {"iteration_callback": recorder} if recorder is not None else {}
-        options |= {"ipopt.hessian_approximation": "limited-memory",
+        options |= {"ipopt.hessian_approximation": self.settings.hessian,
                    "ipopt.max_iter": int(max_iter), "ipopt.tol": 1e-6,
                    "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 5,
                    "ipopt.print_level": 5 if verbose else 0, "print_time": False,
-                   "ipopt.sb": "yes", "ipopt.mu_strategy": "adaptive"}
+                   "ipopt.sb": "yes", "ipopt.mu_strategy": mu_strategy or self.settings.mu_strategy,
+                    "ipopt.mu_init": self.settings.mu_init}
         nlp = {"x": self.q, "f": self.objective_expr / normaliser, "g": self.constraint_expr}
         return ca.nlpsol("tune", "ipopt", nlp, options)
 
-    def solve(self, q0, max_iter: int, verbose: bool, candidates: int = 3):
-        """Run Ipopt from ``q0``.
+    def solve(self, q0, max_iter: int, verbose: bool, candidates: int = 3,
+              mu_strategy: str | None = None):
+        """Run Ipopt from ``q0`` (``mu_strategy`` overrides the settings' one).
 
         Returns
         -------
@@ -439,7 +452,7 @@ class TuningProblem:
         normaliser = start_objective if start_objective > 0 else 1.0
         recorder = _IterateRecorder(self.q.numel(), self.constraint_expr.numel(),
                                     self.temperature_bound, self.settings.stall_iterations)
-        solver = self.solver(normaliser, max_iter, verbose, recorder)
+        solver = self.solver(normaliser, max_iter, verbose, recorder, mu_strategy)
         lower, upper = self.scaling.bounds()
         try:
             solution = solver(x0=q0, lbx=lower, ubx=upper, lbg=-np.inf,
@@ -681,7 +694,11 @@ def tune_gains(kind: str, params: Parameters, settings: TuningSettings | None = 
         f"max T {initial_hottest:.1f} °C")
     margin = settings.temperature_margin
     q, best, total_iterations, problem = q0, None, 0, None
-    rounds = 0
+    rounds, idle = 0, 0
+    # restarts alternate the barrier strategy: on this rugged landscape the two take
+    # different paths, and a path that stalls for one often goes on for the other
+    strategies = (settings.mu_strategy,
+                  "adaptive" if settings.mu_strategy == "monotone" else "monotone")
     while rounds <= settings.restarts:
         if problem is None or problem.temperature_bound != settings.tmax - margin:
             problem = TuningProblem(kind, params, settings, scaling, margin)
@@ -689,7 +706,8 @@ def tune_gains(kind: str, params: Parameters, settings: TuningSettings | None = 
                 f"{sum(s.samples(settings.sample_time) for s in problem.scenarios)} samples, "
                 f"{problem.constraint_expr.numel()} temperature constraints, T ≤ "
                 f"{problem.temperature_bound:.2f} °C")
-        candidates, status, iterations = problem.solve(q, settings.max_iter, settings.verbose)
+        candidates, status, iterations = problem.solve(q, settings.max_iter, settings.verbose,
+                                                       mu_strategy=strategies[rounds % 2])
         total_iterations += iterations
         if not candidates:
             if best is not None:
@@ -713,11 +731,15 @@ def tune_gains(kind: str, params: Parameters, settings: TuningSettings | None = 
             continue
         rounds += 1
         if best is not None and not found.objective < best.objective * (1 - 1e-3):
-            break  # a restart that no longer helps
-        best, status_best = found, status
-        q = found.q
+            idle += 1
+            if idle == 2:
+                break  # restarts that no longer help
+        else:
+            best, status_best, idle = found, status, 0
+        q = best.q
         if rounds <= settings.restarts:
-            say("  restarting Ipopt from the best verified gains (fresh quasi-Newton memory)")
+            say(f"  restarting Ipopt ({strategies[rounds % 2]} barrier) from the best verified "
+                "gains, with a fresh quasi-Newton memory")
     if best is None:
         best, status_best = found, status
     q, smoothed, gains, objective, hottest, runs = (best.q, best.smoothed, best.gains,
@@ -752,9 +774,8 @@ def _verify(kind, q, smoothed, scaling, params, settings) -> _Verified:
 
 
 def _check(result: TuningResult, settings: TuningSettings) -> None:
-    where = f"tuning {result.controller} from start {result.start!r}"
-    if result.status not in _STATUS_OK:
-        raise TuningFailed(f"{where}: Ipopt stopped with {result.status}", result)
+    # Ipopt's own status is informative only: what counts is the exact re-simulation
+    where = f"tuning {result.controller} from start {result.start!r} (Ipopt: {result.status})"
     if not np.isfinite(result.objective):
         raise TuningFailed(f"{where}: the exact re-simulation is not finite", result)
     if result.max_temperature_C > settings.tmax:

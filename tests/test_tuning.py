@@ -81,7 +81,7 @@ def test_infeasible_temperature_limit_fails_cleanly():
     # above ambient, but any heating breaks it: no feasible gains in the bounds
     settings = TuningSettings(references=(Sine(0.5),), duration=2.0, substeps=1, max_iter=10,
                               tmax=PAPER.ambient_temperature + 0.5, verbose=False)
-    with pytest.raises(TuningFailed, match="from start 'simc'"):
+    with pytest.raises(TuningFailed, match="from start .simc."):
         tune_gains("pid", PAPER, settings, progress=None)
 
 
