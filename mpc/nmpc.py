@@ -65,8 +65,12 @@ class NMPCSettings:
     horizon : int
         Number of control intervals N.
     interval : float or None
-        Length of one control interval [s]; None: the controller's sample time.
-        Must be an integer multiple of the sample time.
+        Length [s] of the control intervals after the first one (the prediction's
+        sample time), an integer multiple of the controller's sample time Ts; the
+        first interval is always Ts, so the input applied now is held exactly as
+        the model assumes. None: Ts (a uniform grid). The default, 50 ms with
+        N = 20, previews 0.96 s: the cooling delay of a hysteresis reversal is
+        about 0.3 s on the ``paper`` wire, and a 0.2 s horizon does not see it.
     transcription : object
         A transcription (:class:`~mpc.transcription.MultipleShooting`,
         :class:`~mpc.transcription.DirectCollocation`) with ``discretise(...)``.
@@ -107,7 +111,7 @@ class NMPCSettings:
     """
 
     horizon: int = 20
-    interval: float | None = None
+    interval: float | None = 0.05
     transcription: object = field(default_factory=MultipleShooting)
     solver: str = "sqp-qrqp"
     max_iter: int = 3
@@ -119,7 +123,7 @@ class NMPCSettings:
     slack_weight: float = 1.0
     temperature_margin: float = 0.5
     switch_smoothing: float = 0.5
-    fallback_infeasibility: float = 5.0
+    fallback_infeasibility: float = 50.0
     jit: bool = False
 
 
@@ -186,6 +190,14 @@ class NMPC:
                              f"{self.limits.sample_time} s")
         self.interval = interval
         self.steps_per_interval = int(round(ratio))
+        ts = self.limits.sample_time
+        #: Interval lengths [s]: Ts, then N − 1 of ``interval``.
+        self.intervals = [ts] + [interval] * (s.horizon - 1)
+        #: Node times from now [s], N + 1 of them.
+        self.node_times = np.concatenate([[0.0], np.cumsum(self.intervals)])
+        #: Node indices into the per-sample reference preview.
+        self.node_samples = np.concatenate([[0], 1 + self.steps_per_interval
+                                            * np.arange(s.horizon)]).astype(int)
         self.model = SMAModel(ModelSettings(switch_smoothing=s.switch_smoothing))
         self._build_nlp()
 
@@ -199,11 +211,12 @@ class NMPC:
         voltage = vmax * ca.sqrt(ca.fmax(u, 0) + _POWER_FLOOR)
         dynamics = ca.Function("sma_power_dynamics", [x, u],
                                [self.model.dynamics(x, voltage, theta)])
-        disc = s.transcription.discretise(dynamics, 2, 1, n, self.interval)
+        disc = s.transcription.discretise(dynamics, 2, 1, self.intervals)
         self._disc = disc
         slacks = [ca.SX.sym(f"s_{k}") for k in range(n + 1)]
         reference = ca.SX.sym("reference", n + 1)
         previous_u = ca.SX.sym("u_previous")
+        guide_on = ca.SX.sym("guide_on")
         stroke_mm = 1e3 * p.stroke
         tlimit = self.limits.tmax - s.temperature_margin
 
@@ -232,9 +245,15 @@ class NMPC:
             linear += s.temperature_penalty * slacks[k]
             residuals.append(math.sqrt(s.slack_weight) * slacks[k])
             if k >= 1:
+                # Node k stands for its interval: weights ∝ its length (an integral cost).
+                scale = self.intervals[k - 1] / self.interval
                 position = stroke_mm * (1 - xk[1])
-                residuals.append(math.sqrt(s.position_weight) * (position - reference[k]))
-                residuals.append(math.sqrt(s.guide_weight) * (xk[0] - guide[k]))
+                residuals.append(math.sqrt(scale * s.position_weight) * (position - reference[k]))
+                # One-sided, and only while the wire is short of the reference: in
+                # the flat band of a reversal it would otherwise pull T to the
+                # heating curve and make the wire overshoot.
+                residuals.append(math.sqrt(scale * s.guide_weight) * guide_on
+                                 * ca.fmax(guide[k] - xk[0], 0))
             if k < n:
                 before = previous_u if k == 0 else disc.controls[k - 1]
                 residuals.append(math.sqrt(s.rate_weight) * (disc.controls[k] - before))
@@ -243,7 +262,7 @@ class NMPC:
         r = ca.vertcat(*residuals)
         self._residual_count = r.numel()
         f = ca.sumsqr(r) + linear
-        nlp_p = ca.vertcat(reference, previous_u)
+        nlp_p = ca.vertcat(reference, previous_u, guide_on)
         self.n_w, self.n_g = w.numel(), g.numel()
         self._stage_w = blocks_w[0].numel()
         self._stage_g = blocks_g[0].numel()
@@ -345,39 +364,67 @@ class NMPC:
         return np.concatenate([w, np.zeros(self.n_w + self.n_g), [0.0]])
 
     @cached_property
-    def _shift_index(self) -> tuple[np.ndarray, np.ndarray]:
-        """Index maps moving every stage block one interval earlier (last one repeated)."""
+    def shift_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """Linear maps (M_w, M_g) moving a solution one sample Ts later in time.
+
+        New node j sits at old time ``node_times[j] + Ts``: states, slacks and their
+        multipliers are interpolated between the old nodes around it; inputs,
+        helpers and defect multipliers come from the old interval containing it.
+        On a uniform grid this is the classic block shift (last block repeated).
+        """
         n, sw, sg = self.settings.horizon, self._stage_w, self._stage_g
-        iw = np.concatenate([np.arange(sw) + min(k + 1, n - 1) * sw for k in range(n)])
-        # The final block [x_N, s_N] stays put (x_N is the best guess of the new x_N).
-        iw = np.concatenate([iw, n * sw + np.arange(self.n_w - n * sw)])
-        # Last stage: its state is the old x_N.
-        iw[(n - 1) * sw:(n - 1) * sw + 2] = n * sw + np.arange(2)
-        ig = np.concatenate([np.arange(sg) + min(k + 1, n - 1) * sg for k in range(n)])
-        ig = np.concatenate([ig, n * sg + np.arange(self.n_g - n * sg)])
-        return iw, ig
+        old = self.node_times
+        new = np.minimum(old + self.limits.sample_time, old[-1])
+        mw = np.zeros((self.n_w, self.n_w))
+        mg = np.zeros((self.n_g, self.n_g))
+
+        def node_weights(t):
+            i = min(int(np.searchsorted(old, t, side="right")) - 1, n - 1)
+            a = (t - old[i]) / (old[i + 1] - old[i])
+            return [(i, 1.0 - a), (i + 1, a)]
+
+        def node_offset(k):
+            return k * sw
+
+        for j in range(n + 1):
+            for i, weight in node_weights(new[j]):
+                for r in (0, 1):  # T, ξ
+                    mw[node_offset(j) + r, node_offset(i) + r] += weight
+                slack_new = j * sw + 3 if j < n else n * sw + 2
+                slack_old = i * sw + 3 if i < n else n * sw + 2
+                mw[slack_new, slack_old] += weight
+                mg[j * sg, i * sg] += weight  # path constraint of the node
+            if j < n:
+                source = min(int(np.searchsorted(old, new[j], side="right")) - 1, n - 1)
+                mw[j * sw + 2, source * sw + 2] = 1.0  # input
+                for r in range(4, sw):  # helpers
+                    mw[j * sw + r, source * sw + r] = 1.0
+                for r in range(1, sg):  # defects
+                    mg[j * sg + r, source * sg + r] = 1.0
+        return mw, mg
 
     def shift(self, warm) -> np.ndarray:
-        """Shift a warm-start vector by one control interval (primal and dual)."""
+        """Shift a warm-start vector by one sample (primal and dual, see :attr:`shift_matrices`)."""
         warm = np.asarray(warm, dtype=float)
-        iw, ig = self._shift_index
+        mw, mg = self.shift_matrices
         w, lam_x, lam_g = np.split(warm[:-1], [self.n_w, 2 * self.n_w])
-        return np.concatenate([w[iw], lam_x[iw], lam_g[ig], warm[-1:]])
+        return np.concatenate([mw @ w, mw @ lam_x, mg @ lam_g, warm[-1:]])
 
     def node_reference(self, preview) -> np.ndarray:
         """Reference at the N + 1 nodes from a per-sample preview (subsampled)."""
         preview = np.asarray(preview, dtype=float).ravel()
-        m = self.steps_per_interval
-        nodes = preview[::m][:self.settings.horizon + 1]
-        if nodes.size < self.settings.horizon + 1:
-            nodes = np.concatenate([nodes, np.full(self.settings.horizon + 1 - nodes.size,
-                                                   preview[-1])])
-        return nodes
+        return preview[np.minimum(self.node_samples, preview.size - 1)]
 
     @property
     def preview_length(self) -> int:
-        """Reference samples the controller needs: ``N · steps_per_interval + 1``."""
-        return self.settings.horizon * self.steps_per_interval + 1
+        """Reference samples the controller needs: up to the last node, ``node_samples[-1] + 1``."""
+        return int(self.node_samples[-1]) + 1
+
+    def guide_active(self, state, reference):
+        """1 while the measured position is short of the reference (the guide's switch)."""
+        position = 1e3 * self.params.stroke * (1 - state[1])
+        return ca.if_else(position < reference[0], 1.0, 0.0) if isinstance(
+            state, ca.MX) else float(position < float(reference[0]))
 
     # ------------------------------------------------------------------ solving
     def _bounds(self, state):
@@ -410,7 +457,8 @@ class NMPC:
         w0[:2] = state
         lbx, ubx = self._bounds(state)
         result = self.solver(x0=w0, lam_x0=lam_x0, lam_g0=lam_g0,
-                             p=np.concatenate([np.asarray(reference, float), warm[-1:]]),
+                             p=np.concatenate([np.asarray(reference, float), warm[-1:],
+                                               [self.guide_active(state, reference)]]),
                              lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
         stats = self.solver.stats()
         w = np.asarray(result["x"]).ravel()
@@ -442,7 +490,7 @@ class NMPC:
 
         - ``state``: (T [°C], ξ); ξ is clipped to [0, 1] (ξ = 1 − position/stroke).
         - ``reference``: position reference [mm] at the H = N + 1 node times
-          t, t + interval, …, t + N·interval.
+          :attr:`node_times` from now (t, t + Ts, t + Ts + interval, …).
         - ``warm``: the previous call's ``warm_next`` (first call:
           :meth:`initial_warm_start`), ``[w, λ_x, λ_g, u_previous]``.
         - ``voltage``: to apply now [V], in [0, vmax].
@@ -473,13 +521,14 @@ class NMPC:
             ca.DM(np.where(fixed > 0, 0.0, self._ubx))
         w0 = ca.vertcat(clipped, w0[2:])
         result = solver(x0=w0, lam_x0=lam_x0, lam_g0=lam_g0,
-                        p=ca.vertcat(reference, previous_u), lbx=lbx, ubx=ubx,
+                        p=ca.vertcat(reference, previous_u,
+                                     self.guide_active(clipped, reference)), lbx=lbx, ubx=ubx,
                         lbg=self._lbg, ubg=self._ubg)
         u0 = ca.fmin(ca.fmax(result["x"][int(self._iu[0])], 0), 1)
         voltage = self.limits.vmax * ca.sqrt(u0)
-        iw, ig = self._shift_index
-        warm_next = ca.vertcat(result["x"][list(iw)], result["lam_x"][list(iw)],
-                               result["lam_g"][list(ig)], u0)
+        mw, mg = (ca.sparsify(ca.DM(m)) for m in self.shift_matrices)
+        warm_next = ca.vertcat(ca.mtimes(mw, result["x"]), ca.mtimes(mw, result["lam_x"]),
+                               ca.mtimes(mg, result["lam_g"]), u0)
         return ca.Function("nmpc_step", [state, reference, warm], [voltage, warm_next],
                            ["state", "reference", "warm"], ["voltage", "warm_next"])
 
@@ -557,11 +606,10 @@ class NMPCController:
             self.failures += 1
             voltage = float(problem.limits.vmax * math.sqrt(
                 np.clip(self._warm[problem._iu[0]], 0.0, 1.0)))
-            self._warm = problem.shift(self._warm) if problem.steps_per_interval == 1 \
-                else self._warm
+            self._warm = problem.shift(self._warm)
             self._warm[-1] = (voltage / problem.limits.vmax) ** 2
             return voltage
-        self._warm = problem.shift(solution) if problem.steps_per_interval == 1 else solution
+        self._warm = problem.shift(solution)
         return plan.voltage
 
 

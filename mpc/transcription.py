@@ -12,6 +12,7 @@ a block shift and structure-exploiting solvers (``fatrop``) see the OCP structur
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -47,19 +48,20 @@ class Discretisation:
 
 @dataclass(frozen=True)
 class MultipleShooting:
-    """Multiple shooting: each interval integrated by ``substeps`` RK4 steps.
+    """Multiple shooting: each interval integrated by fixed-step RK4.
 
     Parameters
     ----------
-    substeps : int
-        RK4 steps per control interval. The defect is ``x_{k+1} − Φ(x_k, u_k)``.
+    max_step : float
+        Longest RK4 step [s]; an interval of length t takes ``ceil(t / max_step)``
+        steps. The defect is ``x_{k+1} − Φ(x_k, u_k)``.
     """
 
-    substeps: int = 2
+    max_step: float = 0.01
 
-    def discretise(self, dynamics: ca.Function, n_x: int, n_u: int, horizon: int,
-                   interval: float) -> Discretisation:
-        """Transcribe ``xdot = dynamics(x, u)`` over ``horizon`` intervals of ``interval`` s.
+    def discretise(self, dynamics: ca.Function, n_x: int, n_u: int,
+                   intervals) -> Discretisation:
+        """Transcribe ``xdot = dynamics(x, u)`` over the given control intervals.
 
         Parameters
         ----------
@@ -67,30 +69,33 @@ class MultipleShooting:
             ``(x, u) -> xdot``.
         n_x, n_u : int
             Sizes of the state and of the input.
-        horizon : int
-            Number of control intervals N.
-        interval : float
-            Length of one interval [s].
+        intervals : sequence of float
+            Length of each of the N control intervals [s] (they may differ).
 
         Returns
         -------
         Discretisation
         """
-        h = interval / self.substeps
         x = ca.SX.sym("x", n_x)
         u = ca.SX.sym("u", n_u)
-        xk = x
-        for _ in range(self.substeps):
-            k1 = dynamics(xk, u)
-            k2 = dynamics(xk + h / 2 * k1, u)
-            k3 = dynamics(xk + h / 2 * k2, u)
-            k4 = dynamics(xk + h * k3, u)
-            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        flow = ca.Function("interval_flow", [x, u], [xk])
+        flows = {}
+        for length in sorted(set(float(t) for t in intervals)):
+            steps = max(1, math.ceil(length / self.max_step - 1e-9))
+            h = length / steps
+            xk = x
+            for _ in range(steps):
+                k1 = dynamics(xk, u)
+                k2 = dynamics(xk + h / 2 * k1, u)
+                k3 = dynamics(xk + h / 2 * k2, u)
+                k4 = dynamics(xk + h * k3, u)
+                xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            flows[length] = ca.Function("interval_flow", [x, u], [xk])
+        horizon = len(intervals)
         states = [ca.SX.sym(f"x_{k}", n_x) for k in range(horizon + 1)]
         controls = [ca.SX.sym(f"u_{k}", n_u) for k in range(horizon)]
         helpers = [ca.SX(0, 1) for _ in range(horizon)]
-        defects = [states[k + 1] - flow(states[k], controls[k]) for k in range(horizon)]
+        defects = [states[k + 1] - flows[float(intervals[k])](states[k], controls[k])
+                   for k in range(horizon)]
         return Discretisation(states, controls, helpers, defects,
                               helper_guess=lambda xk, uk: np.zeros(0))
 
@@ -108,9 +113,10 @@ class DirectCollocation:
 
     degree: int = 3
 
-    def discretise(self, dynamics: ca.Function, n_x: int, n_u: int, horizon: int,
-                   interval: float) -> Discretisation:
+    def discretise(self, dynamics: ca.Function, n_x: int, n_u: int,
+                   intervals) -> Discretisation:
         """Transcribe ``xdot = dynamics(x, u)``; see :meth:`MultipleShooting.discretise`."""
+        horizon = len(intervals)
         d = self.degree
         tau = np.append(0.0, ca.collocation_points(d, "legendre"))
         # Lagrange basis: C[j, r] = dℓ_j/dτ at τ_r, D[j] = ℓ_j(1).
@@ -133,7 +139,7 @@ class DirectCollocation:
             residuals = []
             for r in range(1, d + 1):
                 slope = sum(C[j, r] * points[j] for j in range(d + 1))
-                residuals.append(slope - interval * dynamics(points[r], controls[k]))
+                residuals.append(slope - intervals[k] * dynamics(points[r], controls[k]))
             end = sum(D[j] * points[j] for j in range(d + 1))
             helpers.append(z)
             defects.append(ca.vertcat(*residuals, states[k + 1] - end))

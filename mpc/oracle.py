@@ -1,0 +1,320 @@
+"""The physical limit: offline optimal control of a whole run (the benchmark's ``oracle`` row).
+
+One optimisation over the whole run with full knowledge of the reference and the
+exact plant model (the plant's own RK4 step, same sample time, same limits
+0 ≤ v ≤ vmax and T ≤ tmax as a hard constraint), minimising the benchmark's own
+metric, the squared position error over the last full period. No controller
+with the same limits can do better (up to the solver finding a local optimum).
+
+Tractability on long runs (0.005 Hz: 40 000 samples): the input is piecewise
+constant on blocks of samples, at most ``window_intervals`` blocks over the
+metrics window and ``lead_intervals`` blocks over the lead-in before it. Where
+a block is one sample (the window of every run at ≥ 0.05 Hz with the defaults)
+the oracle is an exact lower bound; on coarser blocks it is a bound for
+controllers restricted to those blocks, which at those slow references is a
+negligible restriction. Each block's position error is summed over every
+sample inside it, and T ≤ tmax is imposed at block boundaries (under a constant
+input the temperature is monotone within a block).
+
+The initial guess is the cascade PID's closed-loop run (the dead zone of the
+hysteresis makes u = 0 a stationary point, as for the NMPC); the input is
+u = (v / vmax)², as in :mod:`mpc.nmpc`.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
+from sma_casadi.controllers import ControllerLimits
+from sma_casadi.model import ModelSettings, SMAModel
+from sma_casadi.parameters import Parameters
+from sma_casadi.reference import Sine
+
+__all__ = ["OracleSettings", "OracleSolution", "solve_oracle", "OracleController",
+           "bench_factory"]
+
+_POWER_FLOOR = 1e-9
+
+
+@dataclass(frozen=True)
+class OracleSettings:
+    """How the whole-run optimal control is transcribed and solved.
+
+    Parameters
+    ----------
+    window_intervals : int
+        Most input blocks over the metrics window (the last period).
+    lead_intervals : int
+        Most input blocks before the window.
+    max_iter : int
+        Ipopt iteration limit.
+    tolerance : float
+        Ipopt tolerance.
+    max_preview : int
+        For the bench (which does not tell the run length): samples of reference
+        the controller asks for, at least the longest run (400 s at 10 ms).
+    switch_smoothing : float
+        Heating/cooling switch width ε [°C/s] of the model *optimised*; the
+        plant's own switch (0.01 °C/s) makes Ipopt crawl. The solution is played
+        back, and its RMSE reported, on the exact plant.
+    verbose : bool
+        Print Ipopt's iterations.
+    """
+
+    window_intervals: int = 2000
+    lead_intervals: int = 400
+    max_iter: int = 300
+    tolerance: float = 1e-8
+    max_preview: int = 40001
+    switch_smoothing: float = 0.5
+    verbose: bool = False
+
+
+@dataclass
+class OracleSolution:
+    """The optimal whole-run input and its predicted result.
+
+    Attributes
+    ----------
+    voltage : ndarray
+        Per sample [V].
+    position, temperature : ndarray
+        Predicted at the sample times [mm], [°C].
+    rmse_mm : float
+        Predicted RMSE over the window.
+    status : str
+        Ipopt's return status.
+    solve_time_s : float
+    blocks : (int, int)
+        Samples per block in the lead-in and in the window.
+    """
+
+    voltage: np.ndarray
+    position: np.ndarray
+    temperature: np.ndarray
+    rmse_mm: float
+    status: str
+    solve_time_s: float
+    blocks: tuple
+
+
+@lru_cache(maxsize=8)
+def _block_function(samples: int, sample_time: float, vmax: float, switch_smoothing: float):
+    """``(x, u, r[samples], theta) -> (x_next, sse)`` for one held input."""
+    model = SMAModel(ModelSettings(switch_smoothing=switch_smoothing))
+    step = model.discrete_step(sample_time)
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u")
+    r = ca.SX.sym("r", samples)
+    theta = ca.SX.sym("theta", model.n_parameters)
+    p = SMAModel.unpack(theta)
+    voltage = vmax * ca.sqrt(ca.fmax(u, 0) + _POWER_FLOOR)
+    sse = 0
+    xk = x
+    for i in range(samples):
+        position = 1e3 * p["stroke"] * (1 - xk[1])
+        sse += (position - r[i]) ** 2
+        xk = step(xk, voltage, theta)
+    return ca.Function("oracle_block", [x, u, r, theta], [xk, sse])
+
+
+def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
+                 window_samples: int, initial_state=None, settings: OracleSettings | None = None,
+                 guess_voltage=None) -> OracleSolution:
+    """Optimal open-loop input of a whole run (module docstring).
+
+    Parameters
+    ----------
+    model_params : Parameters
+        The exact plant.
+    limits : ControllerLimits
+    reference : array_like
+        Position reference [mm] at every sample of the run.
+    window_samples : int
+        Trailing samples whose squared error is minimised (the metrics window).
+    initial_state : (float, float), optional
+        Default: ambient, fully martensitic.
+    settings : OracleSettings, optional
+    guess_voltage : array_like, optional
+        Initial guess of the voltage per sample (default: a cascade PID run).
+
+    Returns
+    -------
+    OracleSolution
+    """
+    settings = settings or OracleSettings()
+    ts, vmax = limits.sample_time, limits.vmax
+    reference = np.asarray(reference, dtype=float)
+    n = reference.size
+    window_samples = min(int(window_samples), n)
+    lead = n - window_samples
+    m_lead = max(1, math.ceil(lead / settings.lead_intervals)) if lead else 1
+    m_win = max(1, math.ceil(window_samples / settings.window_intervals))
+    # Block boundaries: lead-in blocks (last may be short), then window blocks.
+    edges = list(range(0, lead, m_lead)) + list(range(lead, n, m_win)) + [n]
+    lengths = np.diff(edges)
+    theta = model_params.to_vector()
+    model = SMAModel()
+    x0 = np.asarray(initial_state or model.initial_state(model_params), dtype=float)
+    if guess_voltage is None:
+        from sma_casadi.tuning_rules import default_controller
+
+        class _Replay:
+            period = n * ts
+
+            def __call__(self, t):
+                return reference[np.minimum(np.round(np.asarray(t) / ts).astype(int), n - 1)]
+
+            def default_duration(self):
+                return n * ts
+
+        guess = run_closed_loop(default_controller("cascade", model_params, limits),
+                                model_params, _Replay(), ClosedLoopSettings(sample_time=ts))
+        guess_voltage = guess.voltage
+    guess_voltage = np.asarray(guess_voltage, dtype=float)
+    opti = ca.Opti()
+    nb = len(lengths)
+    X = opti.variable(2, nb + 1)
+    U = opti.variable(1, nb)
+    cost = 0
+    opti.subject_to(X[:, 0] == x0)
+    for length in sorted(set(lengths.tolist())):
+        idx = [b for b in range(nb) if lengths[b] == length]
+        block = _block_function(int(length), ts, vmax, settings.switch_smoothing).map(len(idx))
+        refs = np.stack([reference[edges[b]:edges[b] + length] for b in idx], axis=1)
+        x_next, sse = block(X[:, idx], U[:, idx], refs, np.tile(np.asarray(theta)[:, None],
+                                                                (1, len(idx))))
+        opti.subject_to(X[:, [b + 1 for b in idx]] == x_next)
+        weights = np.array([1.0 if edges[b] >= lead else 0.0 for b in idx])
+        cost += ca.dot(ca.DM(weights), sse.T)
+    cost = cost / window_samples
+    # A tiny regulariser on input changes keeps the lead-in (unweighted) well posed.
+    cost += 1e-6 * ca.sumsqr(U[:, 1:] - U[:, :-1])
+    opti.minimize(cost)
+    opti.subject_to(opti.bounded(0, U, 1))
+    opti.subject_to(X[0, 1:] <= limits.tmax)
+    # Initial guess: the guess voltage averaged over each block, simulated.
+    u_guess = np.array([np.mean((guess_voltage[edges[b]:edges[b + 1]] / vmax) ** 2)
+                        for b in range(nb)])
+    x_guess = np.empty((2, nb + 1))
+    x_guess[:, 0] = x0
+    for b in range(nb):
+        out = _block_function(int(lengths[b]), ts, vmax,
+                               settings.switch_smoothing)(x_guess[:, b], u_guess[b],
+                                                         reference[edges[b]:edges[b + 1]], theta)
+        x_guess[:, b + 1] = np.asarray(out[0]).ravel()
+    opti.set_initial(U, u_guess[None, :])
+    opti.set_initial(X, x_guess)
+    opti.solver("ipopt", {"print_time": False},
+                {"print_level": 5 if settings.verbose else 0, "sb": "yes",
+                 "max_iter": settings.max_iter, "tol": settings.tolerance})
+    start = _time.perf_counter()
+    try:
+        sol = opti.solve()
+        u_opt = np.asarray(sol.value(U)).ravel()
+        status = opti.stats()["return_status"]
+    except RuntimeError:
+        u_opt = np.asarray(opti.debug.value(U)).ravel()
+        status = opti.stats()["return_status"]
+    elapsed = _time.perf_counter() - start
+    u_opt = np.clip(u_opt, 0.0, 1.0)
+    voltage = np.repeat(vmax * np.sqrt(u_opt), lengths)
+    # Predicted run, sample by sample, with the plant step (what playback will give).
+    step = model.discrete_step(ts).mapaccum(n)
+    states = np.hstack([x0[:, None], np.asarray(step(x0, voltage[None, :], theta))[:, :-1]])
+    position = 1e3 * model_params.stroke * (1 - states[1])
+    error = position[lead:] - reference[lead:]
+    return OracleSolution(voltage=voltage, position=position, temperature=states[0],
+                          rmse_mm=float(np.sqrt(np.mean(error**2))), status=status,
+                          solve_time_s=elapsed, blocks=(m_lead, m_win))
+
+
+def _sine_from_preview(preview, sample_time):
+    """Frequency, offset and amplitude of a sinusoid sampled in ``preview``."""
+    preview = np.asarray(preview, dtype=float)
+    offset = 0.5 * (preview.max() + preview.min())
+    amplitude = 0.5 * (preview.max() - preview.min())
+    sign = np.signbit(preview - offset)
+    crossings = np.flatnonzero(sign[1:] != sign[:-1])
+    if crossings.size < 2:
+        raise ValueError("oracle: the reference preview holds less than one period")
+    half_period = np.mean(np.diff(crossings)) * sample_time
+    return Sine(1.0 / (2.0 * half_period), offset, amplitude)
+
+
+class OracleController:
+    """Plays back the whole-run optimum (a Python-stepped controller).
+
+    Parameters
+    ----------
+    model_params : Parameters
+        The exact plant (the oracle knows it).
+    limits : ControllerLimits
+    settings : OracleSettings, optional
+    reference : callable, optional
+        The run's reference and ``duration`` [s]: when given, the oracle solves
+        exactly that run. Otherwise (the bench, which passes only a preview) it
+        reads ``max_preview`` samples of reference at the first step, recognises
+        the sinusoid and assumes the design's run (two periods, at least 20 s,
+        window the last period).
+    duration : float, optional
+
+    Attributes
+    ----------
+    solution : OracleSolution or None
+    solve_time : float
+        Wall time of the whole-run solve [s] (spent in the first step).
+    """
+
+    def __init__(self, model_params: Parameters, limits: ControllerLimits | None = None,
+                 settings: OracleSettings | None = None, reference=None,
+                 duration: float | None = None, name: str = "oracle"):
+        self.params = model_params
+        self.limits = limits or ControllerLimits()
+        self.settings = settings or OracleSettings()
+        self.reference = reference
+        self.duration = duration
+        self.name = name
+        self.failures = 0
+        self.solution = None
+        self.preview_length = 1 if reference is not None else self.settings.max_preview
+
+    def reset(self, sample=None, time: float = 0.0) -> None:
+        """Forget the previous run's solution."""
+        self.solution = None
+        self._k = 0
+        self.failures = 0
+
+    def _solve(self, preview):
+        ts = self.limits.sample_time
+        reference = self.reference or _sine_from_preview(preview, ts)
+        duration = self.duration or reference.default_duration()
+        n = int(round(duration / ts))
+        window = int(round(min(reference.period, duration) / ts))
+        start = _time.perf_counter()
+        self.solution = solve_oracle(self.params, self.limits, reference(np.arange(n) * ts),
+                                     window, settings=self.settings)
+        self.solve_time = _time.perf_counter() - start
+        if self.solution.status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+            self.failures = 1
+
+    def step(self, time: float, sample, reference_preview) -> float:
+        """The optimal voltage of this sample (solves the whole run at the first call)."""
+        if self.solution is None:
+            self._solve(reference_preview)
+            self._k = 0
+        k = min(self._k, self.solution.voltage.size - 1)
+        self._k += 1
+        return float(self.solution.voltage[k])
+
+
+def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits, gains=None):
+    """Bench registry entry (``oracle``): see :class:`OracleController`."""
+    return OracleController(model_params, limits, name=name)

@@ -1,0 +1,150 @@
+"""NMPC: leaves v = 0 from the cold start, tracks, keeps its limits, falls back, bench contract."""
+
+import json
+
+import numpy as np
+import pytest
+
+from mpc.nmpc import NMPC, NMPCController, NMPCSettings
+from mpc.transcription import DirectCollocation, MultipleShooting
+from sma_casadi.bench import BenchSettings, run_benchmark
+from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
+from sma_casadi.controllers import ControllerLimits
+from sma_casadi.parameters import preset
+from sma_casadi.reference import Sine
+
+PARAMS = preset("paper")
+LIMITS = ControllerLimits()
+FAST = NMPCSettings()
+
+
+@pytest.fixture(scope="module")
+def slow_sine_run():
+    controller = NMPCController(PARAMS, LIMITS, FAST, keep_plans=True)
+    run = run_closed_loop(controller, PARAMS, Sine(0.1), ClosedLoopSettings(duration=4.0))
+    return controller, run
+
+
+def test_leaves_zero_from_cold_start(slow_sine_run):
+    _, run = slow_sine_run
+    # Cold and fully martensitic: the hysteresis is flat there, yet the NMPC heats at once.
+    assert run.martensite_fraction[0] == 1.0
+    assert run.voltage[0] > 1.0
+    assert run.position[50] > 1.0
+
+
+def test_tracks_slow_sine(slow_sine_run):
+    _, run = slow_sine_run
+    settled = run.time >= 1.0
+    error = np.abs(run.position[settled] - run.reference[settled])
+    assert np.sqrt(np.mean(error**2)) < 0.3
+
+
+def test_constraints_hold(slow_sine_run):
+    controller, run = slow_sine_run
+    assert np.all(run.voltage >= 0.0) and np.all(run.voltage <= LIMITS.vmax + 1e-9)
+    assert run.temperature.max() <= LIMITS.tmax + 0.5
+    assert controller.failures <= 0.02 * run.time.size  # fallbacks are rare
+
+
+def test_gradient_dead_zone_is_real():
+    """Without the formulation's fixes a cold start is a stationary point: ∂position/∂v = 0."""
+    import casadi as ca
+
+    from sma_casadi.model import SMAModel
+
+    model = SMAModel()
+    v = ca.SX.sym("v")
+    x1 = model.discrete_step(0.01)([PARAMS.ambient_temperature, 1.0], v, PARAMS.to_vector())
+    slope = ca.Function("s", [v], [ca.jacobian(model.outputs(x1, v, PARAMS.to_vector())[4], v)])
+    assert abs(float(slope(0.0))) < 1e-12
+
+
+def test_failed_solve_falls_back_to_shifted_plan(monkeypatch):
+    controller = NMPCController(PARAMS, LIMITS, FAST)
+    sample = {"position_mm": 0.0, "temperature_C": 26.0, "current_A": 0.0, "voltage_V": 0.0}
+    preview = np.full(controller.preview_length, 4.0)
+    controller.reset(sample)
+    first = controller.step(0.0, sample, preview)
+    expected_warm = controller._warm.copy()
+    problem = controller.problem
+    expected = LIMITS.vmax * np.sqrt(np.clip(expected_warm[problem._iu[0]], 0, 1))
+
+    def broken(**kwargs):
+        raise_nan = {k: np.full(v.shape if hasattr(v, "shape") else 1, np.nan)
+                     for k, v in {"x": kwargs["x0"], "lam_x": kwargs["lam_x0"],
+                                  "lam_g": kwargs["lam_g0"], "g": problem._lbg}.items()}
+        return raise_nan
+
+    monkeypatch.setattr(type(problem), "solver", property(lambda self: _Broken(broken)))
+    voltage = controller.step(0.01, sample, preview)
+    assert controller.failures == 1
+    assert voltage == pytest.approx(expected)
+    assert first > 0 and np.isfinite(voltage)
+
+
+class _Broken:
+    def __init__(self, fn):
+        self.fn = fn
+
+    def __call__(self, **kwargs):
+        return self.fn(**kwargs)
+
+    def stats(self):
+        return {"return_status": "Error_In_Step_Computation", "iter_count": 0}
+
+
+def test_shift_moves_uniform_blocks():
+    problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=5, interval=None))
+    warm = np.arange(problem.n_warm, dtype=float)
+    shifted = problem.shift(warm)
+    stage = problem._stage_w
+    np.testing.assert_allclose(shifted[:stage], warm[stage:2 * stage])
+    assert problem.preview_length == 6
+
+
+def test_collocation_is_pluggable():
+    settings = NMPCSettings(horizon=6, interval=0.05, transcription=DirectCollocation(3),
+                            solver="ipopt", max_iter=200)
+    problem = NMPC(PARAMS, LIMITS, settings)
+    state = [60.0, 1.0]
+    plan, _ = problem.solve(state, np.full(7, 4.0), problem.initial_warm_start(state))
+    assert plan.success and plan.voltage > 0
+    # The collocation polynomial agrees with a fine RK4 simulation of the planned inputs.
+    from sma_casadi.model import ModelSettings, SMAModel
+
+    model = SMAModel(ModelSettings(switch_smoothing=settings.switch_smoothing))
+    x = np.array(state)
+    for k, length in enumerate(problem.intervals):
+        voltage = LIMITS.vmax * np.sqrt(plan.power_fraction[k])
+        for _ in range(20):
+            x = np.asarray(model.rk4(x, voltage, PARAMS.to_vector(), length / 20)).ravel()
+        assert x[0] == pytest.approx(plan.temperature[k + 1], abs=2.0)
+    assert MultipleShooting().max_step == 0.01
+
+
+def test_codegen_function_signature():
+    problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=5))
+    step = problem.codegen_function()
+    assert step.name() == "nmpc_step"
+    assert step.size1_in(1) == 6 and step.size1_in(2) == problem.n_warm
+    warm = problem.initial_warm_start([26.0, 1.0])
+    voltage, warm_next = step([26.0, 1.0], np.full(6, 4.0), warm)
+    assert 0 < float(voltage) <= LIMITS.vmax
+    assert warm_next.shape == (problem.n_warm, 1)
+
+
+def test_bench_rows_and_trajectories(tmp_path):
+    settings = BenchSettings(controllers=("nmpc",), freqs=(1.0,), duration=1.0)
+    result = run_benchmark(settings, PARAMS, progress=None)
+    result.write(tmp_path / "BENCH.json")
+    result.write_trajectories(tmp_path)
+    row = json.loads((tmp_path / "BENCH.json").read_text())["rows"][0]
+    assert row["controller"] == "nmpc" and row["freq_hz"] == 1.0
+    assert set(row["solve_time_ms"]) == {"median", "p99", "max"}
+    assert row["solve_time_ms"]["max"] >= row["solve_time_ms"]["median"] > 0
+    assert row["build_time_s"] > 0 and row["failures"] <= 5
+    header = (tmp_path / "nmpc_1.0.csv").read_text().splitlines()
+    assert header[0].split(",") == ["time_s", "reference_mm", "position_mm", "temperature_C",
+                                    "voltage_V"]
+    assert len(header) == 101
