@@ -371,6 +371,8 @@ class TuningProblem:
         The model (the nominal plant).
     settings : TuningSettings
     scaling : GainScaling
+    margin : float, optional
+        Temperature margin [°C]; default ``settings.temperature_margin``.
 
     Attributes
     ----------
@@ -395,8 +397,8 @@ class TuningProblem:
         model = SMAModel()
         q = ca.MX.sym("q", scaling.scale.size)
         gains = scaling.gains(q)
-        objective, constraints, self._trajectory_outputs = 0, [], []
-        self._accumulated = {}
+        objective, constraints = 0, []
+        accumulated = {}  # one mapaccum per run length, shared by the scenarios
         for scenario in self.scenarios:
             n = scenario.samples(settings.sample_time)
             time = np.arange(n) * settings.sample_time
@@ -405,9 +407,9 @@ class TuningProblem:
             x0 = model.initial_state(scenario.params)
             y0 = np.asarray(model.outputs(x0, 0, theta)).ravel()
             z0 = np.concatenate([x0, controller.initial_memory([y0[4], y0[0]])])
-            if n not in self._accumulated:
-                self._accumulated[n] = step.mapaccum("tuning_loop", n, [0], [0])
-            z, voltage, _, _ = self._accumulated[n](z0, reference, np.zeros((2, n)), gains,
+            if n not in accumulated:
+                accumulated[n] = step.mapaccum("tuning_loop", n, [0], [0])
+            z, voltage, _, _ = accumulated[n](z0, reference, np.zeros((2, n)), gains,
                                                    theta)
             # z[:, k] is the state after sample k: states 0..n-1 are z0 and z[:, :-1]
             states = ca.horzcat(ca.DM(x0), z[:2, :-1])
@@ -423,7 +425,6 @@ class TuningProblem:
         self.objective_expr = objective
         self.constraint_expr = ca.vertcat(*constraints)
         self.objective_function = ca.Function("tuning_objective", [q], [objective])
-        self._normaliser = 1.0
 
     def solver(self, normaliser: float, max_iter: int, verbose: bool, recorder=None,
                mu_strategy: str | None = None):
