@@ -1,0 +1,187 @@
+"""The full controller benchmark: PID, cascade (default and tuned), NMPC and the oracle.
+
+    python experiments/full_benchmark.py                    # everything (long: hours)
+    python experiments/full_benchmark.py --quick            # 3 frequencies, paper, no mismatch
+    python experiments/full_benchmark.py --gains-dir out/tuned --out-dir out/full_benchmark
+
+For each preset (``paper``, ``flexinol_381um``) and frequency, every controller
+tracks 4 + 3 sin(2π f t) mm from the cold start (Ts = 10 ms, 0–10 V, tmax 90 °C,
+two periods or ≥ 20 s, metrics over the last period). Tuned ``pid`` / ``cascade``
+rows appear when ``<gains-dir>/<preset>_<controller>.json`` or
+``<gains-dir>/<controller>.json`` (GAINS.json) exists. The mismatch run gives
+the plant h0 ±10 % and μ± + 2 °C while the controllers keep the nominal model
+(the oracle keeps knowing the true plant: it is the limit, not a controller).
+
+Writes ``<out-dir>/full_benchmark.json`` (BENCH.json rows plus ``preset``,
+``scenario``, ``cold_solve_ms``), ``full_benchmark.md`` and
+``rmse_vs_frequency_<preset>.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mpc.nmpc import NMPCController
+from mpc.oracle import OracleController
+from sma_casadi.bench import machine_info, pid_factory, step_time_stats
+from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
+from sma_casadi.controllers import ControllerLimits, load_gains
+from sma_casadi.data import atomic_write_text
+from sma_casadi.graphics import _pyplot, save_figure
+from sma_casadi.parameters import preset
+from sma_casadi.reference import Sine
+
+FREQS = (0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0)
+QUICK_FREQS = (0.2, 1.0, 2.0)
+
+
+def tuned_gains(gains_dir, preset_name):
+    """``{"pid_tuned": gains, "cascade_tuned": gains}`` for the GAINS files that exist."""
+    found = {}
+    if gains_dir is None:
+        return found
+    for kind in ("pid", "cascade"):
+        for path in (Path(gains_dir) / f"{preset_name}_{kind}.json",
+                     Path(gains_dir) / f"{kind}.json"):
+            if path.is_file():
+                loaded_kind, gains = load_gains(path)
+                if loaded_kind == kind:
+                    found[f"{kind}_tuned"] = gains
+                    break
+    return found
+
+
+def build(name, model_params, plant_params, limits, gains, freq, duration):
+    """A controller by benchmark name (the oracle knows the true plant and the run)."""
+    if name == "nmpc":
+        return NMPCController(model_params, limits)
+    if name == "oracle":
+        return OracleController(plant_params, limits, reference=Sine(freq), duration=duration)
+    kind = name.removesuffix("_tuned")
+    return pid_factory(kind, model_params, limits, gains.get(name))
+
+
+def run_one(name, model_params, plant_params, limits, gains, freq):
+    """One run: a row dict (BENCH.json keys plus cold solve) and the result."""
+    duration = Sine(freq).default_duration()
+    start = time.perf_counter()
+    controller = build(name, model_params, plant_params, limits, gains, freq, duration)
+    build_time = time.perf_counter() - start
+    controller.name = name
+    run = run_closed_loop(controller, plant_params, Sine(freq), ClosedLoopSettings())
+    if run.solve_times is not None:
+        times = run.solve_times[1:]
+        cold = float(run.solve_times[0] * 1e3)
+    else:  # symbolic PID: time the step function from Python
+        controller.reset([run.position[0], run.temperature[0]])
+        times = []
+        for k in range(min(2000, run.time.size)):
+            t0 = time.perf_counter()
+            controller.step(run.time[k], [run.position[k], run.temperature[k]],
+                            [run.reference[k]])
+            times.append(time.perf_counter() - t0)
+        cold = float("nan")
+    m = run.metrics
+    row = {"controller": name, "freq_hz": float(freq), **m.to_dict(),
+           "solve_time_ms": step_time_stats(times), "failures": int(run.failures),
+           "build_time_s": build_time, "cold_solve_ms": cold}
+    return row, run
+
+
+def markdown(rows):
+    """The rows as a Markdown table."""
+    lines = ["| preset | scenario | controller | f [Hz] | RMSE [mm] | max err [mm] | max T [°C] |"
+             " energy [J] | step median [ms] | p99 [ms] | failures |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        t = r["solve_time_ms"]
+        lines.append(f"| {r['preset']} | {r['scenario']} | {r['controller']} | {r['freq_hz']:g} |"
+                     f" {r['rmse_mm']:.3f} | {r['max_abs_error_mm']:.3f} |"
+                     f" {r['max_temperature_C']:.1f} | {r['energy_J']:.2f} | {t['median']:.3f} |"
+                     f" {t['p99']:.3f} | {r['failures']} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(rows, preset_name, path):
+    """RMSE against frequency for every controller and scenario of a preset."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    keys = sorted({(r["scenario"], r["controller"]) for r in rows if r["preset"] == preset_name})
+    for scenario, name in keys:
+        sel = [r for r in rows if r["preset"] == preset_name and r["scenario"] == scenario
+               and r["controller"] == name]
+        style = "o-" if scenario == "nominal" else "x--"
+        ax.loglog([r["freq_hz"] for r in sel], [r["rmse_mm"] for r in sel], style,
+                  label=f"{name} ({scenario})" if scenario != "nominal" else name)
+    ax.set(xlabel="reference frequency [Hz]", ylabel="RMSE over the last period [mm]",
+           title=f"sinusoid tracking, {preset_name}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)
+
+
+def main(argv=None):
+    """Run the benchmark; see the module docstring."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out-dir", default="out/full_benchmark")
+    parser.add_argument("--gains-dir", default="out/tuned")
+    parser.add_argument("--presets", default="paper,flexinol_381um")
+    parser.add_argument("--freqs", help="comma-separated [Hz] (default: the nine of the issue)")
+    parser.add_argument("--controllers", default="pid,cascade,nmpc,oracle")
+    parser.add_argument("--quick", action="store_true",
+                        help="paper only, 0.2/1/2 Hz, no mismatch run")
+    parser.add_argument("--no-mismatch", action="store_true")
+    args = parser.parse_args(argv)
+    freqs = tuple(float(f) for f in args.freqs.split(",")) if args.freqs else (
+        QUICK_FREQS if args.quick else FREQS)
+    presets = ["paper"] if args.quick else args.presets.split(",")
+    mismatch = not (args.quick or args.no_mismatch)
+    out_dir = Path(args.out_dir)
+    rows = []
+    for preset_name in presets:
+        nominal = preset(preset_name)
+        limits = ControllerLimits(ambient_temperature=nominal.ambient_temperature)
+        gains = tuned_gains(args.gains_dir, preset_name)
+        names = args.controllers.split(",")
+        names += [g for g in gains if g.removesuffix("_tuned") in names]
+        scenarios = {"nominal": nominal}
+        if mismatch:
+            shift = {"mu_plus": nominal.mu_plus + 2, "mu_minus": nominal.mu_minus + 2}
+            scenarios["h0+10%,mu+2C"] = nominal.replace(h0=1.1 * nominal.h0, **shift)
+            scenarios["h0-10%,mu+2C"] = nominal.replace(h0=0.9 * nominal.h0, **shift)
+        for scenario, plant in scenarios.items():
+            for name in names:
+                for freq in freqs:
+                    row, _ = run_one(name, nominal, plant, limits, gains, freq)
+                    row = {"preset": preset_name, "scenario": scenario, **row}
+                    rows.append(row)
+                    t = row["solve_time_ms"]
+                    print(f"{preset_name:>15s} {scenario:>13s} {name:>14s} {freq:6g} Hz  RMSE "
+                          f"{row['rmse_mm']:7.3f} mm  max T {row['max_temperature_C']:6.1f} °C  "
+                          f"step {t['median']:.3f}/{t['p99']:.3f} ms  failures "
+                          f"{row['failures']}", flush=True)
+    record = {"settings": {"freqs": list(freqs), "presets": presets, "sample_time": 0.01,
+                           "vmax": 10.0, "tmax": 90.0, "mismatch": mismatch},
+              "machine": machine_info(), "rows": rows}
+    atomic_write_text(out_dir / "full_benchmark.json", json.dumps(record, indent=2) + "\n")
+    atomic_write_text(out_dir / "full_benchmark.md", markdown(rows))
+    for preset_name in presets:
+        plot(rows, preset_name, out_dir / f"rmse_vs_frequency_{preset_name}.png")
+    nmpc = [r for r in rows if r["controller"] == "nmpc"]
+    if nmpc:
+        median = np.median([r["solve_time_ms"]["median"] for r in nmpc])
+        worst = max(r["solve_time_ms"]["p99"] for r in nmpc)
+        print(f"NMPC step median over runs {median:.3f} ms, worst p99 {worst:.3f} ms")
+    print(f"wrote {out_dir}/full_benchmark.json, .md and rmse_vs_frequency_*.png")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
