@@ -119,6 +119,8 @@ class BenchRow:
         Steps where the controller fell back (e.g. failed NMPC solves).
     build_time_s : float
         Time to build the controller (gain rule, solver construction) [s].
+    cold_solve_ms : float
+        The first step's compute time [ms] (a cold solver), also part of ``solve_time_ms``.
     """
 
     controller: str
@@ -130,6 +132,7 @@ class BenchRow:
     solve_time_ms: dict
     failures: int = 0
     build_time_s: float = 0.0
+    cold_solve_ms: float = float("nan")
 
     def to_dict(self) -> dict:
         """The row as written to BENCH.json."""
@@ -327,7 +330,7 @@ def run_benchmark(settings: BenchSettings, plant_params: Parameters,
                            max_abs_error_mm=m.max_abs_error_mm,
                            max_temperature_C=m.max_temperature_C, energy_J=m.energy_J,
                            solve_time_ms=step_time_stats(times), failures=run.failures,
-                           build_time_s=build)
+                           build_time_s=build, cold_solve_ms=float(times[0]) * 1e3)
             rows.append(row)
             runs[(name, float(freq))] = run
             if progress:

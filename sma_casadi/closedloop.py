@@ -264,6 +264,8 @@ def run_closed_loop(controller, params: Parameters, reference,
         ``position_mm``, ``temperature_C``, ``current_A`` (flowing under the
         previous voltage) and ``voltage_V`` (that previous voltage), and the
         reference over its ``preview_length`` samples (attribute, default 1).
+        A controller with a ``prepare(time, reference)`` method (an offline
+        optimal control, say) is first given the whole sample grid and reference.
     params : Parameters
         The true plant.
     reference : callable
@@ -323,6 +325,8 @@ def _step_from_python(controller, model, params, reference, time, ref, noise, x0
     solve_times = np.empty(n)
     x = np.asarray(x0, dtype=float)
     previous_voltage = 0.0
+    if hasattr(controller, "prepare"):
+        controller.prepare(time, ref)
     for k in range(n):
         states[:, k] = x
         y = np.asarray(model.outputs(x, previous_voltage, theta)).ravel()
