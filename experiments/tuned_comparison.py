@@ -144,8 +144,11 @@ def table(rows) -> str:
     return "\n".join(lines)
 
 
-def plot(rows, path):
-    """RMSE against frequency, SIMC (dashed) and tuned (solid), one panel per preset."""
+def plot(rows, path, slowest=None):
+    """RMSE against frequency, SIMC (dashed) and tuned (solid), one panel per preset.
+
+    Frequencies below ``slowest`` (shaded) reuse the gains tuned at ``slowest``.
+    """
     from sma_casadi.graphics import _pyplot, save_figure
 
     plt = _pyplot()
@@ -160,6 +163,10 @@ def plot(rows, path):
                       mfc="none", label=f"{kind} SIMC")
             ax.loglog(f, [r["tuned"]["rmse_mm"] for r in mine], "-", color=color, marker="o",
                       label=f"{kind} tuned")
+        lowest = min(r["freq_hz"] for r in rows)
+        if slowest is not None and slowest > lowest:
+            ax.axvspan(lowest * 0.9, slowest * 0.95, color="0.5", alpha=0.12,
+                       label=f"gains tuned at {slowest:g} Hz")
         ax.set(title=p, xlabel="frequency [Hz]", ylabel="RMSE, last period [mm]")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
@@ -222,7 +229,7 @@ def main(argv=None) -> int:
     record["cascade_over_pid"] = ratios
     atomic_write_text(out / "results.json", json.dumps(record, indent=2) + "\n")
     atomic_write_text(out / "table.md", table(rows) + "\n")
-    plot(rows, out / "rmse_vs_frequency.png")
+    plot(rows, out / "rmse_vs_frequency.png", slowest)
     print(table(rows))
     print(json.dumps(ratios, indent=1))
     print(f"-> {out}/results.json, table.md, rmse_vs_frequency.png "
