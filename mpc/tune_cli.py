@@ -21,7 +21,12 @@ DEFAULT_REFERENCE = "sine:0.2"
 
 
 def configure(parser):
-    """Add the options of ``tune``."""
+    """Add the options of ``tune``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+    """
     parser.add_argument("--controller", required=True, metavar="pid|cascade",
                         help="controller to tune")
     parser.add_argument("--reference", action="append", default=[], metavar="SPEC",
@@ -49,7 +54,14 @@ def configure(parser):
 
 
 def settings_from_args(args, params) -> TuningSettings:
-    """The :class:`TuningSettings` the options describe (validated)."""
+    """The :class:`TuningSettings` the options describe (validated).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+    params : Parameters
+        The model (tmax is checked against its ambient temperature).
+    """
     references = tuple(parse_reference(spec) for spec in args.reference) or (
         parse_reference(DEFAULT_REFERENCE),)
     for name in ("vmax", "tmax", "robust", "effort_weight"):
@@ -72,7 +84,14 @@ def settings_from_args(args, params) -> TuningSettings:
 
 
 def run(args) -> int:
-    """Run ``tune``; returns the exit status (1 if the tuning failed, 2 for bad input)."""
+    """Run ``tune``; returns the exit status (1 if the tuning failed).
+
+    Bad input raises :class:`InputError` (the CLI prints it and exits 2).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+    """
     if args.controller not in CONTROLLER_KINDS:
         raise InputError(f"--controller {args.controller!r}: expected pid or cascade")
     params = parameters_from_args(args)

@@ -126,13 +126,27 @@ class TuningSettings:
     verbose: bool = True
 
     def limits(self, params: Parameters, smoothing: float = 0.0) -> ControllerLimits:
-        """The controller limits on this model (``smoothing`` 0: the exact controller)."""
+        """The controller limits on this model.
+
+        Parameters
+        ----------
+        params : Parameters
+            Gives the ambient temperature (the cascade's lower temperature reference).
+        smoothing : float
+            0 for the exact controller, > 0 for the optimiser's smoothed one.
+        """
         return ControllerLimits(sample_time=self.sample_time, vmax=self.vmax, tmax=self.tmax,
                                 ambient_temperature=params.ambient_temperature,
                                 smoothing=smoothing)
 
     def validate(self, params: Parameters) -> TuningSettings:
-        """Raise :class:`InputError` for settings that cannot be tuned; return self."""
+        """Raise :class:`InputError` for settings that cannot be tuned; return self.
+
+        Parameters
+        ----------
+        params : Parameters
+            The model (tmax must exceed its ambient temperature).
+        """
         if not self.references:
             raise InputError("tuning needs at least one reference")
         if not self.tmax > params.ambient_temperature + self.temperature_margin:
@@ -174,12 +188,25 @@ class TuningScenario:
     duration: float
 
     def samples(self, sample_time: float) -> int:
-        """Number of controller samples."""
+        """Number of controller samples.
+
+        Parameters
+        ----------
+        sample_time : float
+            [s]
+        """
         return int(round(self.duration / sample_time))
 
 
 def robust_variants(params: Parameters, fraction: float) -> list[tuple[str, Parameters]]:
     """The model and, if ``fraction > 0``, four perturbed wires.
+
+    Parameters
+    ----------
+    params : Parameters
+        The model.
+    fraction : float
+        Relative perturbation p (0.1 for ±10 %).
 
     The corners perturb the convection h0 by ±fraction and both transformation
     centres μ+ and μ− by ±fraction (relative, in °C), i.e. a wire that cools
@@ -203,7 +230,17 @@ def robust_variants(params: Parameters, fraction: float) -> list[tuple[str, Para
 
 
 def tuning_scenarios(params: Parameters, settings: TuningSettings) -> list[TuningScenario]:
-    """Every (reference, plant variant) pair the objective sums."""
+    """Every (reference, plant variant) pair the objective sums.
+
+    Parameters
+    ----------
+    params : Parameters
+    settings : TuningSettings
+
+    Returns
+    -------
+    list of TuningScenario
+    """
     scenarios = []
     for reference in settings.references:
         duration = settings.duration or reference.default_duration()
@@ -215,7 +252,14 @@ def tuning_scenarios(params: Parameters, settings: TuningSettings) -> list[Tunin
 
 
 def make_controller(kind: str, gains, limits: ControllerLimits):
-    """A :class:`PIDController` or :class:`CascadePIDController`."""
+    """A :class:`PIDController` or :class:`CascadePIDController`.
+
+    Parameters
+    ----------
+    kind : {"pid", "cascade"}
+    gains : PIDGains or CascadeGains
+    limits : ControllerLimits
+    """
     if kind == "pid":
         return PIDController(gains, limits)
     if kind == "cascade":
@@ -250,7 +294,17 @@ class GainScaling:
 
     @classmethod
     def around(cls, reference_gains, gain_range: float, derivative_time: float = 0.05):
-        """Scaling around the reference gains (the SIMC rule's)."""
+        """Scaling around the reference gains (the SIMC rule's).
+
+        Parameters
+        ----------
+        reference_gains : PIDGains or CascadeGains
+            Need kp > 0 and ki > 0 in each loop.
+        gain_range : float
+            R of the bounds.
+        derivative_time : float
+            Td of kd's scale kp·Td [s].
+        """
         scale = np.asarray(reference_gains.to_vector(), dtype=float).copy()
         for loop in range(len(scale) // 3):
             kp, ki = scale[3 * loop], scale[3 * loop + 1]
@@ -265,14 +319,25 @@ class GainScaling:
         return np.array([i % 3 != 2 for i in range(self.scale.size)])
 
     def gains(self, q):
-        """Gain vector of decision variables ``q`` (numeric or CasADi)."""
+        """Gain vector of decision variables.
+
+        Parameters
+        ----------
+        q : array_like or casadi.MX or casadi.SX
+        """
         parts = [self.scale[i] * (ca.exp(q[i]) if self.is_log[i] else q[i])
                  for i in range(self.scale.size)]
         return ca.vertcat(*parts) if isinstance(q, ca.MX | ca.SX) else np.array(
             [float(p) for p in parts])
 
     def variables(self, gain_vector) -> np.ndarray:
-        """Decision variables of a gain vector (clipped into the bounds)."""
+        """Decision variables of a gain vector (clipped into the bounds).
+
+        Parameters
+        ----------
+        gain_vector : array_like
+            ``[kp, ki, kd]`` or the cascade's six gains.
+        """
         g = np.asarray(gain_vector, dtype=float)
         lower, upper = self.bounds()
         q = np.where(self.is_log, np.log(np.maximum(g, 1e-300) / self.scale), g / self.scale)
@@ -428,7 +493,20 @@ class TuningProblem:
 
     def solver(self, normaliser: float, max_iter: int, verbose: bool, recorder=None,
                mu_strategy: str | None = None):
-        """An Ipopt solver of this NLP with the objective divided by ``normaliser``."""
+        """An Ipopt solver of this NLP.
+
+        Parameters
+        ----------
+        normaliser : float
+            The objective is divided by it (the start's objective: Ipopt sees ≈ 1).
+        max_iter : int
+        verbose : bool
+            Print Ipopt's iterations.
+        recorder : casadi.Callback, optional
+            Iteration callback.
+        mu_strategy : str, optional
+            Overrides ``settings.mu_strategy``.
+        """
         options = {"iteration_callback": recorder} if recorder is not None else {}
         options |= {"ipopt.hessian_approximation": self.settings.hessian,
                    "ipopt.max_iter": int(max_iter), "ipopt.tol": 1e-6,
@@ -441,7 +519,18 @@ class TuningProblem:
 
     def solve(self, q0, max_iter: int, verbose: bool, candidates: int = 3,
               mu_strategy: str | None = None):
-        """Run Ipopt from ``q0`` (``mu_strategy`` overrides the settings' one).
+        """Run Ipopt from ``q0``.
+
+        Parameters
+        ----------
+        q0 : array_like
+            Start (decision variables).
+        max_iter : int
+        verbose : bool
+        candidates : int
+            How many distinct feasible iterates to return.
+        mu_strategy : str, optional
+            Overrides ``settings.mu_strategy``.
 
         Returns
         -------
@@ -481,6 +570,14 @@ class TuningProblem:
 def evaluate_gains(kind: str, gains, params: Parameters, settings: TuningSettings):
     """Exact re-simulation: the unsmoothed controller on the default simulation.
 
+    Parameters
+    ----------
+    kind : {"pid", "cascade"}
+    gains : PIDGains or CascadeGains
+    params : Parameters
+        The model (the scenarios' perturbed wires derive from it).
+    settings : TuningSettings
+
     Returns
     -------
     (objective, max_temperature_C, runs)
@@ -509,6 +606,15 @@ def exact_objective(kind: str, gain_vector, params: Parameters, settings: Tuning
 
     Negative gains return +inf. This is the function the Nelder–Mead baseline of
     ``benchmarks/tune_speed.py`` minimises.
+
+    Parameters
+    ----------
+    kind : {"pid", "cascade"}
+    gain_vector : array_like
+    params : Parameters
+    settings : TuningSettings
+    penalty : float
+        Weight of the squared overshoot [objective unit / °C²].
     """
     if np.any(np.asarray(gain_vector) < 0):
         return math.inf
@@ -519,6 +625,12 @@ def exact_objective(kind: str, gain_vector, params: Parameters, settings: Tuning
 
 class TuningFailed(RuntimeError):
     """The tuner found no gains better than the start that respect tmax.
+
+    Parameters
+    ----------
+    message : str
+        One line naming the start used and why it failed.
+    result : TuningResult, optional
 
     Attributes
     ----------
@@ -548,8 +660,12 @@ class TuningResult:
     max_temperature_C, initial_max_temperature_C : float
         Exact re-simulation, over all scenarios.
     status : str
-        Ipopt's return status; ``iterations`` its iteration count.
+        Ipopt's return status of the round that gave the gains.
+    iterations : int
+        Ipopt iterations over all rounds.
     wall_time_s : float
+    tmax : float
+        The temperature limit [°C].
     scenarios : list of str
     references : list of str
     runs, initial_runs : list of ClosedLoopResult
@@ -591,7 +707,12 @@ class TuningResult:
                 "references": self.references, "scenarios": self.scenarios}
 
     def save(self, path):
-        """Write GAINS.json atomically (:func:`sma_casadi.controllers.save_gains`)."""
+        """Write GAINS.json atomically (:func:`sma_casadi.controllers.save_gains`).
+
+        Parameters
+        ----------
+        path : str or Path
+        """
         from sma_casadi.controllers import save_gains
 
         record = self.to_json()
@@ -613,6 +734,11 @@ class TuningResult:
 
     def plot(self, path=None):
         """Before/after tracking and temperature, one column per scenario.
+
+        Parameters
+        ----------
+        path : str or Path, optional
+            Save as PNG there.
 
         Returns
         -------

@@ -146,3 +146,10 @@ def test_result_json_has_the_design_keys(tmp_path):
     assert set(data["gains"]) == {"kp", "ki", "kd"}
     fig = result.plot(tmp_path / "tune.png")
     assert (tmp_path / "tune.png").stat().st_size > 0 and len(fig.axes) == 2
+
+
+@pytest.mark.parametrize("module", ["mpc.tuning", "mpc.tune_cli"])
+def test_every_public_argument_is_documented(module):
+    from test_docs import gaps
+
+    assert gaps(module) == []
