@@ -60,7 +60,8 @@ def parameters_from_args(args):
 
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser (every subcommand configured)."""
-    parser = _Parser(prog="sma-casadi", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="sma-casadi", description="SMA wire actuators on CasADi: simulate, "
+                     "fit, tune, bench, estimate, codegen. `sma-casadi COMMAND --help` for each.")
     from . import __version__
 
     parser.add_argument("--version", action="version", version=f"sma-casadi {__version__}")
