@@ -40,9 +40,14 @@ from sma_casadi.tuning_rules import default_gains
 
 __all__ = ["TuningSettings", "TuningScenario", "TuningResult", "TuningFailed", "tune_gains",
            "tuning_scenarios", "robust_variants", "evaluate_gains", "exact_objective",
-           "make_controller", "GainScaling", "TuningProblem", "CONTROLLER_KINDS"]
+           "make_controller", "GainScaling", "TuningProblem", "CONTROLLER_KINDS", "HESSIANS",
+           "SOLVERS"]
 
 CONTROLLER_KINDS = ("pid", "cascade")
+#: Ipopt Hessians of :attr:`TuningSettings.hessian`
+HESSIANS = ("gauss-newton", "limited-memory", "exact")
+#: optimisers of :attr:`TuningSettings.solver`
+SOLVERS = ("levenberg-marquardt", "ipopt")
 
 
 @dataclass(frozen=True)
@@ -84,10 +89,23 @@ class TuningSettings:
     gain_range : float
         Gains stay within [g/R, g·R] of the SIMC rule's g (kd within [0, R·kp·Td]).
     max_iter : int
-        Ipopt iterations.
-    hessian : {"limited-memory", "exact"}
-        Ipopt's Hessian: L-BFGS, or the exact Hessian of the Lagrangian by
-        forward-over-reverse AD (about six gradients' cost per iteration).
+        Iterations per round (Ipopt iterations, or Levenberg–Marquardt trial points).
+    solver : {"levenberg-marquardt", "ipopt"}
+        ``"levenberg-marquardt"`` (default, :mod:`mpc.tuning_lm`): bounded LM on the
+        residuals with the Gauss–Newton Hessian JᵀJ, tmax by a quadratic penalty
+        while infeasible and by rejecting infeasible trial points after.
+        ``"ipopt"``: interior point with the Hessian below and tmax as block
+        constraints. Measured (``benchmarks/tune_speed.py``): LM needs the fewest
+        simulations by far; see ``docs/tuning.md``.
+    hessian : {"gauss-newton", "limited-memory", "exact"}
+        Ipopt's Hessian (LM always uses Gauss–Newton): JᵀJ of the windowed residual
+        Jacobian passed as ``hess_lag`` (constraint curvature dropped); L-BFGS; or the
+        exact Hessian of the Lagrangian by forward-over-reverse AD.
+    sensitivity_window : float or None
+        Length [s] of the segments across which the Jacobian of the Gauss–Newton
+        Hessian does not carry sensitivities (the residuals are the true run's).
+        On this chaotic landscape the exact sensitivities of a whole run explode
+        (|J| ≈ 10²⁸); windows keep them bounded. None: the whole run (exact J).
     mu_init, mu_strategy : float, str
         Ipopt's initial barrier parameter and its update. The start is feasible and
         far from tmax, and a large barrier on the many inactive temperature
@@ -119,7 +137,9 @@ class TuningSettings:
     gain_range: float = 20.0
     max_iter: int = 60
     restarts: int = 3
-    hessian: str = "limited-memory"
+    solver: str = "levenberg-marquardt"
+    hessian: str = "gauss-newton"
+    sensitivity_window: float | None = 1.0
     mu_init: float = 1e-3
     mu_strategy: str = "adaptive"
     stall_iterations: int = 10
@@ -155,8 +175,12 @@ class TuningSettings:
                              f"margin ({self.temperature_margin:g} °C)")
         if not self.vmax > 0:
             raise InputError(f"vmax {self.vmax:g}: must be positive")
-        if self.hessian not in ("limited-memory", "exact"):
-            raise InputError(f"hessian {self.hessian!r}: expected limited-memory or exact")
+        if self.solver not in SOLVERS:
+            raise InputError(f"solver {self.solver!r}: expected one of {', '.join(SOLVERS)}")
+        if self.sensitivity_window is not None and not self.sensitivity_window > 0:
+            raise InputError(f"sensitivity window {self.sensitivity_window:g}: must be > 0")
+        if self.hessian not in HESSIANS:
+            raise InputError(f"hessian {self.hessian!r}: expected one of {', '.join(HESSIANS)}")
         if self.objective not in ("ise", "iae"):
             raise InputError(f"objective {self.objective!r}: expected ise or iae")
         if not 0 <= self.robust < 1:
@@ -351,10 +375,17 @@ class GainScaling:
         return lower, upper
 
 
-def _error_cost(error, kind: str, delta: float):
+def _error_residual(error, kind: str, delta: float):
+    """Residual r(e) whose square is the per-sample error cost.
+
+    ISE: r = e. Smoothed IAE: √(e² + δ²) − δ = e² / (√(e² + δ²) + δ), so
+    r = e / √(√(e² + δ²) + δ) squares to it exactly and, unlike √(√(e² + δ²) − δ),
+    stays differentiable at e = 0: the IAE gets a Gauss–Newton Hessian too (an
+    iteratively-reweighted least-squares model of it).
+    """
     if kind == "ise":
-        return error**2
-    return ca.sqrt(error**2 + delta**2) - delta
+        return error
+    return error / ca.sqrt(ca.sqrt(error**2 + delta**2) + delta)
 
 
 def _block_maximum(temperature, block: int, sharpness: float):
@@ -462,34 +493,106 @@ class TuningProblem:
         model = SMAModel()
         q = ca.MX.sym("q", scaling.scale.size)
         gains = scaling.gains(q)
-        objective, constraints = 0, []
-        accumulated = {}  # one mapaccum per run length, shared by the scenarios
-        for scenario in self.scenarios:
-            n = scenario.samples(settings.sample_time)
-            time = np.arange(n) * settings.sample_time
+        n_z = step.size1_in(0)
+        residuals, constraints, temperatures, ends = [], [], [], []
+        window_residuals, window_temperatures = [], []
+        accumulated = {}  # one mapaccum per segment length, shared by the scenarios
+        layout = [self._segments(scenario) for scenario in self.scenarios]
+        all_starts = ca.MX.sym("starts", n_z, sum(segments - 1 for _, _, segments in layout))
+        offset = 0
+        for scenario, (n, window, segments) in zip(self.scenarios, layout, strict=True):
+            time = np.arange(segments * window) * settings.sample_time
             reference = np.asarray(scenario.reference(time), dtype=float)[None, :]
             theta = scenario.params.to_vector()
             x0 = model.initial_state(scenario.params)
             y0 = np.asarray(model.outputs(x0, 0, theta)).ravel()
             z0 = np.concatenate([x0, controller.initial_memory([y0[4], y0[0]])])
-            if n not in accumulated:
-                accumulated[n] = step.mapaccum("tuning_loop", n, [0], [0])
-            z, voltage, _, _ = accumulated[n](z0, reference, np.zeros((2, n)), gains,
-                                                   theta)
-            # z[:, k] is the state after sample k: states 0..n-1 are z0 and z[:, :-1]
-            states = ca.horzcat(ca.DM(x0), z[:2, :-1])
-            outputs = model.outputs.map(n)(states, voltage, theta)
-            temperature, position = outputs[0, :], outputs[4, :]
-            error = position - reference
-            cost = ca.sum2(_error_cost(error, settings.objective, settings.iae_smoothing)) / n
-            cost += settings.effort_weight * ca.sum2((voltage / settings.vmax) ** 2) / n
-            objective += cost
-            block = max(1, -(-n // settings.max_constraints))
-            constraints.append(_block_maximum(temperature, block, self.SHARPNESS))
+            if window not in accumulated:
+                accumulated[window] = step.mapaccum("tuning_loop", window, [0], [0])
+            loop = accumulated[window]
+            # the same run twice: chained segments (the true run), and segments that start
+            # from given states (parameters), through which sensitivities do not carry
+            window_starts = all_starts[:, offset:offset + segments - 1]
+            offset += segments - 1
+            for chained in (True, False):
+                z_start, states, voltages = ca.DM(z0), [], []
+                for k in range(segments):
+                    if not chained and k > 0:
+                        z_start = window_starts[:, k - 1]
+                    z, voltage, _, _ = loop(z_start, reference[:, k * window:(k + 1) * window],
+                                            np.zeros((2, window)), gains, theta)
+                    # z[:, j] is the state after sample j of the segment
+                    states += [z_start[:2], z[:2, :-1]]
+                    voltages.append(voltage)
+                    z_start = z[:, -1]
+                    if chained and k < segments - 1:
+                        ends.append(z_start)
+                states, voltage = ca.horzcat(*states)[:, :n], ca.horzcat(*voltages)[:, :n]
+                outputs = model.outputs.map(n)(states, voltage, theta)
+                temperature, position = outputs[0, :], outputs[4, :]
+                error = position - reference[:, :n]
+                # the objective is a sum of squares: mean r(e)² + w · mean (v / vmax)²
+                run_residuals = [ca.vec(_error_residual(error, settings.objective,
+                                                        settings.iae_smoothing)) / math.sqrt(n),
+                                 ca.vec(voltage) * (math.sqrt(settings.effort_weight / n)
+                                                    / settings.vmax)]
+                if chained:
+                    residuals += run_residuals
+                    temperatures.append(ca.vec(temperature))
+                    block = max(1, -(-n // settings.max_constraints))
+                    constraints.append(_block_maximum(temperature, block, self.SHARPNESS))
+                else:
+                    window_residuals += run_residuals
+                    window_temperatures.append(ca.vec(temperature))
         self.q = q
-        self.objective_expr = objective
+        self.residual_expr = ca.vertcat(*residuals)
+        self.objective_expr = ca.sumsqr(self.residual_expr)
         self.constraint_expr = ca.vertcat(*constraints)
-        self.objective_function = ca.Function("tuning_objective", [q], [objective])
+        self.temperature_expr = ca.vertcat(*temperatures)
+        #: segment start states of the true run, and the symbols they feed in the windowed run
+        self.segment_ends_expr = ca.horzcat(*ends) if ends else ca.MX(n_z, 0)
+        self.window_starts = all_starts
+        self.window_residual_expr = ca.vertcat(*window_residuals)
+        self.window_temperature_expr = ca.vertcat(*window_temperatures)
+        self._lm = None
+        self.objective_function = ca.Function("tuning_objective", [q], [self.objective_expr])
+
+    def _segments(self, scenario: TuningScenario) -> tuple[int, int, int]:
+        """(samples, samples per sensitivity window, windows) of a scenario."""
+        n = scenario.samples(self.settings.sample_time)
+        window = self.settings.sensitivity_window
+        window = n if window is None else max(1, min(n, int(round(
+            window / self.settings.sample_time))))
+        return n, window, -(-n // window)
+
+    def gauss_newton_hessian(self, normaliser: float) -> ca.Function:
+        """Ipopt's ``hess_lag``: the Gauss–Newton Hessian of the objective, no constraint term.
+
+        The NLP objective is f = ‖r(q)‖² / normaliser, so ∇²f ≈ 2 JᵀJ / normaliser
+        with J = ∂r/∂q, computed by forward AD (one direction per gain, 3 or 6).
+        The curvature of the temperature constraints (λ·∇²g) is dropped: at the
+        optimum few of them are active and their multipliers are small.
+
+        Parameters
+        ----------
+        normaliser : float
+            The objective's divisor (see :meth:`solver`).
+
+        Returns
+        -------
+        casadi.Function
+            ``(x, p, lam_f, lam_g) -> hess_gamma_x_x`` = lam_f · triu(2 JᵀJ / normaliser),
+            the convention of CasADi's ``docs/examples/python/sysid.py``.
+        """
+        # windowed sensitivities (see mpc.tuning_lm): ∂r/∂q with the segment starts held,
+        # then the starts replaced by the true run's
+        jacobian = ca.substitute(ca.jacobian(self.window_residual_expr, self.q),
+                                 self.window_starts, self.segment_ends_expr)
+        lam_f = ca.MX.sym("lam_f")
+        hessian = lam_f * ca.triu(ca.mtimes(jacobian.T, jacobian)) * (2.0 / normaliser)
+        return ca.Function("nlp_hess_l", {"x": self.q, "lam_f": lam_f,
+                                          "hess_gamma_x_x": hessian},
+                           ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
 
     def solver(self, normaliser: float, max_iter: int, verbose: bool, recorder=None,
                mu_strategy: str | None = None):
@@ -508,7 +611,11 @@ class TuningProblem:
             Overrides ``settings.mu_strategy``.
         """
         options = {"iteration_callback": recorder} if recorder is not None else {}
-        options |= {"ipopt.hessian_approximation": self.settings.hessian,
+        hessian = self.settings.hessian
+        if hessian == "gauss-newton":
+            options["hess_lag"] = self.gauss_newton_hessian(normaliser)
+            hessian = "exact"  # Ipopt calls hess_lag for its "exact" Hessian
+        options |= {"ipopt.hessian_approximation": hessian,
                    "ipopt.max_iter": int(max_iter), "ipopt.tol": 1e-6,
                    "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 5,
                    "ipopt.print_level": 5 if verbose else 0, "print_time": False,
@@ -538,6 +645,8 @@ class TuningProblem:
             Up to ``candidates`` distinct iterates that satisfy the smoothed
             temperature constraint, best first (the final one included).
         """
+        if self.settings.solver == "levenberg-marquardt":
+            return self._solve_lm(q0, max_iter, verbose, candidates)
         start_objective = float(self.objective_function(q0))
         normaliser = start_objective if start_objective > 0 else 1.0
         recorder = _IterateRecorder(self.q.numel(), self.constraint_expr.numel(),
@@ -555,7 +664,21 @@ class TuningProblem:
         status = stats.get("return_status", "unknown")
         if status == "User_Requested_Stop":
             status = "Stalled"  # our callback: no better feasible iterate for a while
-        feasible = [(x, f * normaliser) for x, f, g in recorder.iterates + final
+        iterates = [(x, f * normaliser, g) for x, f, g in recorder.iterates + final]
+        return self._best_feasible(iterates, candidates), status, int(stats.get("iter_count", 0))
+
+    def _solve_lm(self, q0, max_iter, verbose, candidates):
+        from .tuning_lm import LevenbergMarquardt
+
+        if self._lm is None:
+            self._lm = LevenbergMarquardt(self)
+        iterates, status, iterations = self._lm.solve(
+            q0, max_iter, self.settings.stall_iterations, progress=print if verbose else None)
+        return self._best_feasible(iterates, candidates), status, iterations
+
+    def _best_feasible(self, iterates, candidates):
+        """Up to ``candidates`` distinct (q, objective) with T ≤ bound, best first."""
+        feasible = [(x, f) for x, f, g in iterates
                     if np.isfinite(f) and g <= self.temperature_bound + 1e-6]
         feasible.sort(key=lambda item: item[1])
         chosen = []
@@ -564,7 +687,7 @@ class TuningProblem:
                 chosen.append((x, f))
             if len(chosen) == candidates:
                 break
-        return chosen, status, int(stats.get("iter_count", 0))
+        return chosen
 
 
 def evaluate_gains(kind: str, gains, params: Parameters, settings: TuningSettings):

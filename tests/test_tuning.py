@@ -11,13 +11,16 @@ import pytest
 from mpc.tuning import (
     GainScaling,
     TuningFailed,
+    TuningProblem,
     TuningSettings,
     _block_maximum,
+    _error_residual,
     evaluate_gains,
     robust_variants,
     tune_gains,
     tuning_scenarios,
 )
+from mpc.tuning_lm import bounded_gauss_newton_step
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import CascadeGains, PIDController, PIDGains
 from sma_casadi.errors import InputError
@@ -40,10 +43,16 @@ def _exact_ise(kind_controller, gains, settings, params=PAPER):
             run.metrics.max_temperature_C)
 
 
-def test_tuning_improves_a_poor_start_on_the_exact_simulation():
+@pytest.mark.parametrize("optimiser", [
+    {"solver": "levenberg-marquardt"},
+    {"solver": "ipopt", "hessian": "gauss-newton"}], ids=["lm", "ipopt-gauss-newton"])
+def test_tuning_improves_a_poor_start_on_the_exact_simulation(optimiser):
+    from dataclasses import replace
+
     simc = default_gains("pid", PAPER)
     poor = PIDGains(kp=simc.kp / 8, ki=simc.ki / 8)
-    result = tune_gains("pid", PAPER, QUICK, initial_gains=poor, start="poor", progress=None)
+    settings = replace(QUICK, **optimiser)
+    result = tune_gains("pid", PAPER, settings, initial_gains=poor, start="poor", progress=None)
     before, _ = _exact_ise(PIDController, poor, QUICK)
     after, hottest = _exact_ise(PIDController, result.gains, QUICK)
     assert result.start == "poor"
@@ -148,8 +157,92 @@ def test_result_json_has_the_design_keys(tmp_path):
     assert (tmp_path / "tune.png").stat().st_size > 0 and len(fig.axes) == 2
 
 
-@pytest.mark.parametrize("module", ["mpc.tuning", "mpc.tune_cli"])
+@pytest.mark.parametrize("module", ["mpc.tuning", "mpc.tuning_lm", "mpc.tune_cli"])
 def test_every_public_argument_is_documented(module):
     from test_docs import gaps
 
     assert gaps(module) == []
+
+
+def _problem(kind="pid", window=0.5, duration=2.0):
+    from dataclasses import replace
+
+    settings = replace(QUICK, duration=duration, sensitivity_window=window)
+    simc = default_gains(kind, PAPER, settings.limits(PAPER))
+    return TuningProblem(kind, PAPER, settings, GainScaling.around(simc, settings.gain_range))
+
+
+def test_windowed_run_has_the_true_residuals_and_truncated_sensitivities():
+    problem, exact = _problem(window=0.5), _problem(window=None)
+    q = np.array([0.3, -0.2, 0.4])
+    ends = ca.Function("ends", [problem.q], [problem.segment_ends_expr])(q)
+    assert ends.shape == (problem.window_starts.size1(), 3)  # 4 windows of 0.5 s
+    window = ca.Function("w", [problem.q, problem.window_starts],
+                         [problem.window_residual_expr,
+                          ca.jacobian(problem.window_residual_expr, problem.q)])
+    true = ca.Function("t", [exact.q], [exact.residual_expr,
+                                        ca.jacobian(exact.residual_expr, exact.q)])
+    residual_w, jacobian_w = (np.asarray(a) for a in window(q, ends))
+    residual, jacobian = (np.asarray(a) for a in true(q))
+    np.testing.assert_allclose(residual_w, residual, rtol=1e-10, atol=1e-13)
+    assert float(ca.Function("f", [problem.q], [problem.objective_expr])(q)) == pytest.approx(
+        float(np.sum(residual**2)), rel=1e-10)
+    # error rows of the first window: identical sensitivities; later ones are truncated
+    first = slice(0, 50)
+    np.testing.assert_allclose(jacobian_w[first], jacobian[first], rtol=1e-8, atol=1e-12)
+    later = slice(150, 200)
+    assert not np.allclose(jacobian_w[later], jacobian[later], rtol=1e-3)
+
+
+def test_gauss_newton_hessian_is_scaled_upper_triangle_of_jtj():
+    problem = _problem(window=None)
+    q = np.array([0.1, 0.2, 0.5])
+    hess = problem.gauss_newton_hessian(normaliser=0.5)
+    assert hess.name_in() == ["x", "p", "lam_f", "lam_g"] and hess.name_out() == [
+        "hess_gamma_x_x"]
+    h = np.asarray(ca.densify(hess(q, [], 3.0, [])))
+    jacobian = np.asarray(ca.Function("j", [problem.q], [ca.jacobian(problem.residual_expr,
+                                                                     problem.q)])(q))
+    expected = 3.0 * np.triu(jacobian.T @ jacobian) * 2.0 / 0.5
+    np.testing.assert_allclose(h, expected, rtol=1e-9)
+    assert np.all(np.tril(h, -1) == 0)
+
+
+def test_iae_residual_squares_to_the_smoothed_absolute_value():
+    e = ca.DM([-1.0, -0.02, 0.0, 1e-4, 0.5])
+    delta = 0.01
+    r = np.asarray(ca.evalf(_error_residual(e, "iae", delta))).ravel()
+    np.testing.assert_allclose(r**2, np.sqrt(np.asarray(e).ravel()**2 + delta**2) - delta,
+                               rtol=1e-12, atol=1e-15)
+    assert np.all(np.sign(r) == np.sign(np.asarray(e).ravel()))
+
+
+def test_bounded_gauss_newton_step():
+    rng = np.random.default_rng(3)
+    jacobian, residual = rng.normal(size=(40, 3)), rng.normal(size=40)
+    q, lower, upper = np.zeros(3), -np.full(3, 10.0), np.full(3, 10.0)
+    step, predicted = bounded_gauss_newton_step(jacobian, residual, q, lower, upper, 0.0)
+    np.testing.assert_allclose(step, np.linalg.lstsq(jacobian, -residual, rcond=None)[0],
+                               rtol=1e-9)
+    assert predicted == pytest.approx(residual @ residual - np.sum((jacobian @ step
+                                                                    + residual) ** 2))
+    # a tight box: the step stays inside and still lowers the linear model
+    tight = np.full(3, 0.01)
+    step, predicted = bounded_gauss_newton_step(jacobian, residual, q, -tight, tight, 1e-3)
+    assert np.all(np.abs(step) <= 0.01 + 1e-15) and predicted > 0
+    assert np.sum((jacobian @ step + residual) ** 2) < residual @ residual
+
+
+def test_levenberg_marquardt_stays_feasible_once_feasible():
+    from mpc.tuning_lm import LevenbergMarquardt
+
+    problem = _problem(window=0.5)
+    solver = LevenbergMarquardt(problem)
+    lower, _ = problem.scaling.bounds()
+    iterates, status, iterations = solver.solve(np.zeros(3), max_iter=12)
+    assert 1 <= iterations <= 12 and status in ("Converged", "Stalled",
+                                               "Maximum_Iterations_Exceeded")
+    objectives = [f for _, f, _ in iterates]
+    assert objectives[-1] < objectives[0]
+    assert all(hot <= problem.temperature_bound for _, _, hot in iterates)
+    assert all(np.all(q >= lower) for q, _, _ in iterates)
