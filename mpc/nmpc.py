@@ -1,8 +1,10 @@
-"""Nonlinear MPC of an SMA wire on the symbolic model.
+"""Nonlinear MPC of an SMA wire on the symbolic model (real-time iteration by default).
 
 The optimal control problem over a horizon of ``N`` intervals, solved every sample:
 
-    min  Σ_j w_p (p_j − r_j)² + w_Δ (u_j − u_{j−1})² + w_g (T_j − T_g(r_j))² + ρ s_j + w_s s_j²
+    min  Σ_j ℓ_j [w_p (p_j − r_j)² + w_g (heat_j·max(T_H(r_j) − T_j, 0)²
+                                          + cool_j·max(T_j − T_C(r_j), 0)²)]
+         + w_Δ Σ_j (u_j − u_{j−1})² + Σ_j (ρ s_j + w_s s_j²)
     s.t. x_{j+1} = Φ(x_j, u_j)               (the pluggable transcription, RK4 multiple shooting)
          0 ≤ u_j ≤ 1,  T_j − s_j ≤ tmax − margin,  s_j ≥ 0,  x_0 = measured state
 
@@ -11,16 +13,23 @@ Formulation choices (see docs/nmpc.md):
 - **Input u = (v / vmax)²**, the normalised electrical power. The heat input is v²/R,
   so with v itself as the decision variable every gradient vanishes at v = 0; in
   u the thermal dynamics are affine, and 0 ≤ u ≤ 1 is exactly 0 ≤ v ≤ vmax.
-- **Temperature guide** ``T_g(r)``: the temperature at which the major heating curve
-  gives the reference. Far from the transformation the hysteresis is flat
-  (dξ/dT ≈ 1e-50 at ambient), so the position cost alone has zero gradient
-  and a gradient-based NMPC started cold stays at v = 0. The guide's weight is
-  tiny (its bias in the transformation band is ~1e-3 mm) but it never vanishes.
+- **Temperature guides** ``T_H(r)``, ``T_C(r)``: the temperatures at which the major
+  heating and cooling curves give the reference. Far from the transformation the
+  hysteresis is flat (dξ/dT ≈ 1e-50 at ambient, ≈ 1e-13 at the top of a reversal,
+  26 °C above the cooling curve), so the position cost alone has zero gradient and
+  a gradient-based NMPC stays where it is. Where the reference ahead is above the
+  measured position (``heat_j``) T is pulled up to T_H(r_j), where it is below
+  (``cool_j``) down to T_C(r_j); one-sided, and consistent with the position cost
+  (on each branch the wire is at r exactly at that temperature), so the weight can
+  stay small without biasing the tracking.
 - **Soft temperature limit with an exact (L1) penalty** ρ s: ρ exceeds any
   multiplier the hard constraint would have, so the soft problem has the same
   solution whenever the hard one is feasible, and stays solvable when it is not.
+- **Real-time iteration** (the default ``sqp-qrqp`` with ``max_iter = 1``): one
+  Gauss–Newton QP per sample, full step (no line search), solved by ``qrqp``; the
+  iterate is refined along the trajectory from sample to sample.
 - **Shifted warm start** of primal and dual variables (stage blocks moved one
-  interval, the last one repeated).
+  sample, interpolated on the non-uniform grid, the last one repeated).
 
 The model state is (T, ξ) with T measured and ξ = 1 − position / stroke (clipped
 to [0, 1]) from the position sensor: the position is a direct measurement of ξ,
@@ -44,16 +53,37 @@ from sma_casadi.parameters import Parameters
 from .transcription import MultipleShooting
 
 __all__ = ["NMPCSettings", "NMPC", "NMPCPlan", "NMPCController", "bench_factory",
-           "SOLVERS"]
+           "SOLVERS", "cooling_time_constant"]
 
-#: Solver presets: nlpsol plugin and its options (``settings.solver`` picks one).
-SOLVERS = ("sqp-qrqp", "sqp-osqp", "ipopt", "fatrop")
+#: Solver presets (``settings.solver`` picks one).
+SOLVERS = ("rti", "sqp-qrqp", "sqp-osqp", "ipopt", "fatrop")
 #: Solver statuses whose result is used; anything else (QP failure, NaN, restoration
-#: failure) falls back to the shifted previous plan.
+#: failure) falls back to the shifted previous plan. A real-time iteration stops at its
+#: iteration limit by design.
 ACCEPTED_STATUS = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level",
-                             "Maximum_Iterations_Exceeded", "SUCCESS",
-                             "Search_Direction_Becomes_Too_Small"})
+                             "Maximum_Iterations_Exceeded", "SUCCESS"})
 _POWER_FLOOR = 1e-6  # v = vmax √(max(u, 0) + floor): d(v²)/du ≠ 0 at u = 0, never NaN
+#: Sane box for the warm-start states [°C]: a wild QP step must not poison the next
+#: linearisation (exp/erf overflow); the measured x_0 is never clipped in T.
+_T_WARM_BOX = (-50.0, 300.0)
+
+
+def cooling_time_constant(params: Parameters) -> float:
+    """Thermal time constant ρ c V / (h(T) A) of the wire [s], h at mid-transformation.
+
+    Parameters
+    ----------
+    params : Parameters
+
+    Returns
+    -------
+    float
+        About 0.37 s for the ``paper`` wire, 3.8 s for ``flexinol_381um``.
+    """
+    temperature = 0.5 * (params.mu_plus + params.mu_minus)
+    convection = params.h0 + params.h1 * temperature + params.h2 * temperature**2
+    return params.density * params.specific_heat * params.volume / (
+        convection * params.surface_area)
 
 
 @dataclass(frozen=True)
@@ -68,18 +98,34 @@ class NMPCSettings:
         Length [s] of the control intervals after the first one (the prediction's
         sample time), an integer multiple of the controller's sample time Ts; the
         first interval is always Ts, so the input applied now is held exactly as
-        the model assumes. None: Ts (a uniform grid). The default, 50 ms with
-        N = 20, previews 0.96 s: the cooling delay of a hysteresis reversal is
-        about 0.3 s on the ``paper`` wire, and a 0.2 s horizon does not see it.
+        the model assumes. None: chosen from the model so that the horizon spans
+        ``preview_time_constants`` cooling time constants (:func:`cooling_time_constant`):
+        50 ms on the ``paper`` wire (0.96 s), 0.5 s on ``flexinol_381um`` (9.5 s).
+        A reversal of the hysteresis needs a cooling of ~26 °C (``paper``) before
+        the wire moves; a horizon shorter than that cannot see it coming.
+    preview_time_constants : float
+        Horizon length in cooling time constants when ``interval`` is None.
     transcription : object
         A transcription (:class:`~mpc.transcription.MultipleShooting`,
         :class:`~mpc.transcription.DirectCollocation`) with ``discretise(...)``.
     solver : str
-        One of :data:`SOLVERS`: ``sqp-qrqp`` (CasADi ``sqpmethod`` with ``qrqp``,
-        Gauss–Newton Hessian, code-generable), ``sqp-osqp``, ``ipopt`` (exact
+        One of :data:`SOLVERS`: ``rti`` (the default: one Gauss–Newton QP per sample
+        with ``qrqp``, all in one CasADi Function, :mod:`mpc.rti`), ``sqp-qrqp``
+        (CasADi ``sqpmethod`` with ``qrqp``, Gauss–Newton Hessian, full steps,
+        ``max_iter`` iterations; code-generable), ``sqp-osqp``, ``ipopt`` (exact
         Hessian, the reference) or ``fatrop``.
+    qp_solver : str
+        The QP solver of ``rti`` (a CasADi conic plugin, see :data:`mpc.rti.QP_OPTIONS`).
+        ``daqp`` by measurement (``benchmarks/nmpc_solvers.py``): ``qrqp`` reports
+        convergence on these QPs with bounds violated (|pr| ≈ 3), ``qpoases`` is slower
+        and tracked worse, ``osqp`` is much slower.
     max_iter : int
-        Iteration limit per sample (SQP iterations, or Ipopt iterations).
+        Iteration limit per sample of the ``sqp-*`` solvers (1: the same QP as
+        ``rti``; also what :meth:`NMPC.codegen_function` uses); Ipopt and fatrop
+        get at least 50.
+    dual_warm_start : bool
+        Pass the shifted multipliers to the solver (``qrqp`` takes its initial active
+        set from them). False: zero multipliers every sample.
     tolerance : float
         Primal/dual stopping tolerance of the solver.
     position_weight : float
@@ -88,8 +134,11 @@ class NMPCSettings:
         w_Δ on the change of normalised power u between intervals (and from the
         previously applied input).
     guide_weight : float
-        w_g [1/°C²] on the distance to the heating-curve temperature of the
-        reference; breaks the flat dead zone of the hysteresis (module docstring).
+        w_g [1/°C²] on the one-sided distance to the heating (cooling) curve
+        temperature of the reference; breaks the flat dead zones of the hysteresis.
+    guide_deadband : float
+        The guides are on at node j only where the reference differs from the
+        measured position by more than this [mm].
     temperature_penalty : float
         ρ [1/°C], the exact L1 penalty on the temperature slack.
     slack_weight : float
@@ -100,29 +149,37 @@ class NMPCSettings:
     switch_smoothing : float
         Width ε [°C/s] of the heating/cooling switch in the prediction model
         (the plant uses a sharper one); a wider switch keeps the NLP smooth.
+    regularisation : float
+        Added to the diagonal of the Gauss–Newton Hessian (a Levenberg–Marquardt
+        damping of the step); keeps the QP strictly convex in every variable.
     fallback_infeasibility : float
         A solve whose result violates the constraints by more than this [°C or
         fraction] is a failure (then the shifted previous plan is applied). A
-        fixed-iteration SQP is not converged at every sample (the iterates are
-        refined over the next samples, as in real-time iteration), so this only
-        catches broken solves.
+        real-time iteration is not converged at every sample (the iterate is
+        refined over the next samples), so this only catches broken solves.
     jit : bool
-        Compile the NLP functions with the system C compiler.
+        Compile the NLP functions (``rti``: the linearisation) with the system C
+        compiler: faster steps, but a build of tens of seconds.
     """
 
     horizon: int = 20
-    interval: float | None = 0.05
+    interval: float | None = None
+    preview_time_constants: float = 2.5
     transcription: object = field(default_factory=MultipleShooting)
-    solver: str = "sqp-qrqp"
-    max_iter: int = 3
+    solver: str = "rti"
+    qp_solver: str = "daqp"
+    max_iter: int = 1
+    dual_warm_start: bool = True
     tolerance: float = 1e-6
     position_weight: float = 1.0
     rate_weight: float = 1e-3
     guide_weight: float = 1e-4
+    guide_deadband: float = 0.05
     temperature_penalty: float = 1e3
     slack_weight: float = 1.0
     temperature_margin: float = 0.5
     switch_smoothing: float = 0.5
+    regularisation: float = 1e-8
     fallback_infeasibility: float = 50.0
     jit: bool = False
 
@@ -171,6 +228,12 @@ class NMPC:
     ----------
     n_warm : int
         Length of the warm-start vector ``[w, λ_x, λ_g, u_previous]``.
+    interval : float
+        Length of the intervals after the first [s] (``settings.interval`` resolved).
+    intervals : list of float
+        The N interval lengths [s].
+    node_times : ndarray
+        The N + 1 node times from now [s] (where ``reference`` is given).
     steps_per_interval : int
         Controller samples per control interval.
     """
@@ -183,23 +246,31 @@ class NMPC:
         s = self.settings
         if s.solver not in SOLVERS:
             raise ValueError(f"unknown NMPC solver {s.solver!r}; available: {', '.join(SOLVERS)}")
-        interval = s.interval or self.limits.sample_time
-        ratio = interval / self.limits.sample_time
+        ts = self.limits.sample_time
+        interval = s.interval or self.default_interval(model_params, ts, s)
+        ratio = interval / ts
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(f"interval {interval} s is not a multiple of the sample time "
-                             f"{self.limits.sample_time} s")
+                             f"{ts} s")
         self.interval = interval
         self.steps_per_interval = int(round(ratio))
-        ts = self.limits.sample_time
         #: Interval lengths [s]: Ts, then N − 1 of ``interval``.
         self.intervals = [ts] + [interval] * (s.horizon - 1)
-        #: Node times from now [s], N + 1 of them.
         self.node_times = np.concatenate([[0.0], np.cumsum(self.intervals)])
         #: Node indices into the per-sample reference preview.
         self.node_samples = np.concatenate([[0], 1 + self.steps_per_interval
                                             * np.arange(s.horizon)]).astype(int)
         self.model = SMAModel(ModelSettings(switch_smoothing=s.switch_smoothing))
         self._build_nlp()
+
+    @staticmethod
+    def default_interval(params: Parameters, sample_time: float,
+                         settings: NMPCSettings) -> float:
+        """The interval for ``settings.interval = None``: a multiple of Ts such that the
+        horizon spans ``preview_time_constants`` cooling time constants."""
+        span = settings.preview_time_constants * cooling_time_constant(params)
+        per_interval = (span - sample_time) / max(settings.horizon - 1, 1)
+        return sample_time * max(1, round(per_interval / sample_time))
 
     # ------------------------------------------------------------------ problem
     def _build_nlp(self) -> None:
@@ -216,16 +287,19 @@ class NMPC:
         slacks = [ca.SX.sym(f"s_{k}") for k in range(n + 1)]
         reference = ca.SX.sym("reference", n + 1)
         previous_u = ca.SX.sym("u_previous")
-        guide_on = ca.SX.sym("guide_on")
+        position_now = ca.SX.sym("position_now")
         stroke_mm = 1e3 * p.stroke
         tlimit = self.limits.tmax - s.temperature_margin
 
-        # The heating-curve temperature of the reference (inverse of ξ_H = 1 − h+),
-        # with the logistic approximation Φ(z) ≈ 1/(1 + e^{−1.702 z}) of the Gaussian
-        # cdf: C has no erfinv, and a guide needs no precision (|ΔΦ| < 0.01).
+        # Temperatures at which the major curves give the reference (inverse of the erf
+        # curves), with the logistic approximation Φ(z) ≈ 1/(1 + e^{−1.702 z}) of the
+        # Gaussian cdf: C has no erfinv, and a guide needs no precision (|ΔΦ| < 0.01).
         fraction = ca.fmin(ca.fmax(reference / stroke_mm, 0.02), 0.98)
-        guide = ca.fmin(p.mu_plus + p.sigma_plus * ca.log(fraction / (1 - fraction)) / 1.702,
-                        tlimit)
+        logit = ca.log(fraction / (1 - fraction)) / 1.702
+        heat_guide = ca.fmin(p.mu_plus + p.sigma_plus * logit, tlimit)
+        cool_guide = p.mu_minus + p.sigma_minus * logit
+        heat_on = ca.if_else(reference > position_now + s.guide_deadband, 1.0, 0.0)
+        cool_on = ca.if_else(reference < position_now - s.guide_deadband, 1.0, 0.0)
 
         residuals, linear = [], 0
         blocks_w, blocks_g, lbg, ubg = [], [], [], []
@@ -249,20 +323,18 @@ class NMPC:
                 scale = self.intervals[k - 1] / self.interval
                 position = stroke_mm * (1 - xk[1])
                 residuals.append(math.sqrt(scale * s.position_weight) * (position - reference[k]))
-                # One-sided, and only while the wire is short of the reference: in
-                # the flat band of a reversal it would otherwise pull T to the
-                # heating curve and make the wire overshoot.
-                residuals.append(math.sqrt(scale * s.guide_weight) * guide_on
-                                 * ca.fmax(guide[k] - xk[0], 0))
+                guide = math.sqrt(scale * s.guide_weight)
+                residuals.append(guide * heat_on[k] * ca.fmax(heat_guide[k] - xk[0], 0))
+                residuals.append(guide * cool_on[k] * ca.fmax(xk[0] - cool_guide[k], 0))
             if k < n:
                 before = previous_u if k == 0 else disc.controls[k - 1]
                 residuals.append(math.sqrt(s.rate_weight) * (disc.controls[k] - before))
         w = ca.vertcat(*blocks_w)
         g = ca.vertcat(*blocks_g)
         r = ca.vertcat(*residuals)
-        self._residual_count = r.numel()
+        self._residuals, self._linear_cost = r, linear
         f = ca.sumsqr(r) + linear
-        nlp_p = ca.vertcat(reference, previous_u, guide_on)
+        nlp_p = ca.vertcat(reference, previous_u, position_now)
         self.n_w, self.n_g = w.numel(), g.numel()
         self._stage_w = blocks_w[0].numel()
         self._stage_g = blocks_g[0].numel()
@@ -286,48 +358,65 @@ class NMPC:
         lam_f = ca.SX.sym("lam_f")
         lam_g = ca.SX.sym("lam_g", self.n_g)
         jac = ca.jacobian(r, w)
-        hess = lam_f * 2 * ca.mtimes(jac.T, jac)
-        self._gauss_newton = ca.Function("nlp_hess_l", [w, nlp_p, lam_f, lam_g],
-                                         [ca.triu(hess)])
-        self._gauss_newton_full = ca.Function("nlp_hess_l", [w, nlp_p, lam_f, lam_g], [hess])
+        hess = lam_f * (2 * ca.mtimes(jac.T, jac) + s.regularisation * ca.SX.eye(self.n_w))
+        self._gauss_newton = ca.Function("nlp_hess_l", [w, nlp_p, lam_f, lam_g], [hess])
 
-    def solver_options(self) -> tuple[str, dict]:
-        """The nlpsol plugin and options for ``settings.solver``.
+    def solver_options(self, solver: str | None = None) -> tuple[str, dict]:
+        """The nlpsol plugin and options for ``settings.solver`` (or ``solver``).
+
+        Parameters
+        ----------
+        solver : str, optional
+            One of :data:`SOLVERS`; default ``settings.solver``.
 
         Returns
         -------
         (str, dict)
         """
         s = self.settings
+        solver = solver or s.solver
         common = {"error_on_fail": False}
         if s.jit:
             common.update(jit=True, compiler="shell", jit_options={"flags": ["-O2"]})
-        if s.solver == "ipopt":
+        if solver == "ipopt":
             return "ipopt", {**common, "print_time": False,
-                             "ipopt": {"print_level": 0, "max_iter": s.max_iter, "tol": s.tolerance,
-                                       "sb": "yes", "warm_start_init_point": "yes",
-                                       "mu_init": 1e-3}}
-        if s.solver == "fatrop":
+                             "ipopt": {"print_level": 0, "max_iter": max(s.max_iter, 50),
+                                       "tol": s.tolerance, "sb": "yes",
+                                       "warm_start_init_point": "yes", "mu_init": 1e-3}}
+        if solver == "fatrop":
             return "fatrop", {**common, "print_time": False, "structure_detection": "auto",
-                              "fatrop": {"print_level": 0, "max_iter": s.max_iter,
+                              "fatrop": {"print_level": 0, "max_iter": max(s.max_iter, 50),
                                          "tol": s.tolerance}}
-        qpsol = s.solver.split("-", 1)[1]
+        qpsol = "qrqp" if solver == "rti" else solver.split("-", 1)[1]
+        max_iter = 1 if solver == "rti" else s.max_iter
         qp_options = ({"print_iter": False, "print_header": False, "print_info": False,
                        "error_on_fail": False} if qpsol == "qrqp" else
                       {"osqp": {"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7},
                        "warm_start_primal": True, "warm_start_dual": True,
                        "error_on_fail": False})
+        # max_iter_ls = 0: full steps. A Gauss–Newton step from a shifted warm start
+        # is the real-time iteration; a line search only adds trial points (and NaNs
+        # from wild ones) without improving the closed loop.
         return "sqpmethod", {**common, "qpsol": qpsol, "qpsol_options": qp_options,
-                             "hess_lag": self._gauss_newton_full, "max_iter": s.max_iter,
-                             "tol_pr": s.tolerance, "tol_du": s.tolerance,
+                             "hess_lag": self._gauss_newton, "max_iter": max_iter,
+                             "max_iter_ls": 0, "tol_pr": s.tolerance, "tol_du": s.tolerance,
                              "print_header": False, "print_iteration": False,
                              "print_status": False, "print_time": False}
 
     @cached_property
     def solver(self) -> ca.Function:
-        """The CasADi NLP solver (built on first use)."""
+        """The solver (built on first use): the RTI step Function for ``rti``, else an nlpsol."""
+        if self.settings.solver == "rti":
+            return self.step_function
         plugin, options = self.solver_options()
         return ca.nlpsol("nmpc", plugin, self._nlp, options)
+
+    @cached_property
+    def step_function(self) -> ca.Function:
+        """The real-time-iteration step (:func:`mpc.rti.rti_step_function`)."""
+        from .rti import rti_step_function
+
+        return rti_step_function(self, jit=self.settings.jit, qp_solver=self.settings.qp_solver)
 
     # ------------------------------------------------------------------ warm starts
     def model_state(self, temperature_C: float, position_mm: float) -> np.ndarray:
@@ -420,17 +509,33 @@ class NMPC:
         """Reference samples the controller needs: up to the last node, ``node_samples[-1] + 1``."""
         return int(self.node_samples[-1]) + 1
 
-    def guide_active(self, state, reference):
-        """1 while the measured position is short of the reference (the guide's switch)."""
-        position = 1e3 * self.params.stroke * (1 - state[1])
-        return ca.if_else(position < reference[0], 1.0, 0.0) if isinstance(
-            state, ca.MX) else float(position < float(reference[0]))
-
     # ------------------------------------------------------------------ solving
     def _bounds(self, state):
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         lbx[:2] = ubx[:2] = state
         return lbx, ubx
+
+    def _warm_primal(self, state, warm):
+        """The primal warm start with x_0 = state and the node states kept sane."""
+        w0 = np.array(warm[:self.n_w], dtype=float)
+        w0[self._iT] = np.clip(w0[self._iT], *_T_WARM_BOX)
+        w0[self._ixi] = np.clip(w0[self._ixi], 0.0, 1.0)
+        w0[:2] = state
+        return w0
+
+    def warm_primal_expression(self, state, primal):
+        """:meth:`_warm_primal` on CasADi symbols (``state`` already clipped)."""
+        low = np.full(self.n_w, -1e300)
+        high = np.full(self.n_w, 1e300)
+        low[self._iT], high[self._iT] = _T_WARM_BOX
+        low[self._ixi], high[self._ixi] = 0.0, 1.0
+        w0 = ca.fmin(ca.fmax(primal, ca.DM(low)), ca.DM(high))
+        return ca.vertcat(state, w0[2:])
+
+    def parameters(self, state, reference, previous_u) -> np.ndarray:
+        """The NLP parameter vector ``[reference (N + 1), u_previous, position_now]``."""
+        position = 1e3 * self.params.stroke * (1 - float(state[1]))
+        return np.concatenate([np.asarray(reference, float).ravel(), [previous_u, position]])
 
     def solve(self, state, reference, warm) -> tuple[NMPCPlan, np.ndarray]:
         """Solve once from ``state`` with the node reference and a warm start.
@@ -452,13 +557,16 @@ class NMPC:
         """
         state = np.asarray(state, dtype=float).ravel()
         warm = np.asarray(warm, dtype=float)
-        w0, lam_x0, lam_g0 = np.split(warm[:-1], [self.n_w, 2 * self.n_w])
-        w0 = w0.copy()
-        w0[:2] = state
+        if self.settings.solver == "rti":
+            return self._solve_rti(state, reference, warm)
+        w0 = self._warm_primal(state, warm)
+        if self.settings.dual_warm_start:
+            lam_x0, lam_g0 = np.split(warm[self.n_w:-1], [self.n_w])
+        else:
+            lam_x0, lam_g0 = np.zeros(self.n_w), np.zeros(self.n_g)
         lbx, ubx = self._bounds(state)
         result = self.solver(x0=w0, lam_x0=lam_x0, lam_g0=lam_g0,
-                             p=np.concatenate([np.asarray(reference, float), warm[-1:],
-                                               [self.guide_active(state, reference)]]),
+                             p=self.parameters(state, reference, warm[-1]),
                              lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
         stats = self.solver.stats()
         w = np.asarray(result["x"]).ravel()
@@ -479,14 +587,34 @@ class NMPC:
                         iterations=int(stats.get("iter_count", -1)))
         return plan, solution
 
+    def _solve_rti(self, state, reference, warm):
+        from .rti import QP_RESIDUAL_TOLERANCE
+
+        _, _, solution, residual = self.solver(state, np.asarray(reference, float), warm)
+        solution = np.asarray(solution).ravel()
+        residual = float(residual)
+        w = solution[:self.n_w]
+        success = bool(np.all(np.isfinite(solution)) and residual <= QP_RESIDUAL_TOLERANCE)
+        u = np.clip(w[self._iu], 0.0, 1.0) if success else \
+            np.clip(warm[self._iu], 0.0, 1.0)
+        solution[-1] = u[0]
+        plan = NMPCPlan(voltage=float(self.limits.vmax * math.sqrt(u[0])),
+                        temperature=w[self._iT], martensite_fraction=w[self._ixi],
+                        position=1e3 * self.params.stroke * (1 - w[self._ixi]),
+                        power_fraction=u, success=success,
+                        status="QP_Solved" if success else f"QP_Failed (residual {residual:.2g})",
+                        iterations=1)
+        return plan, solution
+
     # ------------------------------------------------------------------ code generation
     def codegen_function(self) -> ca.Function:
         """``nmpc_step(state[2], reference[H], warm[n]) -> (voltage, warm_next)`` for C.
 
         One NMPC sample as a CasADi ``Function`` built on ``sqpmethod`` with
-        ``qrqp`` and the Gauss–Newton Hessian, ``settings.max_iter`` SQP
-        iterations (whatever ``settings.solver`` is), so that
-        ``Function.generate`` produces self-contained C.
+        ``qrqp``, the Gauss–Newton Hessian and full steps, ``settings.max_iter`` SQP
+        iterations (whatever ``settings.solver`` is; 1 = real-time iteration), so
+        that ``Function.generate`` produces self-contained C. It is the same
+        arithmetic as :meth:`solve` followed by :meth:`shift`.
 
         - ``state``: (T [°C], ξ); ξ is clipped to [0, 1] (ξ = 1 − position/stroke).
         - ``reference``: position reference [mm] at the H = N + 1 node times
@@ -494,23 +622,26 @@ class NMPC:
         - ``warm``: the previous call's ``warm_next`` (first call:
           :meth:`initial_warm_start`), ``[w, λ_x, λ_g, u_previous]``.
         - ``voltage``: to apply now [V], in [0, vmax].
-        - ``warm_next``: the solution shifted by one interval (primal and dual).
+        - ``warm_next``: the solution shifted by one sample (primal and dual).
 
         No fallback inside: a C caller that wants one keeps the previous
         ``warm_next`` and applies its first input when ``voltage`` is not finite.
         """
         s = self.settings
-        options = self.solver_options()[1] if s.solver == "sqp-qrqp" else \
-            NMPC(self.params, self.limits, _replace(s, solver="sqp-qrqp")).solver_options()[1]
-        options = {k: v for k, v in options.items() if k not in ("jit", "compiler", "jit_options")}
+        options = dict(self.solver_options("rti" if s.solver == "rti" else "sqp-qrqp")[1])
+        for key in ("jit", "compiler", "jit_options"):
+            options.pop(key, None)
         solver = ca.nlpsol("nmpc_sqp", "sqpmethod", self._nlp, options)
         state = ca.MX.sym("state", 2)
         reference = ca.MX.sym("reference", s.horizon + 1)
         warm = ca.MX.sym("warm", self.n_warm)
         clipped = ca.vertcat(state[0], ca.fmin(ca.fmax(state[1], 0), 1))
-        w0 = warm[:self.n_w]
-        lam_x0 = warm[self.n_w:2 * self.n_w]
-        lam_g0 = warm[2 * self.n_w:2 * self.n_w + self.n_g]
+        w0 = self.warm_primal_expression(clipped, warm[:self.n_w])
+        if s.dual_warm_start:
+            lam_x0 = warm[self.n_w:2 * self.n_w]
+            lam_g0 = warm[2 * self.n_w:2 * self.n_w + self.n_g]
+        else:
+            lam_x0, lam_g0 = ca.DM.zeros(self.n_w), ca.DM.zeros(self.n_g)
         previous_u = warm[-1]
         fixed = np.zeros(self.n_w)
         fixed[:2] = 1
@@ -519,10 +650,9 @@ class NMPC:
             ca.DM(np.where(fixed > 0, 0.0, self._lbx))
         ubx = ca.mtimes(select, ca.vertcat(clipped, ca.DM.zeros(self.n_w - 2))) + \
             ca.DM(np.where(fixed > 0, 0.0, self._ubx))
-        w0 = ca.vertcat(clipped, w0[2:])
+        position_now = 1e3 * self.params.stroke * (1 - clipped[1])
         result = solver(x0=w0, lam_x0=lam_x0, lam_g0=lam_g0,
-                        p=ca.vertcat(reference, previous_u,
-                                     self.guide_active(clipped, reference)), lbx=lbx, ubx=ubx,
+                        p=ca.vertcat(reference, previous_u, position_now), lbx=lbx, ubx=ubx,
                         lbg=self._lbg, ubg=self._ubg)
         u0 = ca.fmin(ca.fmax(result["x"][int(self._iu[0])], 0), 1)
         voltage = self.limits.vmax * ca.sqrt(u0)
@@ -531,12 +661,6 @@ class NMPC:
                                ca.mtimes(mg, result["lam_g"]), u0)
         return ca.Function("nmpc_step", [state, reference, warm], [voltage, warm_next],
                            ["state", "reference", "warm"], ["voltage", "warm_next"])
-
-
-def _replace(settings: NMPCSettings, **changes) -> NMPCSettings:
-    from dataclasses import replace
-
-    return replace(settings, **changes)
 
 
 class NMPCController:
@@ -549,6 +673,8 @@ class NMPCController:
     limits : ControllerLimits
     settings : NMPCSettings, optional
     name : str
+    keep_plans : bool
+        Keep every solve's :class:`NMPCPlan` in :attr:`plans`.
 
     Attributes
     ----------
@@ -556,8 +682,10 @@ class NMPCController:
         Samples whose solve failed; the shifted previous plan was applied.
     plans : list of NMPCPlan
         Every solve of the current run (when ``keep_plans``).
+    build_time : float
+        Wall time to build the problem and its solver [s].
     cold_solve_time : float
-        Wall time of the first solve of the run [s] (first call builds caches).
+        Wall time of the first solve of the run [s].
     """
 
     def __init__(self, model_params: Parameters, limits: ControllerLimits | None = None,
@@ -566,6 +694,7 @@ class NMPCController:
         start = _time.perf_counter()
         self.problem = NMPC(model_params, limits, settings)
         self.problem.solver  # noqa: B018  (build now, so that build time is not a solve)
+        self.problem.shift_matrices  # noqa: B018
         self.build_time = _time.perf_counter() - start
         self.name = name
         self.keep_plans = keep_plans

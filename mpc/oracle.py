@@ -16,8 +16,13 @@ negligible restriction. Each block's position error is summed over every
 sample inside it, and T ≤ tmax is imposed at block boundaries (under a constant
 input the temperature is monotone within a block).
 
-The initial guess is the cascade PID's closed-loop run (the dead zone of the
-hysteresis makes u = 0 a stationary point, as for the NMPC); the input is
+The initial guess is a feasible closed-loop run on the same plant and reference
+(the NMPC's when given — the benchmark passes its run —, else the cascade PID's;
+the dead zone of the hysteresis makes u = 0 a stationary point). The optimised
+input is played back on the exact plant, and the guess's own input is kept if
+Ipopt did not improve on it (both are feasible open-loop inputs of the same
+deterministic plant), so the oracle is never worse than the run it started from;
+``OracleSolution.improved`` and ``status`` say what happened. The input is
 u = (v / vmax)², as in :mod:`mpc.nmpc`.
 """
 
@@ -58,8 +63,8 @@ class OracleSettings:
     tolerance : float
         Ipopt tolerance.
     max_preview : int
-        For the bench (which does not tell the run length): samples of reference
-        the controller asks for, at least the longest run (400 s at 10 ms).
+        Unused (the harness now gives the whole run to ``prepare``); kept for
+        compatibility.
     switch_smoothing : float
         Heating/cooling switch width ε [°C/s] of the model *optimised*; the
         plant's own switch (0.01 °C/s) makes Ipopt crawl. The solution is played
@@ -70,7 +75,7 @@ class OracleSettings:
 
     window_intervals: int = 2000
     lead_intervals: int = 400
-    max_iter: int = 300
+    max_iter: int = 150
     tolerance: float = 1e-8
     max_preview: int = 40001
     switch_smoothing: float = 0.5
@@ -94,6 +99,11 @@ class OracleSolution:
     solve_time_s : float
     blocks : (int, int)
         Samples per block in the lead-in and in the window.
+    improved : bool
+        Whether Ipopt's input beat the initial guess on the exact plant (else the
+        guess's input is the solution).
+    guess_rmse_mm : float
+        The initial guess's RMSE over the window, on the exact plant.
     """
 
     voltage: np.ndarray
@@ -103,6 +113,8 @@ class OracleSolution:
     status: str
     solve_time_s: float
     blocks: tuple
+    improved: bool = True
+    guess_rmse_mm: float = float("nan")
 
 
 @lru_cache(maxsize=8)
@@ -225,15 +237,27 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
         status = opti.stats()["return_status"]
     elapsed = _time.perf_counter() - start
     u_opt = np.clip(u_opt, 0.0, 1.0)
-    voltage = np.repeat(vmax * np.sqrt(u_opt), lengths)
-    # Predicted run, sample by sample, with the plant step (what playback will give).
+    # Playback on the exact plant, sample by sample (what the run will give).
     step = model.discrete_step(ts).mapaccum(n)
-    states = np.hstack([x0[:, None], np.asarray(step(x0, voltage[None, :], theta))[:, :-1]])
-    position = 1e3 * model_params.stroke * (1 - states[1])
-    error = position[lead:] - reference[lead:]
-    return OracleSolution(voltage=voltage, position=position, temperature=states[0],
-                          rmse_mm=float(np.sqrt(np.mean(error**2))), status=status,
-                          solve_time_s=elapsed, blocks=(m_lead, m_win))
+
+    def playback(voltage):
+        states = np.hstack([x0[:, None],
+                            np.asarray(step(x0, voltage[None, :], theta))[:, :-1]])
+        position = 1e3 * model_params.stroke * (1 - states[1])
+        error = position[lead:] - reference[lead:]
+        feasible = states[0].max() <= limits.tmax + 1e-6
+        return position, states[0], float(np.sqrt(np.mean(error**2))), feasible
+
+    voltage = np.repeat(vmax * np.sqrt(u_opt), lengths)
+    position, temperature, rmse, feasible = playback(voltage)
+    guess_position, guess_temperature, guess_rmse, _ = playback(np.clip(guess_voltage, 0, vmax))
+    improved = bool(feasible and rmse <= guess_rmse)
+    if not improved:
+        voltage = np.clip(guess_voltage, 0, vmax)
+        position, temperature, rmse = guess_position, guess_temperature, guess_rmse
+    return OracleSolution(voltage=voltage, position=position, temperature=temperature,
+                          rmse_mm=rmse, status=status, solve_time_s=elapsed,
+                          blocks=(m_lead, m_win), improved=improved, guess_rmse_mm=guess_rmse)
 
 
 def _sine_from_preview(preview, sample_time):
@@ -252,64 +276,78 @@ def _sine_from_preview(preview, sample_time):
 class OracleController:
     """Plays back the whole-run optimum (a Python-stepped controller).
 
+    The harness calls :meth:`prepare` with the run's sample times and reference
+    before the run; the whole-run problem is solved there (the sinusoid's period,
+    hence the metrics window, is recognised from the reference unless
+    ``reference`` is given).
+
     Parameters
     ----------
     model_params : Parameters
         The exact plant (the oracle knows it).
     limits : ControllerLimits
     settings : OracleSettings, optional
-    reference : callable, optional
-        The run's reference and ``duration`` [s]: when given, the oracle solves
-        exactly that run. Otherwise (the bench, which passes only a preview) it
-        reads ``max_preview`` samples of reference at the first step, recognises
-        the sinusoid and assumes the design's run (two periods, at least 20 s,
-        window the last period).
+    reference : Sine, optional
+        The run's reference (its ``period`` sets the window); default: recognised.
     duration : float, optional
+        Unused (kept for compatibility: the run length comes from :meth:`prepare`).
+    guess_voltage : array_like, optional
+        A feasible run's voltage per sample as the initial guess (default: the
+        cascade PID's run, simulated in :meth:`prepare`).
+    name : str
 
     Attributes
     ----------
     solution : OracleSolution or None
     solve_time : float
-        Wall time of the whole-run solve [s] (spent in the first step).
+        Wall time of the whole-run solve [s] (spent in :meth:`prepare`).
+    failures : int
+        1 when Ipopt did not converge (the solution is then the better of its last
+        iterate and the guess).
     """
+
+    preview_length = 1
 
     def __init__(self, model_params: Parameters, limits: ControllerLimits | None = None,
                  settings: OracleSettings | None = None, reference=None,
-                 duration: float | None = None, name: str = "oracle"):
+                 duration: float | None = None, guess_voltage=None, name: str = "oracle"):
         self.params = model_params
         self.limits = limits or ControllerLimits()
         self.settings = settings or OracleSettings()
         self.reference = reference
         self.duration = duration
+        self.guess_voltage = guess_voltage
         self.name = name
         self.failures = 0
         self.solution = None
-        self.preview_length = 1 if reference is not None else self.settings.max_preview
+        self.solve_time = float("nan")
+        self._k = 0
+
+    def prepare(self, time, reference) -> None:
+        """Solve the whole run: sample times [s] and reference [mm] at each sample."""
+        ts = self.limits.sample_time
+        reference = np.asarray(reference, dtype=float)
+        period = (self.reference.period if self.reference is not None
+                  else _sine_from_preview(reference, ts).period)
+        window = int(round(min(period, reference.size * ts) / ts))
+        guess = self.guess_voltage
+        if guess is not None and len(guess) != reference.size:
+            guess = None
+        start = _time.perf_counter()
+        self.solution = solve_oracle(self.params, self.limits, reference, window,
+                                     settings=self.settings, guess_voltage=guess)
+        self.solve_time = _time.perf_counter() - start
+        self.failures = int(self.solution.status not in ("Solve_Succeeded",
+                                                         "Solved_To_Acceptable_Level"))
 
     def reset(self, sample=None, time: float = 0.0) -> None:
-        """Forget the previous run's solution."""
-        self.solution = None
+        """Start the playback from the first sample (the solution is kept)."""
         self._k = 0
-        self.failures = 0
-
-    def _solve(self, preview):
-        ts = self.limits.sample_time
-        reference = self.reference or _sine_from_preview(preview, ts)
-        duration = self.duration or reference.default_duration()
-        n = int(round(duration / ts))
-        window = int(round(min(reference.period, duration) / ts))
-        start = _time.perf_counter()
-        self.solution = solve_oracle(self.params, self.limits, reference(np.arange(n) * ts),
-                                     window, settings=self.settings)
-        self.solve_time = _time.perf_counter() - start
-        if self.solution.status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
-            self.failures = 1
 
     def step(self, time: float, sample, reference_preview) -> float:
-        """The optimal voltage of this sample (solves the whole run at the first call)."""
+        """The optimal voltage of this sample."""
         if self.solution is None:
-            self._solve(reference_preview)
-            self._k = 0
+            raise RuntimeError("oracle: prepare(time, reference) was not called")
         k = min(self._k, self.solution.voltage.size - 1)
         self._k += 1
         return float(self.solution.voltage[k])

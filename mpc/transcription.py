@@ -54,10 +54,19 @@ class MultipleShooting:
     ----------
     max_step : float
         Longest RK4 step [s]; an interval of length t takes ``ceil(t / max_step)``
-        steps. The defect is ``x_{k+1} − Φ(x_k, u_k)``.
+        steps. The default resolves the first interval (10 ms) in 4 steps: at full
+        power the ``paper`` wire heats by 8 °C per sample, across a transformation
+        only σ = 3 °C wide, and the input applied now is the one that must be right.
+        The defect is ``x_{k+1} − Φ(x_k, u_k)``.
+    max_substeps : int or None
+        Cap on the RK4 steps per interval (None: no cap). Long intervals of a slow
+        (thick) wire are then integrated with longer steps: the thermal dynamics
+        are affine in the power and slow there, and the cost of the linearisation
+        grows with the number of steps.
     """
 
-    max_step: float = 0.01
+    max_step: float = 0.0025
+    max_substeps: int | None = 8
 
     def discretise(self, dynamics: ca.Function, n_x: int, n_u: int,
                    intervals) -> Discretisation:
@@ -81,6 +90,8 @@ class MultipleShooting:
         flows = {}
         for length in sorted(set(float(t) for t in intervals)):
             steps = max(1, math.ceil(length / self.max_step - 1e-9))
+            if self.max_substeps:
+                steps = min(steps, self.max_substeps)
             h = length / steps
             xk = x
             for _ in range(steps):

@@ -44,7 +44,7 @@ def test_constraints_hold(slow_sine_run):
     controller, run = slow_sine_run
     assert np.all(run.voltage >= 0.0) and np.all(run.voltage <= LIMITS.vmax + 1e-9)
     assert run.temperature.max() <= LIMITS.tmax + 0.5
-    assert controller.failures <= 0.02 * run.time.size  # fallbacks are rare
+    assert controller.failures <= 0.01 * run.time.size  # fallbacks are rare
 
 
 def test_gradient_dead_zone_is_real():
@@ -60,7 +60,7 @@ def test_gradient_dead_zone_is_real():
     assert abs(float(slope(0.0))) < 1e-12
 
 
-def test_failed_solve_falls_back_to_shifted_plan(monkeypatch):
+def test_failed_solve_falls_back_to_shifted_plan():
     controller = NMPCController(PARAMS, LIMITS, FAST)
     sample = {"position_mm": 0.0, "temperature_C": 26.0, "current_A": 0.0, "voltage_V": 0.0}
     preview = np.full(controller.preview_length, 4.0)
@@ -70,32 +70,43 @@ def test_failed_solve_falls_back_to_shifted_plan(monkeypatch):
     problem = controller.problem
     expected = LIMITS.vmax * np.sqrt(np.clip(expected_warm[problem._iu[0]], 0, 1))
 
-    def broken(**kwargs):
-        raise_nan = {k: np.full(v.shape if hasattr(v, "shape") else 1, np.nan)
-                     for k, v in {"x": kwargs["x0"], "lam_x": kwargs["lam_x0"],
-                                  "lam_g": kwargs["lam_g0"], "g": problem._lbg}.items()}
-        return raise_nan
+    def broken(state, reference, warm):  # a QP that returned garbage
+        return np.nan, np.full(problem.n_warm, np.nan), np.full(problem.n_warm, np.nan), np.nan
 
-    monkeypatch.setattr(type(problem), "solver", property(lambda self: _Broken(broken)))
+    problem.__dict__["solver"] = problem.__dict__["step_function"] = broken
     voltage = controller.step(0.01, sample, preview)
     assert controller.failures == 1
     assert voltage == pytest.approx(expected)
     assert first > 0 and np.isfinite(voltage)
+    np.testing.assert_allclose(controller._warm[:problem.n_w],
+                               problem.shift(expected_warm)[:problem.n_w])
 
 
-class _Broken:
-    def __init__(self, fn):
-        self.fn = fn
+def test_condensed_rti_step_solves_the_full_qp():
+    """Condensing is exact: the RTI step = the Gauss–Newton QP in all of w (qpOASES)."""
+    import casadi as ca
 
-    def __call__(self, **kwargs):
-        return self.fn(**kwargs)
-
-    def stats(self):
-        return {"return_status": "Error_In_Step_Computation", "iter_count": 0}
+    problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=8))
+    state = np.array([60.0, 0.7])
+    reference = np.linspace(3.0, 5.0, 9)
+    warm = problem.initial_warm_start(state)
+    plan, solution = problem.solve(state, reference, warm)
+    assert plan.success and 0 < plan.voltage < LIMITS.vmax
+    linearise, _ = problem._rti_parts
+    w0 = problem._warm_primal(state, warm)
+    h, g, a, g0 = linearise(w0, problem.parameters(state, reference, warm[-1]))
+    pinned = np.arange(problem.n_w) < 2
+    qp = ca.conic("full", "qpoases", {"h": h.sparsity(), "a": a.sparsity()},
+                  {"printLevel": "none"})
+    full = qp(h=h, g=g, a=a, lba=problem._lbg - g0, uba=problem._ubg - g0,
+              lbx=np.where(pinned, 0, problem._lbx - w0),
+              ubx=np.where(pinned, 0, problem._ubx - w0))
+    np.testing.assert_allclose(solution[:problem.n_w], w0 + np.asarray(full["x"]).ravel(),
+                               atol=1e-6)
 
 
 def test_shift_moves_uniform_blocks():
-    problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=5, interval=None))
+    problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=5, interval=0.01))
     warm = np.arange(problem.n_warm, dtype=float)
     shifted = problem.shift(warm)
     stage = problem._stage_w
@@ -120,7 +131,7 @@ def test_collocation_is_pluggable():
         for _ in range(20):
             x = np.asarray(model.rk4(x, voltage, PARAMS.to_vector(), length / 20)).ravel()
         assert x[0] == pytest.approx(plan.temperature[k + 1], abs=2.0)
-    assert MultipleShooting().max_step == 0.01
+    assert MultipleShooting().max_step == 0.0025
 
 
 def test_codegen_function_signature():

@@ -1,8 +1,9 @@
-"""Oracle: whole-run optimal control beats (or matches) the cascade and respects the limits."""
+"""Oracle: whole-run optimal control is at least as good as the NMPC and the cascade."""
 
 import numpy as np
 
-from mpc.oracle import OracleController, OracleSettings, _sine_from_preview, solve_oracle
+from mpc.nmpc import NMPCController
+from mpc.oracle import OracleController, OracleSettings, _sine_from_preview
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits
 from sma_casadi.parameters import preset
@@ -11,29 +12,40 @@ from sma_casadi.tuning_rules import default_controller
 
 PARAMS = preset("paper")
 LIMITS = ControllerLimits()
+TS, N, WINDOW = 0.01, 150, 50
 
 
-def test_oracle_beats_cascade_and_plays_back():
-    ts, n, window = 0.01, 150, 50
-    reference = Sine(2.0)(np.arange(n) * ts)
-    solution = solve_oracle(PARAMS, LIMITS, reference, window,
-                            settings=OracleSettings(max_iter=60))
-    assert np.all(solution.voltage >= 0) and np.all(solution.voltage <= LIMITS.vmax)
-    assert solution.temperature.max() <= LIMITS.tmax + 1.0
+class Short(Sine):
+    """2 Hz sine over 1.5 s: the window (the last period) is the last 50 samples."""
 
-    class Short(Sine):
-        def default_duration(self):
-            return n * ts
+    def default_duration(self):
+        return N * TS
 
-    oracle = OracleController(PARAMS, LIMITS, OracleSettings(max_iter=60),
-                              reference=Short(2.0), duration=n * ts)
-    run = run_closed_loop(oracle, PARAMS, Short(2.0), ClosedLoopSettings(duration=n * ts))
-    np.testing.assert_allclose(run.position, solution.position, atol=1e-6)
+
+def _window_rmse(run):
+    error = run.position[-WINDOW:] - run.reference[-WINDOW:]
+    return float(np.sqrt(np.mean(error**2)))
+
+
+def test_oracle_beats_cascade_and_nmpc_and_plays_back():
+    loop = ClosedLoopSettings(duration=N * TS)
     cascade = run_closed_loop(default_controller("cascade", PARAMS, LIMITS), PARAMS,
-                              Short(2.0), ClosedLoopSettings(duration=n * ts))
-    window_error = run.position[-window:] - run.reference[-window:]
-    cascade_error = cascade.position[-window:] - cascade.reference[-window:]
-    assert np.sqrt(np.mean(window_error**2)) <= np.sqrt(np.mean(cascade_error**2))
+                              Short(2.0), loop)
+    nmpc = run_closed_loop(NMPCController(PARAMS, LIMITS), PARAMS, Short(2.0), loop)
+    settings = OracleSettings(max_iter=40)
+    for guess, rival in ((None, cascade), (nmpc.voltage, nmpc)):
+        oracle = OracleController(PARAMS, LIMITS, settings, reference=Short(2.0),
+                                  guess_voltage=guess)
+        run = run_closed_loop(oracle, PARAMS, Short(2.0), loop)
+        solution = oracle.solution
+        assert np.all(run.voltage >= 0) and np.all(run.voltage <= LIMITS.vmax)
+        assert run.temperature.max() <= LIMITS.tmax + 1e-6
+        # prepare() solved exactly this run; the playback reproduces the prediction
+        np.testing.assert_allclose(run.position, solution.position, atol=1e-6)
+        assert _window_rmse(run) <= _window_rmse(rival) + 1e-9
+        assert solution.guess_rmse_mm == np.float64(solution.guess_rmse_mm)
+    # on this short run Ipopt improves on the cascade's run
+    assert _window_rmse(run) <= _window_rmse(nmpc)
 
 
 def test_sine_recognised_from_preview():
