@@ -15,7 +15,14 @@ from sma_casadi.controllers import load_gains
 from sma_casadi.errors import InputError
 from sma_casadi.reference import parse_reference
 
-from .tuning import CONTROLLER_KINDS, TuningFailed, TuningSettings, tune_gains
+from .tuning import (
+    CONTROLLER_KINDS,
+    HESSIANS,
+    SOLVERS,
+    TuningFailed,
+    TuningSettings,
+    tune_gains,
+)
 
 DEFAULT_REFERENCE = "sine:0.2"
 
@@ -45,7 +52,13 @@ def configure(parser):
                         help="weight of mean (v/vmax)² (default 0.01)")
     parser.add_argument("--start", metavar="GAINS.json",
                         help="start from these gains instead of the SIMC rule")
-    parser.add_argument("--max-iter", type=int, default=60, help="Ipopt iterations (default 60)")
+    parser.add_argument("--max-iter", type=int, default=60,
+                        help="iterations per round (default 60)")
+    parser.add_argument("--solver", choices=SOLVERS, default=SOLVERS[0],
+                        help=f"optimiser (default {SOLVERS[0]}; see docs/tuning.md)")
+    parser.add_argument("--hessian", choices=HESSIANS, default=HESSIANS[0],
+                        help=f"Ipopt's Hessian (default {HESSIANS[0]}; "
+                             "Levenberg–Marquardt always uses Gauss–Newton)")
     parser.add_argument("--substeps", type=int, default=1,
                         help="plant RK4 steps per sample inside the optimisation (default 1)")
     parser.add_argument("--out", required=True, metavar="GAINS.json")
@@ -79,6 +92,7 @@ def settings_from_args(args, params) -> TuningSettings:
                               tmax=args.tmax, objective=args.objective,
                               effort_weight=args.effort_weight, robust=args.robust / 100.0,
                               substeps=args.substeps, max_iter=args.max_iter,
+                              solver=args.solver, hessian=args.hessian,
                               verbose=not args.quiet)
     return settings.validate(params)
 

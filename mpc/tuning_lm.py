@@ -60,8 +60,11 @@ def bounded_gauss_newton_step(jacobian, residual, q, lower, upper, damping):
         ``step`` keeps ``q + step`` within the bounds; the predicted reduction of
         ‖r‖² by the linear model.
     """
-    hessian = jacobian.T @ jacobian
-    gradient = jacobian.T @ residual
+    with np.errstate(over="ignore", invalid="ignore"):  # chaotic runs: |J| up to 1e100+
+        hessian = jacobian.T @ jacobian
+        gradient = jacobian.T @ residual
+    if not (np.all(np.isfinite(hessian)) and np.all(np.isfinite(gradient))):
+        return np.zeros_like(q), 0.0  # no usable model here: the caller switches models
     diagonal = np.diag(hessian)
     damped = hessian + damping * np.diag(diagonal + 1e-12 * max(float(diagonal.max()), 1e-300))
     n = q.size

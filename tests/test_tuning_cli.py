@@ -43,6 +43,7 @@ def test_tune_writes_gains_and_bench_uses_them(tmp_path, capsys):
     (["--controller", "pid", "--tmax", "20"], "infeasible"),
     (["--controller", "pid", "--robust", "-5"], "--robust"),
     (["--controller", "pid", "--set", "nonsense=1"], "nonsense"),
+    (["--controller", "pid", "--solver", "bfgs"], "--solver"),
 ])
 def test_bad_inputs_exit_2_without_output(tmp_path, capsys, argv, message):
     out = tmp_path / "gains.json"
@@ -50,6 +51,14 @@ def test_bad_inputs_exit_2_without_output(tmp_path, capsys, argv, message):
     err = capsys.readouterr().err
     assert err.startswith("error:") and message in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_ipopt_gauss_newton_from_the_command_line(tmp_path):
+    gains = tmp_path / "gains.json"
+    assert main(["tune", "--controller", "pid", "--reference", "sine:0.5", *QUICK,
+                 "--solver", "ipopt", "--hessian", "gauss-newton", "--out", str(gains)]) == 0
+    data = json.loads(gains.read_text())
+    assert data["objective"] < data["initial_objective"] and data["max_temperature_C"] <= 90
 
 
 def test_failed_tuning_exits_1_and_writes_nothing(tmp_path, capsys):
