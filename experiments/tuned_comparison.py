@@ -2,11 +2,17 @@
 
 For each preset and each reference frequency, both the PID and the cascade are
 tuned by :func:`mpc.tuning.tune_gains` on that frequency's sinusoid (4 + 3 sin mm,
-from the SIMC rule, tmax 90 °C, 10 V; best of two runs, one per Ipopt barrier
-strategy), then both the SIMC and the tuned gains are
-run on the benchmark's exact simulation (two periods, ≥ 20 s; RMSE over the last
-period). Question: does the cascade's advantage survive when both are tuned
-equally well?
+from the SIMC rule, tmax 90 °C, 10 V; best of the ``--methods`` tuners, by default
+Levenberg–Marquardt and Ipopt with L-BFGS, each controller getting the same
+treatment), then both the SIMC and the tuned gains are run on the benchmark's
+exact simulation (two periods, ≥ 20 s; RMSE over the last period). Question:
+does the cascade's advantage survive when both are tuned equally well?
+
+Tuned gains are never reported worse than the rule's: the tuner only returns
+gains that beat the start on its own objective (whole-run ISE + effort), but
+the table scores the last period's RMSE; where the tuned (or reused) gains
+track worse than the SIMC rule there, the row falls back to the SIMC gains and
+the table says so.
 
 From ``--slowest-tuned`` (0.05 Hz) up, each frequency is tuned on exactly its
 benchmark run (two periods, ≥ 20 s; 40 s at 0.05 Hz). Below it, the runs last
@@ -17,6 +23,7 @@ reuse the gains tuned at ``--slowest-tuned`` (quasi-static tracking: the same
 loop traversed more slowly); the table marks them.
 
     .venv/bin/python experiments/tuned_comparison.py [--quick] [--out out/tuned_comparison]
+        [--methods lm,ipopt-lbfgs]
 
 Writes ``results.json``, ``table.md`` and ``rmse_vs_frequency.png`` (and every
 tuned GAINS file under ``gains/``).
@@ -45,6 +52,10 @@ PRESETS = ("paper", "flexinol_381um")
 FREQS = (0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
 QUICK_FREQS = (0.02, 0.2, 1.0)
 CONTROLLERS = ("pid", "cascade")
+#: tuners the experiment may use: TuningSettings changes
+METHODS = {"lm": {"solver": "levenberg-marquardt"},
+           "ipopt-gn": {"solver": "ipopt", "hessian": "gauss-newton"},
+           "ipopt-lbfgs": {"solver": "ipopt", "hessian": "limited-memory"}}
 
 
 def evaluate(kind, gains, params, settings, freq):
@@ -54,10 +65,22 @@ def evaluate(kind, gains, params, settings, freq):
     return run.metrics.to_dict()
 
 
-def run_case(preset_name, freq, kind, base, cap, gains_dir, progress=print, reuse=None):
+def _fall_back_if_worse(row, simc):
+    """Keep the SIMC gains where the tuned ones track worse on the benchmark metric."""
+    if row["tuned"]["rmse_mm"] > row["simc"]["rmse_mm"]:
+        row.update(fallback=True, rejected_gains=row["tuned_gains"], tuned_gains=simc.to_dict(),
+                   tuned=row["simc"], rejected_rmse_mm=row["tuned"]["rmse_mm"])
+    else:
+        row["fallback"] = False
+    return row
+
+
+def run_case(preset_name, freq, kind, base, cap, gains_dir, progress=print, reuse=None,
+             methods=("lm", "ipopt-lbfgs")):
     """Tune one controller at one frequency on one preset; returns a result row.
 
     ``reuse``: a row tuned at another frequency whose gains are evaluated here instead.
+    ``methods``: keys of :data:`METHODS`; the best exact objective of their runs is kept.
     """
     params = preset(preset_name)
     reference = Sine(freq)
@@ -70,47 +93,53 @@ def run_case(preset_name, freq, kind, base, cap, gains_dir, progress=print, reus
            "simc_gains": simc.to_dict()}
     start = time.perf_counter()
     if reuse is not None:
-        gains = gains_from_dict(kind, reuse["tuned_gains"])
+        source = reuse.get("rejected_gains", reuse["tuned_gains"])  # what was tuned there
+        gains = gains_from_dict(kind, source)
         row.update(status=reuse["status"], tuned_at_hz=reuse["freq_hz"],
-                   tuned_gains=reuse["tuned_gains"],
+                   tuned_gains=source,
                    tuned=evaluate(kind, gains, params, settings, freq),
                    tuning_duration_s=reuse["tuning_duration_s"])
         row["tuning_time_s"] = 0.0
+        _fall_back_if_worse(row, simc)
         if progress:
             progress(f"  {preset_name:>15s} {freq:>6g} Hz {kind:>8s}: RMSE SIMC "
                      f"{row['simc']['rmse_mm']:.3f} -> tuned@{reuse['freq_hz']:g} Hz "
-                     f"{row['tuned']['rmse_mm']:.3f} mm")
+                     f"{row['tuned']['rmse_mm']:.3f} mm"
+                     + (" (worse: SIMC kept)" if row["fallback"] else ""))
         return row
     row["tuned_at_hz"] = freq
     try:
-        # best of two tuning runs, one per barrier strategy of the first Ipopt solve
-        # (the landscape is rugged; both controllers get the same treatment)
+        # best of the tuners' runs (the landscape is rugged and each is a local method;
+        # both controllers get the same treatment)
         results = []
-        for strategy in ("adaptive", "monotone"):
+        for method in methods:
             try:
-                results.append(tune_gains(kind, params, replace(settings, mu_strategy=strategy),
-                                          progress=None))
+                results.append((tune_gains(kind, params, replace(settings, **METHODS[method]),
+                                           progress=None), method))
             except TuningFailed as err:
                 failure = err
         if not results:
             raise failure
-        result = min(results, key=lambda r: r.objective)
+        result, method = min(results, key=lambda r: r[0].objective)
         result.save(gains_dir / f"{preset_name}_{kind}_{freq}.json")
         row.update(status="tuned", tuned_gains=result.gains.to_dict(),
                    tuned=evaluate(kind, result.gains, params, settings, freq),
                    tuning_objective=result.objective,
                    tuning_initial_objective=result.initial_objective,
-                   ipopt_status=result.status, iterations=result.iterations)
+                   method=method, solver_status=result.status,
+                   iterations=result.iterations)
     except TuningFailed as err:
         # keep the start: a failed tuning must not count as tuned gains
         row.update(status="failed", reason=str(err), tuned_gains=simc.to_dict(),
                    tuned=row["simc"])
     row["tuning_time_s"] = time.perf_counter() - start
+    _fall_back_if_worse(row, simc)
     if progress:
         progress(f"  {preset_name:>15s} {freq:>6g} Hz {kind:>8s}: RMSE SIMC "
                  f"{row['simc']['rmse_mm']:.3f} -> tuned {row['tuned']['rmse_mm']:.3f} mm, "
                  f"max T {row['tuned']['max_temperature_C']:.1f} °C "
-                 f"[{row['status']}, {row['tuning_time_s']:.0f} s]")
+                 f"[{row['status']}{', worse: SIMC kept' if row['fallback'] else ''}, "
+                 f"{row['tuning_time_s']:.0f} s]")
     return row
 
 
@@ -127,9 +156,10 @@ def table(rows) -> str:
                 continue
 
             def mark(r):
-                if r["status"] != "tuned":
+                if r["status"] == "failed":
                     return " (failed: SIMC)"
-                return "" if r["tuned_at_hz"] == r["freq_hz"] else " ¹"
+                reused = "" if r["tuned_at_hz"] == r["freq_hz"] else " ¹"
+                return reused + (" ²" if r["fallback"] else "")
 
             ps, cs = pid["simc"]["rmse_mm"], cas["simc"]["rmse_mm"]
             pt, ct = pid["tuned"]["rmse_mm"], cas["tuned"]["rmse_mm"]
@@ -140,7 +170,8 @@ def table(rows) -> str:
     lines.append("")
     lines.append("RMSE [mm] over the last period of the benchmark run; ratio = cascade / PID "
                  "(< 1: the cascade tracks better). ¹ gains tuned at the slowest tuned "
-                 "frequency, evaluated here.")
+                 "frequency, evaluated here. ² the tuned gains tracked worse than the SIMC "
+                 "rule's here: SIMC kept (its RMSE shown).")
     return "\n".join(lines)
 
 
@@ -188,13 +219,20 @@ def main(argv=None) -> int:
     parser.add_argument("--slowest-tuned", type=float, default=0.05,
                         help="slower frequencies reuse the gains tuned here [Hz] (default 0.05)")
     parser.add_argument("--restarts", type=int, default=2,
-                        help="Ipopt restarts per tuning run (default 2)")
+                        help="restarts per tuning run (default 2)")
+    parser.add_argument("--methods", default="lm,ipopt-lbfgs",
+                        help=f"tuners, best of them kept ({', '.join(METHODS)}; "
+                             "default lm,ipopt-lbfgs)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     freqs = tuple(float(f) for f in args.freqs.split(",")) if args.freqs else (
         QUICK_FREQS if args.quick else FREQS)
     cap = min(20.0, args.tune_cap) if args.quick else args.tune_cap
     base = TuningSettings(verbose=False, restarts=args.restarts)
+    methods = tuple(args.methods.split(","))
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        parser.error(f"--methods: unknown {', '.join(unknown)}")
     rows, start = [], time.perf_counter()
     slowest = min((f for f in freqs if f >= args.slowest_tuned), default=min(freqs))
     # tune from the slowest tuned frequency up, then evaluate its gains below it
@@ -206,7 +244,7 @@ def main(argv=None) -> int:
     for i, (p, f, k) in enumerate(cases, 1):
         print(f"[{i}/{len(cases)}]", end="")
         row = run_case(p, f, k, base, cap, out / "gains", reuse=tuned.get((p, k))
-                       if f < slowest else None)
+                       if f < slowest else None, methods=methods)
         if f == slowest:
             tuned[(p, k)] = row
         rows.append(row)
@@ -215,7 +253,8 @@ def main(argv=None) -> int:
               "settings": {"tune_cap_s": cap, "freqs": list(freqs), "tmax": base.tmax,
                            "vmax": base.vmax, "objective": base.objective,
                            "effort_weight": base.effort_weight, "substeps": base.substeps,
-                           "restarts": base.restarts, "slowest_tuned_hz": slowest},
+                           "restarts": base.restarts, "slowest_tuned_hz": slowest,
+                           "methods": list(methods)},
               "wall_time_s": time.perf_counter() - start, "rows": rows}
     ratios = {}
     for p in dict.fromkeys(r["preset"] for r in rows):
