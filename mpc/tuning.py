@@ -1,12 +1,16 @@
-"""PID and cascade-PID autotuning by trajectory optimisation (single shooting, Ipopt).
+"""PID and cascade-PID autotuning by trajectory optimisation (single shooting).
 
 The closed loop — the controller's CasADi step function and the plant's RK4
 step, the very functions :func:`sma_casadi.closedloop.run_closed_loop` simulates
 with — is unrolled with ``mapaccum`` over each tuning scenario, with the gains
-as the only decision variables and θ fixed numerically. Ipopt minimises the
-tracking error plus a small effort term under ``T ≤ tmax`` along the whole
-trajectory, with exact gradients (algorithmic differentiation through the
-unrolled loop) and a limited-memory Hessian.
+as the only decision variables and θ fixed numerically. The objective, tracking
+error plus a small effort term, is a sum of squares ‖r(q)‖² of residuals over
+the run, minimised under ``T ≤ tmax`` along the whole trajectory by
+
+- bounded Levenberg–Marquardt on r with the Gauss–Newton Hessian JᵀJ
+  (:mod:`mpc.tuning_lm`, the default), or
+- Ipopt with exact gradients and a Gauss–Newton (``hess_lag``), limited-memory
+  or exact Hessian (``TuningSettings.solver`` / ``hessian``).
 
 Only the optimiser sees a smoothed controller (softplus saturations and
 anti-windup, ``ControllerLimits.smoothing``) and a coarser plant integration
@@ -112,13 +116,14 @@ class TuningSettings:
         constraints would outweigh the (normalised, ≈ 1) objective: Ipopt would trade
         tracking for distance to tmax. Hence a small initial barrier.
     stall_iterations : int
-        Stop Ipopt after this many iterations without a better feasible iterate.
+        Stop a round after this many iterations without a better feasible iterate.
     restarts : int
-        Restarts of Ipopt from the best verified gains (fresh quasi-Newton memory),
+        Restarts of the solver from the best verified gains (fresh quasi-Newton memory
+        or damping),
         while they still lower the exact objective. If the exact controller
         overshoots tmax, the problem is re-solved with the margin widened by the overshoot.
     verbose : bool
-        Print Ipopt's iterations.
+        Print the solver's iterations.
     """
 
     references: tuple = (Sine(0.2),)
@@ -569,8 +574,9 @@ class TuningProblem:
         """Ipopt's ``hess_lag``: the Gauss–Newton Hessian of the objective, no constraint term.
 
         The NLP objective is f = ‖r(q)‖² / normaliser, so ∇²f ≈ 2 JᵀJ / normaliser
-        with J = ∂r/∂q, computed by forward AD (one direction per gain, 3 or 6).
-        The curvature of the temperature constraints (λ·∇²g) is dropped: at the
+        with J = ∂r/∂q, computed by forward AD (one direction per gain, 3 or 6)
+        through windows of ``settings.sensitivity_window`` (see :mod:`mpc.tuning_lm`;
+        exact for None), while Ipopt's gradient stays exact. The curvature of the temperature constraints (λ·∇²g) is dropped: at the
         optimum few of them are active and their multipliers are small.
 
         Parameters
@@ -626,7 +632,7 @@ class TuningProblem:
 
     def solve(self, q0, max_iter: int, verbose: bool, candidates: int = 3,
               mu_strategy: str | None = None):
-        """Run Ipopt from ``q0``.
+        """Run the solver (Ipopt or Levenberg–Marquardt) from ``q0``.
 
         Parameters
         ----------
@@ -783,12 +789,14 @@ class TuningResult:
     max_temperature_C, initial_max_temperature_C : float
         Exact re-simulation, over all scenarios.
     status : str
-        Ipopt's return status of the round that gave the gains.
+        The solver's return status of the round that gave the gains.
     iterations : int
-        Ipopt iterations over all rounds.
+        Solver iterations over all rounds.
     wall_time_s : float
     tmax : float
         The temperature limit [°C].
+    solver : str
+        ``"levenberg-marquardt"`` or ``"ipopt (<hessian>)"``.
     scenarios : list of str
     references : list of str
     runs, initial_runs : list of ClosedLoopResult
@@ -808,6 +816,7 @@ class TuningResult:
     iterations: int
     wall_time_s: float
     tmax: float
+    solver: str = "levenberg-marquardt"
     scenarios: list = field(default_factory=list)
     references: list = field(default_factory=list)
     runs: list = field(default_factory=list, repr=False)
@@ -826,7 +835,7 @@ class TuningResult:
                 "start": self.start, "initial_gains": self.initial_gains.to_dict(),
                 "initial_max_temperature_C": self.initial_max_temperature_C,
                 "smoothed_objective": self.smoothed_objective, "status": self.status,
-                "iterations": self.iterations, "tmax": self.tmax,
+                "iterations": self.iterations, "solver": self.solver, "tmax": self.tmax,
                 "references": self.references, "scenarios": self.scenarios}
 
     def save(self, path):
@@ -852,7 +861,7 @@ class TuningResult:
                 f"  exact objective {self.initial_objective:.5g} -> {self.objective:.5g} "
                 f"({100 * self.improvement:.1f} % lower), max T "
                 f"{self.initial_max_temperature_C:.1f} -> {self.max_temperature_C:.1f} °C "
-                f"(tmax {self.tmax:g}); Ipopt {self.status}, {self.iterations} it, "
+                f"(tmax {self.tmax:g}); {self.solver} {self.status}, {self.iterations} it, "
                 f"{self.wall_time_s:.1f} s")
 
     def plot(self, path=None):
@@ -923,13 +932,14 @@ def tune_gains(kind: str, params: Parameters, settings: TuningSettings | None = 
     InputError
         Unknown controller or infeasible settings (e.g. tmax below ambient).
     TuningFailed
-        Ipopt failed, or the exact re-simulation of its gains violates tmax or
+        The solver failed, or the exact re-simulation of its gains violates tmax or
         does not beat the start (the problem is flat in places: no garbage is returned).
     """
     settings = (settings or TuningSettings()).validate(params)
     if kind not in CONTROLLER_KINDS:
         raise InputError(f"unknown controller {kind!r}: expected pid or cascade")
     say = progress or (lambda *_: None)
+    name = settings.solver if settings.solver != "ipopt" else f"ipopt ({settings.hessian})"
     clock = _time.perf_counter()
     simc = default_gains(kind, params, settings.limits(params))
     if initial_gains is None:
@@ -952,7 +962,7 @@ def tune_gains(kind: str, params: Parameters, settings: TuningSettings | None = 
     while rounds <= settings.restarts:
         if problem is None or problem.temperature_bound != settings.tmax - margin:
             problem = TuningProblem(kind, params, settings, scaling, margin)
-            say(f"  Ipopt on {len(problem.scenarios)} scenario(s), "
+            say(f"  {name} on {len(problem.scenarios)} scenario(s), "
                 f"{sum(s.samples(settings.sample_time) for s in problem.scenarios)} samples, "
                 f"{problem.constraint_expr.numel()} temperature constraints, T ≤ "
                 f"{problem.temperature_bound:.2f} °C")
@@ -962,14 +972,14 @@ def tune_gains(kind: str, params: Parameters, settings: TuningSettings | None = 
         if not candidates:
             if best is not None:
                 break
-            raise TuningFailed(f"tuning {kind} from start {start!r}: Ipopt ({status}) found no "
+            raise TuningFailed(f"tuning {kind} from start {start!r}: {name} ({status}) found no "
                                "gains that respect the temperature constraint")
         verified = [_verify(kind, q_c, f_c, scaling, params, settings) for q_c, f_c in candidates]
         # best exact objective among those below tmax, else the coolest
         verified.sort(key=lambda v: (v.hottest > settings.tmax,
                                      v.objective if v.hottest <= settings.tmax else v.hottest))
         found = verified[0]
-        say(f"  Ipopt: {status} after {iterations} iterations; best of {len(verified)} "
+        say(f"  {name}: {status} after {iterations} iterations; best of {len(verified)} "
             f"verified iterate(s): exact objective {found.objective:.5g}, "
             f"max T {found.hottest:.2f} °C")
         if found.hottest > settings.tmax:
@@ -988,8 +998,9 @@ def tune_gains(kind: str, params: Parameters, settings: TuningSettings | None = 
             best, status_best, idle = found, status, 0
         q = best.q
         if rounds <= settings.restarts:
-            say(f"  restarting Ipopt ({strategies[rounds % 2]} barrier) from the best verified "
-                "gains, with a fresh quasi-Newton memory")
+            say(f"  restarting {name}" + (f" ({strategies[rounds % 2]} barrier)"
+                                          if settings.solver == "ipopt" else "")
+                + " from the best verified gains")
     if best is None:
         best, status_best = found, status
     q, smoothed, gains, objective, hottest, runs = (best.q, best.smoothed, best.gains,
@@ -1000,6 +1011,7 @@ def tune_gains(kind: str, params: Parameters, settings: TuningSettings | None = 
         objective=objective, initial_objective=initial_objective, smoothed_objective=smoothed,
         max_temperature_C=hottest, initial_max_temperature_C=initial_hottest, status=status,
         iterations=iterations, wall_time_s=_time.perf_counter() - clock, tmax=settings.tmax,
+        solver=name,
         scenarios=[s.label for s in problem.scenarios],
         references=[getattr(r, "label", str(r)) for r in settings.references],
         runs=runs, initial_runs=initial_runs)
@@ -1025,7 +1037,8 @@ def _verify(kind, q, smoothed, scaling, params, settings) -> _Verified:
 
 def _check(result: TuningResult, settings: TuningSettings) -> None:
     # Ipopt's own status is informative only: what counts is the exact re-simulation
-    where = f"tuning {result.controller} from start {result.start!r} (Ipopt: {result.status})"
+    where = (f"tuning {result.controller} from start {result.start!r} ({result.solver}: "
+             f"{result.status})")
     if not np.isfinite(result.objective):
         raise TuningFailed(f"{where}: the exact re-simulation is not finite", result)
     if result.max_temperature_C > settings.tmax:
