@@ -1,6 +1,6 @@
 """The full controller benchmark: PID, cascade (default and tuned), NMPC and the oracle.
 
-    python experiments/full_benchmark.py                    # everything (long: hours)
+    python experiments/full_benchmark.py                    # everything (~15-25 min)
     python experiments/full_benchmark.py --quick            # 3 frequencies, paper, no mismatch
     python experiments/full_benchmark.py --gains-dir out/tuned --out-dir out/full_benchmark
 
@@ -10,7 +10,8 @@ two periods or ≥ 20 s, metrics over the last period). Tuned ``pid`` / ``cascad
 rows appear when ``<gains-dir>/<preset>_<controller>.json`` or
 ``<gains-dir>/<controller>.json`` (GAINS.json) exists. The mismatch run gives
 the plant h0 ±10 % and μ± + 2 °C while the controllers keep the nominal model
-(the oracle keeps knowing the true plant: it is the limit, not a controller).
+(the oracle keeps knowing the true plant: it is the limit, not a controller), at
+``--mismatch-freqs``. The oracle starts from the NMPC's run of the same scenario.
 
 Writes ``<out-dir>/full_benchmark.json`` (BENCH.json rows plus ``preset``,
 ``scenario``, ``cold_solve_ms``), ``full_benchmark.md`` and
@@ -27,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from mpc.nmpc import NMPCController
-from mpc.oracle import OracleController
+from mpc.oracle import OracleController, OracleSettings
 from sma_casadi.bench import machine_info, pid_factory, step_time_stats
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits, load_gains
@@ -56,21 +57,23 @@ def tuned_gains(gains_dir, preset_name):
     return found
 
 
-def build(name, model_params, plant_params, limits, gains, freq, duration):
-    """A controller by benchmark name (the oracle knows the true plant and the run)."""
+def build(name, model_params, plant_params, limits, gains, freq, guess=None):
+    """A controller by benchmark name (the oracle knows the true plant and the run,
+    and starts from ``guess``, the NMPC's voltage on the same run, when given)."""
     if name == "nmpc":
         return NMPCController(model_params, limits)
     if name == "oracle":
-        return OracleController(plant_params, limits, reference=Sine(freq), duration=duration)
+        settings = OracleSettings(max_iter=60 if Sine(freq).default_duration() > 50 else 150)
+        return OracleController(plant_params, limits, settings, reference=Sine(freq),
+                                guess_voltage=guess)
     kind = name.removesuffix("_tuned")
     return pid_factory(kind, model_params, limits, gains.get(name))
 
 
-def run_one(name, model_params, plant_params, limits, gains, freq):
+def run_one(name, model_params, plant_params, limits, gains, freq, guess=None):
     """One run: a row dict (BENCH.json keys plus cold solve) and the result."""
-    duration = Sine(freq).default_duration()
     start = time.perf_counter()
-    controller = build(name, model_params, plant_params, limits, gains, freq, duration)
+    controller = build(name, model_params, plant_params, limits, gains, freq, guess)
     build_time = time.perf_counter() - start
     controller.name = name
     run = run_closed_loop(controller, plant_params, Sine(freq), ClosedLoopSettings())
@@ -90,6 +93,11 @@ def run_one(name, model_params, plant_params, limits, gains, freq):
     row = {"controller": name, "freq_hz": float(freq), **m.to_dict(),
            "solve_time_ms": step_time_stats(times), "failures": int(run.failures),
            "build_time_s": build_time, "cold_solve_ms": cold}
+    if name == "oracle":
+        solution = controller.solution
+        row.update(oracle_status=solution.status, oracle_improved=solution.improved,
+                   oracle_guess_rmse_mm=solution.guess_rmse_mm,
+                   oracle_solve_time_s=controller.solve_time)
     return row, run
 
 
@@ -138,6 +146,8 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true",
                         help="paper only, 0.2/1/2 Hz, no mismatch run")
     parser.add_argument("--no-mismatch", action="store_true")
+    parser.add_argument("--mismatch-freqs", default="0.05,0.2,0.5,1,2",
+                        help="frequencies of the mismatch runs [Hz] (the slow ones take long)")
     args = parser.parse_args(argv)
     freqs = tuple(float(f) for f in args.freqs.split(",")) if args.freqs else (
         QUICK_FREQS if args.quick else FREQS)
@@ -156,10 +166,18 @@ def main(argv=None):
             shift = {"mu_plus": nominal.mu_plus + 2, "mu_minus": nominal.mu_minus + 2}
             scenarios["h0+10%,mu+2C"] = nominal.replace(h0=1.1 * nominal.h0, **shift)
             scenarios["h0-10%,mu+2C"] = nominal.replace(h0=0.9 * nominal.h0, **shift)
+        # The NMPC runs before the oracle, whose initial guess is the NMPC's run.
+        names = sorted(names, key=lambda n: n == "oracle")
         for scenario, plant in scenarios.items():
+            guesses = {}
+            run_freqs = freqs if scenario == "nominal" else tuple(
+                f for f in (float(x) for x in args.mismatch_freqs.split(",")) if f in freqs)
             for name in names:
-                for freq in freqs:
-                    row, _ = run_one(name, nominal, plant, limits, gains, freq)
+                for freq in run_freqs:
+                    row, run = run_one(name, nominal, plant, limits, gains, freq,
+                                       guesses.get(freq))
+                    if name == "nmpc":
+                        guesses[freq] = run.voltage
                     row = {"preset": preset_name, "scenario": scenario, **row}
                     rows.append(row)
                     t = row["solve_time_ms"]
@@ -168,7 +186,8 @@ def main(argv=None):
                           f"step {t['median']:.3f}/{t['p99']:.3f} ms  failures "
                           f"{row['failures']}", flush=True)
     record = {"settings": {"freqs": list(freqs), "presets": presets, "sample_time": 0.01,
-                           "vmax": 10.0, "tmax": 90.0, "mismatch": mismatch},
+                           "vmax": 10.0, "tmax": 90.0, "mismatch": mismatch,
+                           "mismatch_freqs": args.mismatch_freqs},
               "machine": machine_info(), "rows": rows}
     atomic_write_text(out_dir / "full_benchmark.json", json.dumps(record, indent=2) + "\n")
     atomic_write_text(out_dir / "full_benchmark.md", markdown(rows))

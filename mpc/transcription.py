@@ -54,7 +54,7 @@ class MultipleShooting:
     ----------
     max_step : float
         Longest RK4 step [s]; an interval of length t takes ``ceil(t / max_step)``
-        steps. The default resolves the first interval (10 ms) in 4 steps: at full
+        steps. The default resolves the first interval (10 ms) in 2 steps: at full
         power the ``paper`` wire heats by 8 °C per sample, across a transformation
         only σ = 3 °C wide, and the input applied now is the one that must be right.
         The defect is ``x_{k+1} − Φ(x_k, u_k)``.
@@ -65,7 +65,7 @@ class MultipleShooting:
         grows with the number of steps.
     """
 
-    max_step: float = 0.0025
+    max_step: float = 0.005
     max_substeps: int | None = 8
 
     def discretise(self, dynamics: ca.Function, n_x: int, n_u: int,

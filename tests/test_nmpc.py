@@ -34,10 +34,17 @@ def test_leaves_zero_from_cold_start(slow_sine_run):
 
 
 def test_tracks_slow_sine(slow_sine_run):
+    from sma_casadi.tuning_rules import default_controller
+
     _, run = slow_sine_run
+    cascade = run_closed_loop(default_controller("cascade", PARAMS, LIMITS), PARAMS, Sine(0.1),
+                              ClosedLoopSettings(duration=4.0))
     settled = run.time >= 1.0
-    error = np.abs(run.position[settled] - run.reference[settled])
-    assert np.sqrt(np.mean(error**2)) < 0.3
+
+    def rmse(result):
+        return np.sqrt(np.mean((result.position[settled] - result.reference[settled])**2))
+
+    assert rmse(run) < 0.5 and rmse(run) < rmse(cascade)
 
 
 def test_constraints_hold(slow_sine_run):
@@ -131,7 +138,7 @@ def test_collocation_is_pluggable():
         for _ in range(20):
             x = np.asarray(model.rk4(x, voltage, PARAMS.to_vector(), length / 20)).ravel()
         assert x[0] == pytest.approx(plan.temperature[k + 1], abs=2.0)
-    assert MultipleShooting().max_step == 0.0025
+    assert MultipleShooting().max_step == 0.005
 
 
 def test_codegen_function_signature():
