@@ -1,7 +1,7 @@
 """NMPC solver comparison: solve time per step and tracking, to choose the default by measurement.
 
     python benchmarks/nmpc_solvers.py --out out/bench_nmpc_solvers.json
-    python benchmarks/nmpc_solvers.py --configs sqp-qrqp,ipopt --freqs 1 --duration 5
+    python benchmarks/nmpc_solvers.py --configs default,ipopt --freqs 1 --duration 5
 
 Each configuration (a name and :class:`~mpc.nmpc.NMPCSettings` overrides) runs the
 NMPC in closed loop on the plant (4 + 3 sin(2π f t) mm, Ts = 10 ms, from the cold
@@ -29,12 +29,15 @@ from sma_casadi.reference import Sine
 #: name -> NMPCSettings overrides (the default settings are the first entry).
 CONFIGS = {
     "default": {},
-    "sqp-qrqp-1iter": {"max_iter": 1},
-    "sqp-qrqp-5iter": {"max_iter": 5},
-    "sqp-qrqp-jit": {"jit": True},
-    "sqp-osqp": {"solver": "sqp-osqp"},
+    "rti-qpoases": {"qp_solver": "qpoases"},
+    "rti-qrqp": {"qp_solver": "qrqp"},
+    "rti-no-dual-warm": {"dual_warm_start": False},
+    "sqp-qrqp-1iter": {"solver": "sqp-qrqp", "max_iter": 1},
+    "sqp-qrqp-3iter": {"solver": "sqp-qrqp", "max_iter": 3},
+    "sqp-osqp-1iter": {"solver": "sqp-osqp", "max_iter": 1},
     "ipopt": {"solver": "ipopt", "max_iter": 100},
     "fatrop": {"solver": "fatrop", "max_iter": 100},
+    "rti-jit": {"jit": True},
 }
 
 
@@ -57,7 +60,7 @@ def main(argv=None):
     """Run the comparison; see the module docstring."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/bench_nmpc_solvers.json")
-    parser.add_argument("--configs", default=",".join(CONFIGS),
+    parser.add_argument("--configs", default=",".join(c for c in CONFIGS if c != "rti-jit"),
                         help=f"comma-separated, from: {', '.join(CONFIGS)}")
     parser.add_argument("--presets", default="paper,flexinol_381um")
     parser.add_argument("--freqs", default="0.2,1")
