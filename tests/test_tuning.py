@@ -246,3 +246,15 @@ def test_levenberg_marquardt_stays_feasible_once_feasible():
     assert objectives[-1] < objectives[0]
     assert all(hot <= problem.temperature_bound for _, _, hot in iterates)
     assert all(np.all(q >= lower) for q, _, _ in iterates)
+
+
+def test_iae_objective_is_tuned_by_gauss_newton_on_square_root_residuals():
+    from dataclasses import replace
+
+    settings = replace(QUICK, objective="iae")
+    result = tune_gains("pid", PAPER, settings, progress=None)
+    run = run_closed_loop(PIDController(result.gains, settings.limits(PAPER)), PAPER,
+                          settings.references[0], ClosedLoopSettings(duration=settings.duration))
+    iae = np.mean(np.abs(run.error)) + settings.effort_weight * np.mean((run.voltage / 10) ** 2)
+    assert result.objective == pytest.approx(iae, rel=1e-9)
+    assert result.objective < 0.9 * result.initial_objective
