@@ -63,7 +63,12 @@ def build(name, model_params, plant_params, limits, gains, freq, guess=None):
     if name == "nmpc":
         return NMPCController(model_params, limits)
     if name == "oracle":
-        settings = OracleSettings(max_iter=60 if Sine(freq).default_duration() > 50 else 150)
+        # Long runs (≤ 0.02 Hz): a coarser optimised model and input grid keep Ipopt to
+        # about a minute; the playback is exact and never worse than the NMPC's run.
+        long_run = Sine(freq).default_duration() > 50
+        settings = (OracleSettings(max_iter=40, substeps=2, window_intervals=500,
+                                   lead_intervals=100, hessian="limited-memory")
+                    if long_run else OracleSettings(max_iter=100))
         return OracleController(plant_params, limits, settings, reference=Sine(freq),
                                 guess_voltage=guess)
     kind = name.removesuffix("_tuned")

@@ -69,6 +69,11 @@ class OracleSettings:
         Heating/cooling switch width ε [°C/s] of the model *optimised*; the
         plant's own switch (0.01 °C/s) makes Ipopt crawl. The solution is played
         back, and its RMSE reported, on the exact plant.
+    substeps : int or None
+        RK4 steps per sample of the model *optimised* (None: the plant's, 10 at
+        10 ms); fewer keep long runs tractable, the playback is on the exact plant.
+    hessian : {"exact", "limited-memory"}
+        Ipopt's Hessian (limited-memory is cheaper per iteration on long runs).
     verbose : bool
         Print Ipopt's iterations.
     """
@@ -79,6 +84,8 @@ class OracleSettings:
     tolerance: float = 1e-8
     max_preview: int = 40001
     switch_smoothing: float = 0.5
+    substeps: int | None = None
+    hessian: str = "exact"
     verbose: bool = False
 
 
@@ -118,10 +125,11 @@ class OracleSolution:
 
 
 @lru_cache(maxsize=8)
-def _block_function(samples: int, sample_time: float, vmax: float, switch_smoothing: float):
+def _block_function(samples: int, sample_time: float, vmax: float, switch_smoothing: float,
+                    substeps: int | None = None):
     """``(x, u, r[samples], theta) -> (x_next, sse)`` for one held input."""
     model = SMAModel(ModelSettings(switch_smoothing=switch_smoothing))
-    step = model.discrete_step(sample_time)
+    step = model.discrete_step(sample_time, substeps)
     x = ca.SX.sym("x", 2)
     u = ca.SX.sym("u")
     r = ca.SX.sym("r", samples)
@@ -199,7 +207,8 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
     opti.subject_to(X[:, 0] == x0)
     for length in sorted(set(lengths.tolist())):
         idx = [b for b in range(nb) if lengths[b] == length]
-        block = _block_function(int(length), ts, vmax, settings.switch_smoothing).map(len(idx))
+        block = _block_function(int(length), ts, vmax, settings.switch_smoothing,
+                                settings.substeps).map(len(idx))
         refs = np.stack([reference[edges[b]:edges[b] + length] for b in idx], axis=1)
         x_next, sse = block(X[:, idx], U[:, idx], refs, np.tile(np.asarray(theta)[:, None],
                                                                 (1, len(idx))))
@@ -218,15 +227,16 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
     x_guess = np.empty((2, nb + 1))
     x_guess[:, 0] = x0
     for b in range(nb):
-        out = _block_function(int(lengths[b]), ts, vmax,
-                               settings.switch_smoothing)(x_guess[:, b], u_guess[b],
+        out = _block_function(int(lengths[b]), ts, vmax, settings.switch_smoothing,
+                              settings.substeps)(x_guess[:, b], u_guess[b],
                                                          reference[edges[b]:edges[b + 1]], theta)
         x_guess[:, b + 1] = np.asarray(out[0]).ravel()
     opti.set_initial(U, u_guess[None, :])
     opti.set_initial(X, x_guess)
     opti.solver("ipopt", {"print_time": False},
                 {"print_level": 5 if settings.verbose else 0, "sb": "yes",
-                 "max_iter": settings.max_iter, "tol": settings.tolerance})
+                 "max_iter": settings.max_iter, "tol": settings.tolerance,
+                 "hessian_approximation": settings.hessian})
     start = _time.perf_counter()
     try:
         sol = opti.solve()
