@@ -576,8 +576,9 @@ class TuningProblem:
         The NLP objective is f = ‖r(q)‖² / normaliser, so ∇²f ≈ 2 JᵀJ / normaliser
         with J = ∂r/∂q, computed by forward AD (one direction per gain, 3 or 6)
         through windows of ``settings.sensitivity_window`` (see :mod:`mpc.tuning_lm`;
-        exact for None), while Ipopt's gradient stays exact. The curvature of the temperature constraints (λ·∇²g) is dropped: at the
-        optimum few of them are active and their multipliers are small.
+        exact for None), while Ipopt's gradient stays exact. The curvature of the
+        temperature constraints (λ·∇²g) is dropped: at the optimum few of them are
+        active and their multipliers are small.
 
         Parameters
         ----------
