@@ -33,7 +33,7 @@ solver keeps both models and switches after every failed trial point.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -93,7 +93,8 @@ class _Point:
     rows: np.ndarray  # objective rows, then the unweighted penalty rows
     objective: float  # without the penalty
     hottest: float
-    ends: np.ndarray
+    ends: np.ndarray  # segment start states of the true run
+    jacobians: dict = field(default_factory=dict)  # windowed (bool) -> J, computed lazily
 
 
 class LevenbergMarquardt:
@@ -150,11 +151,10 @@ class LevenbergMarquardt:
             Sensitivities truncated at the window boundaries, or exact.
         """
         key = bool(windowed and self.windowed)
-        cache = point.__dict__.setdefault("jacobians", {})
-        if key not in cache:
-            cache[key] = np.asarray(self._window_jacobian(point.q, point.ends) if key
-                                    else self._exact_jacobian(point.q))
-        return cache[key]
+        if key not in point.jacobians:
+            point.jacobians[key] = np.asarray(self._window_jacobian(point.q, point.ends) if key
+                                              else self._exact_jacobian(point.q))
+        return point.jacobians[key]
 
     def solve(self, q0, max_iter: int, stall_iterations: int = 10, damping: float = 1e-3,
               progress=None):
