@@ -63,9 +63,10 @@ def build(name, model_params, plant_params, limits, gains, freq, guess=None):
     if name == "nmpc":
         return NMPCController(model_params, limits)
     if name == "oracle":
-        # Long runs (≤ 0.02 Hz): a coarser optimised model and input grid keep Ipopt to
-        # about a minute; the playback is exact and never worse than the NMPC's run.
-        long_run = Sine(freq).default_duration() > 50
+        # Windows of more than 200 samples (< 0.5 Hz): a coarser optimised model and
+        # input grid and a limited-memory Hessian keep Ipopt to about a minute (exact:
+        # ~10 min at 0.05 Hz); the playback is exact and never worse than the NMPC's run.
+        long_run = Sine(freq).period > 2.0
         settings = (OracleSettings(max_iter=40, substeps=2, window_intervals=500,
                                    lead_intervals=100, hessian="limited-memory")
                     if long_run else OracleSettings(max_iter=100))
