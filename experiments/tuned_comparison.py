@@ -65,13 +65,17 @@ def evaluate(kind, gains, params, settings, freq):
     return run.metrics.to_dict()
 
 
-def _fall_back_if_worse(row, simc):
-    """Keep the SIMC gains where the tuned ones track worse on the benchmark metric."""
-    if row["tuned"]["rmse_mm"] > row["simc"]["rmse_mm"]:
+def _fall_back_if_worse(row, simc, tmax):
+    """Keep the SIMC gains where the tuned ones track worse on the benchmark metric.
+
+    Only where the SIMC gains respect tmax: elsewhere the tuned gains (which do)
+    are kept, and ``simc_exceeds_tmax`` marks the row.
+    """
+    row["fallback"] = False
+    row["simc_exceeds_tmax"] = row["simc"]["max_temperature_C"] > tmax
+    if row["tuned"]["rmse_mm"] > row["simc"]["rmse_mm"] and not row["simc_exceeds_tmax"]:
         row.update(fallback=True, rejected_gains=row["tuned_gains"], tuned_gains=simc.to_dict(),
-                   tuned=row["simc"], rejected_rmse_mm=row["tuned"]["rmse_mm"])
-    else:
-        row["fallback"] = False
+                   rejected=row["tuned"], tuned=row["simc"])
     return row
 
 
@@ -100,7 +104,7 @@ def run_case(preset_name, freq, kind, base, cap, gains_dir, progress=print, reus
                    tuned=evaluate(kind, gains, params, settings, freq),
                    tuning_duration_s=reuse["tuning_duration_s"])
         row["tuning_time_s"] = 0.0
-        _fall_back_if_worse(row, simc)
+        _fall_back_if_worse(row, simc, settings.tmax)
         if progress:
             progress(f"  {preset_name:>15s} {freq:>6g} Hz {kind:>8s}: RMSE SIMC "
                      f"{row['simc']['rmse_mm']:.3f} -> tuned@{reuse['freq_hz']:g} Hz "
@@ -133,7 +137,7 @@ def run_case(preset_name, freq, kind, base, cap, gains_dir, progress=print, reus
         row.update(status="failed", reason=str(err), tuned_gains=simc.to_dict(),
                    tuned=row["simc"])
     row["tuning_time_s"] = time.perf_counter() - start
-    _fall_back_if_worse(row, simc)
+    _fall_back_if_worse(row, simc, settings.tmax)
     if progress:
         progress(f"  {preset_name:>15s} {freq:>6g} Hz {kind:>8s}: RMSE SIMC "
                  f"{row['simc']['rmse_mm']:.3f} -> tuned {row['tuned']['rmse_mm']:.3f} mm, "
@@ -159,7 +163,9 @@ def table(rows) -> str:
                 if r["status"] == "failed":
                     return " (failed: SIMC)"
                 reused = "" if r["tuned_at_hz"] == r["freq_hz"] else " ¹"
-                return reused + (" ²" if r["fallback"] else "")
+                worse = r["tuned"]["rmse_mm"] > r["simc"]["rmse_mm"]
+                return reused + (" ²" if r["fallback"] else "") + (
+                    " ³" if r.get("simc_exceeds_tmax") and worse else "")
 
             ps, cs = pid["simc"]["rmse_mm"], cas["simc"]["rmse_mm"]
             pt, ct = pid["tuned"]["rmse_mm"], cas["tuned"]["rmse_mm"]
@@ -171,7 +177,8 @@ def table(rows) -> str:
     lines.append("RMSE [mm] over the last period of the benchmark run; ratio = cascade / PID "
                  "(< 1: the cascade tracks better). ¹ gains tuned at the slowest tuned "
                  "frequency, evaluated here. ² the tuned gains tracked worse than the SIMC "
-                 "rule's here: SIMC kept (its RMSE shown).")
+                 "rule's here: SIMC kept (its RMSE shown). ³ tuned RMSE above SIMC's, but "
+                 "the SIMC gains exceed tmax here and the tuned ones do not: tuned kept.")
     return "\n".join(lines)
 
 
