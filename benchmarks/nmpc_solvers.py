@@ -60,7 +60,10 @@ def main(argv=None):
     """Run the comparison; see the module docstring."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/bench_nmpc_solvers.json")
-    parser.add_argument("--configs", default=",".join(c for c in CONFIGS if c != "rti-jit"),
+    # fatrop needs each stage's constraints to start with the defects (ours start
+    # with the path constraint) and fails to build; rti-jit compiles for minutes.
+    parser.add_argument("--configs", default=",".join(c for c in CONFIGS
+                                                      if c not in ("rti-jit", "fatrop")),
                         help=f"comma-separated, from: {', '.join(CONFIGS)}")
     parser.add_argument("--presets", default="paper,flexinol_381um")
     parser.add_argument("--freqs", default="0.2,1")

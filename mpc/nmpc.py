@@ -385,6 +385,7 @@ class NMPC:
                                        "warm_start_init_point": "yes", "mu_init": 1e-3}}
         if solver == "fatrop":
             return "fatrop", {**common, "print_time": False, "structure_detection": "auto",
+                              "equality": [bool(e) for e in self._lbg == self._ubg],
                               "fatrop": {"print_level": 0, "max_iter": max(s.max_iter, 50),
                                          "tol": s.tolerance}}
         qpsol = "qrqp" if solver == "rti" else solver.split("-", 1)[1]
