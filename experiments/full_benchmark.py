@@ -11,7 +11,7 @@ rows appear when ``<gains-dir>/<preset>_<controller>.json`` or
 ``<gains-dir>/<controller>.json`` (GAINS.json) exists. The mismatch run gives
 the plant h0 ±10 % and μ± + 2 °C while the controllers keep the nominal model
 (the oracle keeps knowing the true plant: it is the limit, not a controller), at
-``--mismatch-freqs``. The oracle starts from the NMPC's run of the same scenario.
+``--mismatch-freqs``. The oracle starts from the best run of the same scenario.
 
 Writes ``<out-dir>/full_benchmark.json`` (BENCH.json rows plus ``preset``,
 ``scenario``, ``cold_solve_ms``), ``full_benchmark.md`` and
@@ -59,7 +59,7 @@ def tuned_gains(gains_dir, preset_name):
 
 def build(name, model_params, plant_params, limits, gains, freq, guess=None):
     """A controller by benchmark name (the oracle knows the true plant and the run,
-    and starts from ``guess``, the NMPC's voltage on the same run, when given)."""
+    and starts from ``guess``, the best controller's voltage on the same run)."""
     if name == "nmpc":
         return NMPCController(model_params, limits)
     if name == "oracle":
@@ -172,7 +172,8 @@ def main(argv=None):
             shift = {"mu_plus": nominal.mu_plus + 2, "mu_minus": nominal.mu_minus + 2}
             scenarios["h0+10%,mu+2C"] = nominal.replace(h0=1.1 * nominal.h0, **shift)
             scenarios["h0-10%,mu+2C"] = nominal.replace(h0=0.9 * nominal.h0, **shift)
-        # The NMPC runs before the oracle, whose initial guess is the NMPC's run.
+        # Every controller runs before the oracle, whose initial guess is the best run
+        # (lowest RMSE) of this scenario and frequency.
         names = sorted(names, key=lambda n: n == "oracle")
         for scenario, plant in scenarios.items():
             guesses = {}
@@ -181,9 +182,10 @@ def main(argv=None):
             for name in names:
                 for freq in run_freqs:
                     row, run = run_one(name, nominal, plant, limits, gains, freq,
-                                       guesses.get(freq))
-                    if name == "nmpc":
-                        guesses[freq] = run.voltage
+                                       guesses.get(freq, (None, None))[1])
+                    best = guesses.get(freq)
+                    if name != "oracle" and (best is None or row["rmse_mm"] < best[0]):
+                        guesses[freq] = (row["rmse_mm"], run.voltage)
                     row = {"preset": preset_name, "scenario": scenario, **row}
                     rows.append(row)
                     t = row["solve_time_ms"]
