@@ -89,6 +89,9 @@ class BenchSettings:
         Measurement noise std by channel (see :class:`ClosedLoopSettings`).
     timing_samples : int
         Controller calls timed per run for controllers simulated as one graph.
+    jit : bool
+        Compile the closed-loop graph of PID/cascade runs with the C compiler
+        (once per controller kind; faster simulation, same numbers).
     """
 
     controllers: tuple = ("pid", "cascade")
@@ -99,6 +102,7 @@ class BenchSettings:
     duration: float | None = None
     noise: dict = field(default_factory=dict)
     timing_samples: int = 2000
+    jit: bool = False
 
 
 @dataclass
@@ -313,7 +317,7 @@ def run_benchmark(settings: BenchSettings, plant_params: Parameters,
                               tmax=settings.tmax,
                               ambient_temperature=model_params.ambient_temperature)
     loop = ClosedLoopSettings(sample_time=settings.sample_time, duration=settings.duration,
-                              noise=dict(settings.noise))
+                              noise=dict(settings.noise), jit=settings.jit)
     rows, runs = [], {}
     for name in settings.controllers:
         for freq in settings.freqs:

@@ -183,7 +183,6 @@ def default_model() -> SMAModel:
     return SMAModel()
 
 
-@lru_cache(maxsize=32)
 def closed_loop_function(step_function: ca.Function, sample_time: float, substeps: int | None,
                          model_settings: ModelSettings | None = None,
                          jit: bool = False) -> ca.Function:
@@ -192,6 +191,16 @@ def closed_loop_function(step_function: ca.Function, sample_time: float, substep
     ``(z, reference, noise, gains, theta) -> (z_next, voltage, inner_reference, power)``
     with ``z = [T, ξ, controller memory]`` and ``noise = [position, temperature]``.
     """
+    # Gains are inputs, so every controller of one kind and limits has the same
+    # graph: key the cache on the graph, and a JIT build happens once per process.
+    return _closed_loop_function(step_function.serialize(), sample_time, substeps,
+                                 model_settings, jit)
+
+
+@lru_cache(maxsize=32)
+def _closed_loop_function(serialized_step: str, sample_time: float, substeps: int | None,
+                          model_settings: ModelSettings | None, jit: bool) -> ca.Function:
+    step_function = ca.Function.deserialize(serialized_step)
     model = SMAModel(model_settings) if model_settings else default_model()
     plant = model.discrete_step(sample_time, substeps)
     n_memory = step_function.size1_in(0)

@@ -41,6 +41,8 @@ def configure(parser):
     parser.add_argument("--out", required=True, metavar="BENCH.json")
     parser.add_argument("--trajectories", metavar="DIR", help="write <controller>_<freq>.csv")
     parser.add_argument("--plot-dir", metavar="DIR", help="write tracking and RMSE figures")
+    parser.add_argument("--jit", action="store_true",
+                        help="compile PID/cascade simulations with the C compiler")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -79,7 +81,7 @@ def run(args) -> int:
         gains[kind] = value
     settings = BenchSettings(controllers=tuple(controllers), freqs=tuple(freqs),
                              sample_time=args.sample_time, vmax=args.vmax, tmax=args.tmax,
-                             duration=args.duration)
+                             duration=args.duration, jit=args.jit)
     if not args.quiet:
         print(f"bench: {len(controllers)} controller(s) × {len(freqs)} frequencies")
     result = run_benchmark(settings, params, gains=gains,
