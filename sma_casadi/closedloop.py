@@ -190,6 +190,18 @@ def closed_loop_function(step_function: ca.Function, sample_time: float, substep
 
     ``(z, reference, noise, gains, theta) -> (z_next, voltage, inner_reference, power)``
     with ``z = [T, ξ, controller memory]`` and ``noise = [position, temperature]``.
+
+    Parameters
+    ----------
+    step_function : casadi.Function
+        A controller's step function (:class:`SymbolicController.step_function`).
+    sample_time : float
+        [s]
+    substeps : int or None
+        Plant RK4 steps per sample (None: from the model's ``max_step``).
+    model_settings : ModelSettings, optional
+    jit : bool
+        Compile with the system C compiler.
     """
     # Gains are inputs, so every controller of one kind and limits has the same
     # graph: key the cache on the graph, and a JIT build happens once per process.
