@@ -80,10 +80,7 @@ def cooling_time_constant(params: Parameters) -> float:
     float
         About 0.37 s for the ``paper`` wire, 3.8 s for ``flexinol_381um``.
     """
-    temperature = 0.5 * (params.mu_plus + params.mu_minus)
-    convection = params.h0 + params.h1 * temperature + params.h2 * temperature**2
-    return params.density * params.specific_heat * params.volume / (
-        convection * params.surface_area)
+    return params.thermal_time_constant(0.5 * (params.mu_plus + params.mu_minus))
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
 
 import casadi as ca
 
@@ -239,11 +238,6 @@ class SMAModel:
         for _ in range(n):
             xk = self.rk4(xk, v, theta, sample_time / n)
         return ca.Function("sma_step", [x, v, theta], [xk], ["x", "v", "theta"], ["x_next"])
-
-    @cached_property
-    def rk4_accumulated(self) -> ca.Function:
-        """``rk4`` as a one-step ``mapaccum`` (kept for compatibility; see :meth:`rk4_steps`)."""
-        return self.rk4.mapaccum("sma_rk4_acc", 1, [0], [0])
 
     def rk4_steps(self, n: int) -> ca.Function:
         """``rk4`` accumulated over ``n`` steps, built once per ``n`` and cached.

@@ -104,6 +104,26 @@ class Parameters:
         """Thermal capacity ρ c V [J/°C]."""
         return self.density * self.specific_heat * self.volume
 
+    def convection(self, temperature: float) -> float:
+        """Convection coefficient h(T) = h0 + h1 T + h2 T² [W/(m²·°C)].
+
+        Parameters
+        ----------
+        temperature : float
+            T [°C].
+        """
+        return self.h0 + self.h1 * temperature + self.h2 * temperature**2
+
+    def thermal_time_constant(self, temperature: float) -> float:
+        """Thermal time constant ρ c V / (h(T) A_s) [s] linearised at ``temperature``.
+
+        Parameters
+        ----------
+        temperature : float
+            T [°C] at which h is evaluated.
+        """
+        return self.heat_capacity / (self.convection(temperature) * self.surface_area)
+
     def to_dict(self) -> dict[str, float]:
         """Return the parameters as a ``{name: value}`` dictionary."""
         return asdict(self)
@@ -195,8 +215,7 @@ class Parameters:
         if self.mu_plus <= self.mu_minus:
             raise ParameterError(f"mu_plus ({self.mu_plus}) must exceed mu_minus ({self.mu_minus}):"
                                  " the heating curve lies above the cooling curve")
-        t_amb = self.ambient_temperature
-        if self.h0 + self.h1 * t_amb + self.h2 * t_amb**2 <= 0:
+        if self.convection(self.ambient_temperature) <= 0:
             raise ParameterError("convection h(T) = h0 + h1 T + h2 T² must be positive at ambient")
         if self.stroke >= self.wire_length:
             raise ParameterError(f"stroke ({self.stroke} m) must be shorter than the wire "

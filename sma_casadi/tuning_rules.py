@@ -112,14 +112,13 @@ def operating_point(params: Parameters, model: SMAModel | None = None):
     xi = float(major_curves(temperature, params.mu_plus, params.sigma_plus, params.mu_minus,
                             params.sigma_minus)[0])
     resistance = float(model.outputs([temperature, xi], 0, params.to_vector())[2])
-    convection = params.h0 + params.h1 * temperature + params.h2 * temperature**2
-    loss = convection * params.surface_area * (temperature - params.ambient_temperature)
+    excess = temperature - params.ambient_temperature
+    loss = params.convection(temperature) * params.surface_area * excess
     return [temperature, xi], math.sqrt(loss * resistance)
 
 
 def _test_length(params: Parameters) -> float:
-    convection = params.h0 + params.h1 * params.mu_plus + params.h2 * params.mu_plus**2
-    return 12.0 * params.heat_capacity / (convection * params.surface_area)
+    return 12.0 * params.thermal_time_constant(params.mu_plus)
 
 
 def _open_loop_test(params, sample_time, model):
