@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import resource
 import subprocess
 import sys
@@ -104,15 +103,13 @@ def main(argv=None):
             slopes[key] = float(np.polyfit(n[big], np.log(y[big]), 1)[0])
     print("log-log slopes (>= 3000 samples; 1 = linear):",
           {k: round(v, 2) for k, v in slopes.items()})
-    import casadi
-
+    from sma_casadi.bench import machine_info
     from sma_casadi.data import atomic_write_text
 
     doc = {"settings": {"estimate": ESTIMATE, "dt_s": 0.01, "channels": ["temperature_C",
                                                                           "position_mm"],
                         "rk4_step_s": 0.001},
-           "machine": {"cpu": platform.processor() or platform.machine(),
-                       "python": platform.python_version(), "casadi": casadi.__version__},
+           "machine": machine_info(),
            "rows": rows, "loglog_slopes": slopes}
     atomic_write_text(Path(args.out), json.dumps(doc, indent=2) + "\n")
     print(f"wrote {args.out}")

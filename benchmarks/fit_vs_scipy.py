@@ -19,17 +19,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import platform
 import tempfile
 import time
 from pathlib import Path
 
-import casadi
 import numpy as np
 
 from identification import FitSettings, fit
 from identification.problem import FitProblem
 from identification.synthetic import write_synthetic_logs
+from sma_casadi.bench import machine_info
 from sma_casadi.data import atomic_write_text, read_log
 from sma_casadi.parameters import Parameters
 
@@ -165,8 +164,7 @@ def main(argv=None):
                         "start": {n: getattr(START, n) for n in ESTIMATE},
                         "baseline": "least_squares(trf, 2-point) + solve_ivp(RK45, "
                                     "max_step=dt, rtol=1e-6, atol=1e-8)"},
-           "machine": {"cpu": platform.processor() or platform.machine(),
-                       "python": platform.python_version(), "casadi": casadi.__version__},
+           "machine": machine_info(),
            "results": rows, "max_abs_error_in_std": worst}
     atomic_write_text(Path(args.out), json.dumps(doc, indent=2) + "\n")
     print(f"wrote {args.out}")
