@@ -18,16 +18,13 @@ is fully martensitic (ξ0 = 1) for a wire starting cold.
 from __future__ import annotations
 
 import math
-import os
-import shutil
-import tempfile
 import warnings
 from dataclasses import dataclass
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from sma_casadi.compile import jit_options
 from sma_casadi.data import MEASUREMENT_COLUMNS, ExperimentLog
 from sma_casadi.errors import InputError
 from sma_casadi.hysteresis import austenite_curve
@@ -95,21 +92,7 @@ class ExperimentData:
 # ---------------------------------------------------------------------------
 # Symbolic functions (built once per estimated set and process, optionally compiled)
 
-_JIT_DIR: str | None = None
 _FUNCTION_CACHE: dict = {}
-
-
-def _jit_options() -> dict | None:
-    global _JIT_DIR
-    if shutil.which("gcc") is None:
-        return None
-    if _JIT_DIR is None:
-        # one directory per user; CasADi removes its temporary files itself
-        path = Path(tempfile.gettempdir()) / f"sma_casadi_jit_{os.getuid()}"
-        path.mkdir(mode=0o700, exist_ok=True)
-        _JIT_DIR = str(path)
-    return {"jit": True, "compiler": "shell",
-            "jit_options": {"flags": ["-O2"], "directory": _JIT_DIR, "verbose": False}}
 
 
 def _symbolic_functions(est_index: tuple[int, ...], smoothing: float, jit: bool | None,
@@ -153,7 +136,7 @@ def _symbolic_functions(est_index: tuple[int, ...], smoothing: float, jit: bool 
         "output": ([x, *common], [y]),
         "initial": ([z, scale, base, t0, use_t0], [xa0]),
     }
-    options = _jit_options() if jit in (None, True) else None
+    options = jit_options() if jit in (None, True) else None
     if jit is True and options is None:
         warnings.warn("jit requested but no C compiler (gcc) found: running interpreted",
                       stacklevel=3)

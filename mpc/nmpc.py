@@ -155,8 +155,16 @@ class NMPCSettings:
         real-time iteration is not converged at every sample (the iterate is
         refined over the next samples), so this only catches broken solves.
     jit : bool
-        Compile the NLP functions (``rti``: the linearisation) with the system C
-        compiler: faster steps, but a build of tens of seconds.
+        Compile the whole NLP functions of the ``nlpsol`` solvers (``sqp-*``, ``ipopt``,
+        ``fatrop``) with the system C compiler: faster steps, but a build of tens of
+        seconds. ``rti`` compiles only its stage functions (``compile_stages``).
+    compile_stages : bool
+        ``rti``: compile the stage integrators, their Jacobians, the residuals and the
+        merit with the system C compiler (a few seconds once per process and model;
+        interpreted when no compiler is found).
+    line_search : bool
+        ``rti``: backtrack along the Gauss–Newton direction on the nonlinear cost
+        (:data:`mpc.rti.STEP_LENGTHS`); False takes the full step.
     """
 
     horizon: int = 20
@@ -179,6 +187,8 @@ class NMPCSettings:
     regularisation: float = 1e-8
     fallback_infeasibility: float = 50.0
     jit: bool = False
+    compile_stages: bool = True
+    line_search: bool = True
 
 
 @dataclass
@@ -198,6 +208,9 @@ class NMPCPlan:
     status : str
         Solver return status.
     iterations : int
+    step_length : float
+        ``rti``: the accepted step along the Gauss–Newton direction (0: the shifted
+        plan was kept); 1 for the other solvers.
     """
 
     voltage: float
@@ -208,6 +221,7 @@ class NMPCPlan:
     success: bool
     status: str
     iterations: int
+    step_length: float = 1.0
 
 
 class NMPC:
@@ -281,6 +295,15 @@ class NMPC:
                                [self.model.dynamics(x, voltage, theta)])
         disc = s.transcription.discretise(dynamics, 2, 1, self.intervals)
         self._disc = disc
+        # The same integrators on each fixed hysteresis branch: the real-time
+        # iteration takes its one-sided Jacobians from them (mpc/rti.py).
+        self._branch_flows = {}
+        if disc.flows is not None:
+            for branch in ("heating", "cooling"):
+                branch_dynamics = ca.Function(f"sma_power_dynamics_{branch}", [x, u], [
+                    self.model.rate(x, voltage, theta, branch=branch)])
+                self._branch_flows[branch] = s.transcription.discretise(
+                    branch_dynamics, 2, 1, self.intervals).flows
         slacks = [ca.SX.sym(f"s_{k}") for k in range(n + 1)]
         reference = ca.SX.sym("reference", n + 1)
         previous_u = ca.SX.sym("u_previous")
@@ -414,7 +437,9 @@ class NMPC:
         """The real-time-iteration step (:func:`mpc.rti.rti_step_function`)."""
         from .rti import rti_step_function
 
-        return rti_step_function(self, jit=self.settings.jit, qp_solver=self.settings.qp_solver)
+        s = self.settings
+        return rti_step_function(self, compile_stages=s.compile_stages, qp_solver=s.qp_solver,
+                                 line_search=s.line_search)
 
     # ------------------------------------------------------------------ warm starts
     def model_state(self, temperature_C: float, position_mm: float) -> np.ndarray:
@@ -588,7 +613,8 @@ class NMPC:
     def _solve_rti(self, state, reference, warm):
         from .rti import QP_RESIDUAL_TOLERANCE
 
-        _, _, solution, residual = self.solver(state, np.asarray(reference, float), warm)
+        _, _, solution, residual, step_length = self.solver(state, np.asarray(reference, float),
+                                                            warm)
         solution = np.asarray(solution).ravel()
         residual = float(residual)
         w = solution[:self.n_w]
@@ -601,7 +627,7 @@ class NMPC:
                         position=1e3 * self.params.stroke * (1 - w[self._ixi]),
                         power_fraction=u, success=success,
                         status="QP_Solved" if success else f"QP_Failed (residual {residual:.2g})",
-                        iterations=1)
+                        iterations=1, step_length=float(step_length))
         return plan, solution
 
     # ------------------------------------------------------------------ code generation

@@ -1,24 +1,31 @@
-"""Real-time iteration (RTI) of the NMPC: one Gauss–Newton QP per sample, one CasADi call.
+"""Real-time iteration (RTI) of the NMPC: one Gauss–Newton step per sample, one CasADi call.
 
-The NLP of :class:`mpc.nmpc.NMPC`, ``min ‖r(w, p)‖² + cᵀw s.t. lbg ≤ g(w, p) ≤ ubg,
-lbx ≤ w ≤ ubx``, is linearised once per sample at the shifted previous solution
-``w̄`` (with x_0 replaced by the measurement: initial-value embedding) and the step
-``d`` solves the convex QP
+The NLP of :class:`mpc.nmpc.NMPC` is ``min φ(w) = ‖r(w, p)‖² + cᵀw`` subject to the
+shooting defects, ``T_j − s_j ≤ tmax − margin`` and the bounds on the power u and the
+slacks s. Every sample:
 
-    min ½ dᵀ(2JᵀJ + δI)d + (2Jᵀr + c)ᵀd
-    s.t. lbg − g(w̄) ≤ (∂g/∂w) d ≤ ubg − g(w̄),  lbx − w̄ ≤ d ≤ ubx − w̄
+1. **Simulate** the shifted previous inputs ū from the measured state through the
+   shooting integrators: the linearisation point ``w̄`` satisfies the dynamics
+   exactly (slacks ``s̄ = max(T̄ − tlimit, 0)``). A linearisation at the shifted
+   multiple-shooting nodes instead is inconsistent after a poor step, and on this
+   wire (1 mm of stroke per °C on the heating curve, 5–8 °C per sample at full
+   power) such steps feed on each other: the plans oscillated between 0 and 8 mm
+   and one 10 V sample overshot by 5 mm at the cool-to-heat reversal.
+2. **Linearise and condense**: the stage Jacobians ``A_k = ∂Φ/∂x``, ``B_k = ∂Φ/∂u``
+   give the state sensitivities ``G`` by the forward recursion
+   ``G_{k+1} = A_k G_k + B_k e_kᵀ``, so the QP is dense in (u, s) only (2N + 1
+   variables): ``min ½ dᵀ(2(JZ)ᵀ(JZ) + δI)d + (2(JZ)ᵀr + Zᵀc)ᵀd`` under the
+   linearised temperature limit and the bounds, solved by ``daqp``.
+3. **Line search** on the nonlinear merit φ along the QP direction, simulated
+   again: steps 1, ½, ¼ are tried in turn (each only if the previous did not
+   lower φ below the shifted plan's; CasADi short-circuits the untried ones), else
+   the shifted plan is kept. The applied plan's predicted cost never rises.
+4. **Shift** the accepted solution (primal and dual) by one sample.
 
-(acados-style RTI: full step, no line search, no second function evaluation),
-condensed onto the inputs and slacks (the defects determine the states) and solved
-by a dense QP solver (``daqp`` by default). The condensed step equals the full-space
-QP's (tested against qpOASES on the sparse QP). It is the QP of ``sqpmethod``'s
-first iteration with the same Hessian, at half the function evaluations and
-without the overhead of an ``nlpsol`` call from Python; ``qrqp`` on the sparse QP
-reports convergence with its bounds violated, hence the condensing.
-
-Everything — linearisation, QP, the shift of the solution by one sample and a
-check of the QP's optimality conditions — is one CasADi ``Function``, so Python
-pays one call per sample, and the Function can be code-generated or JIT-compiled.
+The stage integrators and their Jacobians (one interval, a few hundred operations)
+are compiled with the system C compiler when there is one (a few seconds, cached
+per process); everything else is a small MX graph. The whole step is one CasADi
+``Function``: one Python call per sample, and it can be code-generated.
 """
 
 from __future__ import annotations
@@ -26,12 +33,16 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-__all__ = ["rti_step_function", "QP_RESIDUAL_TOLERANCE"]
+from sma_casadi.compile import compiled
+
+__all__ = ["rti_step_function", "QP_RESIDUAL_TOLERANCE", "STEP_LENGTHS"]
 
 #: A step whose QP optimality residual (relative to the gradient) exceeds this is a
-#: failed solve (qrqp hit its iteration limit or a singular KKT system).
+#: failed solve (the QP solver hit its iteration limit or a singular KKT system).
 QP_RESIDUAL_TOLERANCE = 1e-5
 
+#: Step lengths tried in turn by the line search (then 0: keep the shifted plan).
+STEP_LENGTHS = (1.0, 0.5, 0.25)
 
 #: Options per QP plugin (silent, no exceptions: failures are detected by the residual).
 QP_OPTIONS = {
@@ -45,107 +56,226 @@ QP_OPTIONS = {
 }
 
 
-def rti_step_function(problem, jit: bool = False, qp_solver: str = "daqp") -> ca.Function:
-    """``rti_step(state, reference, warm) -> (voltage, warm_next, solution, qp_residual)``.
+def _selection(rows: int, placement) -> ca.DM:
+    """A 0/1 matrix (rows × len(placement)) with a one at (placement[j], j)."""
+    placement = [int(i) for i in placement]
+    return ca.DM(ca.Sparsity.triplet(rows, len(placement), placement,
+                                     list(range(len(placement)))), 1.0)
+
+
+def _stage_functions(problem, compile_stages: bool):
+    """Per interval: ``flow(x, u) -> x⁺`` and ``stage(x, u, r⁺) -> (x⁺, A, B)``.
+
+    ``x⁺`` is the smoothed model's; ``A``, ``B`` are the one-sided Jacobians of the
+    branch the wire moves along over the interval: the sign of its temperature
+    change where that is clear (|ΔT| > 2εh), else the branch that brings the
+    position towards the reference r⁺ at the interval's end. At a hold the smoothed
+    switch averages the branches, and its Jacobian promises motion either way, which
+    the hysteresis does not deliver: with it, the plan at the top of a sine kept the
+    power on, waiting for a cooling that the model said would move the wire at once.
+    """
+    s = problem.settings
+    flows = problem._disc.flows
+    branch = problem._branch_flows
+    stroke_mm = 1e3 * problem.params.stroke
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u")
+    r_next = ca.SX.sym("r_next")
+    made = {}
+    plain, with_jacobian = [], []
+    for k, flow in enumerate(flows):
+        if id(flow) not in made:
+            x_next = flow(x, u)
+            length = problem.intervals[k]
+            warming = x_next[0] - x[0]
+            towards = ca.if_else(r_next > stroke_mm * (1 - x[1]), 1.0, 0.0)
+            heating = ca.if_else(ca.fabs(warming) > 2 * s.switch_smoothing * length,
+                                 ca.if_else(warming > 0, 1.0, 0.0), towards)
+            jacobians = []
+            for name in ("heating", "cooling"):
+                end = branch[name][k](x, u)
+                jacobians.append((ca.jacobian(end, x), ca.jacobian(end, u)))
+            (a_heat, b_heat), (a_cool, b_cool) = jacobians
+            value = ca.Function("rti_flow", [x, u], [x_next], {"cse": True})
+            stage = ca.Function("rti_stage", [x, u, r_next],
+                                [x_next, heating * a_heat + (1 - heating) * a_cool,
+                                 heating * b_heat + (1 - heating) * b_cool], {"cse": True})
+            if compile_stages:
+                value, stage = compiled(value), compiled(stage)
+            made[id(flow)] = (value, stage)
+        plain.append(made[id(flow)][0])
+        with_jacobian.append(made[id(flow)][1])
+    return plain, with_jacobian
+
+
+def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "daqp",
+                      line_search: bool = True) -> ca.Function:
+    """``rti_step(state, reference, warm) -> (voltage, warm_next, solution, qp_residual,
+    step_length)``.
 
     Parameters
     ----------
     problem : mpc.nmpc.NMPC
         Provides the NLP symbols (``_nlp``, ``_residuals``, ``_linear_cost``), the
-        bounds, the warm-start layout and ``shift_matrices``.
-    jit : bool
-        Compile the linearisation (the expensive part) with the system C compiler.
+        bounds, the variable layout, the shooting integrators (``_disc.flows``) and
+        ``shift_matrices``.
+    compile_stages : bool
+        Compile the stage integrators and their Jacobians with the system C compiler
+        (:func:`sma_casadi.compile.compiled`; interpreted when there is none).
     qp_solver : str
         CasADi conic plugin (a key of :data:`QP_OPTIONS`).
+    line_search : bool
+        Backtrack along the QP direction on the nonlinear merit (:data:`STEP_LENGTHS`);
+        False: the full step (the classic RTI).
 
     Returns
     -------
     casadi.Function
         ``solution`` is the unshifted ``[w, λ_x, λ_g, u_0]`` (for plans and the
         fallback); ``qp_residual`` is the relative KKT residual of the QP solution
-        (NaN or large: failed, compare with :data:`QP_RESIDUAL_TOLERANCE`).
+        (NaN or large: failed, compare with :data:`QP_RESIDUAL_TOLERANCE`);
+        ``step_length`` the accepted step (0: the shifted plan was kept).
+
+    Raises
+    ------
+    ValueError
+        When the transcription has no explicit integrators (collocation): use a
+        ``sqp-*``, ``ipopt`` or ``fatrop`` solver with it.
     """
     s = problem.settings
+    flows = problem._disc.flows
+    if flows is None:
+        raise ValueError("the rti solver needs a shooting transcription (MultipleShooting); "
+                         "use solver='ipopt' (or sqp-*, fatrop) with collocation")
+    n, n_w, n_g = s.horizon, problem.n_w, problem.n_g
     nlp = problem._nlp
-    w, p, g = nlp["x"], nlp["p"], nlp["g"]
-    r = problem._residuals
-    jac_r = ca.jacobian(r, w)
-    hessian = 2 * ca.mtimes(jac_r.T, jac_r) + s.regularisation * ca.SX.eye(problem.n_w)
-    gradient = 2 * ca.mtimes(jac_r.T, r) + ca.gradient(problem._linear_cost, w)
-    jac_g = ca.jacobian(g, w)
-    options = {"cse": True}
-    if jit:
-        options.update(jit=True, compiler="shell", jit_options={"flags": ["-O1"]})
-    linearise = ca.Function("rti_linearise", [w, p], [hessian, gradient, jac_g, g],
-                            ["w", "p"], ["H", "grad", "A", "g"], options)
-
-    n_w, n_g = problem.n_w, problem.n_g
-    # Condensing: the equality rows (defects) determine the dependent variables D
-    # (states after x_0, collocation helpers) from the free ones F (inputs, slacks);
-    # x_0 is pinned to the measurement. The QP is then dense and small (2N + 1
-    # variables) and well conditioned, which the sparse QP in all of w was not.
-    equality = np.flatnonzero(problem._lbg == problem._ubg)
+    w_sym, p_sym, g_sym = nlp["x"], nlp["p"], nlp["g"]
+    r_sym = problem._residuals
+    residuals = ca.Function("rti_residuals", [w_sym, p_sym],
+                            [r_sym, ca.jacobian(r_sym, w_sym)], {"cse": True})
+    merit = ca.Function("rti_merit", [w_sym, p_sym],
+                        [ca.sumsqr(r_sym) + problem._linear_cost], {"cse": True})
+    linear_gradient = ca.Function("c", [w_sym], [ca.gradient(problem._linear_cost, w_sym)])
+    c = ca.DM(linear_gradient(np.zeros(n_w)))
     inequality = np.flatnonzero(problem._lbg != problem._ubg)
-    free = np.sort(np.concatenate([problem._iu, problem._is]))
-    dependent = np.setdiff1d(np.arange(2, n_w), free)
-    if dependent.size != equality.size:
-        raise ValueError("rti: the transcription's defects do not determine its states")
+    path = ca.Function("rti_path", [w_sym, p_sym], [g_sym[inequality.tolist()]])
+    path_jacobian = ca.Function("rti_path_jac", [w_sym, p_sym],
+                                [ca.jacobian(g_sym[inequality.tolist()], w_sym)])
+    a_path = ca.DM(path_jacobian(np.zeros(n_w), np.zeros(p_sym.numel())))
+    if ca.norm_inf(path_jacobian(np.ones(n_w), np.ones(p_sym.numel())) - a_path) > 0:
+        raise ValueError("rti: the temperature limit must be linear in the NLP variables")
+    if compile_stages:
+        residuals, merit = compiled(residuals), compiled(merit)
+    flow, flow_jac = _stage_functions(problem, compile_stages)
+
+    # Layout: w = P_x X + P_u u + P_s s, X the stacked node states (2(N + 1)).
+    node_rows = np.ravel(np.column_stack([problem._iT, problem._ixi]))
+    if node_rows.size + problem._iu.size + problem._is.size != n_w:
+        raise ValueError("rti: the transcription has helper variables; it needs pure shooting")
+    place_x = _selection(n_w, node_rows)
+    place_u = _selection(n_w, problem._iu)
+    place_s = _selection(n_w, problem._is)
+    # The QP's variables in the order of w (free = sorted indices of u and s), which
+    # is also the order of the multipliers in the warm start.
+    us_index = np.concatenate([problem._iu, problem._is])
+    free = np.sort(us_index)
+    to_free = _selection(free.size, np.searchsorted(free, us_index)).T  # [u; s] → free
     n_f = free.size
-    select_f = ca.DM(ca.Sparsity.triplet(n_w, n_f, free.tolist(), list(range(n_f))), 1.0)
-    select_d = ca.DM(ca.Sparsity.triplet(n_w, dependent.size, dependent.tolist(),
-                                         list(range(dependent.size))), 1.0)
+    tlimit = float(problem._ubg[inequality[0]])
     qp = ca.conic("rti_qp", qp_solver, {"h": ca.Sparsity.dense(n_f, n_f),
                                         "a": ca.Sparsity.dense(inequality.size, n_f)},
                   {**QP_OPTIONS.get(qp_solver, {}), "error_on_fail": False})
-    problem._rti_parts = (linearise, qp)  # for diagnostics (benchmarks/nmpc_*.py)
 
     state = ca.MX.sym("state", 2)
-    reference = ca.MX.sym("reference", s.horizon + 1)
+    reference = ca.MX.sym("reference", n + 1)
     warm = ca.MX.sym("warm", problem.n_warm)
-    clipped = ca.vertcat(state[0], ca.fmin(ca.fmax(state[1], 0), 1))
-    w0 = problem.warm_primal_expression(clipped, warm[:n_w])
+    x0 = ca.vertcat(state[0], ca.fmin(ca.fmax(state[1], 0), 1))
+    parameters = ca.vertcat(reference, warm[-1], 1e3 * problem.params.stroke * (1 - x0[1]))
+
+    def assemble(nodes, u):
+        temperatures = ca.vertcat(*[x[0] for x in nodes])
+        slacks = ca.fmax(temperatures - tlimit, 0)
+        return (ca.mtimes(place_x, ca.vertcat(*nodes)) + ca.mtimes(place_u, u)
+                + ca.mtimes(place_s, slacks))
+
+    def simulate(u, mapped=False):
+        """States of the inputs u (N × m, m trials at once) as NLP vectors (n_w × m)."""
+        trials = u.shape[1]
+        nodes = [ca.repmat(x0, 1, trials)]
+        for k in range(n):
+            stage = flow[k].map(trials) if mapped else flow[k]
+            nodes.append(stage(nodes[-1], u[k, :]))
+        temperatures = ca.vertcat(*[x[0, :] for x in nodes])
+        return (ca.mtimes(place_x, ca.vertcat(*nodes)) + ca.mtimes(place_u, u)
+                + ca.mtimes(place_s, ca.fmax(temperatures - tlimit, 0)))
+
+    u_bar = ca.fmin(ca.fmax(warm[problem._iu.tolist()], 0), 1)
+    nodes, sensitivity = [x0], ca.MX.zeros(2, n)
+    sensitivities = [sensitivity]
+    for k in range(n):
+        x_next, a_k, b_k = flow_jac[k](nodes[-1], u_bar[k], reference[k + 1])
+        nodes.append(x_next)
+        unit = np.zeros((1, n))
+        unit[0, k] = 1.0
+        sensitivity = ca.mtimes(a_k, sensitivity) + ca.mtimes(b_k, ca.DM(unit))
+        sensitivities.append(sensitivity)
+    w_bar = assemble(nodes, u_bar)
+    # dw = Z d, d in free order; the slacks' own sensitivity is the identity.
+    z = ca.mtimes(ca.horzcat(ca.mtimes(place_x, ca.vertcat(*sensitivities)) + place_u,
+                             place_s), to_free)
+    r_bar, jac_r = residuals(w_bar, parameters)
+    jz = ca.mtimes(jac_r, z)
+    hessian = 2 * ca.mtimes(jz.T, jz) + s.regularisation * ca.DM.eye(n_f)
+    gradient = 2 * ca.mtimes(jz.T, r_bar) + ca.mtimes(z.T, c)
+    a_in = ca.mtimes(a_path, z)
+    g_in = path(w_bar, parameters)
+    lb_in = ca.DM(problem._lbg[inequality]) - g_in
+    ub_in = ca.DM(problem._ubg[inequality]) - g_in
+    w_bar_free = w_bar[free.tolist()]
     warm_lam_x, warm_lam_g = warm[n_w:2 * n_w], warm[2 * n_w:2 * n_w + n_g]
-    position_now = 1e3 * problem.params.stroke * (1 - clipped[1])
-    parameters = ca.vertcat(reference, warm[-1], position_now)
-    h, grad, a, g0 = linearise(w0, parameters)
-    a_eq, a_in = a[equality.tolist(), :], a[inequality.tolist(), :]
-    # M d_D + B d_F + g_E = 0  →  d = Z d_F + z0.
-    m = a_eq[:, dependent.tolist()]
-    sensitivity = -ca.solve(m, ca.horzcat(g0[equality.tolist()], a_eq[:, free.tolist()]), "qr")
-    z = ca.mtimes(select_d, sensitivity[:, 1:]) + select_f
-    z0 = ca.mtimes(select_d, sensitivity[:, 0])
-    hz = ca.mtimes(h, z)
-    lb_in = ca.DM(problem._lbg[inequality]) - g0[inequality.tolist()] - ca.mtimes(a_in, z0)
-    ub_in = ca.DM(problem._ubg[inequality]) - g0[inequality.tolist()] - ca.mtimes(a_in, z0)
-    w0_free = w0[free.tolist()]
-    result = qp(h=ca.mtimes(z.T, hz), g=ca.mtimes(z.T, ca.mtimes(h, z0) + grad),
-                a=ca.mtimes(a_in, z), lba=lb_in, uba=ub_in,
-                lbx=ca.DM(problem._lbx[free]) - w0_free, ubx=ca.DM(problem._ubx[free]) - w0_free,
-                x0=ca.MX.zeros(n_f),
+    result = qp(h=hessian, g=gradient, a=a_in, lba=lb_in, uba=ub_in,
+                lbx=ca.DM(problem._lbx[free]) - w_bar_free,
+                ubx=ca.DM(problem._ubx[free]) - w_bar_free, x0=ca.MX.zeros(n_f),
                 lam_x0=warm_lam_x[free.tolist()] if s.dual_warm_start else ca.MX.zeros(n_f),
                 lam_a0=warm_lam_g[inequality.tolist()] if s.dual_warm_start
                 else ca.MX.zeros(inequality.size))
     d_free, lam_free, lam_in = result["x"], result["lam_x"], result["lam_a"]
-    d = ca.mtimes(z, d_free) + z0
-    # Multipliers of the defects from stationarity in the dependent variables.
-    lagrangian_gradient = ca.mtimes(h, d) + grad + ca.mtimes(a_in.T, lam_in)
-    lam_eq = -ca.solve(m.T, lagrangian_gradient[dependent.tolist()], "qr")
-    lam_x = ca.mtimes(select_f, lam_free)
-    lam_g = ca.MX.zeros(n_g)
-    lam_g[inequality.tolist()] = lam_in
-    lam_g[equality.tolist()] = lam_eq
     # Optimality of the condensed QP solution (stationarity and feasibility), relative.
-    stationarity = ca.mmax(ca.fabs(ca.mtimes(z.T, lagrangian_gradient) + lam_free))
-    ad = ca.mtimes(a_in, z) @ d_free
+    stationarity = ca.mmax(ca.fabs(ca.mtimes(hessian, d_free) + gradient
+                                   + ca.mtimes(a_in.T, lam_in) + lam_free))
+    ad = ca.mtimes(a_in, d_free)
     violation = ca.mmax(ca.vertcat(ca.fmax(lb_in - ad, 0), ca.fmax(ad - ub_in, 0)))
-    qp_residual = (stationarity + violation) / (1 + ca.mmax(ca.fabs(grad)))
-    w_new = w0 + d
-    u0 = ca.fmin(ca.fmax(w_new[int(problem._iu[0])], 0), 1)
+    qp_residual = (stationarity + violation) / (1 + ca.mmax(ca.fabs(gradient)))
+    du = ca.mtimes(place_u.T, ca.mtimes(z, d_free))
+
+    if line_search:
+        # All trial steps are simulated at once (each stage integrator mapped over
+        # them): cheaper than backtracking one by one, whose branches CasADi would
+        # evaluate through nested Function calls.
+        lengths = ca.DM(STEP_LENGTHS).T
+        trial_u = ca.fmin(ca.fmax(ca.repmat(u_bar, 1, lengths.numel())
+                                  + ca.mtimes(du, lengths), 0), 1)
+        trial_w = simulate(trial_u, mapped=True)
+        trial_merit = merit.map(lengths.numel())(trial_w, parameters)
+        merit_bar = merit(w_bar, parameters)
+        w_new, step_length = w_bar, ca.MX(0.0)
+        for i in reversed(range(lengths.numel())):
+            better = trial_merit[i] < merit_bar
+            w_new = ca.if_else(better, trial_w[:, i], w_new)
+            step_length = ca.if_else(better, STEP_LENGTHS[i], step_length)
+    else:
+        w_new, step_length = simulate(ca.fmin(ca.fmax(u_bar + du, 0), 1)), ca.MX(1.0)
+    u0 = w_new[int(problem._iu[0])]
     voltage = problem.limits.vmax * ca.sqrt(u0)
+    lam_x = ca.mtimes(_selection(n_w, free), lam_free)
+    lam_g = ca.mtimes(_selection(n_g, inequality), lam_in)  # defect duals unused here
     solution = ca.vertcat(w_new, lam_x, lam_g, u0)
     mw, mg = (ca.sparsify(ca.DM(mat)) for mat in problem.shift_matrices)
     warm_next = ca.vertcat(ca.mtimes(mw, w_new), ca.mtimes(mw, lam_x), ca.mtimes(mg, lam_g), u0)
+    problem._rti_parts = ca.Function("rti_direction", [state, reference, warm],
+                                     [w_bar, ca.mtimes(z, d_free)],
+                                     ["state", "reference", "warm"], ["w_bar", "dw"])
     return ca.Function("rti_step", [state, reference, warm],
-                       [voltage, warm_next, solution, qp_residual],
+                       [voltage, warm_next, solution, qp_residual, step_length],
                        ["state", "reference", "warm"],
-                       ["voltage", "warm_next", "solution", "qp_residual"])
+                       ["voltage", "warm_next", "solution", "qp_residual", "step_length"])

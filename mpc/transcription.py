@@ -37,6 +37,10 @@ class Discretisation:
         ``N`` equality constraints (= 0), stage ``k`` linking ``x_k, u_k, z_k, x_{k+1}``.
     helper_guess : callable
         ``helper_guess(x_k, u_k) -> ndarray``: a consistent initial value of ``z_k``.
+    flows : list of casadi.Function or None
+        Shooting transcriptions: ``flows[k](x_k, u_k) -> x_{k+1}``, the integrator of
+        interval ``k`` (the real-time iteration simulates and linearises with it).
+        None where the interval is not an explicit map (collocation).
     """
 
     states: list
@@ -44,6 +48,7 @@ class Discretisation:
     helpers: list
     defects: list
     helper_guess: object = field(repr=False, default=None)
+    flows: list | None = field(repr=False, default=None)
 
 
 @dataclass(frozen=True)
@@ -108,7 +113,8 @@ class MultipleShooting:
         defects = [states[k + 1] - flows[float(intervals[k])](states[k], controls[k])
                    for k in range(horizon)]
         return Discretisation(states, controls, helpers, defects,
-                              helper_guess=lambda xk, uk: np.zeros(0))
+                              helper_guess=lambda xk, uk: np.zeros(0),
+                              flows=[flows[float(t)] for t in intervals])
 
 
 @dataclass(frozen=True)

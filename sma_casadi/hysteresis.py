@@ -128,7 +128,7 @@ def switch_weight(temperature_rate, smoothing):
 
 
 def martensite_rate(temperature, temperature_rate, xi, mu_plus, sigma_plus, mu_minus,
-                    sigma_minus, smoothing):
+                    sigma_minus, smoothing, weight=None):
     """dξ/dt = Ṫ · [w S+ + (1 − w) S−], the smoothed Duhem switch.
 
     Parameters
@@ -140,6 +140,11 @@ def martensite_rate(temperature, temperature_rate, xi, mu_plus, sigma_plus, mu_m
     smoothing : float
         Switch width ε [°C/s]. Ṫ multiplies the whole bracket, so an isothermal
         hold (Ṫ = 0) leaves ξ exactly unchanged whatever ε.
+    weight : float, optional
+        Fix the heating weight w instead (1: the heating branch, 0: the cooling
+        branch). At a hold the smoothed switch averages the two branches, and its
+        derivative is neither one-sided derivative; an optimiser linearising there
+        asks for the branch it intends to move along.
 
     Returns
     -------
@@ -148,5 +153,6 @@ def martensite_rate(temperature, temperature_rate, xi, mu_plus, sigma_plus, mu_m
     """
     heating, cooling = martensite_rate_per_kelvin(temperature, xi, mu_plus, sigma_plus,
                                                   mu_minus, sigma_minus)
-    weight = switch_weight(temperature_rate, smoothing)
+    if weight is None:
+        weight = switch_weight(temperature_rate, smoothing)
     return temperature_rate * (weight * heating + (1.0 - weight) * cooling)

@@ -145,7 +145,7 @@ class SMAModel:
         length = self.wire_length(p) - p["stroke"] * (1 - xi)
         return resistivity * length**2 / p["volume"]
 
-    def rate(self, x, v, theta):
+    def rate(self, x, v, theta, branch: str | None = None):
         """Right-hand side f(x, v, θ) of the thermal balance and the Duhem model.
 
         Parameters
@@ -156,12 +156,17 @@ class SMAModel:
             Applied voltage [V].
         theta : casadi.SX or array_like
             Parameter vector.
+        branch : {None, "heating", "cooling"}
+            None: the smoothed Duhem switch. Otherwise ξ moves along that branch
+            whatever the sign of Ṫ (one-sided linearisations for the NMPC).
 
         Returns
         -------
         casadi.SX or casadi.DM
             (Ṫ [°C/s], dξ/dt [1/s]).
         """
+        if branch not in (None, "heating", "cooling"):
+            raise ValueError(f"branch must be None, 'heating' or 'cooling', not {branch!r}")
         p = self.unpack(theta)
         temperature, xi = x[0], x[1]
         convection = p["h0"] + p["h1"] * temperature + p["h2"] * temperature**2
@@ -170,7 +175,8 @@ class SMAModel:
         temperature_rate = (heat_in - heat_out) / (p["density"] * p["specific_heat"] * p["volume"])
         xi_rate = martensite_rate(temperature, temperature_rate, xi, p["mu_plus"],
                                   p["sigma_plus"], p["mu_minus"], p["sigma_minus"],
-                                  self.settings.switch_smoothing)
+                                  self.settings.switch_smoothing,
+                                  weight=None if branch is None else float(branch == "heating"))
         return ca.vertcat(temperature_rate, xi_rate)
 
     def project_to_band(self, x, theta):
