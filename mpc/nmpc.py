@@ -53,7 +53,7 @@ from sma_casadi.parameters import Parameters
 from .transcription import MultipleShooting
 
 __all__ = ["NMPCSettings", "NMPC", "NMPCPlan", "NMPCController", "bench_factory",
-           "SOLVERS", "cooling_time_constant"]
+           "SOLVERS", "cooling_time_constant", "graded_multiples"]
 
 #: Solver presets (``settings.solver`` picks one).
 SOLVERS = ("rti", "sqp-qrqp", "sqp-osqp", "ipopt", "fatrop")
@@ -66,6 +66,37 @@ _POWER_FLOOR = 1e-6  # v = vmax √(max(u, 0) + floor): d(v²)/du ≠ 0 at u = 0
 #: Sane box for the warm-start states [°C]: a wild QP step must not poison the next
 #: linearisation (exp/erf overflow); the measured x_0 is never clipped in T.
 _T_WARM_BOX = (-50.0, 300.0)
+
+
+def graded_multiples(horizon: int, total: int) -> list[int]:
+    """Interval lengths in samples, growing geometrically from 1, summing to about ``total``.
+
+    Parameters
+    ----------
+    horizon : int
+        Number of intervals N.
+    total : int
+        Horizon length in samples.
+
+    Returns
+    -------
+    list of int
+        Non-decreasing, the first is 1; the sum is within a few samples of ``total``.
+    """
+    if total <= horizon:
+        return [1] * horizon
+    low, high = 1.0, 2.0
+    while sum(high ** j for j in range(horizon)) < total:
+        high *= 2
+    for _ in range(60):
+        ratio = 0.5 * (low + high)
+        short = sum(ratio ** j for j in range(horizon)) < total
+        low, high = (ratio, high) if short else (low, ratio)
+    multiples, previous = [], 1
+    for j in range(horizon):
+        previous = max(previous, int(round(low ** j)))
+        multiples.append(previous)
+    return multiples
 
 
 def cooling_time_constant(params: Parameters) -> float:
@@ -102,6 +133,12 @@ class NMPCSettings:
         the wire moves; a horizon shorter than that cannot see it coming.
     preview_time_constants : float
         Horizon length in cooling time constants when ``interval`` is None.
+    grid : {"graded", "uniform"}
+        ``uniform``: Ts, then N − 1 intervals of ``interval``. ``graded``: the same
+        horizon length, the intervals growing geometrically from Ts
+        (:func:`graded_multiples`): fine where the input applied soon is decided,
+        coarse at the end, which only needs to see the slow cooling. On the thick
+        wire a uniform 0.5 s grid samples a 2 Hz reference at one phase only.
     transcription : object
         A transcription (:class:`~mpc.transcription.MultipleShooting`,
         :class:`~mpc.transcription.DirectCollocation`) with ``discretise(...)``.
@@ -162,14 +199,25 @@ class NMPCSettings:
         ``rti``: compile the stage integrators, their Jacobians, the residuals and the
         merit with the system C compiler (a few seconds once per process and model;
         interpreted when no compiler is found).
+    branch_jacobians : bool
+        ``rti``: linearise each interval on the hysteresis branch it moves along
+        (:func:`mpc.rti._stage_functions`); False: the smoothed switch's Jacobian,
+        which at a hold averages the branches (kept for comparison).
     line_search : bool
         ``rti``: backtrack along the Gauss–Newton direction on the nonlinear cost
         (:data:`mpc.rti.STEP_LENGTHS`); False takes the full step.
+    coast_fractions : tuple of float
+        ``rti`` with the line search: the shifted plan competes (on the nonlinear
+        cost) with copies of it whose power is off over these fractions of the
+        horizon, and the best is linearised. Holding at the top of a reversal is
+        a local minimum (the wire moves only after ~26 °C of cooling), which no
+        small step leaves. A copy with the power full on was tried and tracked worse.
     """
 
     horizon: int = 20
     interval: float | None = None
     preview_time_constants: float = 2.5
+    grid: str = "uniform"
     transcription: object = field(default_factory=MultipleShooting)
     solver: str = "rti"
     qp_solver: str = "daqp"
@@ -188,7 +236,9 @@ class NMPCSettings:
     fallback_infeasibility: float = 50.0
     jit: bool = False
     compile_stages: bool = True
+    branch_jacobians: bool = True
     line_search: bool = True
+    coast_fractions: tuple = (0.25, 0.5)
 
 
 @dataclass
@@ -265,12 +315,16 @@ class NMPC:
                              f"{ts} s")
         self.interval = interval
         self.steps_per_interval = int(round(ratio))
-        #: Interval lengths [s]: Ts, then N − 1 of ``interval``.
-        self.intervals = [ts] + [interval] * (s.horizon - 1)
+        if s.grid not in ("uniform", "graded"):
+            raise ValueError(f"grid must be 'uniform' or 'graded', not {s.grid!r}")
+        multiples = ([1] + [self.steps_per_interval] * (s.horizon - 1) if s.grid == "uniform"
+                     else graded_multiples(s.horizon, 1 + self.steps_per_interval
+                                           * (s.horizon - 1)))
+        #: Interval lengths [s]: Ts, then N − 1 of ``interval`` (uniform) or growing.
+        self.intervals = [ts * m for m in multiples]
         self.node_times = np.concatenate([[0.0], np.cumsum(self.intervals)])
         #: Node indices into the per-sample reference preview.
-        self.node_samples = np.concatenate([[0], 1 + self.steps_per_interval
-                                            * np.arange(s.horizon)]).astype(int)
+        self.node_samples = np.concatenate([[0], np.cumsum(multiples)]).astype(int)
         self.model = SMAModel(ModelSettings(switch_smoothing=s.switch_smoothing))
         self._build_nlp()
 
@@ -523,9 +577,36 @@ class NMPC:
         return np.concatenate([mw @ w, mw @ lam_x, mg @ lam_g, warm[-1:]])
 
     def node_reference(self, preview) -> np.ndarray:
-        """Reference at the N + 1 nodes from a per-sample preview (subsampled)."""
+        """Reference at the N + 1 nodes from a per-sample preview.
+
+        Node k stands for the interval around it (its cost is weighted by the
+        interval's length), so it gets the mean of the reference over the samples
+        within half an interval of it, not the single sample at it: a coarse grid
+        would otherwise alias a fast reference (on the thick wire's 0.5 s grid a
+        2 Hz sine is seen at one phase, as a constant far from its middle).
+
+        Parameters
+        ----------
+        preview : array_like
+            Reference [mm] at the next :attr:`preview_length` samples (index 0: now).
+
+        Returns
+        -------
+        ndarray
+            N + 1 node references [mm].
+        """
         preview = np.asarray(preview, dtype=float).ravel()
-        return preview[np.minimum(self.node_samples, preview.size - 1)]
+        last = preview.size - 1
+        half = self._node_half_widths
+        low = np.clip(self.node_samples - half, 0, last)
+        high = np.clip(self.node_samples + half, 0, last)
+        total = np.concatenate([[0.0], np.cumsum(preview)])
+        return (total[high + 1] - total[low]) / (high - low + 1)
+
+    @cached_property
+    def _node_half_widths(self) -> np.ndarray:
+        steps = np.diff(self.node_samples)
+        return np.concatenate([[0], steps // 2]).astype(int)
 
     @property
     def preview_length(self) -> int:

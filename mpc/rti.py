@@ -64,7 +64,8 @@ def _selection(rows: int, placement) -> ca.DM:
 
 
 def _stage_functions(problem, compile_stages: bool):
-    """Per interval: ``flow(x, u) -> x⁺`` and ``stage(x, u, r⁺) -> (x⁺, A, B)``.
+    """Per interval: ``(flow, h)`` and ``(stage, h)``, ``flow(x, u, h) -> x⁺`` and
+    ``stage(x, u, h, r⁺) -> (x⁺, A, B)``.
 
     ``x⁺`` is the smoothed model's; ``A``, ``B`` are the one-sided Jacobians of the
     branch the wire moves along over the interval: the sign of its temperature
@@ -80,31 +81,33 @@ def _stage_functions(problem, compile_stages: bool):
     stroke_mm = 1e3 * problem.params.stroke
     x = ca.SX.sym("x", 2)
     u = ca.SX.sym("u")
+    h = ca.SX.sym("h")
     r_next = ca.SX.sym("r_next")
     made = {}
-    plain, with_jacobian = [], []
-    for k, flow in enumerate(flows):
-        if id(flow) not in made:
-            x_next = flow(x, u)
-            length = problem.intervals[k]
-            warming = x_next[0] - x[0]
-            towards = ca.if_else(r_next > stroke_mm * (1 - x[1]), 1.0, 0.0)
-            heating = ca.if_else(ca.fabs(warming) > 2 * s.switch_smoothing * length,
-                                 ca.if_else(warming > 0, 1.0, 0.0), towards)
-            jacobians = []
-            for name in ("heating", "cooling"):
-                end = branch[name][k](x, u)
-                jacobians.append((ca.jacobian(end, x), ca.jacobian(end, u)))
-            (a_heat, b_heat), (a_cool, b_cool) = jacobians
-            value = ca.Function("rti_flow", [x, u], [x_next], {"cse": True})
-            stage = ca.Function("rti_stage", [x, u, r_next],
-                                [x_next, heating * a_heat + (1 - heating) * a_cool,
-                                 heating * b_heat + (1 - heating) * b_cool], {"cse": True})
-            if compile_stages:
-                value, stage = compiled(value), compiled(stage)
-            made[id(flow)] = (value, stage)
-        plain.append(made[id(flow)][0])
-        with_jacobian.append(made[id(flow)][1])
+    for k, (integrator, _) in enumerate(flows):
+        if integrator.name() in made:
+            continue
+        x_next = integrator(x, u, h)
+        warming = x_next[0] - x[0]
+        towards = ca.if_else(r_next > stroke_mm * (1 - x[1]), 1.0, 0.0)
+        heating = ca.if_else(ca.fabs(warming) > 2 * s.switch_smoothing * h,
+                             ca.if_else(warming > 0, 1.0, 0.0), towards)
+        jacobians = []
+        for name in ("heating", "cooling"):
+            end = branch[name][k][0](x, u, h)
+            jacobians.append((ca.jacobian(end, x), ca.jacobian(end, u)))
+        (a_heat, b_heat), (a_cool, b_cool) = jacobians
+        if not s.branch_jacobians:  # the smoothed switch's own Jacobian (for comparison)
+            heating, (a_heat, b_heat) = 1.0, (ca.jacobian(x_next, x), ca.jacobian(x_next, u))
+        value = ca.Function(f"rti_flow_{k}", [x, u, h], [x_next], {"cse": True})
+        stage = ca.Function(f"rti_stage_{k}", [x, u, h, r_next],
+                            [x_next, heating * a_heat + (1 - heating) * a_cool,
+                             heating * b_heat + (1 - heating) * b_cool], {"cse": True})
+        if compile_stages:
+            value, stage = compiled(value), compiled(stage)
+        made[integrator.name()] = (value, stage)
+    plain = [(made[integrator.name()][0], length) for integrator, length in flows]
+    with_jacobian = [(made[integrator.name()][1], length) for integrator, length in flows]
     return plain, with_jacobian
 
 
@@ -192,90 +195,126 @@ def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "da
     x0 = ca.vertcat(state[0], ca.fmin(ca.fmax(state[1], 0), 1))
     parameters = ca.vertcat(reference, warm[-1], 1e3 * problem.params.stroke * (1 - x0[1]))
 
-    def assemble(nodes, u):
-        temperatures = ca.vertcat(*[x[0] for x in nodes])
-        slacks = ca.fmax(temperatures - tlimit, 0)
-        return (ca.mtimes(place_x, ca.vertcat(*nodes)) + ca.mtimes(place_u, u)
-                + ca.mtimes(place_s, slacks))
-
     def simulate(u, mapped=False):
         """States of the inputs u (N × m, m trials at once) as NLP vectors (n_w × m)."""
         trials = u.shape[1]
         nodes = [ca.repmat(x0, 1, trials)]
         for k in range(n):
-            stage = flow[k].map(trials) if mapped else flow[k]
-            nodes.append(stage(nodes[-1], u[k, :]))
+            stage, length = flow[k]
+            stage = stage.map(trials) if mapped else stage
+            nodes.append(stage(nodes[-1], u[k, :], length))
         temperatures = ca.vertcat(*[x[0, :] for x in nodes])
         return (ca.mtimes(place_x, ca.vertcat(*nodes)) + ca.mtimes(place_u, u)
                 + ca.mtimes(place_s, ca.fmax(temperatures - tlimit, 0)))
 
+    def best_of(candidates, values, first, first_value):
+        """The column of ``candidates`` with the lowest value if below ``first_value``."""
+        chosen, best = first, first_value
+        for i in range(candidates.shape[1]):
+            better = values[i] < best
+            chosen = ca.if_else(better, candidates[:, i], chosen)
+            best = ca.fmin(best, values[i])
+        return chosen, best
+
+    # ---- before the QP: start, simulate, linearise, condense.
     u_bar = ca.fmin(ca.fmax(warm[problem._iu.tolist()], 0), 1)
+    if line_search and s.coast_fractions:
+        # Also start from the shifted plan with the power cut over its first part:
+        # holding at the top of a reversal is a local minimum of the plan (the wire
+        # moves only after ~26 °C of cooling, which no small step shows).
+        cut = [max(1, round(f * n)) for f in s.coast_fractions]
+        coasts = ca.horzcat(*[ca.vertcat(ca.DM.zeros(m), u_bar[m:]) for m in cut])
+        coast_merit = merit.map(coasts.shape[1])(simulate(coasts, mapped=True), parameters)
+        u_bar, _ = best_of(coasts, coast_merit, u_bar, merit(simulate(u_bar), parameters))
     nodes, sensitivity = [x0], ca.MX.zeros(2, n)
     sensitivities = [sensitivity]
     for k in range(n):
-        x_next, a_k, b_k = flow_jac[k](nodes[-1], u_bar[k], reference[k + 1])
+        stage, length = flow_jac[k]
+        x_next, a_k, b_k = stage(nodes[-1], u_bar[k], length, reference[k + 1])
         nodes.append(x_next)
         unit = np.zeros((1, n))
         unit[0, k] = 1.0
         sensitivity = ca.mtimes(a_k, sensitivity) + ca.mtimes(b_k, ca.DM(unit))
         sensitivities.append(sensitivity)
-    w_bar = assemble(nodes, u_bar)
+    temperatures = ca.vertcat(*[x[0] for x in nodes])
+    w_bar = (ca.mtimes(place_x, ca.vertcat(*nodes)) + ca.mtimes(place_u, u_bar)
+             + ca.mtimes(place_s, ca.fmax(temperatures - tlimit, 0)))
     # dw = Z d, d in free order; the slacks' own sensitivity is the identity.
     z = ca.mtimes(ca.horzcat(ca.mtimes(place_x, ca.vertcat(*sensitivities)) + place_u,
                              place_s), to_free)
     r_bar, jac_r = residuals(w_bar, parameters)
     jz = ca.mtimes(jac_r, z)
-    hessian = 2 * ca.mtimes(jz.T, jz) + s.regularisation * ca.DM.eye(n_f)
-    gradient = 2 * ca.mtimes(jz.T, r_bar) + ca.mtimes(z.T, c)
-    a_in = ca.mtimes(a_path, z)
     g_in = path(w_bar, parameters)
-    lb_in = ca.DM(problem._lbg[inequality]) - g_in
-    ub_in = ca.DM(problem._ubg[inequality]) - g_in
     w_bar_free = w_bar[free.tolist()]
     warm_lam_x, warm_lam_g = warm[n_w:2 * n_w], warm[2 * n_w:2 * n_w + n_g]
-    result = qp(h=hessian, g=gradient, a=a_in, lba=lb_in, uba=ub_in,
-                lbx=ca.DM(problem._lbx[free]) - w_bar_free,
-                ubx=ca.DM(problem._ubx[free]) - w_bar_free, x0=ca.MX.zeros(n_f),
-                lam_x0=warm_lam_x[free.tolist()] if s.dual_warm_start else ca.MX.zeros(n_f),
-                lam_a0=warm_lam_g[inequality.tolist()] if s.dual_warm_start
-                else ca.MX.zeros(inequality.size))
-    d_free, lam_free, lam_in = result["x"], result["lam_x"], result["lam_a"]
-    # Optimality of the condensed QP solution (stationarity and feasibility), relative.
-    stationarity = ca.mmax(ca.fabs(ca.mtimes(hessian, d_free) + gradient
-                                   + ca.mtimes(a_in.T, lam_in) + lam_free))
-    ad = ca.mtimes(a_in, d_free)
-    violation = ca.mmax(ca.vertcat(ca.fmax(lb_in - ad, 0), ca.fmax(ad - ub_in, 0)))
-    qp_residual = (stationarity + violation) / (1 + ca.mmax(ca.fabs(gradient)))
-    du = ca.mtimes(place_u.T, ca.mtimes(z, d_free))
+    qp_data = {
+        "h": 2 * ca.mtimes(jz.T, jz) + s.regularisation * ca.DM.eye(n_f),
+        "g": 2 * ca.mtimes(jz.T, r_bar) + ca.mtimes(z.T, c),
+        "a": ca.mtimes(a_path, z),
+        "lba": ca.DM(problem._lbg[inequality]) - g_in,
+        "uba": ca.DM(problem._ubg[inequality]) - g_in,
+        "lbx": ca.DM(problem._lbx[free]) - w_bar_free,
+        "ubx": ca.DM(problem._ubx[free]) - w_bar_free,
+        "lam_x0": warm_lam_x[free.tolist()] if s.dual_warm_start else ca.DM.zeros(n_f),
+        "lam_a0": warm_lam_g[inequality.tolist()] if s.dual_warm_start
+        else ca.DM.zeros(inequality.size),
+    }
+    carried = {"w_bar": w_bar, "z": z, "u_bar": u_bar}
+    before = ca.Function("rti_before", [state, reference, warm],
+                         list(qp_data.values()) + list(carried.values()),
+                         ["state", "reference", "warm"], list(qp_data) + list(carried))
 
+    # ---- after the QP: check it, line search, shift.
+    qp_in = {key: ca.MX.sym(key, value.sparsity()) for key, value in qp_data.items()}
+    kept = {key: ca.MX.sym(key, value.sparsity()) for key, value in carried.items()}
+    d_free = ca.MX.sym("d", n_f)
+    lam_free = ca.MX.sym("lam_x", n_f)
+    lam_in = ca.MX.sym("lam_a", inequality.size)
+    stationarity = ca.mmax(ca.fabs(ca.mtimes(qp_in["h"], d_free) + qp_in["g"]
+                                   + ca.mtimes(qp_in["a"].T, lam_in) + lam_free))
+    ad = ca.mtimes(qp_in["a"], d_free)
+    violation = ca.mmax(ca.vertcat(ca.fmax(qp_in["lba"] - ad, 0), ca.fmax(ad - qp_in["uba"], 0)))
+    qp_residual = (stationarity + violation) / (1 + ca.mmax(ca.fabs(qp_in["g"])))
+    du = ca.mtimes(place_u.T, ca.mtimes(kept["z"], d_free))
     if line_search:
-        # All trial steps are simulated at once (each stage integrator mapped over
-        # them): cheaper than backtracking one by one, whose branches CasADi would
-        # evaluate through nested Function calls.
         lengths = ca.DM(STEP_LENGTHS).T
-        trial_u = ca.fmin(ca.fmax(ca.repmat(u_bar, 1, lengths.numel())
+        trial_u = ca.fmin(ca.fmax(ca.repmat(kept["u_bar"], 1, lengths.numel())
                                   + ca.mtimes(du, lengths), 0), 1)
         trial_w = simulate(trial_u, mapped=True)
         trial_merit = merit.map(lengths.numel())(trial_w, parameters)
-        merit_bar = merit(w_bar, parameters)
-        w_new, step_length = w_bar, ca.MX(0.0)
-        for i in reversed(range(lengths.numel())):
-            better = trial_merit[i] < merit_bar
+        # The longest step first; a shorter one only where it is strictly better.
+        w_new, step_length, best = kept["w_bar"], ca.MX(0.0), merit(kept["w_bar"], parameters)
+        for i, length in enumerate(STEP_LENGTHS):
+            better = trial_merit[i] < best
             w_new = ca.if_else(better, trial_w[:, i], w_new)
-            step_length = ca.if_else(better, STEP_LENGTHS[i], step_length)
+            step_length = ca.if_else(better, length, step_length)
+            best = ca.fmin(best, trial_merit[i])
     else:
-        w_new, step_length = simulate(ca.fmin(ca.fmax(u_bar + du, 0), 1)), ca.MX(1.0)
+        w_new = simulate(ca.fmin(ca.fmax(kept["u_bar"] + du, 0), 1))
+        step_length = ca.MX(1.0)
     u0 = w_new[int(problem._iu[0])]
-    voltage = problem.limits.vmax * ca.sqrt(u0)
     lam_x = ca.mtimes(_selection(n_w, free), lam_free)
     lam_g = ca.mtimes(_selection(n_g, inequality), lam_in)  # defect duals unused here
-    solution = ca.vertcat(w_new, lam_x, lam_g, u0)
     mw, mg = (ca.sparsify(ca.DM(mat)) for mat in problem.shift_matrices)
-    warm_next = ca.vertcat(ca.mtimes(mw, w_new), ca.mtimes(mw, lam_x), ca.mtimes(mg, lam_g), u0)
-    problem._rti_parts = ca.Function("rti_direction", [state, reference, warm],
-                                     [w_bar, ca.mtimes(z, d_free)],
-                                     ["state", "reference", "warm"], ["w_bar", "dw"])
-    return ca.Function("rti_step", [state, reference, warm],
-                       [voltage, warm_next, solution, qp_residual, step_length],
+    after_inputs = [state, reference, warm, *qp_in.values(), *kept.values(), d_free, lam_free,
+                    lam_in]
+    after = ca.Function("rti_after", after_inputs, [
+        problem.limits.vmax * ca.sqrt(u0),
+        ca.vertcat(ca.mtimes(mw, w_new), ca.mtimes(mw, lam_x), ca.mtimes(mg, lam_g), u0),
+        ca.vertcat(w_new, lam_x, lam_g, u0), qp_residual, step_length])
+
+    problem._rti_stages = (before, qp, after)  # for benchmarks/nmpc_solvers.py profiles
+    # ---- the step: before → QP → after.
+    prepared = before(state, reference, warm)
+    data = dict(zip(list(qp_data) + list(carried), prepared, strict=True))
+    result = qp(**{key: data[key] for key in qp_data}, x0=ca.DM.zeros(n_f))
+    outputs = after(state, reference, warm, *[data[key] for key in qp_data],
+                    *[data[key] for key in carried], result["x"], result["lam_x"],
+                    result["lam_a"])
+    problem._rti_parts = ca.Function(
+        "rti_direction", [state, reference, warm],
+        [data["w_bar"], ca.mtimes(data["z"], result["x"])],
+        ["state", "reference", "warm"], ["w_bar", "dw"])
+    return ca.Function("rti_step", [state, reference, warm], list(outputs),
                        ["state", "reference", "warm"],
                        ["voltage", "warm_next", "solution", "qp_residual", "step_length"])

@@ -37,9 +37,11 @@ class Discretisation:
         ``N`` equality constraints (= 0), stage ``k`` linking ``x_k, u_k, z_k, x_{k+1}``.
     helper_guess : callable
         ``helper_guess(x_k, u_k) -> ndarray``: a consistent initial value of ``z_k``.
-    flows : list of casadi.Function or None
-        Shooting transcriptions: ``flows[k](x_k, u_k) -> x_{k+1}``, the integrator of
-        interval ``k`` (the real-time iteration simulates and linearises with it).
+    flows : list of (casadi.Function, float) or None
+        Shooting transcriptions: per interval ``k`` an integrator and the interval
+        length ``h_k``, ``x_{k+1} = integrator(x_k, u_k, h_k)`` (the real-time
+        iteration simulates and linearises with them; intervals with the same number
+        of steps share one integrator).
         None where the interval is not an explicit map (collocation).
     """
 
@@ -92,29 +94,38 @@ class MultipleShooting:
         """
         x = ca.SX.sym("x", n_x)
         u = ca.SX.sym("u", n_u)
-        flows = {}
-        for length in sorted(set(float(t) for t in intervals)):
+        h = ca.SX.sym("h")
+        integrators = {}
+
+        def integrator(steps):
+            # One Function per step count, the interval length an input: a graded
+            # grid of many lengths then needs only a few (compiled) integrators.
+            if steps not in integrators:
+                dt = h / steps
+                xk = x
+                for _ in range(steps):
+                    k1 = dynamics(xk, u)
+                    k2 = dynamics(xk + dt / 2 * k1, u)
+                    k3 = dynamics(xk + dt / 2 * k2, u)
+                    k4 = dynamics(xk + dt * k3, u)
+                    xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                integrators[steps] = ca.Function(f"interval_flow_{steps}", [x, u, h], [xk])
+            return integrators[steps]
+
+        flows = []
+        for length in (float(t) for t in intervals):
             steps = max(1, math.ceil(length / self.max_step - 1e-9))
             if self.max_substeps:
                 steps = min(steps, self.max_substeps)
-            h = length / steps
-            xk = x
-            for _ in range(steps):
-                k1 = dynamics(xk, u)
-                k2 = dynamics(xk + h / 2 * k1, u)
-                k3 = dynamics(xk + h / 2 * k2, u)
-                k4 = dynamics(xk + h * k3, u)
-                xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            flows[length] = ca.Function("interval_flow", [x, u], [xk])
+            flows.append((integrator(steps), length))
         horizon = len(intervals)
         states = [ca.SX.sym(f"x_{k}", n_x) for k in range(horizon + 1)]
         controls = [ca.SX.sym(f"u_{k}", n_u) for k in range(horizon)]
         helpers = [ca.SX(0, 1) for _ in range(horizon)]
-        defects = [states[k + 1] - flows[float(intervals[k])](states[k], controls[k])
+        defects = [states[k + 1] - flows[k][0](states[k], controls[k], flows[k][1])
                    for k in range(horizon)]
         return Discretisation(states, controls, helpers, defects,
-                              helper_guess=lambda xk, uk: np.zeros(0),
-                              flows=[flows[float(t)] for t in intervals])
+                              helper_guess=lambda xk, uk: np.zeros(0), flows=flows)
 
 
 @dataclass(frozen=True)

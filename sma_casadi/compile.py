@@ -45,12 +45,12 @@ def jit_options(flags: tuple[str, ...] = ("-O2",)) -> dict | None:
 
 
 def compiled(function: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
-    """A compiled copy of an SX ``function`` (cached per process by its serialisation).
+    """A compiled copy of ``function`` (cached per process by its serialisation).
 
     Parameters
     ----------
     function : casadi.Function
-        An SX Function.
+        An SX or MX Function whose operations can be code-generated.
     flags : tuple of str
         Compiler flags.
 
@@ -65,7 +65,7 @@ def compiled(function: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Fun
         return function
     key = (function.serialize(), flags)
     if key not in _COMPILED:
-        inputs = function.sx_in()
+        inputs = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
         _COMPILED[key] = ca.Function(function.name(), inputs, function.call(inputs),
                                      function.name_in(), function.name_out(),
                                      {**options, "cse": True})

@@ -78,7 +78,8 @@ def test_failed_solve_falls_back_to_shifted_plan():
     expected = LIMITS.vmax * np.sqrt(np.clip(expected_warm[problem._iu[0]], 0, 1))
 
     def broken(state, reference, warm):  # a QP that returned garbage
-        return np.nan, np.full(problem.n_warm, np.nan), np.full(problem.n_warm, np.nan), np.nan
+        nan = np.full(problem.n_warm, np.nan)
+        return np.nan, nan, nan, np.nan, np.nan
 
     problem.__dict__["solver"] = problem.__dict__["step_function"] = broken
     voltage = controller.step(0.01, sample, preview)
@@ -89,27 +90,79 @@ def test_failed_solve_falls_back_to_shifted_plan():
                                problem.shift(expected_warm)[:problem.n_w])
 
 
-def test_condensed_rti_step_solves_the_full_qp():
-    """Condensing is exact: the RTI step = the Gauss–Newton QP in all of w (qpOASES)."""
+def _merit_and_defects(problem):
     import casadi as ca
 
+    nlp = problem._nlp
+    merit = ca.Function("merit", [nlp["x"], nlp["p"]],
+                        [ca.sumsqr(problem._residuals) + problem._linear_cost])
+    defects = ca.Function("g", [nlp["x"], nlp["p"]], [nlp["g"]])
+    return merit, defects
+
+
+def test_rti_linearises_at_a_simulation_and_never_raises_the_cost():
+    """The linearisation point satisfies the dynamics exactly; the accepted plan is
+    never worse (nonlinear cost) than that point, whatever the warm start."""
     problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=8))
-    state = np.array([60.0, 0.7])
-    reference = np.linspace(3.0, 5.0, 9)
+    merit, defects = _merit_and_defects(problem)
+    problem.step_function  # noqa: B018  (builds problem._rti_parts)
+    equality = problem._lbg == problem._ubg
+    rng = np.random.default_rng(3)
+    for state in ([26.0, 1.0], [60.0, 0.7], [75.8, 0.14], [44.0, 0.86]):
+        reference = np.linspace(1.0, 7.0, 9)[::rng.choice([-1, 1])]
+        warm = problem.initial_warm_start(state)
+        warm[problem._iu] = rng.uniform(0, 1, problem.settings.horizon)
+        parameters = problem.parameters(state, reference, warm[-1])
+        w_bar, _ = problem._rti_parts(state, reference, warm)
+        g = np.asarray(defects(w_bar, parameters)).ravel()
+        np.testing.assert_allclose(g[equality], 0.0, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(w_bar).ravel()[:2], state)
+        plan, solution = problem.solve(state, reference, warm)
+        assert plan.success
+        w_new = solution[:problem.n_w]
+        assert float(merit(w_new, parameters)) <= float(merit(w_bar, parameters)) + 1e-9
+        np.testing.assert_allclose(np.asarray(defects(w_new, parameters)).ravel()[equality],
+                                   0.0, atol=1e-9)
+
+
+def test_plan_holding_at_the_top_of_a_reversal_cools():
+    """At the top, with the reference turning down, the wire moves only after ~26 °C of
+    cooling. The smoothed switch's Jacobian at a hold promised motion at once, and the
+    plan kept the power on; with one-sided Jacobians and a coasting start it cools."""
+    problem = NMPC(PARAMS, LIMITS)
+    state = [75.8, 0.137]  # on the heating curve, 6.9 mm
+    hold = 0.21  # the power that holds 75.8 °C
+    reference = 4 + 3 * np.cos(2 * np.pi * 0.2 * (1.0 + problem.node_times))
     warm = problem.initial_warm_start(state)
-    plan, solution = problem.solve(state, reference, warm)
-    assert plan.success and 0 < plan.voltage < LIMITS.vmax
-    linearise, _ = problem._rti_parts
-    w0 = problem._warm_primal(state, warm)
-    h, g, a, g0 = linearise(w0, problem.parameters(state, reference, warm[-1]))
-    pinned = np.arange(problem.n_w) < 2
-    qp = ca.conic("full", "qpoases", {"h": h.sparsity(), "a": a.sparsity()},
-                  {"printLevel": "none"})
-    full = qp(h=h, g=g, a=a, lba=problem._lbg - g0, uba=problem._ubg - g0,
-              lbx=np.where(pinned, 0, problem._lbx - w0),
-              ubx=np.where(pinned, 0, problem._ubx - w0))
-    np.testing.assert_allclose(solution[:problem.n_w], w0 + np.asarray(full["x"]).ravel(),
-                               atol=1e-6)
+    warm[problem._iu] = hold
+    warm[-1] = hold
+    plan, _ = problem.solve(state, reference, warm)
+    assert plan.success and plan.power_fraction[0] < 0.5 * hold
+    smoothed = NMPC(PARAMS, LIMITS, NMPCSettings(branch_jacobians=False, coast_fractions=()))
+    plan, _ = smoothed.solve(state, reference, warm)
+    assert plan.power_fraction[0] == pytest.approx(hold, abs=0.02)  # the trap is real
+
+
+def test_node_reference_averages_over_the_interval():
+    problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=4, interval=0.05))
+    preview = np.arange(problem.preview_length, dtype=float)
+    nodes = problem.node_reference(preview)
+    # Nodes 0 and 1 are one sample apart: exact; later ones: a centred mean (= the
+    # sample itself for a ramp, except at the clipped end of the preview).
+    np.testing.assert_allclose(nodes[:4], problem.node_samples[:4])
+    fast = np.where(np.arange(problem.preview_length) % 2 == 0, 1.0, -1.0)
+    assert abs(problem.node_reference(fast)[2]) < 0.25  # an alternating input averages out
+
+
+def test_graded_grid_grows_and_keeps_the_horizon():
+    from mpc.nmpc import graded_multiples
+
+    multiples = graded_multiples(20, 96)
+    assert multiples[0] == 1 and bool(np.all(np.diff(multiples) >= 0))
+    assert abs(sum(multiples) - 96) <= 3
+    problem = NMPC(PARAMS, LIMITS, NMPCSettings(grid="graded", compile_stages=False))
+    assert problem.intervals[0] == LIMITS.sample_time
+    assert problem.node_times[-1] == pytest.approx(NMPC(PARAMS, LIMITS).node_times[-1], abs=0.03)
 
 
 def test_shift_moves_uniform_blocks():
@@ -119,6 +172,13 @@ def test_shift_moves_uniform_blocks():
     stage = problem._stage_w
     np.testing.assert_allclose(shifted[:stage], warm[stage:2 * stage])
     assert problem.preview_length == 6
+
+
+def test_rti_refuses_collocation_with_a_clear_error():
+    problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=4, interval=0.05,
+                                                transcription=DirectCollocation(2)))
+    with pytest.raises(ValueError, match="shooting"):
+        problem.step_function  # noqa: B018
 
 
 def test_collocation_is_pluggable():
