@@ -27,6 +27,7 @@ result (tests and ``benchmarks/codegen_speed.py``).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import shutil
@@ -50,7 +51,8 @@ from sma_casadi.errors import InputError
 __all__ = ["CodegenSettings", "CControllerSpec", "GeneratedCode", "HarnessRun", "CompilerError",
            "controller_spec", "nmpc_spec", "generate_c_code", "generate_controller_code",
            "find_c_compiler", "build_harness", "run_harness", "write_harness_input",
-           "CONTROLLER_KINDS"]
+           "casadi_package_dir", "library_flags", "CONTROLLER_KINDS", "NMPC_VARIANTS",
+           "EXTERNAL_LIBRARIES"]
 
 CONTROLLER_KINDS = ("pid", "cascade", "nmpc")
 _IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -109,6 +111,11 @@ class CControllerSpec:
         How the start-up memory is chosen (one line).
     arrays : dict of str to (sequence of float, str)
         Baked-in vectors, exported as initialiser macros ``#define P_<NAME> {a, b, …}``.
+    nonfatal_calls : tuple of str
+        Names of functions called inside ``step`` (QP solvers built with
+        ``error_on_fail=False``) whose failure flag must not abort the generated step:
+        CasADi's C returns an error at once, where the Python call carries on with
+        the solver's output and lets the controller's own check decide.
     """
 
     kind: str
@@ -121,6 +128,7 @@ class CControllerSpec:
     constants: dict = field(default_factory=dict)
     init_doc: str = ""
     arrays: dict = field(default_factory=dict)
+    nonfatal_calls: tuple = ()
 
     @property
     def n_memory(self) -> int:
@@ -226,56 +234,134 @@ def controller_spec(controller: SymbolicController) -> CControllerSpec:
         "previous measurements = this one (no derivative kick)")
 
 
-def nmpc_spec(nmpc) -> CControllerSpec:
+NMPC_VARIANTS = ("rti", "sqp")
+
+
+def nmpc_spec(nmpc, variant: str = "rti") -> CControllerSpec:
     """Spec of an NMPC from :mod:`mpc.nmpc`, its solver generated as C by CasADi.
 
-    The step is ``nmpc.codegen_function()`` (``sqpmethod`` + ``qrqp``, horizon, limits
-    and weights baked in), fed with the state the NMPC derives from the sensors
-    (T measured, ξ = 1 − position / stroke, clipped inside the function), so that the
-    C API takes the same ``[position_mm, temperature_C]`` as the PIDs. The memory is
-    the solver's warm start.
+    ``variant="rti"`` (the default, what ``NMPCSettings(solver="rti")`` runs in Python):
+    the step is ``nmpc.step_function`` (:func:`mpc.rti.rti_step_function`: simulate,
+    linearise, condense, one ``daqp`` QP, line search, shift) followed by the
+    fallback of :class:`mpc.nmpc.NMPCController` (a QP whose residual exceeds
+    :data:`mpc.rti.QP_RESIDUAL_TOLERANCE`, or a non-finite solution, applies the
+    shifted previous plan), so the C is the Python default controller's arithmetic.
+    ``variant="sqp"``: the older ``nmpc.codegen_function()`` (``sqpmethod`` + ``qrqp``,
+    ``settings.max_iter`` iterations, no fallback), self-contained C.
+
+    Either is fed with the state the NMPC derives from the sensors (T measured,
+    ξ = 1 − position / stroke, clipped inside the function), so that the C API takes
+    the same ``[position_mm, temperature_C]`` as the PIDs. The memory is the solver's
+    warm start.
 
     Parameters
     ----------
     nmpc : mpc.nmpc.NMPC
-        Provides ``codegen_function()`` -> ``nmpc_step(state[2], reference[H], warm[n])
-        -> (voltage, warm_next)``, ``initial_warm_start(state)`` and ``params.stroke``.
+        Provides ``step_function`` (rti; build it with ``compile_stages=False``: the
+        compiled stages are external binaries CasADi cannot generate as C) or
+        ``codegen_function()`` (sqp), ``initial_warm_start(state)``, ``shift_matrices``
+        and ``params.stroke``.
+    variant : {"rti", "sqp"}
 
     Returns
     -------
     CControllerSpec
     """
-    f = nmpc.codegen_function()
+    if variant not in NMPC_VARIANTS:
+        raise InputError(f"nmpc variant {variant!r}: expected one of {', '.join(NMPC_VARIANTS)}")
     stroke_mm = 1e3 * nmpc.params.stroke
-    measurement = ca.MX.sym("measurement", 2)
-    reference = ca.MX.sym("reference", f.size1_in(1))
-    warm = ca.MX.sym("warm", f.size1_in(2))
-    # As NMPC.model_state: the position sensor is a direct measurement of ξ.
-    state = ca.vertcat(measurement[1], 1.0 - measurement[0] / stroke_mm)
-    voltage, warm_next = f(state, reference, warm)[:2]
-    # Reordered to the uniform (memory, measurement, reference) layout of the C wrapper.
-    step = ca.Function("step", [warm, measurement, reference], [voltage, warm_next],
-                       ["memory", "measurement", "reference"], ["voltage", "memory_next"])
-    warm_of_state = _affine_init(nmpc.initial_warm_start, f.size1_in(0), "warm_of_state")
+    if variant == "rti":
+        step, nonfatal = _rti_step(nmpc, stroke_mm), ("rti_qp",)
+        description = "NMPC real-time iteration (CasADi, daqp QP), generated as C"
+        memory_doc = "warm start [w, lam_x, lam_g, u_previous] of the next sample"
+    else:
+        step, nonfatal = _sqp_step(nmpc, stroke_mm), ()
+        description = "NMPC (CasADi sqpmethod + qrqp, generated as C)"
+        memory_doc = "solver warm start [w, lam_x, lam_g, u_previous], shifted"
+    horizon = step.size1_in(2)
+    warm_of_state = _affine_init(nmpc.initial_warm_start, 2, "warm_of_state")
     sensors = ca.SX.sym("measurement", 2)
     clipped = ca.vertcat(sensors[1], ca.fmin(ca.fmax(1.0 - sensors[0] / stroke_mm, 0), 1))
     init = ca.Function("init", [sensors], [warm_of_state(clipped)], ["measurement"], ["memory"])
-    horizon = f.size1_in(1)
     node_times = np.asarray(getattr(nmpc, "node_times", nmpc.interval * np.arange(horizon)),
                             dtype=float)
     constants = {"HORIZON_NODES": (int(horizon), "reference values per step (N + 1 nodes)"),
                  "STROKE_MM": (stroke_mm, "stroke: xi = 1 - position / stroke")}
     arrays = {"NODE_TIMES_S": (node_times, "times of the reference nodes after now [s]")}
+    if hasattr(nmpc, "node_samples") and hasattr(nmpc, "preview_length"):
+        # NMPC.node_reference: node j gets the mean of the per-sample reference over
+        # samples node_samples[j] ± half_width[j] (clipped to the preview).
+        steps = np.diff(nmpc.node_samples)
+        arrays["NODE_SAMPLES"] = (np.asarray(nmpc.node_samples, dtype=int),
+                                  "sample index of each node in the per-sample preview")
+        arrays["NODE_HALF_WIDTHS"] = (np.concatenate([[0], steps // 2]).astype(int),
+                                      "node j's reference is the mean of the preview over "
+                                      "samples NODE_SAMPLES[j] +- NODE_HALF_WIDTHS[j]")
+        constants["PREVIEW_SAMPLES"] = (int(nmpc.preview_length),
+                                        "per-sample preview the node means are taken from")
     for name, value, doc in _nmpc_constants(nmpc):
         constants[name] = (value, doc)
+    node_doc = ("the mean of the position reference [mm] around each of the "
+                f"{horizon} node times t + NODE_TIMES_S (as NMPC.node_reference)"
+                if "NODE_SAMPLES" in arrays else
+                f"position reference [mm] at the {horizon} node times t + NODE_TIMES_S")
     return CControllerSpec(
-        kind="nmpc", step=step, init=init,
-        description="NMPC (CasADi sqpmethod + qrqp, generated as C)",
-        measurement_doc="[position_mm, temperature_C]",
-        memory_doc="solver warm start [w, lam_x, lam_g, u_previous], shifted",
-        reference_doc=f"position reference [mm] at the {horizon} node times t + NODE_TIMES_S",
-        constants=constants, arrays=arrays,
-        init_doc="the state held over the horizon at zero power, zero multipliers")
+        kind="nmpc", step=step, init=init, description=description,
+        measurement_doc="[position_mm, temperature_C]", memory_doc=memory_doc,
+        reference_doc=node_doc, constants=constants, arrays=arrays,
+        init_doc="the state held over the horizon at zero power, zero multipliers",
+        nonfatal_calls=nonfatal)
+
+
+def _measured_state(measurement, stroke_mm):
+    # As NMPC.model_state: the position sensor is a direct measurement of ξ (the
+    # step functions clip ξ to [0, 1] themselves).
+    return ca.vertcat(measurement[1], 1.0 - measurement[0] / stroke_mm)
+
+
+def _rti_step(nmpc, stroke_mm) -> ca.Function:
+    """``nmpc.step_function`` and NMPCController's fallback, in the wrapper's layout."""
+    from mpc.rti import QP_RESIDUAL_TOLERANCE
+
+    if getattr(nmpc.settings, "compile_stages", False):
+        # Compiled stages are calls into a shared library: CasADi would generate C that
+        # declares them extern, and no firmware could link it.
+        raise ValueError("nmpc code generation: build the NMPC with "
+                         "NMPCSettings(compile_stages=False)")
+    f = nmpc.step_function
+    measurement = ca.MX.sym("measurement", 2)
+    reference = ca.MX.sym("reference", f.size1_in(1))
+    warm = ca.MX.sym("warm", f.size1_in(2))
+    voltage, warm_next, solution, qp_residual, _ = f(_measured_state(measurement, stroke_mm),
+                                                     reference, warm)
+    # NMPC._solve_rti: success = a finite solution and a small QP residual (NaN fails).
+    total = ca.sum1(solution)
+    success = ca.logic_and(total - total == 0, qp_residual <= QP_RESIDUAL_TOLERANCE)
+    # NMPCController.step on a failure: apply the shifted previous plan's first input.
+    vmax = nmpc.limits.vmax
+    n_w, n_g = nmpc.n_w, nmpc.n_g
+    u_kept = ca.fmin(ca.fmax(warm[int(nmpc._iu[0])], 0), 1)
+    voltage_kept = vmax * ca.sqrt(u_kept)
+    mw, mg = (ca.sparsify(ca.DM(m)) for m in nmpc.shift_matrices)
+    warm_kept = ca.vertcat(ca.mtimes(mw, warm[:n_w]), ca.mtimes(mw, warm[n_w:2 * n_w]),
+                           ca.mtimes(mg, warm[2 * n_w:2 * n_w + n_g]),
+                           (voltage_kept / vmax) ** 2)
+    return ca.Function("step", [warm, measurement, reference], [
+        ca.if_else(success, voltage, voltage_kept),
+        ca.if_else(success, ca.densify(warm_next), ca.densify(warm_kept))],
+        ["memory", "measurement", "reference"], ["voltage", "memory_next"])
+
+
+def _sqp_step(nmpc, stroke_mm) -> ca.Function:
+    """``nmpc.codegen_function()`` (sqpmethod + qrqp) in the wrapper's layout."""
+    f = nmpc.codegen_function()
+    measurement = ca.MX.sym("measurement", 2)
+    reference = ca.MX.sym("reference", f.size1_in(1))
+    warm = ca.MX.sym("warm", f.size1_in(2))
+    voltage, warm_next = f(_measured_state(measurement, stroke_mm), reference, warm)[:2]
+    # Reordered to the uniform (memory, measurement, reference) layout of the C wrapper.
+    return ca.Function("step", [warm, measurement, reference], [voltage, warm_next],
+                       ["memory", "measurement", "reference"], ["voltage", "memory_next"])
 
 
 def _nmpc_constants(nmpc):
@@ -296,14 +382,22 @@ def _c_number(value) -> str:
     return text if any(c in text for c in ".en") else text + ".0"
 
 
-def _header(spec: CControllerSpec, prefix: str) -> str:
+def _allocation_doc(libraries) -> str:
+    if "daqp" in libraries:
+        return ("No dynamic allocation in this code, but the daqp QP solver it links\n"
+                " * (setup_daqp / free_daqp_workspace) mallocs its workspace in every step and\n"
+                " * frees it before the step returns: see docs/codegen.md.")
+    return "No dynamic allocation."
+
+
+def _header(spec: CControllerSpec, prefix: str, libraries=()) -> str:
     p, P = prefix, prefix.upper()
     reference_arg = ("double reference" if spec.preview == 1
                      else f"const double reference[{P}_PREVIEW]")
     defines = "\n".join(f"/** {doc} */\n#define {P}_{name} {_c_number(value)}"
                         for name, (value, doc) in spec.constants.items())
     for name, (values, doc) in spec.arrays.items():
-        items = ", ".join(_c_number(float(v)) for v in values)
+        items = ", ".join(_c_number(v) for v in values)  # int arrays stay int
         defines += f"\n/** {doc} (an initialiser) */\n#define {P}_{name} {{{items}}}"
     init_doc = f": {spec.init_doc}" if spec.init_doc else ""
     inner = ("    double inner_reference;      /**< temperature reference of the last step "
@@ -323,7 +417,7 @@ def _header(spec: CControllerSpec, prefix: str) -> str:
  * reference:   {spec.reference_doc}
  * returns:     the voltage [V] to hold until the next sample.
  *
- * No dynamic allocation. {p}.c keeps CasADi's scratch arrays as static storage, so
+ * {_allocation_doc(libraries)} {p}.c keeps CasADi's scratch arrays as static storage, so
  * {p}_step and {p}_init are not reentrant: call them from one context only (one
  * interrupt level or thread). Several controllers may share it one after the other:
  * all the state is in the {p}_memory you pass.
@@ -531,20 +625,28 @@ int main(int argc, char **argv) {{
 """
 
 
-def _makefile_rule(prefix: str) -> str:
+def _makefile_rule(prefix: str, libraries=()) -> str:
     p = prefix
     sources = f"{p}_harness.c {p}.c {p}_casadi.c"
-    return (f"# {p}: example harness (see {p}_harness.c)\n"
+    includes = "".join(f" -I$(CASADI_DIR)/{EXTERNAL_LIBRARIES[n][1]}" for n in libraries)
+    links = "".join(f" $(CASADI_DIR)/{EXTERNAL_LIBRARIES[n][2]}" for n in libraries)
+    needs = (f"# needs {', '.join(libraries)} (headers and static library from CASADI_DIR)\n"
+             if libraries else "")
+    return (f"# {p}: example harness (see {p}_harness.c)\n{needs}"
             f"all: {p}_harness\n"
             f"{p}_harness: {sources} {p}.h {p}_casadi.h\n"
-            f"\t$(CC) $(CFLAGS) -o $@ {sources} -lm\n")
+            f"\t$(CC) $(CFLAGS){includes} -o $@ {sources}{links} -lm\n")
 
 
-_MAKEFILE = """# Builds the example harness of every controller generated in this directory:
+def _makefile() -> str:
+    return f"""# Builds the example harness of every controller generated in this directory:
 #     make            (or: make CC=arm-none-eabi-gcc CFLAGS=... for the controller sources)
-# Each controller P adds its rule in P.mk; the firmware needs only P.c, P_casadi.c and -lm.
+# Each controller P adds its rule in P.mk; the firmware needs P.c, P_casadi.c, -lm and,
+# for the NMPC, daqp (its headers and libdaqpstat.a ship in the casadi Python package,
+# CASADI_DIR below, written by the generator; override: make CASADI_DIR=...).
 CC ?= cc
 CFLAGS ?= -O2 -std=c99
+CASADI_DIR ?= {casadi_package_dir()}
 .PHONY: all
 all:
 include $(wildcard *.mk)
@@ -572,6 +674,9 @@ class GeneratedCode:
         Sizes of the API's vectors.
     constants : dict of str to float
         The baked-in values.
+    libraries : tuple of str
+        External libraries the generated code calls (keys of :data:`EXTERNAL_LIBRARIES`,
+        e.g. ``daqp`` for the NMPC's QP); empty for pid and cascade (libm only).
     """
 
     kind: str
@@ -582,6 +687,7 @@ class GeneratedCode:
     n_measurement: int
     preview: int
     constants: dict
+    libraries: tuple = ()
 
     @property
     def controller_sources(self) -> list[Path]:
@@ -672,8 +778,10 @@ def _casadi_sources(spec: CControllerSpec, prefix: str, real_type: str) -> dict[
         generator.add(_renamed(spec.init, f"{name}_init"))
         with tempfile.TemporaryDirectory() as scratch:
             generator.generate(scratch + os.sep)
-            return {f"{name}.c": Path(scratch, f"{name}.c").read_text(),
-                    f"{name}.h": Path(scratch, f"{name}.h").read_text()}
+            source = Path(scratch, f"{name}.c").read_text()
+            for call in spec.nonfatal_calls:
+                source = _nonfatal(source, call)
+            return {f"{name}.c": source, f"{name}.h": Path(scratch, f"{name}.h").read_text()}
 
     texts = generate()
     missing = [f for f in _LIBM_GAPS if re.search(rf"\b{f}\(", texts[f"{name}.c"])]
@@ -683,6 +791,76 @@ def _casadi_sources(spec: CControllerSpec, prefix: str, real_type: str) -> dict[
     if re.search(r"\b(malloc|calloc|realloc)\(", texts[f"{name}.c"]):
         raise RuntimeError("CasADi generated dynamic allocation: refusing")
     return texts
+
+
+def _nonfatal(source: str, function_name: str) -> str:
+    """``source`` with the failure flag of the calls to ``function_name`` ignored.
+
+    CasADi generates ``flag = f(...); f_release(mid); if (flag) return 1;`` for
+    every call, also of a QP solver built with ``error_on_fail=False``, whose Python
+    call returns the solver's output regardless (the RTI step then checks the QP
+    residual and falls back). The solver has written its outputs before it returns
+    the flag, so dropping the early return is that Python behaviour. Refuses (rather
+    than generate code that differs from Python) if CasADi's pattern is not found.
+    """
+    found = re.findall(rf"/\* {re.escape(function_name)}:[^\n]*\*/\nstatic int (casadi_f\d+)\(",
+                       source)
+    if len(found) != 1:
+        raise RuntimeError(f"generated C: cannot find the function {function_name!r}")
+    symbol = found[0]
+    call = re.compile(rf"(flag = {symbol}\([^;]*\);\s*{symbol}_release\(mid\);\s*)"
+                      r"if \(flag\) return 1;")
+    patched, calls = call.subn(
+        rf"\1(void)flag; /* sma-casadi: {function_name} failures are not fatal, as in Python */",
+        source)
+    if calls == 0:
+        raise RuntimeError(f"generated C: no call of {function_name!r} ({symbol}) found")
+    return patched
+
+
+#: Libraries the CasADi-generated code may call, by name: (the include that reveals
+#: it, include directory and static library inside the casadi package, shared fallback).
+EXTERNAL_LIBRARIES = {"daqp": ("daqp/api.h", "include", "libdaqpstat.a", "daqp")}
+
+
+def casadi_package_dir() -> Path:
+    """Directory of the installed casadi package (it ships daqp's headers and library)."""
+    return Path(ca.__file__).resolve().parent
+
+
+def _libraries(source: str) -> tuple:
+    return tuple(name for name, (header, *_) in EXTERNAL_LIBRARIES.items()
+                 if re.search(rf"#include <{re.escape(header)}>", source))
+
+
+def library_flags(libraries, casadi_dir=None) -> tuple[list[str], list[str]]:
+    """Compiler and linker arguments for the external ``libraries`` of generated code.
+
+    Links the static library shipped in the casadi wheel (``libdaqpstat.a``) when it
+    is there, else the shared one with an rpath.
+
+    Parameters
+    ----------
+    libraries : sequence of str
+        Keys of :data:`EXTERNAL_LIBRARIES` (:attr:`GeneratedCode.libraries`).
+    casadi_dir : str or Path, optional
+        Default: :func:`casadi_package_dir`.
+
+    Returns
+    -------
+    (list of str, list of str)
+        Include flags, then the libraries to link (before ``-lm``).
+    """
+    base = Path(casadi_dir) if casadi_dir else casadi_package_dir()
+    includes, links = [], []
+    for name in libraries:
+        _, include, static, shared = EXTERNAL_LIBRARIES[name]
+        includes.append(f"-I{base / include}")
+        if (base / static).exists():
+            links.append(str(base / static))
+        else:
+            links += [f"-L{base}", f"-Wl,-rpath,{base}", f"-l{shared}"]
+    return includes, links
 
 
 def generate_c_code(spec: CControllerSpec, directory, settings: CodegenSettings | None = None
@@ -708,16 +886,17 @@ def generate_c_code(spec: CControllerSpec, directory, settings: CodegenSettings 
     prefix = _check_settings(settings, spec.kind)
     directory = Path(directory)
     texts = _casadi_sources(spec, prefix, settings.real_type)
+    libraries = _libraries(texts[f"{prefix}_casadi.c"])
     roles = {"casadi_source": f"{prefix}_casadi.c", "casadi_header": f"{prefix}_casadi.h"}
     if f"{prefix}_casadi_libm_extra.h" in texts:
         roles["libm_extra"] = f"{prefix}_casadi_libm_extra.h"
-    texts[f"{prefix}.h"] = _header(spec, prefix)
+    texts[f"{prefix}.h"] = _header(spec, prefix, libraries)
     texts[f"{prefix}.c"] = _source(spec, prefix)
     roles.update(header=f"{prefix}.h", source=f"{prefix}.c")
     if settings.harness:
         texts[f"{prefix}_harness.c"] = _harness(spec, prefix)
-        texts[f"{prefix}.mk"] = _makefile_rule(prefix)
-        texts["Makefile"] = _MAKEFILE
+        texts[f"{prefix}.mk"] = _makefile_rule(prefix, libraries)
+        texts["Makefile"] = _makefile()
         roles.update(harness=f"{prefix}_harness.c", makefile_rule=f"{prefix}.mk",
                      makefile="Makefile")
     if directory.exists() and not directory.is_dir():
@@ -728,13 +907,14 @@ def generate_c_code(spec: CControllerSpec, directory, settings: CodegenSettings 
                          files={role: directory / name for role, name in roles.items()},
                          n_memory=spec.n_memory, n_measurement=spec.n_measurement,
                          preview=spec.preview,
-                         constants={k: v for k, (v, _) in spec.constants.items()})
+                         constants={k: v for k, (v, _) in spec.constants.items()},
+                         libraries=libraries)
 
 
 def generate_controller_code(kind: str, directory, model_params=None,
                              limits: ControllerLimits | None = None, gains=None,
-                             settings: CodegenSettings | None = None, nmpc_settings=None
-                             ) -> GeneratedCode:
+                             settings: CodegenSettings | None = None, nmpc_settings=None,
+                             nmpc_variant: str = "rti") -> GeneratedCode:
     """What ``sma-casadi codegen`` does: build the controller, then :func:`generate_c_code`.
 
     Parameters
@@ -750,7 +930,10 @@ def generate_controller_code(kind: str, directory, model_params=None,
         None: :func:`sma_casadi.tuning_rules.default_gains` on ``model_params``.
     settings : CodegenSettings, optional
     nmpc_settings : mpc.nmpc.NMPCSettings, optional
-        For ``nmpc`` only.
+        For ``nmpc`` only; ``compile_stages`` is turned off (the generated C is the
+        same arithmetic as the plain CasADi functions).
+    nmpc_variant : {"rti", "sqp"}
+        For ``nmpc`` only: see :func:`nmpc_spec`.
 
     Returns
     -------
@@ -760,7 +943,7 @@ def generate_controller_code(kind: str, directory, model_params=None,
         raise InputError(f"unknown controller {kind!r}: expected one of "
                          f"{', '.join(CONTROLLER_KINDS)}")
     if kind == "nmpc":
-        spec = nmpc_spec(_build_nmpc(model_params, limits, nmpc_settings))
+        spec = nmpc_spec(_build_nmpc(model_params, limits, nmpc_settings), nmpc_variant)
         return generate_c_code(spec, directory, settings)
     if gains is None:
         if model_params is None:
@@ -786,6 +969,7 @@ def _build_nmpc(model_params, limits, nmpc_settings):
         raise InputError("nmpc: the model parameters are needed")
     limits = limits or ControllerLimits(ambient_temperature=model_params.ambient_temperature)
     settings = nmpc_settings if nmpc_settings is not None else nmpc_module.NMPCSettings()
+    settings = dataclasses.replace(settings, compile_stages=False)
     try:
         return nmpc_module.NMPC(model_params, limits, settings)
     except ValueError as err:
@@ -833,8 +1017,9 @@ def build_harness(code: GeneratedCode, compiler: str | None = None,
     if compiler is None:
         raise CompilerError("no C compiler found (set CC or install cc)")
     output = Path(output) if output else code.directory / f"{code.prefix}_harness"
-    command = [compiler, *flags, "-o", str(output), str(code.files["harness"]),
-               *map(str, code.controller_sources), "-lm"]
+    includes, links = library_flags(code.libraries)
+    command = [compiler, *flags, *includes, "-o", str(output), str(code.files["harness"]),
+               *map(str, code.controller_sources), *links, "-lm"]
     done = subprocess.run(command, capture_output=True, text=True)
     if done.returncode != 0:
         raise CompilerError(f"{' '.join(command)} failed:\n{done.stderr.strip()}")

@@ -11,6 +11,7 @@ from sma_casadi.errors import InputError
 
 from .codegen import (
     CONTROLLER_KINDS,
+    NMPC_VARIANTS,
     CodegenSettings,
     CompilerError,
     build_harness,
@@ -36,7 +37,10 @@ def configure(parser):
     nmpc = parser.add_argument_group("nmpc (defaults: mpc.nmpc.NMPCSettings)")
     nmpc.add_argument("--horizon", type=int, help="control intervals N")
     nmpc.add_argument("--interval", type=float, help="length of one control interval [s]")
-    nmpc.add_argument("--max-iter", type=int, help="SQP iterations per sample")
+    nmpc.add_argument("--solver", choices=NMPC_VARIANTS,
+                      help="rti (default): the real-time iteration the Python NMPC runs "
+                      "(needs daqp); sqp: the older sqpmethod + qrqp variant")
+    nmpc.add_argument("--max-iter", type=int, help="SQP iterations per sample (--solver sqp)")
     parser.add_argument("--prefix", help="C symbol and file prefix (default sma_<controller>)")
     parser.add_argument("--real", choices=("double", "float"), default="double",
                         help="floating-point type of the generated arithmetic")
@@ -61,9 +65,12 @@ def _nmpc_settings(args):
     given = {name: getattr(args, name) for name in ("horizon", "interval", "max_iter")
              if getattr(args, name) is not None}
     if args.controller != "nmpc":
-        if given:
-            raise InputError(f"--{next(iter(given)).replace('_', '-')}: only for nmpc")
+        if given or args.solver:
+            option = next(iter(given), "solver")
+            raise InputError(f"--{option.replace('_', '-')}: only for nmpc")
         return None
+    if "max_iter" in given and args.solver != "sqp":
+        raise InputError("--max-iter: only with --solver sqp (rti makes one QP per sample)")
     if any(not (math.isfinite(v) and v > 0) for v in given.values()):
         raise InputError("--horizon, --interval and --max-iter must be positive")
     try:
@@ -98,7 +105,7 @@ def run(args) -> int:
     settings = CodegenSettings(prefix=args.prefix, real_type=args.real,
                                harness=not args.no_harness)
     code = generate_controller_code(args.controller, args.out, params, limits, gains, settings,
-                                    _nmpc_settings(args))
+                                    _nmpc_settings(args), args.solver or "rti")
     print(code.summary())
     if args.build:
         try:

@@ -1,13 +1,21 @@
-"""C code generation of the NMPC: the CasADi sqpmethod + qrqp solver compiled, vs Python."""
+"""C code generation of the NMPC: the real-time-iteration step (daqp) compiled, vs Python."""
 
 from __future__ import annotations
 
 import re
+import subprocess
 
 import numpy as np
 import pytest
 
-from mpc.codegen import build_harness, find_c_compiler, generate_c_code, nmpc_spec, run_harness
+from mpc.codegen import (
+    build_harness,
+    find_c_compiler,
+    generate_c_code,
+    library_flags,
+    nmpc_spec,
+    run_harness,
+)
 from sma_casadi.cli import main
 from sma_casadi.controllers import ControllerLimits
 from sma_casadi.model import SMAModel
@@ -15,47 +23,66 @@ from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
 
 nmpc = pytest.importorskip("mpc.nmpc", reason="mpc.nmpc not available")
+rti = pytest.importorskip("mpc.rti", reason="mpc.rti not available")
+
+needs_compiler = pytest.mark.skipif(
+    find_c_compiler() is None,
+    reason="no C compiler (cc, gcc or clang) found: compiled NMPC tests skipped")
 
 PARAMS = preset("paper")
 LIMITS = ControllerLimits()
-# A short horizon keeps the generated solver small enough to compile in a few seconds.
-SETTINGS = nmpc.NMPCSettings(horizon=3, interval=0.05)
+# A short horizon keeps the generated step small enough to compile in a few seconds.
+SETTINGS = nmpc.NMPCSettings(horizon=5, interval=0.05, compile_stages=False)
+STEPS = 150
 
 
-@pytest.fixture(scope="module")
-def problem():
-    return nmpc.NMPC(PARAMS, LIMITS, SETTINGS)
+def _closed_loop(controller, samples=STEPS):
+    """The Python NMPC controller (step_function + fallback) against the plant model.
 
-
-def _python_closed_loop(problem, samples=250):
-    """Closed loop of the plant with the CasADi nmpc_step Function called from Python."""
-    step = problem.codegen_function()
+    Returns the measurements, the node references it was given and its voltages,
+    for a replay of the same samples through the C controller.
+    """
+    problem = controller.problem
     model = SMAModel()
     plant = model.discrete_step(LIMITS.sample_time, None)
     theta = PARAMS.to_vector()
     reference = Sine(0.5)
-    x = np.asarray(model.initial_state(PARAMS), dtype=float)
-    outputs = model.outputs
-    measurements, references, voltages = [], [], []
-    warm = None
-    node_times = getattr(problem, "node_times", problem.interval * np.arange(step.size1_in(1)))
+    x = np.asarray(model.initial_state(PARAMS), dtype=float)  # the cold start
+    measurements, nodes, voltages = [], [], []
+    voltage = 0.0
     for k in range(samples):
-        y = np.asarray(outputs(x, 0.0, theta)).ravel()
-        measurement = np.array([y[4], y[0]])  # position_mm, temperature_C
-        state = problem.model_state(measurement[1], measurement[0])
-        if warm is None:
-            warm = problem.initial_warm_start(state)
-        nodes = reference(k * LIMITS.sample_time + node_times)
-        voltage, warm = step(state, nodes, warm)
-        warm = np.asarray(warm).ravel()
-        measurements.append(measurement)
-        references.append(nodes)
-        voltages.append(float(voltage))
-        x = np.asarray(plant(x, float(voltage), theta)).ravel()
-    return np.array(measurements), np.array(references), np.array(voltages)
+        t = k * LIMITS.sample_time
+        y = np.asarray(model.outputs(x, voltage, theta)).ravel()
+        sample = {"position_mm": y[4], "temperature_C": y[0], "current_A": y[3],
+                  "voltage_V": voltage}
+        preview = reference(t + LIMITS.sample_time * np.arange(problem.preview_length))
+        if k == 0:
+            controller.reset(sample, t)
+        voltage = controller.step(t, sample, preview)
+        measurements.append([y[4], y[0]])
+        nodes.append(problem.node_reference(preview))
+        voltages.append(voltage)
+        x = np.asarray(plant(x, voltage, theta)).ravel()
+    return np.array(measurements), np.array(nodes), np.array(voltages)
 
 
-def test_spec_bakes_in_horizon_and_limits(problem, tmp_path):
+@pytest.fixture(scope="module")
+def controller():
+    return nmpc.NMPCController(PARAMS, LIMITS, SETTINGS)
+
+
+@pytest.fixture(scope="module")
+def run(controller):
+    return _closed_loop(controller)
+
+
+@pytest.fixture(scope="module")
+def code(controller, tmp_path_factory):
+    return generate_c_code(nmpc_spec(controller.problem), tmp_path_factory.mktemp("nmpc"))
+
+
+def test_spec_bakes_in_horizon_limits_and_node_layout(controller, code):
+    problem = controller.problem
     spec = nmpc_spec(problem)
     assert spec.preview == SETTINGS.horizon + 1 and spec.n_memory == problem.n_warm
     # the C start-up rule is NMPC.initial_warm_start of NMPC.model_state
@@ -63,46 +90,133 @@ def test_spec_bakes_in_horizon_and_limits(problem, tmp_path):
         expected = problem.initial_warm_start(problem.model_state(measurement[1],
                                                                   measurement[0]))
         np.testing.assert_array_equal(np.asarray(spec.init(measurement)).ravel(), expected)
-    code = generate_c_code(spec, tmp_path)
     header = code.files["header"].read_text()
     assert re.search(r"double sma_nmpc_step\(sma_nmpc_memory \*memory, const double "
                      r"measurement\[SMA_NMPC_N_MEASUREMENT\],\s+const double "
                      r"reference\[SMA_NMPC_PREVIEW\]\);", header)
     defines = dict(re.findall(r"#define SMA_NMPC_(\w+) (\S+)", header))
     assert int(defines["HORIZON_NODES"]) == SETTINGS.horizon + 1
+    assert int(defines["PREVIEW_SAMPLES"]) == problem.preview_length
     assert float(defines["TMAX_C"]) == LIMITS.tmax and float(defines["VMAX_V"]) == LIMITS.vmax
-    node_times = re.search(r"#define SMA_NMPC_NODE_TIMES_S \{([^}]*)\}", header).group(1)
-    assert len(node_times.split(",")) == SETTINGS.horizon + 1
+    arrays = dict(re.findall(r"#define SMA_NMPC_(\w+) \{([^}]*)\}", header))
+    np.testing.assert_allclose([float(v) for v in arrays["NODE_TIMES_S"].split(",")],
+                               problem.node_times)
+    np.testing.assert_array_equal([int(v) for v in arrays["NODE_SAMPLES"].split(",")],
+                                  problem.node_samples)
+    assert "daqp" in header  # the header says what it links and that daqp allocates
+
+
+def test_generated_source_calls_daqp_without_allocating_itself(code):
     source = code.files["casadi_source"].read_text()
-    assert "casadi_qrqp" in source and "casadi_sqpmethod" in source  # the solver is in the C
+    assert code.libraries == ("daqp",)
+    assert "#include <daqp/api.h>" in source and "setup_daqp(" in source
+    assert "sqpmethod" not in source and "qrqp" not in source  # not the old variant
     assert not re.search(r"\b(malloc|calloc|realloc)\s*\(", source)
+    # a daqp failure does not abort the step (Python's error_on_fail=False)
+    assert source.count("rti_qp failures are not fatal") == 1
+    rule = code.files["makefile_rule"].read_text()
+    assert "-I$(CASADI_DIR)/include" in rule and "$(CASADI_DIR)/libdaqpstat.a" in rule
+    assert "CASADI_DIR ?= " in code.files["makefile"].read_text()
 
 
-@pytest.mark.skipif(find_c_compiler() is None,
-                    reason="no C compiler (cc, gcc or clang) found: compiled NMPC test skipped")
-def test_compiled_nmpc_matches_the_casadi_function(problem, tmp_path):
-    measurements, references, voltages = _python_closed_loop(problem)
-    # a non-trivial run: both bounds reached and values in between
+def test_fallback_is_the_python_controllers(controller, monkeypatch):
+    """With every QP rejected, the C step's fallback must replay NMPCController's."""
+    monkeypatch.setattr(rti, "QP_RESIDUAL_TOLERANCE", -1.0)
+    problem = controller.problem
+    step = nmpc_spec(problem).step
+    fresh = nmpc.NMPCController(PARAMS, LIMITS, SETTINGS)
+    # a warm start with power planned, so that the fallback applies a voltage
+    state = problem.model_state(40.0, 1.0)
+    warm = problem.shift(np.asarray(problem.step_function(
+        state, np.full(SETTINGS.horizon + 1, 6.0), problem.initial_warm_start(state))[2]
+        ).ravel())
+    assert warm[problem._iu[0]] > 0.01
+    fresh.reset()
+    fresh._warm = warm.copy()
+    memory = warm.copy()
+    for k in range(5):
+        sample = {"position_mm": 1.0 + 0.1 * k, "temperature_C": 40.0 + k}
+        preview = np.full(problem.preview_length, 6.0)
+        expected = fresh.step(0.0, sample, preview)
+        voltage, memory = step(memory, [sample["position_mm"], sample["temperature_C"]],
+                               problem.node_reference(preview))
+        memory = np.asarray(memory).ravel()
+        assert float(voltage) == pytest.approx(expected, abs=1e-12)
+        np.testing.assert_allclose(memory, fresh._warm, rtol=0, atol=1e-12)
+    assert fresh.failures == 5
+
+
+@needs_compiler
+def test_compiled_nmpc_matches_the_python_controller(run, code):
+    measurements, nodes, voltages = run
+    # a non-trivial run from the cold start: both bounds reached and values in between
     assert voltages.min() == 0.0 and voltages.max() == LIMITS.vmax
     assert np.any((voltages > 0.1) & (voltages < LIMITS.vmax - 0.1))
-    code = generate_c_code(nmpc_spec(problem), tmp_path)
-    # -O0: the solver source is large and its optimised build is slow; the result is
-    # the same arithmetic (checked to 1e-6 here, as the issue asks).
-    compiled = run_harness(build_harness(code, flags=("-O0",)), measurements, references)
+    compiled = run_harness(build_harness(code, flags=("-O1", "-std=c99")), measurements, nodes)
     np.testing.assert_allclose(compiled.voltage, voltages, rtol=0, atol=1e-6)
+
+
+@needs_compiler
+def test_daqp_frees_in_every_step_what_it_allocates(code, tmp_path):
+    """What allocates: daqp's setup_daqp, every step; all of it is freed before returning."""
+    counter = tmp_path / "count.c"
+    counter.write_text("""#include <stdio.h>
+#include <stdlib.h>
+#include "sma_nmpc.h"
+void *__real_malloc(size_t); void __real_free(void *);
+static long allocated, freed, counting;
+void *__wrap_malloc(size_t n) { allocated += counting; return __real_malloc(n); }
+void __wrap_free(void *p) { freed += counting && p; __real_free(p); }
+int main(void) {
+    sma_nmpc_memory memory;
+    double y[2] = {0.0, 25.0}, r[SMA_NMPC_PREVIEW];
+    int i;
+    for (i = 0; i < SMA_NMPC_PREVIEW; ++i) r[i] = 5.0;
+    sma_nmpc_init(&memory, y);
+    counting = 1;
+    for (i = 0; i < 20; ++i) sma_nmpc_step(&memory, y, r);
+    counting = 0;
+    printf("%ld %ld %d\\n", allocated, freed, memory.status);
+    return 0;
+}
+""")
+    includes, links = library_flags(code.libraries)
+    executable = tmp_path / "count"
+    built = subprocess.run([find_c_compiler(), "-O0", *includes, f"-I{code.directory}",
+                            "-o", str(executable), str(counter),
+                            *map(str, code.controller_sources), *links, "-lm",
+                            "-Wl,--wrap=malloc,--wrap=free"], capture_output=True, text=True)
+    if built.returncode != 0:
+        pytest.skip(f"the linker has no --wrap: {built.stderr.strip()[:200]}")
+    allocated, freed, status = map(int, subprocess.run(
+        [str(executable)], capture_output=True, text=True, check=True).stdout.split())
+    assert status == 0
+    assert allocated > 0 and allocated % 20 == 0  # the same allocations every step
+    assert freed == allocated
 
 
 def test_cli_writes_nmpc_sources(tmp_path, capsys):
     out = tmp_path / "nmpc"
     assert main(["codegen", "--controller", "nmpc", "--out", str(out), "--horizon", "3",
-                 "--max-iter", "2", "--no-harness"]) == 0
+                 "--no-harness"]) == 0
     names = {p.name for p in out.iterdir()}
     assert names == {"sma_nmpc.h", "sma_nmpc.c", "sma_nmpc_casadi.c", "sma_nmpc_casadi.h"}
-    header = (out / "sma_nmpc.h").read_text()
-    assert "#define SMA_NMPC_HORIZON_NODES 4" in header
-    assert main(["codegen", "--controller", "nmpc", "--out", str(tmp_path / "x"),
-                 "--interval", "0.015"]) == 2
-    assert "not a multiple" in capsys.readouterr().err
-    assert main(["codegen", "--controller", "pid", "--out", str(tmp_path / "y"),
-                 "--horizon", "3"]) == 2
+    assert "#define SMA_NMPC_HORIZON_NODES 4" in (out / "sma_nmpc.h").read_text()
+    assert "setup_daqp(" in (out / "sma_nmpc_casadi.c").read_text()
+    sqp = tmp_path / "sqp"
+    assert main(["codegen", "--controller", "nmpc", "--solver", "sqp", "--out", str(sqp),
+                 "--horizon", "2", "--max-iter", "2", "--no-harness"]) == 0
+    assert "casadi_qrqp" in (sqp / "sma_nmpc_casadi.c").read_text()
+    capsys.readouterr()
+    for argv, message in (
+            (["--controller", "nmpc", "--out", str(tmp_path / "x"), "--interval", "0.015"],
+             "not a multiple"),
+            (["--controller", "nmpc", "--out", str(tmp_path / "x"), "--max-iter", "2"],
+             "--solver sqp"),
+            (["--controller", "pid", "--out", str(tmp_path / "y"), "--horizon", "3"],
+             "only for nmpc"),
+            (["--controller", "pid", "--out", str(tmp_path / "y"), "--solver", "rti"],
+             "only for nmpc")):
+        assert main(["codegen", *argv]) == 2
+        assert message in capsys.readouterr().err
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
