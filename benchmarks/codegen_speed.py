@@ -10,10 +10,12 @@ mm at a 10 ms sample time:
   replays a closed-loop trajectory; the compiled time per step is the mean over
   ``repeats`` replays timed inside the C program (repeats chosen for ≥ ``--min-time`` s);
 - the Python time per step is ``controller.step`` called from Python on the same
-  measurements (pid, cascade), and for nmpc both the ``nmpc_step`` CasADi Function
-  called from Python and ``NMPCController.step`` in a closed-loop run;
+  measurements (pid, cascade), and for nmpc (the real-time iteration, daqp) both the
+  default ``NMPC.step_function`` called from Python and ``NMPCController.step``,
+  replayed on the closed-loop samples;
 - the code size is the bytes of the controller's C sources and of the object files
-  (and their ``.text`` section where ``size`` exists);
+  (and their ``.text`` section where ``size`` exists; nmpc: plus daqp's library);
+- the build time is the harness compile (controller sources included) with ``--flags``;
 - ``max_abs_voltage_difference`` checks that the compiled and Python voltages agree.
 
 Timings on a shared machine are provisional; re-run on a quiet one.
@@ -37,6 +39,7 @@ from mpc.codegen import (
     controller_spec,
     find_c_compiler,
     generate_c_code,
+    library_flags,
     nmpc_spec,
     run_harness,
 )
@@ -51,18 +54,29 @@ from sma_casadi.tuning_rules import default_controller
 
 
 def object_sizes(code, compiler, flags, scratch: Path) -> dict:
-    """Bytes of the controller's object files (and their .text, if ``size`` exists)."""
+    """Bytes of the controller's object files (and their .text, if ``size`` exists).
+
+    Only the generated sources: for the NMPC, daqp's own code (libdaqpstat.a) comes on
+    top (``daqp_text_bytes``: the .text of the library's objects, all linked or not).
+    """
+    includes, links = library_flags(code.libraries)
     objects = []
     for source in code.controller_sources:
         obj = scratch / (source.stem + ".o")
-        subprocess.run([compiler, *flags, "-c", str(source), "-o", str(obj)], check=True,
-                       capture_output=True)
+        subprocess.run([compiler, *flags, *includes, "-c", str(source), "-o", str(obj)],
+                       check=True, capture_output=True)
         objects.append(obj)
     sizes = {"object_bytes": sum(o.stat().st_size for o in objects)}
     if shutil.which("size"):
         done = subprocess.run(["size", *map(str, objects)], capture_output=True, text=True)
         rows = [line.split() for line in done.stdout.splitlines()[1:]]
         sizes["text_bytes"] = sum(int(row[0]) for row in rows if row and row[0].isdigit())
+        archives = [link for link in links if link.endswith(".a")]
+        if archives:
+            done = subprocess.run(["size", *archives], capture_output=True, text=True)
+            rows = [line.split() for line in done.stdout.splitlines()[1:]]
+            sizes["daqp_text_bytes"] = sum(int(row[0]) for row in rows
+                                           if row and row[0].isdigit())
     return sizes
 
 
@@ -106,40 +120,68 @@ def pid_like_case(kind, params, limits, freq, duration):
 
 
 def nmpc_case(params, limits, freq, duration, horizon):
-    from mpc.nmpc import NMPC, NMPCController, NMPCSettings
+    """Closed loop of the Python NMPC (RTI, default settings but ``horizon``), replayed.
+
+    The trajectory comes from ``NMPCController`` with plain (``compile_stages=False``)
+    stages, the arithmetic the C is generated from; the Python timings are of the
+    default controller (compiled stages), replayed on the same samples: its
+    ``step_function`` alone (the warm start chained through ``warm_next``) and
+    ``NMPCController.step`` (node references, step, fallback check, shift).
+    """
+    from dataclasses import replace
+
+    from mpc.nmpc import NMPCController, NMPCSettings
 
     settings = NMPCSettings() if horizon is None else NMPCSettings(horizon=horizon)
-    problem = NMPC(params, limits, settings)
-    step = problem.codegen_function()
+    plain = NMPCController(params, limits, replace(settings, compile_stages=False))
+    problem = plain.problem
     model = SMAModel()
     plant = model.discrete_step(limits.sample_time, None)
     theta = params.to_vector()
     reference = Sine(freq)
     x = np.asarray(model.initial_state(params), dtype=float)
-    measurements, references, voltages, times = [], [], [], []
-    warm = None
-    node_times = getattr(problem, "node_times", problem.interval * np.arange(step.size1_in(1)))
+    samples, previews, measurements, nodes, voltages = [], [], [], [], []
+    voltage = 0.0
     for k in range(int(round(duration / limits.sample_time))):
-        y = np.asarray(model.outputs(x, 0.0, theta)).ravel()
-        measurement = np.array([y[4], y[0]])
-        state = problem.model_state(measurement[1], measurement[0])
-        warm = problem.initial_warm_start(state) if warm is None else warm
-        nodes = reference(k * limits.sample_time + node_times)
-        start = time.perf_counter()
-        voltage, warm = step(state, nodes, warm)
-        times.append(time.perf_counter() - start)
-        warm = np.asarray(warm).ravel()
-        measurements.append(measurement)
-        references.append(nodes)
-        voltages.append(float(voltage))
-        x = np.asarray(plant(x, float(voltage), theta)).ravel()
-    controller = NMPCController(params, limits, settings)
-    run = run_closed_loop(controller, params, reference,
-                          ClosedLoopSettings(sample_time=limits.sample_time, duration=duration))
-    extra = {"python_step_ms": step_time_stats(times),
-             "python_controller_step_ms": step_time_stats(run.solve_times[1:]),
-             "horizon": settings.horizon, "max_iter": settings.max_iter}
-    return nmpc_spec(problem), np.array(measurements), np.array(references), \
+        t = k * limits.sample_time
+        y = np.asarray(model.outputs(x, voltage, theta)).ravel()
+        sample = {"position_mm": y[4], "temperature_C": y[0], "current_A": y[3],
+                  "voltage_V": voltage}
+        preview = reference(t + limits.sample_time * np.arange(problem.preview_length))
+        if k == 0:
+            plain.reset(sample, t)
+        voltage = plain.step(t, sample, preview)
+        samples.append(sample)
+        previews.append(preview)
+        measurements.append([y[4], y[0]])
+        nodes.append(problem.node_reference(preview))
+        voltages.append(voltage)
+        x = np.asarray(plant(x, voltage, theta)).ravel()
+    print(f"nmpc: {len(voltages)} closed-loop steps, {plain.failures} fallbacks; timing the "
+          "default (compiled-stage) Python controller ...", flush=True)
+    default = NMPCController(params, limits, settings)
+    step = default.problem.step_function
+    step_times, controller_times, default_voltages = [], [], []
+    for _ in range(2):  # the first pass warms caches up and is discarded
+        step_times.clear(), controller_times.clear(), default_voltages.clear()
+        default.reset(samples[0])
+        warm = default.problem.initial_warm_start(
+            default.problem.model_state(samples[0]["temperature_C"], samples[0]["position_mm"]))
+        for sample, preview, node in zip(samples, previews, nodes, strict=True):
+            state = default.problem.model_state(sample["temperature_C"], sample["position_mm"])
+            start = time.perf_counter()
+            warm = step(state, node, warm)[1]
+            step_times.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            default_voltages.append(default.step(0.0, sample, preview))
+            controller_times.append(time.perf_counter() - start)
+    extra = {"python_step_ms": step_time_stats(np.array(step_times)),
+             "python_controller_step_ms": step_time_stats(np.array(controller_times)),
+             "python_default_vs_plain_max_abs_voltage_difference":
+                 float(np.max(np.abs(np.array(default_voltages) - np.array(voltages)))),
+             "fallbacks": plain.failures, "horizon": settings.horizon,
+             "variant": "rti", "qp_solver": settings.qp_solver}
+    return nmpc_spec(problem), np.array(measurements), np.array(nodes), \
         np.array(voltages), extra
 
 
