@@ -13,7 +13,8 @@ directory holds:
 ``P.h``, ``P.c``
     The API to call from firmware: ``P_memory``, ``P_init(&memory, measurement)``,
     ``P_step(&memory, measurement, reference) -> voltage``. Static work arrays, no
-    dynamic allocation; PID and cascade need nothing beyond libm.
+    dynamic allocation; PID and cascade need nothing beyond libm, the NMPC links the
+    daqp QP solver (:data:`EXTERNAL_LIBRARIES`; daqp itself mallocs in each step).
 ``P_harness.c``, ``P.mk``, ``Makefile``
     An example program (``make`` builds ``P_harness``) that reads a trajectory of
     measurements and references, prints the voltages and optionally times the steps.
@@ -887,6 +888,11 @@ def generate_c_code(spec: CControllerSpec, directory, settings: CodegenSettings 
     directory = Path(directory)
     texts = _casadi_sources(spec, prefix, settings.real_type)
     libraries = _libraries(texts[f"{prefix}_casadi.c"])
+    if "daqp" in libraries and settings.real_type != "double":
+        # CasADi hands its casadi_real buffers to daqp as c_float*: with float they
+        # are reinterpreted (the step returned 0 V), not converted.
+        raise InputError(f"{spec.kind}: real type {settings.real_type!r} needs a daqp built "
+                         "with DAQP_SINGLE_PRECISION; the casadi wheel's daqp is double")
     roles = {"casadi_source": f"{prefix}_casadi.c", "casadi_header": f"{prefix}_casadi.h"}
     if f"{prefix}_casadi_libm_extra.h" in texts:
         roles["libm_extra"] = f"{prefix}_casadi_libm_extra.h"

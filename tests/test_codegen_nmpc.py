@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from mpc.codegen import (
+    CodegenSettings,
     build_harness,
     find_c_compiler,
     generate_c_code,
@@ -18,6 +19,7 @@ from mpc.codegen import (
 )
 from sma_casadi.cli import main
 from sma_casadi.controllers import ControllerLimits
+from sma_casadi.errors import InputError
 from sma_casadi.model import SMAModel
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
@@ -117,6 +119,14 @@ def test_generated_source_calls_daqp_without_allocating_itself(code):
     rule = code.files["makefile_rule"].read_text()
     assert "-I$(CASADI_DIR)/include" in rule and "$(CASADI_DIR)/libdaqpstat.a" in rule
     assert "CASADI_DIR ?= " in code.files["makefile"].read_text()
+
+
+def test_single_precision_is_refused_with_daqp(controller, tmp_path):
+    # daqp from the casadi wheel is double: float buffers would be reinterpreted
+    with pytest.raises(InputError, match="DAQP_SINGLE_PRECISION"):
+        generate_c_code(nmpc_spec(controller.problem), tmp_path / "f",
+                        CodegenSettings(real_type="float"))
+    assert not (tmp_path / "f").exists()
 
 
 def test_fallback_is_the_python_controllers(controller, monkeypatch):
