@@ -1,6 +1,6 @@
 """The full controller benchmark: PID, cascade (default and tuned), NMPC and the oracle.
 
-    python experiments/full_benchmark.py                    # everything (~15-25 min)
+    python experiments/full_benchmark.py                    # everything (~40 min)
     python experiments/full_benchmark.py --quick            # 3 frequencies, paper, no mismatch
     python experiments/full_benchmark.py --gains-dir out/tuned --out-dir out/full_benchmark
 
@@ -10,8 +10,9 @@ two periods or ≥ 20 s, metrics over the last period). Tuned ``pid`` / ``cascad
 rows appear when ``<gains-dir>/<preset>_<controller>.json`` or
 ``<gains-dir>/<controller>.json`` (GAINS.json) exists. The mismatch run gives
 the plant h0 ±10 % and μ± + 2 °C while the controllers keep the nominal model
-(the oracle keeps knowing the true plant: it is the limit, not a controller), at
-``--mismatch-freqs``. The oracle starts from the best run of the same scenario.
+at ``--mismatch-freqs`` (with ``--mismatch-oracle`` also the oracle, which knows
+the true plant: it is the limit, not a controller). The oracle starts from the
+best run of the same scenario.
 
 Writes ``<out-dir>/full_benchmark.json`` (BENCH.json rows plus ``preset``,
 ``scenario``, ``cold_solve_ms``), ``full_benchmark.md`` and
@@ -27,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc.nmpc import NMPCController
+from mpc.nmpc import NMPCController, cooling_time_constant
 from mpc.oracle import OracleController, OracleSettings
 from sma_casadi.bench import machine_info, pid_factory, step_time_stats
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
@@ -63,13 +64,19 @@ def build(name, model_params, plant_params, limits, gains, freq, guess=None):
     if name == "nmpc":
         return NMPCController(model_params, limits)
     if name == "oracle":
-        # Windows of more than 200 samples (< 0.5 Hz): a coarser optimised model and
-        # input grid and a limited-memory Hessian keep Ipopt to about a minute (exact:
-        # ~10 min at 0.05 Hz); the playback is exact and never worse than the NMPC's run.
+        # Ipopt optimises a model with 2 RK4 steps per sample (the playback is on the
+        # exact plant and never worse than the best run it starts from), over the
+        # window and the 5 cooling time constants before it (enough to reach any
+        # state; the best run's input is replayed before them). Windows of more than
+        # 200 samples (< 0.5 Hz): coarser input blocks and a limited-memory Hessian
+        # keep Ipopt to about a minute. Short windows: up to 600 exact-Hessian
+        # iterations (150 stopped at 0.41 mm at 1 Hz where 600 converge to 0.10).
+        lead = max(Sine(freq).period, 5 * cooling_time_constant(plant_params))
         long_run = Sine(freq).period > 2.0
         settings = (OracleSettings(max_iter=40, substeps=2, window_intervals=500,
-                                   lead_intervals=100, hessian="limited-memory")
-                    if long_run else OracleSettings(max_iter=100))
+                                   lead_intervals=100, hessian="limited-memory",
+                                   lead_time=lead)
+                    if long_run else OracleSettings(max_iter=600, substeps=2, lead_time=lead))
         return OracleController(plant_params, limits, settings, reference=Sine(freq),
                                 guess_voltage=guess)
     kind = name.removesuffix("_tuned")
@@ -154,6 +161,8 @@ def main(argv=None):
     parser.add_argument("--no-mismatch", action="store_true")
     parser.add_argument("--mismatch-freqs", default="0.05,0.2,0.5,1,2",
                         help="frequencies of the mismatch runs [Hz] (the slow ones take long)")
+    parser.add_argument("--mismatch-oracle", action="store_true",
+                        help="also solve the oracle on the mismatched plants (slow)")
     args = parser.parse_args(argv)
     freqs = tuple(float(f) for f in args.freqs.split(",")) if args.freqs else (
         QUICK_FREQS if args.quick else FREQS)
@@ -180,6 +189,8 @@ def main(argv=None):
             run_freqs = freqs if scenario == "nominal" else tuple(
                 f for f in (float(x) for x in args.mismatch_freqs.split(",")) if f in freqs)
             for name in names:
+                if name == "oracle" and scenario != "nominal" and not args.mismatch_oracle:
+                    continue
                 for freq in run_freqs:
                     row, run = run_one(name, nominal, plant, limits, gains, freq,
                                        guesses.get(freq, (None, None))[1])

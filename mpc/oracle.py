@@ -74,6 +74,12 @@ class OracleSettings:
         10 ms); fewer keep long runs tractable, the playback is on the exact plant.
     hessian : {"exact", "limited-memory"}
         Ipopt's Hessian (limited-memory is cheaper per iteration on long runs).
+    lead_time : float or None
+        Optimise only the last ``lead_time`` seconds before the window; before them
+        the initial guess's input is replayed (None: optimise the whole run). The
+        state at the window's start is what matters, and a few thermal time
+        constants suffice to reach any state; restricting the search keeps the
+        input feasible and the playback exact, at a fraction of the cost.
     verbose : bool
         Print Ipopt's iterations.
     """
@@ -86,6 +92,7 @@ class OracleSettings:
     switch_smoothing: float = 0.5
     substeps: int | None = None
     hessian: str = "exact"
+    lead_time: float | None = None
     verbose: bool = False
 
 
@@ -175,11 +182,7 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
     n = reference.size
     window_samples = min(int(window_samples), n)
     lead = n - window_samples
-    m_lead = max(1, math.ceil(lead / settings.lead_intervals)) if lead else 1
     m_win = max(1, math.ceil(window_samples / settings.window_intervals))
-    # Block boundaries: lead-in blocks (last may be short), then window blocks.
-    edges = list(range(0, lead, m_lead)) + list(range(lead, n, m_win)) + [n]
-    lengths = np.diff(edges)
     theta = model_params.to_vector()
     model = SMAModel()
     x0 = np.asarray(initial_state or model.initial_state(model_params), dtype=float)
@@ -198,13 +201,30 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
         guess = run_closed_loop(default_controller("cascade", model_params, limits),
                                 model_params, _Replay(), ClosedLoopSettings(sample_time=ts))
         guess_voltage = guess.voltage
-    guess_voltage = np.asarray(guess_voltage, dtype=float)
+    guess_voltage = np.clip(np.asarray(guess_voltage, dtype=float), 0, vmax)
+    step = model.discrete_step(ts).mapaccum(n)
+    first = 0  # the first sample whose input is optimised
+    if settings.lead_time is not None:
+        first = max(0, lead - int(round(settings.lead_time / ts)))
+    if first:
+        replayed = np.asarray(model.discrete_step(ts).mapaccum(first)(
+            x0, guess_voltage[None, :first], theta))
+        x_start = replayed[:, -1]
+    else:
+        x_start = x0
+    full_reference, full_lead = reference, lead
+    reference, lead = reference[first:], lead - first
+    n = reference.size
+    m_lead = max(1, math.ceil(lead / settings.lead_intervals)) if lead else 1
+    # Block boundaries: lead-in blocks (last may be short), then window blocks.
+    edges = list(range(0, lead, m_lead)) + list(range(lead, n, m_win)) + [n]
+    lengths = np.diff(edges)
     opti = ca.Opti()
     nb = len(lengths)
     X = opti.variable(2, nb + 1)
     U = opti.variable(1, nb)
     cost = 0
-    opti.subject_to(X[:, 0] == x0)
+    opti.subject_to(X[:, 0] == x_start)
     for length in sorted(set(lengths.tolist())):
         idx = [b for b in range(nb) if lengths[b] == length]
         block = _block_function(int(length), ts, vmax, settings.switch_smoothing,
@@ -222,10 +242,10 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
     opti.subject_to(opti.bounded(0, U, 1))
     opti.subject_to(X[0, 1:] <= limits.tmax)
     # Initial guess: the guess voltage averaged over each block, simulated.
-    u_guess = np.array([np.mean((guess_voltage[edges[b]:edges[b + 1]] / vmax) ** 2)
-                        for b in range(nb)])
+    u_guess = np.array([np.mean((guess_voltage[first + edges[b]:first + edges[b + 1]] / vmax)
+                                ** 2) for b in range(nb)])
     x_guess = np.empty((2, nb + 1))
-    x_guess[:, 0] = x0
+    x_guess[:, 0] = x_start
     for b in range(nb):
         out = _block_function(int(lengths[b]), ts, vmax, settings.switch_smoothing,
                               settings.substeps)(x_guess[:, b], u_guess[b],
@@ -248,19 +268,17 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
     elapsed = _time.perf_counter() - start
     u_opt = np.clip(u_opt, 0.0, 1.0)
     # Playback on the exact plant, sample by sample (what the run will give).
-    step = model.discrete_step(ts).mapaccum(n)
-
     def playback(voltage):
         states = np.hstack([x0[:, None],
                             np.asarray(step(x0, voltage[None, :], theta))[:, :-1]])
         position = 1e3 * model_params.stroke * (1 - states[1])
-        error = position[lead:] - reference[lead:]
+        error = position[full_lead:] - full_reference[full_lead:]
         feasible = states[0].max() <= limits.tmax + 1e-6
         return position, states[0], float(np.sqrt(np.mean(error**2))), feasible
 
-    voltage = np.repeat(vmax * np.sqrt(u_opt), lengths)
+    voltage = np.concatenate([guess_voltage[:first], np.repeat(vmax * np.sqrt(u_opt), lengths)])
     position, temperature, rmse, feasible = playback(voltage)
-    guess_position, guess_temperature, guess_rmse, _ = playback(np.clip(guess_voltage, 0, vmax))
+    guess_position, guess_temperature, guess_rmse, _ = playback(guess_voltage)
     improved = bool(feasible and rmse <= guess_rmse)
     if not improved:
         voltage = np.clip(guess_voltage, 0, vmax)

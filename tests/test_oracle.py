@@ -53,3 +53,20 @@ def test_sine_recognised_from_preview():
     sine = _sine_from_preview(preview, 0.01)
     assert abs(sine.freq_hz - 0.05) < 0.002
     assert abs(sine.offset - 4.0) < 1e-3 and abs(sine.amplitude - 3.0) < 1e-3
+
+
+def test_lead_time_replays_the_guess_before_the_optimised_part():
+    """With ``lead_time`` only the last samples before the window are optimised: the
+    input before them is the guess's, the playback is exact and never worse."""
+    loop = ClosedLoopSettings(duration=N * TS)
+    cascade = run_closed_loop(default_controller("cascade", PARAMS, LIMITS), PARAMS,
+                              Short(2.0), loop)
+    settings = OracleSettings(max_iter=40, lead_time=0.3, substeps=2)
+    oracle = OracleController(PARAMS, LIMITS, settings, reference=Short(2.0),
+                              guess_voltage=cascade.voltage)
+    run = run_closed_loop(oracle, PARAMS, Short(2.0), loop)
+    replayed = N - WINDOW - 30
+    np.testing.assert_allclose(run.voltage[:replayed], cascade.voltage[:replayed])
+    np.testing.assert_allclose(run.position, oracle.solution.position, atol=1e-6)
+    assert _window_rmse(run) <= _window_rmse(cascade) + 1e-9
+    assert oracle.solution.improved and _window_rmse(run) < 0.9 * _window_rmse(cascade)
