@@ -3,6 +3,9 @@
     python experiments/full_benchmark.py                    # everything (~40 min)
     python experiments/full_benchmark.py --quick            # 3 frequencies, paper, no mismatch
     python experiments/full_benchmark.py --gains-dir out/tuned --out-dir out/full_benchmark
+    python experiments/full_benchmark.py --presets paper --out-dir out/fb_paper &   # one per core
+    python experiments/full_benchmark.py --presets flexinol_381um --out-dir out/fb_thick
+    python experiments/full_benchmark.py --merge out/fb_paper out/fb_thick  # -> out/full_benchmark
 
 For each preset (``paper``, ``flexinol_381um``) and frequency, every controller
 tracks 4 + 3 sin(2π f t) mm from the cold start (Ts = 10 ms, 0–10 V, tmax 90 °C,
@@ -67,16 +70,18 @@ def build(name, model_params, plant_params, limits, gains, freq, guess=None):
         # Ipopt optimises a model with 2 RK4 steps per sample (the playback is on the
         # exact plant and never worse than the best run it starts from), over the
         # window and the 5 cooling time constants before it (enough to reach any
-        # state; the best run's input is replayed before them). Windows of more than
-        # 200 samples (< 0.5 Hz): coarser input blocks and a limited-memory Hessian
-        # keep Ipopt to about a minute. Short windows: up to 600 exact-Hessian
-        # iterations (150 stopped at 0.41 mm at 1 Hz where 600 converge to 0.10).
-        lead = max(Sine(freq).period, 5 * cooling_time_constant(plant_params))
-        long_run = Sine(freq).period > 2.0
-        settings = (OracleSettings(max_iter=40, substeps=2, window_intervals=500,
+        # state; the best run's input is replayed before them). Periods up to 10 s:
+        # exact Hessian on one block per sample (150 iterations stopped at 0.41 mm at
+        # 1 Hz on `paper`, 600 reach 0.10 mm). Slower runs: coarser blocks and a
+        # limited-memory Hessian keep Ipopt to about a minute per attempt.
+        period = Sine(freq).period
+        lead = max(period, 5 * cooling_time_constant(plant_params))
+        settings = (OracleSettings(max_iter=100, substeps=2, window_intervals=500,
                                    lead_intervals=100, hessian="limited-memory",
                                    lead_time=lead)
-                    if long_run else OracleSettings(max_iter=600, substeps=2, lead_time=lead))
+                    if period > 10.0 else
+                    OracleSettings(max_iter=600 if period <= 2.0 else 300, substeps=2,
+                                   window_intervals=1000, lead_time=lead))
         return OracleController(plant_params, limits, settings, reference=Sine(freq),
                                 guess_voltage=guess)
     kind = name.removesuffix("_tuned")
@@ -148,6 +153,30 @@ def plot(rows, preset_name, path):
     plt.close(fig)
 
 
+def write(record, out_dir):
+    """full_benchmark.json, .md and one figure per preset."""
+    out_dir = Path(out_dir)
+    rows = record["rows"]
+    atomic_write_text(out_dir / "full_benchmark.json", json.dumps(record, indent=2) + "\n")
+    atomic_write_text(out_dir / "full_benchmark.md", markdown(rows))
+    for preset_name in record["settings"]["presets"]:
+        plot(rows, preset_name, out_dir / f"rmse_vs_frequency_{preset_name}.png")
+
+
+def merge(directories, out_dir):
+    """Concatenate the records of runs made per preset (e.g. one process per core)."""
+    records = [json.loads((Path(d) / "full_benchmark.json").read_text()) for d in directories]
+    merged = dict(records[0])
+    merged["settings"] = dict(records[0]["settings"],
+                              presets=[p for r in records for p in r["settings"]["presets"]])
+    merged["rows"] = [row for r in records for row in r["rows"]]
+    merged["parts"] = [{"directory": str(d), "machine": r["machine"]}
+                       for d, r in zip(directories, records, strict=True)]
+    write(merged, out_dir)
+    print(f"merged {len(merged['rows'])} rows -> {out_dir}/full_benchmark.json, .md, .png")
+    return 0
+
+
 def main(argv=None):
     """Run the benchmark; see the module docstring."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -163,12 +192,17 @@ def main(argv=None):
                         help="frequencies of the mismatch runs [Hz] (the slow ones take long)")
     parser.add_argument("--mismatch-oracle", action="store_true",
                         help="also solve the oracle on the mismatched plants (slow)")
+    parser.add_argument("--merge", nargs="+", metavar="DIR",
+                        help="only merge the full_benchmark.json of these directories "
+                             "(runs of other presets) into --out-dir")
     args = parser.parse_args(argv)
+    out_dir = Path(args.out_dir)
+    if args.merge:
+        return merge(args.merge, out_dir)
     freqs = tuple(float(f) for f in args.freqs.split(",")) if args.freqs else (
         QUICK_FREQS if args.quick else FREQS)
     presets = ["paper"] if args.quick else args.presets.split(",")
     mismatch = not (args.quick or args.no_mismatch)
-    out_dir = Path(args.out_dir)
     rows = []
     for preset_name in presets:
         nominal = preset(preset_name)
@@ -208,10 +242,7 @@ def main(argv=None):
                            "vmax": 10.0, "tmax": 90.0, "mismatch": mismatch,
                            "mismatch_freqs": args.mismatch_freqs},
               "machine": machine_info(), "rows": rows}
-    atomic_write_text(out_dir / "full_benchmark.json", json.dumps(record, indent=2) + "\n")
-    atomic_write_text(out_dir / "full_benchmark.md", markdown(rows))
-    for preset_name in presets:
-        plot(rows, preset_name, out_dir / f"rmse_vs_frequency_{preset_name}.png")
+    write(record, out_dir)
     nmpc = [r for r in rows if r["controller"] == "nmpc"]
     if nmpc:
         median = np.median([r["solve_time_ms"]["median"] for r in nmpc])

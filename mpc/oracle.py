@@ -80,6 +80,12 @@ class OracleSettings:
         state at the window's start is what matters, and a few thermal time
         constants suffice to reach any state; restricting the search keeps the
         input feasible and the playback exact, at a fraction of the cost.
+    mu_init : tuple of float
+        Ipopt's initial barrier parameter, tried in turn until the played-back result
+        beats the initial guess (Ipopt's default is 0.1). The guess is a good
+        feasible run, and a small value keeps the first iterates near it; which value
+        works differs from run to run (at 1 Hz on ``paper`` 1e-5 did and 1e-3 and
+        0.1 did not, at 2 Hz the reverse).
     verbose : bool
         Print Ipopt's iterations.
     """
@@ -93,6 +99,7 @@ class OracleSettings:
     substeps: int | None = None
     hessian: str = "exact"
     lead_time: float | None = None
+    mu_init: tuple = (1e-5, 1e-3)
     verbose: bool = False
 
 
@@ -253,20 +260,6 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
         x_guess[:, b + 1] = np.asarray(out[0]).ravel()
     opti.set_initial(U, u_guess[None, :])
     opti.set_initial(X, x_guess)
-    opti.solver("ipopt", {"print_time": False},
-                {"print_level": 5 if settings.verbose else 0, "sb": "yes",
-                 "max_iter": settings.max_iter, "tol": settings.tolerance,
-                 "hessian_approximation": settings.hessian})
-    start = _time.perf_counter()
-    try:
-        sol = opti.solve()
-        u_opt = np.asarray(sol.value(U)).ravel()
-        status = opti.stats()["return_status"]
-    except RuntimeError:
-        u_opt = np.asarray(opti.debug.value(U)).ravel()
-        status = opti.stats()["return_status"]
-    elapsed = _time.perf_counter() - start
-    u_opt = np.clip(u_opt, 0.0, 1.0)
     # Playback on the exact plant, sample by sample (what the run will give).
     def playback(voltage):
         states = np.hstack([x0[:, None],
@@ -276,13 +269,31 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
         feasible = states[0].max() <= limits.tmax + 1e-6
         return position, states[0], float(np.sqrt(np.mean(error**2))), feasible
 
-    voltage = np.concatenate([guess_voltage[:first], np.repeat(vmax * np.sqrt(u_opt), lengths)])
-    position, temperature, rmse, feasible = playback(voltage)
     guess_position, guess_temperature, guess_rmse, _ = playback(guess_voltage)
-    improved = bool(feasible and rmse <= guess_rmse)
-    if not improved:
-        voltage = np.clip(guess_voltage, 0, vmax)
-        position, temperature, rmse = guess_position, guess_temperature, guess_rmse
+    voltage, position, temperature, rmse = (guess_voltage, guess_position, guess_temperature,
+                                            guess_rmse)
+    improved, status, elapsed = False, "not solved", 0.0
+    for mu_init in settings.mu_init:
+        opti.solver("ipopt", {"print_time": False},
+                    {"print_level": 5 if settings.verbose else 0, "sb": "yes",
+                     "max_iter": settings.max_iter, "tol": settings.tolerance,
+                     "mu_init": mu_init, "hessian_approximation": settings.hessian})
+        start = _time.perf_counter()
+        try:
+            sol = opti.solve()
+            u_opt = np.asarray(sol.value(U)).ravel()
+        except RuntimeError:
+            u_opt = np.asarray(opti.debug.value(U)).ravel()
+        elapsed += _time.perf_counter() - start
+        status = opti.stats()["return_status"]
+        trial = np.concatenate([guess_voltage[:first],
+                                np.repeat(vmax * np.sqrt(np.clip(u_opt, 0.0, 1.0)), lengths)])
+        trial_position, trial_temperature, trial_rmse, feasible = playback(trial)
+        if feasible and trial_rmse <= guess_rmse:
+            voltage, position, temperature, rmse = (trial, trial_position, trial_temperature,
+                                                    trial_rmse)
+            improved = True
+            break
     return OracleSolution(voltage=voltage, position=position, temperature=temperature,
                           rmse_mm=rmse, status=status, solve_time_s=elapsed,
                           blocks=(m_lead, m_win), improved=improved, guess_rmse_mm=guess_rmse)
