@@ -29,15 +29,18 @@ from sma_casadi.reference import Sine
 #: name -> NMPCSettings overrides (the default settings are the first entry).
 CONFIGS = {
     "default": {},
+    "rti-interpreted": {"compile_stages": False},
+    "rti-smoothed-jacobian": {"branch_jacobians": False},
+    "rti-no-coast": {"coast_fractions": ()},
+    "rti-full-step": {"line_search": False},
+    "rti-graded-grid": {"grid": "graded"},
     "rti-qpoases": {"qp_solver": "qpoases"},
-    "rti-qrqp": {"qp_solver": "qrqp"},
     "rti-no-dual-warm": {"dual_warm_start": False},
     "sqp-qrqp-1iter": {"solver": "sqp-qrqp", "max_iter": 1},
     "sqp-qrqp-3iter": {"solver": "sqp-qrqp", "max_iter": 3},
     "sqp-osqp-1iter": {"solver": "sqp-osqp", "max_iter": 1},
     "ipopt": {"solver": "ipopt", "max_iter": 100},
     "fatrop": {"solver": "fatrop", "max_iter": 100},
-    "rti-jit": {"jit": True},
 }
 
 
@@ -61,9 +64,8 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/bench_nmpc_solvers.json")
     # fatrop needs each stage's constraints to start with the defects (ours start
-    # with the path constraint) and fails to build; rti-jit compiles for minutes.
-    parser.add_argument("--configs", default=",".join(c for c in CONFIGS
-                                                      if c not in ("rti-jit", "fatrop")),
+    # with the path constraint) and fails to build.
+    parser.add_argument("--configs", default=",".join(c for c in CONFIGS if c != "fatrop"),
                         help=f"comma-separated, from: {', '.join(CONFIGS)}")
     parser.add_argument("--presets", default="paper,flexinol_381um")
     parser.add_argument("--freqs", default="0.2,1")
