@@ -4,7 +4,11 @@ The NLP of :class:`mpc.nmpc.NMPC` is ``min φ(w) = ‖r(w, p)‖² + cᵀw`` sub
 shooting defects, ``T_j − s_j ≤ tmax − margin`` and the bounds on the power u and the
 slacks s. Every sample:
 
-1. **Simulate** the shifted previous inputs ū from the measured state through the
+0. **Start** from the shifted previous inputs ū or from a copy of them with the
+   power off over the first part of the horizon (``coast_fractions``), whichever
+   has the lower nonlinear cost: holding at the top of a reversal is a local
+   minimum of the plan that no small step leaves.
+1. **Simulate** the start from the measured state through the
    shooting integrators: the linearisation point ``w̄`` satisfies the dynamics
    exactly (slacks ``s̄ = max(T̄ − tlimit, 0)``). A linearisation at the shifted
    multiple-shooting nodes instead is inconsistent after a poor step, and on this
@@ -12,14 +16,17 @@ slacks s. Every sample:
    power) such steps feed on each other: the plans oscillated between 0 and 8 mm
    and one 10 V sample overshot by 5 mm at the cool-to-heat reversal.
 2. **Linearise and condense**: the stage Jacobians ``A_k = ∂Φ/∂x``, ``B_k = ∂Φ/∂u``
-   give the state sensitivities ``G`` by the forward recursion
+   (one-sided: of the hysteresis branch each interval moves along, see
+   :func:`_stage_functions`) give the state sensitivities ``G`` by the forward recursion
    ``G_{k+1} = A_k G_k + B_k e_kᵀ``, so the QP is dense in (u, s) only (2N + 1
    variables): ``min ½ dᵀ(2(JZ)ᵀ(JZ) + δI)d + (2(JZ)ᵀr + Zᵀc)ᵀd`` under the
    linearised temperature limit and the bounds, solved by ``daqp``.
-3. **Line search** on the nonlinear merit φ along the QP direction, simulated
-   again: steps 1, ½, ¼ are tried in turn (each only if the previous did not
-   lower φ below the shifted plan's; CasADi short-circuits the untried ones), else
-   the shifted plan is kept. The applied plan's predicted cost never rises.
+3. **Line search** on the nonlinear merit φ along the QP direction: the steps
+   :data:`STEP_LENGTHS` are simulated together (each integrator mapped over them)
+   and the one with the lowest φ is taken if it is below the start's, else the
+   start is kept. The applied plan's predicted cost never rises. (Backtracking one
+   step at a time through short-circuiting ``if_else`` cost more than simulating
+   all three: CasADi evaluates the branches as nested Function calls.)
 4. **Shift** the accepted solution (primal and dual) by one sample.
 
 The stage integrators and their Jacobians (one interval, a few hundred operations)
@@ -207,14 +214,16 @@ def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "da
         return (ca.mtimes(place_x, ca.vertcat(*nodes)) + ca.mtimes(place_u, u)
                 + ca.mtimes(place_s, ca.fmax(temperatures - tlimit, 0)))
 
-    def best_of(candidates, values, first, first_value):
-        """The column of ``candidates`` with the lowest value if below ``first_value``."""
-        chosen, best = first, first_value
+    def best_of(candidates, values, first, first_value, labels):
+        """The column of ``candidates`` with the lowest value if below ``first_value``
+        (else ``first``), and its label (0 for ``first``)."""
+        chosen, best, label = first, first_value, ca.MX(0.0)
         for i in range(candidates.shape[1]):
             better = values[i] < best
             chosen = ca.if_else(better, candidates[:, i], chosen)
+            label = ca.if_else(better, labels[i], label)
             best = ca.fmin(best, values[i])
-        return chosen, best
+        return chosen, label
 
     # ---- before the QP: start, simulate, linearise, condense.
     u_bar = ca.fmin(ca.fmax(warm[problem._iu.tolist()], 0), 1)
@@ -225,7 +234,8 @@ def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "da
         cut = [max(1, round(f * n)) for f in s.coast_fractions]
         coasts = ca.horzcat(*[ca.vertcat(ca.DM.zeros(m), u_bar[m:]) for m in cut])
         coast_merit = merit.map(coasts.shape[1])(simulate(coasts, mapped=True), parameters)
-        u_bar, _ = best_of(coasts, coast_merit, u_bar, merit(simulate(u_bar), parameters))
+        u_bar, _ = best_of(coasts, coast_merit, u_bar, merit(simulate(u_bar), parameters),
+                           s.coast_fractions)
     nodes, sensitivity = [x0], ca.MX.zeros(2, n)
     sensitivities = [sensitivity]
     for k in range(n):
@@ -282,13 +292,8 @@ def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "da
                                   + ca.mtimes(du, lengths), 0), 1)
         trial_w = simulate(trial_u, mapped=True)
         trial_merit = merit.map(lengths.numel())(trial_w, parameters)
-        # The longest step first; a shorter one only where it is strictly better.
-        w_new, step_length, best = kept["w_bar"], ca.MX(0.0), merit(kept["w_bar"], parameters)
-        for i, length in enumerate(STEP_LENGTHS):
-            better = trial_merit[i] < best
-            w_new = ca.if_else(better, trial_w[:, i], w_new)
-            step_length = ca.if_else(better, length, step_length)
-            best = ca.fmin(best, trial_merit[i])
+        w_new, step_length = best_of(trial_w, trial_merit, kept["w_bar"],
+                                     merit(kept["w_bar"], parameters), STEP_LENGTHS)
     else:
         w_new = simulate(ca.fmin(ca.fmax(kept["u_bar"] + du, 0), 1))
         step_length = ca.MX(1.0)
