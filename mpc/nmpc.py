@@ -264,8 +264,10 @@ class NMPCPlan:
         Solver return status.
     iterations : int
     step_length : float
-        ``rti``: the accepted step along the Gauss–Newton direction (0: the shifted
-        plan was kept); 1 for the other solvers.
+        ``rti``: the accepted step along the Gauss–Newton direction (0: the start
+        was kept); 1 for the other solvers.
+    warm_next : ndarray or None
+        ``rti``: the solution already shifted by one sample (the next warm start).
     """
 
     voltage: float
@@ -277,6 +279,7 @@ class NMPCPlan:
     status: str
     iterations: int
     step_length: float = 1.0
+    warm_next: np.ndarray | None = None
 
 
 class NMPC:
@@ -354,15 +357,17 @@ class NMPC:
                                [self.model.dynamics(x, voltage, theta)])
         disc = s.transcription.discretise(dynamics, 2, 1, self.intervals)
         self._disc = disc
-        # The same integrators on each fixed hysteresis branch: the real-time
-        # iteration takes its one-sided Jacobians from them (mpc/rti.py).
-        self._branch_flows = {}
+        # The same integrators with the hysteresis switch fixed at an input weight
+        # (1: heating branch, 0: cooling): the real-time iteration takes its
+        # one-sided Jacobians from them (mpc/rti.py).
+        self._branch_flows = None
         if disc.flows is not None:
-            for branch in ("heating", "cooling"):
-                branch_dynamics = ca.Function(f"sma_power_dynamics_{branch}", [x, u], [
-                    self.model.rate(x, voltage, theta, branch=branch)])
-                self._branch_flows[branch] = s.transcription.discretise(
-                    branch_dynamics, 2, 1, self.intervals).flows
+            weighted = ca.SX.sym("u_weight", 2)  # (u, heating weight)
+            weighted_voltage = vmax * ca.sqrt(ca.fmax(weighted[0], 0) + _POWER_FLOOR)
+            branch_dynamics = ca.Function("sma_power_dynamics_branch", [x, weighted], [
+                self.model.rate(x, weighted_voltage, theta, heating_weight=weighted[1])])
+            self._branch_flows = s.transcription.discretise(branch_dynamics, 2, 2,
+                                                            self.intervals).flows
         slacks = [ca.SX.sym(f"s_{k}") for k in range(n + 1)]
         reference = ca.SX.sym("reference", n + 1)
         previous_u = ca.SX.sym("u_previous")
@@ -699,9 +704,10 @@ class NMPC:
     def _solve_rti(self, state, reference, warm):
         from .rti import QP_RESIDUAL_TOLERANCE
 
-        _, _, solution, residual, step_length = self.solver(state, np.asarray(reference, float),
-                                                            warm)
+        _, warm_next, solution, residual, step_length = self.solver(
+            state, np.asarray(reference, float), warm)
         solution = np.asarray(solution).ravel()
+        warm_next = np.asarray(warm_next).ravel()
         residual = float(residual)
         w = solution[:self.n_w]
         success = bool(np.all(np.isfinite(solution)) and residual <= QP_RESIDUAL_TOLERANCE)
@@ -713,7 +719,7 @@ class NMPC:
                         position=1e3 * self.params.stroke * (1 - w[self._ixi]),
                         power_fraction=u, success=success,
                         status="QP_Solved" if success else f"QP_Failed (residual {residual:.2g})",
-                        iterations=1, step_length=float(step_length))
+                        iterations=1, step_length=float(step_length), warm_next=warm_next)
         return plan, solution
 
     # ------------------------------------------------------------------ code generation
@@ -848,7 +854,8 @@ class NMPCController:
             self._warm = problem.shift(self._warm)
             self._warm[-1] = (voltage / problem.limits.vmax) ** 2
             return voltage
-        self._warm = problem.shift(solution)
+        # The RTI step has shifted its solution already (the same shift_matrices).
+        self._warm = plan.warm_next if plan.warm_next is not None else problem.shift(solution)
         return plan.voltage
 
 

@@ -99,17 +99,18 @@ def _stage_functions(problem, compile_stages: bool):
         towards = ca.if_else(r_next > stroke_mm * (1 - x[1]), 1.0, 0.0)
         heating = ca.if_else(ca.fabs(warming) > 2 * s.switch_smoothing * h,
                              ca.if_else(warming > 0, 1.0, 0.0), towards)
-        jacobians = []
-        for name in ("heating", "cooling"):
-            end = branch[name][k][0](x, u, h)
-            jacobians.append((ca.jacobian(end, x), ca.jacobian(end, u)))
-        (a_heat, b_heat), (a_cool, b_cool) = jacobians
-        if not s.branch_jacobians:  # the smoothed switch's own Jacobian (for comparison)
-            heating, (a_heat, b_heat) = 1.0, (ca.jacobian(x_next, x), ca.jacobian(x_next, u))
+        if s.branch_jacobians:
+            # One integration on the chosen branch (the weight a constant of it).
+            weight = ca.SX.sym("weight")
+            end = branch[k][0](x, ca.vertcat(u, weight), h)
+            jacobians = ca.Function("branch_jacobians", [x, u, h, weight],
+                                    [ca.jacobian(end, x), ca.jacobian(end, u)])
+            a_k, b_k = jacobians(x, u, h, heating)
+        else:  # the smoothed switch's own Jacobian (for comparison)
+            a_k, b_k = ca.jacobian(x_next, x), ca.jacobian(x_next, u)
         value = ca.Function(f"rti_flow_{k}", [x, u, h], [x_next], {"cse": True})
-        stage = ca.Function(f"rti_stage_{k}", [x, u, h, r_next],
-                            [x_next, heating * a_heat + (1 - heating) * a_cool,
-                             heating * b_heat + (1 - heating) * b_cool], {"cse": True})
+        stage = ca.Function(f"rti_stage_{k}", [x, u, h, r_next], [x_next, a_k, b_k],
+                            {"cse": True})
         if compile_stages:
             value, stage = compiled(value), compiled(stage)
         made[integrator.name()] = (value, stage)
@@ -232,9 +233,9 @@ def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "da
         # holding at the top of a reversal is a local minimum of the plan (the wire
         # moves only after ~26 °C of cooling, which no small step shows).
         cut = [max(1, round(f * n)) for f in s.coast_fractions]
-        coasts = ca.horzcat(*[ca.vertcat(ca.DM.zeros(m), u_bar[m:]) for m in cut])
-        coast_merit = merit.map(coasts.shape[1])(simulate(coasts, mapped=True), parameters)
-        u_bar, _ = best_of(coasts, coast_merit, u_bar, merit(simulate(u_bar), parameters),
+        starts = ca.horzcat(u_bar, *[ca.vertcat(ca.DM.zeros(m), u_bar[m:]) for m in cut])
+        start_merit = merit.map(starts.shape[1])(simulate(starts, mapped=True), parameters)
+        u_bar, _ = best_of(starts[:, 1:], start_merit[1:], u_bar, start_merit[0],
                            s.coast_fractions)
     nodes, sensitivity = [x0], ca.MX.zeros(2, n)
     sensitivities = [sensitivity]

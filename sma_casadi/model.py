@@ -145,7 +145,7 @@ class SMAModel:
         length = self.wire_length(p) - p["stroke"] * (1 - xi)
         return resistivity * length**2 / p["volume"]
 
-    def rate(self, x, v, theta, branch: str | None = None):
+    def rate(self, x, v, theta, heating_weight=None):
         """Right-hand side f(x, v, θ) of the thermal balance and the Duhem model.
 
         Parameters
@@ -156,17 +156,16 @@ class SMAModel:
             Applied voltage [V].
         theta : casadi.SX or array_like
             Parameter vector.
-        branch : {None, "heating", "cooling"}
-            None: the smoothed Duhem switch. Otherwise ξ moves along that branch
-            whatever the sign of Ṫ (one-sided linearisations for the NMPC).
+        heating_weight : float or casadi.SX, optional
+            None: the smoothed Duhem switch. Otherwise the switch is fixed at this
+            weight, 1 for the heating branch, 0 for the cooling one, whatever the sign
+            of Ṫ (one-sided linearisations for the NMPC).
 
         Returns
         -------
         casadi.SX or casadi.DM
             (Ṫ [°C/s], dξ/dt [1/s]).
         """
-        if branch not in (None, "heating", "cooling"):
-            raise ValueError(f"branch must be None, 'heating' or 'cooling', not {branch!r}")
         p = self.unpack(theta)
         temperature, xi = x[0], x[1]
         convection = p["h0"] + p["h1"] * temperature + p["h2"] * temperature**2
@@ -176,7 +175,7 @@ class SMAModel:
         xi_rate = martensite_rate(temperature, temperature_rate, xi, p["mu_plus"],
                                   p["sigma_plus"], p["mu_minus"], p["sigma_minus"],
                                   self.settings.switch_smoothing,
-                                  weight=None if branch is None else float(branch == "heating"))
+                                  weight=heating_weight)
         return ca.vertcat(temperature_rate, xi_rate)
 
     def project_to_band(self, x, theta):
