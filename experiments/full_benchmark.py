@@ -134,20 +134,26 @@ def markdown(rows):
 
 
 def plot(rows, preset_name, path):
-    """RMSE against frequency for every controller and scenario of a preset."""
+    """RMSE against frequency: one colour per controller, one line style per scenario."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    keys = sorted({(r["scenario"], r["controller"]) for r in rows if r["preset"] == preset_name})
-    for scenario, name in keys:
-        sel = [r for r in rows if r["preset"] == preset_name and r["scenario"] == scenario
-               and r["controller"] == name]
-        style = "o-" if scenario == "nominal" else "x--"
-        ax.loglog([r["freq_hz"] for r in sel], [r["rmse_mm"] for r in sel], style,
-                  label=f"{name} ({scenario})" if scenario != "nominal" else name)
+    fig, ax = plt.subplots(figsize=(8, 4.8))
+    mine = [r for r in rows if r["preset"] == preset_name]
+    controllers = list(dict.fromkeys(r["controller"] for r in mine))
+    scenarios = list(dict.fromkeys(r["scenario"] for r in mine))
+    styles = ["o-", "x--", "+:", "s-."]
+    for i, name in enumerate(controllers):
+        for j, scenario in enumerate(scenarios):
+            sel = [r for r in mine if r["scenario"] == scenario and r["controller"] == name]
+            if not sel:
+                continue
+            ax.loglog([r["freq_hz"] for r in sel], [r["rmse_mm"] for r in sel],
+                      styles[j % len(styles)], color=f"C{i}", lw=2 if j == 0 else 1,
+                      alpha=1.0 if j == 0 else 0.6,
+                      label=name if j == 0 else f"{name} ({scenario})")
     ax.set(xlabel="reference frequency [Hz]", ylabel="RMSE over the last period [mm]",
-           title=f"sinusoid tracking, {preset_name}")
+           title=f"sinusoid tracking, {preset_name} (solid: nominal plant)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     save_figure(fig, path)
     plt.close(fig)
