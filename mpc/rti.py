@@ -4,10 +4,11 @@ The NLP of :class:`mpc.nmpc.NMPC` is ``min φ(w) = ‖r(w, p)‖² + cᵀw`` sub
 shooting defects, ``T_j − s_j ≤ tmax − margin`` and the bounds on the power u and the
 slacks s. Every sample:
 
-0. **Start** from the shifted previous inputs ū or from a copy of them with the
-   power off over the first part of the horizon (``coast_fractions``), whichever
-   has the lower nonlinear cost: holding at the top of a reversal is a local
-   minimum of the plan that no small step leaves.
+0. **Start** from the shifted previous inputs ū, from a copy of them with the
+   power off over the first part of the horizon (``coast_fractions``), or from
+   the quasi-static feedforward along the reference (:func:`_feedforward`, also
+   coasted), whichever has the lowest nonlinear cost: holding at the top of a
+   reversal is a local minimum of the plan that no small step leaves.
 1. **Simulate** the start from the measured state through the
    shooting integrators: the linearisation point ``w̄`` satisfies the dynamics
    exactly (slacks ``s̄ = max(T̄ − tlimit, 0)``). A linearisation at the shifted
@@ -117,6 +118,29 @@ def _stage_functions(problem, compile_stages: bool):
     plain = [(made[integrator.name()][0], length) for integrator, length in flows]
     with_jacobian = [(made[integrator.name()][1], length) for integrator, length in flows]
     return plain, with_jacobian
+
+
+
+
+def _feedforward(problem):
+    """``(r_now, r_next) -> u`` per interval (mapped over the horizon): the power that
+    holds the wire, in steady state, at the temperature where the major curve of the
+    reference's direction (heating if it rises) gives r_next."""
+    from sma_casadi.model import SMAModel
+
+    p = problem.params
+    stroke_mm = 1e3 * p.stroke
+    r_now, r_next = ca.SX.sym("r_now"), ca.SX.sym("r_next")
+    fraction = ca.fmin(ca.fmax(r_next / stroke_mm, 0.02), 0.98)
+    logit = ca.log(fraction / (1 - fraction)) / 1.702
+    tlimit = problem.limits.tmax - problem.settings.temperature_margin
+    target = ca.if_else(r_next >= r_now, ca.fmin(p.mu_plus + p.sigma_plus * logit, tlimit),
+                        p.mu_minus + p.sigma_minus * logit)
+    xi = 1 - r_next / stroke_mm
+    resistance = SMAModel().resistance(ca.vertcat(target, xi), ca.DM(p.to_vector()))
+    loss = p.convection(target) * p.surface_area * (target - p.ambient_temperature)
+    u = ca.fmin(ca.fmax(loss * resistance / problem.limits.vmax ** 2, 0), 1)
+    return ca.Function("feedforward", [r_now, r_next], [u]).map(problem.settings.horizon)
 
 
 def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "daqp",
@@ -233,10 +257,18 @@ def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "da
         # holding at the top of a reversal is a local minimum of the plan (the wire
         # moves only after ~26 °C of cooling, which no small step shows).
         cut = [max(1, round(f * n)) for f in s.coast_fractions]
-        starts = ca.horzcat(u_bar, *[ca.vertcat(ca.DM.zeros(m), u_bar[m:]) for m in cut])
+        extra = [ca.vertcat(ca.DM.zeros(m), u_bar[m:]) for m in cut]
+        labels = list(s.coast_fractions)
+        if s.feedforward_start:
+            # The quasi-static inverse of the model along the reference: it knows
+            # where the wire must be cooled or heated to, which the shifted plan,
+            # refined one step per sample, learns too late at fast reversals.
+            ff = _feedforward(problem)(reference[:-1].T, reference[1:].T).T
+            extra += [ff] + [ca.vertcat(ca.DM.zeros(m), ff[m:]) for m in cut]
+            labels += [2.0] + [2.0 + f for f in s.coast_fractions]
+        starts = ca.horzcat(u_bar, *extra)
         start_merit = merit.map(starts.shape[1])(simulate(starts, mapped=True), parameters)
-        u_bar, _ = best_of(starts[:, 1:], start_merit[1:], u_bar, start_merit[0],
-                           s.coast_fractions)
+        u_bar, _ = best_of(starts[:, 1:], start_merit[1:], u_bar, start_merit[0], labels)
     nodes, sensitivity = [x0], ca.MX.zeros(2, n)
     sensitivities = [sensitivity]
     for k in range(n):
