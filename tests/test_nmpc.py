@@ -226,3 +226,26 @@ def test_bench_rows_and_trajectories(tmp_path):
     assert header[0].split(",") == ["time_s", "reference_mm", "position_mm", "temperature_C",
                                     "voltage_V"]
     assert len(header) == 101
+
+
+def test_feedforward_start_holds_the_wire_at_the_reference():
+    """The feedforward start is the steady-state power at the heating-curve temperature
+    of the reference: applied to a wire on that curve it keeps it there."""
+    from mpc.rti import _feedforward
+    from sma_casadi.hysteresis import major_curves
+    from sma_casadi.model import SMAModel
+
+    problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=4, interval=0.05))
+    reference = np.full(4, 4.0)
+    u = float(np.asarray(_feedforward(problem)(reference, reference)).ravel()[0])
+    assert 0 < u < 1
+    logit = np.log(0.5 / 0.5)  # 4 mm is half the stroke: T = μ+
+    temperature = PARAMS.mu_plus + PARAMS.sigma_plus * logit
+    xi = float(major_curves(temperature, PARAMS.mu_plus, PARAMS.sigma_plus, PARAMS.mu_minus,
+                            PARAMS.sigma_minus)[0])
+    step = SMAModel().discrete_step(0.01)
+    x = np.array([temperature, xi])
+    for _ in range(200):
+        x = np.asarray(step(x, LIMITS.vmax * np.sqrt(u), PARAMS.to_vector())).ravel()
+    assert abs(x[0] - temperature) < 1.0
+    assert abs(8.0 * (1 - x[1]) - 4.0) < 0.3
