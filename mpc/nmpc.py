@@ -348,7 +348,20 @@ class NMPC:
     def default_interval(params: Parameters, sample_time: float,
                          settings: NMPCSettings) -> float:
         """The interval for ``settings.interval = None``: a multiple of Ts such that the
-        horizon spans ``preview_time_constants`` cooling time constants."""
+        horizon spans ``preview_time_constants`` cooling time constants.
+
+        Parameters
+        ----------
+        params : Parameters
+        sample_time : float
+            Ts [s].
+        settings : NMPCSettings
+
+        Returns
+        -------
+        float
+            [s]
+        """
         span = settings.preview_time_constants * cooling_time_constant(params)
         per_interval = (span - sample_time) / max(settings.horizon - 1, 1)
         return sample_time * max(1, round(per_interval / sample_time))
@@ -515,7 +528,17 @@ class NMPC:
 
     # ------------------------------------------------------------------ warm starts
     def model_state(self, temperature_C: float, position_mm: float) -> np.ndarray:
-        """(T, ξ) from the sensors: ξ = 1 − position / stroke, clipped to [0, 1]."""
+        """(T, ξ) from the sensors: ξ = 1 − position / stroke, clipped to [0, 1].
+
+        Parameters
+        ----------
+        temperature_C, position_mm : float
+            Measured temperature [°C] and position [mm].
+
+        Returns
+        -------
+        ndarray
+        """
         xi = 1.0 - position_mm / (1e3 * self.params.stroke)
         return np.array([float(temperature_C), min(max(xi, 0.0), 1.0)])
 
@@ -588,7 +611,17 @@ class NMPC:
         return mw, mg
 
     def shift(self, warm) -> np.ndarray:
-        """Shift a warm-start vector by one sample (primal and dual, see :attr:`shift_matrices`)."""
+        """Shift a warm-start vector by one sample (primal and dual, see :attr:`shift_matrices`).
+
+        Parameters
+        ----------
+        warm : array_like
+            ``[w, λ_x, λ_g, u_previous]`` (:meth:`initial_warm_start`).
+
+        Returns
+        -------
+        ndarray
+        """
         warm = np.asarray(warm, dtype=float)
         mw, mg = self.shift_matrices
         w, lam_x, lam_g = np.split(warm[:-1], [self.n_w, 2 * self.n_w])
@@ -646,7 +679,19 @@ class NMPC:
         return w0
 
     def warm_primal_expression(self, state, primal):
-        """:meth:`_warm_primal` on CasADi symbols (``state`` already clipped)."""
+        """:meth:`_warm_primal` on CasADi symbols (``state`` already clipped).
+
+        Parameters
+        ----------
+        state : casadi.MX
+            (T, ξ), replaces x_0.
+        primal : casadi.MX
+            The primal part of a warm start (n_w).
+
+        Returns
+        -------
+        casadi.MX
+        """
         low = np.full(self.n_w, -1e300)
         high = np.full(self.n_w, 1e300)
         low[self._iT], high[self._iT] = _T_WARM_BOX
@@ -655,7 +700,21 @@ class NMPC:
         return ca.vertcat(state, w0[2:])
 
     def parameters(self, state, reference, previous_u) -> np.ndarray:
-        """The NLP parameter vector ``[reference (N + 1), u_previous, position_now]``."""
+        """The NLP parameter vector ``[reference (N + 1), u_previous, position_now]``.
+
+        Parameters
+        ----------
+        state : array_like
+            (T [°C], ξ).
+        reference : array_like
+            Node references [mm] (N + 1).
+        previous_u : float
+            The input applied at the previous sample.
+
+        Returns
+        -------
+        ndarray
+        """
         position = 1e3 * self.params.stroke * (1 - float(state[1]))
         return np.concatenate([np.asarray(reference, float).ravel(), [previous_u, position]])
 
@@ -830,7 +889,15 @@ class NMPCController:
         return self.problem.preview_length
 
     def reset(self, sample=None, time: float = 0.0) -> None:
-        """Start a run: cold warm start from the first measurement (if given)."""
+        """Start a run: cold warm start from the first measurement (if given).
+
+        Parameters
+        ----------
+        sample : dict, optional
+            The first measurement (``position_mm``, ``temperature_C``).
+        time : float
+            Start time [s] (unused).
+        """
         self.failures = 0
         self.plans = []
         self.cold_solve_time = float("nan")
@@ -841,7 +908,22 @@ class NMPCController:
             self._warm = self.problem.initial_warm_start(state)
 
     def step(self, time: float, sample, reference_preview) -> float:
-        """Voltage for this sample from the measured position and temperature."""
+        """Voltage for this sample from the measured position and temperature.
+
+        Parameters
+        ----------
+        time : float
+            Sample time [s] (unused: the reference preview carries the timing).
+        sample : dict
+            ``position_mm`` and ``temperature_C`` measured now.
+        reference_preview : array_like
+            Reference [mm] at the next :attr:`preview_length` samples.
+
+        Returns
+        -------
+        float
+            Voltage [V] in [0, vmax].
+        """
         problem = self.problem
         state = problem.model_state(sample["temperature_C"], sample["position_mm"])
         if self._warm is None:
@@ -868,5 +950,16 @@ class NMPCController:
 
 
 def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits, gains=None):
-    """Bench registry entry (``nmpc``): the NMPC with default settings."""
+    """Bench registry entry (``nmpc``): the NMPC with default settings.
+
+    Parameters
+    ----------
+    name : str
+        Controller name in the benchmark.
+    model_params : Parameters
+        The prediction model.
+    limits : ControllerLimits
+    gains : None
+        Unused (the registry's common signature).
+    """
     return NMPCController(model_params, limits, NMPCSettings(), name=name)

@@ -363,7 +363,15 @@ class OracleController:
         self._k = 0
 
     def prepare(self, time, reference) -> None:
-        """Solve the whole run: sample times [s] and reference [mm] at each sample."""
+        """Solve the whole run (called by the harness before the run).
+
+        Parameters
+        ----------
+        time : array_like
+            Sample times of the run [s].
+        reference : array_like
+            Reference [mm] at each sample.
+        """
         ts = self.limits.sample_time
         reference = np.asarray(reference, dtype=float)
         period = (self.reference.period if self.reference is not None
@@ -380,11 +388,30 @@ class OracleController:
                                                          "Solved_To_Acceptable_Level"))
 
     def reset(self, sample=None, time: float = 0.0) -> None:
-        """Start the playback from the first sample (the solution is kept)."""
+        """Start the playback from the first sample (the solution is kept).
+
+        Parameters
+        ----------
+        sample : dict, optional
+            First measurement (unused: the oracle plays back open loop).
+        time : float
+            Start time [s] (unused).
+        """
         self._k = 0
 
     def step(self, time: float, sample, reference_preview) -> float:
-        """The optimal voltage of this sample."""
+        """The optimal voltage of this sample.
+
+        Parameters
+        ----------
+        time, sample, reference_preview
+            Unused: the oracle plays back the input solved in :meth:`prepare`.
+
+        Returns
+        -------
+        float
+            Voltage [V].
+        """
         if self.solution is None:
             raise RuntimeError("oracle: prepare(time, reference) was not called")
         k = min(self._k, self.solution.voltage.size - 1)
@@ -393,5 +420,16 @@ class OracleController:
 
 
 def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits, gains=None):
-    """Bench registry entry (``oracle``): see :class:`OracleController`."""
+    """Bench registry entry (``oracle``): see :class:`OracleController`.
+
+    Parameters
+    ----------
+    name : str
+        Controller name in the benchmark.
+    model_params : Parameters
+        The true plant (the oracle knows it).
+    limits : ControllerLimits
+    gains : None
+        Unused (the registry's common signature).
+    """
     return OracleController(model_params, limits, name=name)

@@ -36,6 +36,10 @@ CHECKED_MODULES = [
     "sma_casadi.cli",
     "sma_casadi.tuning_rules",
     "sma_casadi.reference",
+    "sma_casadi.compile",
+    "mpc.nmpc",
+    "mpc.rti",
+    "mpc.oracle",
 ]
 PACKAGES = ["sma_casadi", "identification", "mpc"]
 
