@@ -31,7 +31,7 @@ CONFIGS = {
     "default": {},
     "rti-interpreted": {"compile_stages": False},
     "rti-smoothed-jacobian": {"branch_jacobians": False},
-    "rti-no-coast": {"coast_fractions": ()},
+    "rti-shifted-start-only": {"coast_fractions": (), "feedforward_start": False},
     "rti-full-step": {"line_search": False},
     "rti-graded-grid": {"grid": "graded"},
     "rti-qpoases": {"qp_solver": "qpoases"},

@@ -252,7 +252,7 @@ def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "da
 
     # ---- before the QP: start, simulate, linearise, condense.
     u_bar = ca.fmin(ca.fmax(warm[problem._iu.tolist()], 0), 1)
-    if line_search and s.coast_fractions:
+    if line_search and (s.coast_fractions or s.feedforward_start):
         # Also start from the shifted plan with the power cut over its first part:
         # holding at the top of a reversal is a local minimum of the plan (the wire
         # moves only after ~26 °C of cooling, which no small step shows).

@@ -138,7 +138,8 @@ def test_plan_holding_at_the_top_of_a_reversal_cools():
     warm[-1] = hold
     plan, _ = problem.solve(state, reference, warm)
     assert plan.success and plan.power_fraction[0] < 0.5 * hold
-    smoothed = NMPC(PARAMS, LIMITS, NMPCSettings(branch_jacobians=False, coast_fractions=()))
+    smoothed = NMPC(PARAMS, LIMITS, NMPCSettings(branch_jacobians=False, coast_fractions=(),
+                                                 feedforward_start=False))
     plan, _ = smoothed.solve(state, reference, warm)
     assert plan.power_fraction[0] == pytest.approx(hold, abs=0.02)  # the trap is real
 
