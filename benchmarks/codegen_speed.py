@@ -41,13 +41,13 @@ from mpc.codegen import (
     generate_c_code,
     library_flags,
     nmpc_spec,
+    record_nmpc_run,
     run_harness,
 )
 from sma_casadi.bench import machine_info, step_time_stats
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits
 from sma_casadi.data import atomic_write_text
-from sma_casadi.model import SMAModel
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
 from sma_casadi.tuning_rules import default_controller
@@ -135,28 +135,9 @@ def nmpc_case(params, limits, freq, duration, horizon):
     settings = NMPCSettings() if horizon is None else NMPCSettings(horizon=horizon)
     plain = NMPCController(params, limits, replace(settings, compile_stages=False))
     problem = plain.problem
-    model = SMAModel()
-    plant = model.discrete_step(limits.sample_time, None)
-    theta = params.to_vector()
-    reference = Sine(freq)
-    x = np.asarray(model.initial_state(params), dtype=float)
-    samples, previews, measurements, nodes, voltages = [], [], [], [], []
-    voltage = 0.0
-    for k in range(int(round(duration / limits.sample_time))):
-        t = k * limits.sample_time
-        y = np.asarray(model.outputs(x, voltage, theta)).ravel()
-        sample = {"position_mm": y[4], "temperature_C": y[0], "current_A": y[3],
-                  "voltage_V": voltage}
-        preview = reference(t + limits.sample_time * np.arange(problem.preview_length))
-        if k == 0:
-            plain.reset(sample, t)
-        voltage = plain.step(t, sample, preview)
-        samples.append(sample)
-        previews.append(preview)
-        measurements.append([y[4], y[0]])
-        nodes.append(problem.node_reference(preview))
-        voltages.append(voltage)
-        x = np.asarray(plant(x, voltage, theta)).ravel()
+    replay = record_nmpc_run(plain, params, Sine(freq), duration)
+    samples, previews, voltages = replay.samples, replay.previews, replay.voltages
+    measurements, nodes = replay.measurements, replay.nodes
     print(f"nmpc: {len(voltages)} closed-loop steps, {plain.failures} fallbacks; timing the "
           "default (compiled-stage) Python controller ...", flush=True)
     default = NMPCController(params, limits, settings)

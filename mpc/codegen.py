@@ -53,7 +53,7 @@ __all__ = ["CodegenSettings", "CControllerSpec", "GeneratedCode", "HarnessRun", 
            "controller_spec", "nmpc_spec", "generate_c_code", "generate_controller_code",
            "find_c_compiler", "build_harness", "run_harness", "write_harness_input",
            "casadi_package_dir", "library_flags", "CONTROLLER_KINDS", "NMPC_VARIANTS",
-           "EXTERNAL_LIBRARIES"]
+           "EXTERNAL_LIBRARIES", "NMPCReplay", "record_nmpc_run"]
 
 CONTROLLER_KINDS = ("pid", "cascade", "nmpc")
 _IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -1129,3 +1129,79 @@ def run_harness(executable, measurements, references, repeats: int = 1,
     if timed:
         return HarnessRun(voltage, float(timed.group(1)) * 1e-9, int(timed.group(2)))
     return HarnessRun(voltage)
+
+
+@dataclass
+class NMPCReplay:
+    """What a Python NMPC controller saw and did in a closed loop, for a C replay.
+
+    Attributes
+    ----------
+    samples : list of dict
+        The measurement dicts given to ``step``.
+    previews : list of ndarray
+        The per-sample reference previews given to ``step``.
+    measurements : ndarray, shape (n, 2)
+        ``[position_mm, temperature_C]`` per sample (the C harness's input).
+    nodes : ndarray, shape (n, N + 1)
+        The node references the controller derived (``NMPC.node_reference``).
+    voltages : ndarray
+        The controller's voltages.
+    failures : int
+        Its fallbacks.
+    """
+
+    samples: list
+    previews: list
+    measurements: np.ndarray
+    nodes: np.ndarray
+    voltages: np.ndarray
+    failures: int
+
+
+def record_nmpc_run(controller, params, reference, duration: float) -> NMPCReplay:
+    """Run an ``NMPCController`` on the plant (:func:`~sma_casadi.closedloop.run_closed_loop`)
+    and record its inputs and voltages.
+
+    Parameters
+    ----------
+    controller : mpc.nmpc.NMPCController
+    params : Parameters
+        The plant.
+    reference : callable
+        E.g. :class:`~sma_casadi.reference.Sine`.
+    duration : float
+        [s].
+
+    Returns
+    -------
+    NMPCReplay
+    """
+    from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
+
+    samples, previews, nodes, voltages = [], [], [], []
+
+    class _Recording:
+        name = controller.name
+        preview_length = controller.preview_length
+
+        @property
+        def failures(self):
+            return controller.failures
+
+        def reset(self, sample, time=0.0):
+            controller.reset(sample, time)
+
+        def step(self, time, sample, preview):
+            voltage = controller.step(time, sample, preview)
+            samples.append(dict(sample))
+            previews.append(np.array(preview, dtype=float))
+            nodes.append(controller.problem.node_reference(preview))
+            voltages.append(voltage)
+            return voltage
+
+    run_closed_loop(_Recording(), params, reference, ClosedLoopSettings(
+        sample_time=controller.problem.limits.sample_time, duration=duration))
+    measurements = np.array([[s["position_mm"], s["temperature_C"]] for s in samples])
+    return NMPCReplay(samples, previews, measurements, np.array(nodes), np.array(voltages),
+                      controller.failures)

@@ -15,12 +15,12 @@ from mpc.codegen import (
     generate_c_code,
     library_flags,
     nmpc_spec,
+    record_nmpc_run,
     run_harness,
 )
 from sma_casadi.cli import main
 from sma_casadi.controllers import ControllerLimits
 from sma_casadi.errors import InputError
-from sma_casadi.model import SMAModel
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
 
@@ -38,36 +38,6 @@ SETTINGS = nmpc.NMPCSettings(horizon=5, interval=0.05, compile_stages=False)
 STEPS = 150
 
 
-def _closed_loop(controller, samples=STEPS):
-    """The Python NMPC controller (step_function + fallback) against the plant model.
-
-    Returns the measurements, the node references it was given and its voltages,
-    for a replay of the same samples through the C controller.
-    """
-    problem = controller.problem
-    model = SMAModel()
-    plant = model.discrete_step(LIMITS.sample_time, None)
-    theta = PARAMS.to_vector()
-    reference = Sine(0.5)
-    x = np.asarray(model.initial_state(PARAMS), dtype=float)  # the cold start
-    measurements, nodes, voltages = [], [], []
-    voltage = 0.0
-    for k in range(samples):
-        t = k * LIMITS.sample_time
-        y = np.asarray(model.outputs(x, voltage, theta)).ravel()
-        sample = {"position_mm": y[4], "temperature_C": y[0], "current_A": y[3],
-                  "voltage_V": voltage}
-        preview = reference(t + LIMITS.sample_time * np.arange(problem.preview_length))
-        if k == 0:
-            controller.reset(sample, t)
-        voltage = controller.step(t, sample, preview)
-        measurements.append([y[4], y[0]])
-        nodes.append(problem.node_reference(preview))
-        voltages.append(voltage)
-        x = np.asarray(plant(x, voltage, theta)).ravel()
-    return np.array(measurements), np.array(nodes), np.array(voltages)
-
-
 @pytest.fixture(scope="module")
 def controller():
     return nmpc.NMPCController(PARAMS, LIMITS, SETTINGS)
@@ -75,7 +45,9 @@ def controller():
 
 @pytest.fixture(scope="module")
 def run(controller):
-    return _closed_loop(controller)
+    """The Python controller from the cold start, replayed below through the C one."""
+    replay = record_nmpc_run(controller, PARAMS, Sine(0.5), STEPS * LIMITS.sample_time)
+    return replay.measurements, replay.nodes, replay.voltages
 
 
 @pytest.fixture(scope="module")
