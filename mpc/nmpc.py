@@ -54,10 +54,11 @@ from sma_casadi.controllers import ControllerLimits
 from sma_casadi.model import ModelSettings, SMAModel
 from sma_casadi.parameters import Parameters
 
+from . import rti
 from .transcription import MultipleShooting
 
 __all__ = ["NMPCSettings", "NMPC", "NMPCPlan", "NMPCController", "bench_factory",
-           "SOLVERS", "cooling_time_constant", "graded_multiples"]
+           "SOLVERS", "cooling_time_constant", "curve_temperatures", "graded_multiples"]
 
 #: Solver presets (``settings.solver`` picks one).
 SOLVERS = ("rti", "sqp-qrqp", "sqp-osqp", "ipopt", "fatrop")
@@ -101,6 +102,32 @@ def graded_multiples(horizon: int, total: int) -> list[int]:
         previous = max(previous, int(round(low ** j)))
         multiples.append(previous)
     return multiples
+
+
+def curve_temperatures(position_mm, params: Parameters, tlimit: float):
+    """Temperatures at which the major heating and cooling curves give a position.
+
+    The inverse of the erf curves with the logistic approximation
+    Φ(z) ≈ 1/(1 + e^{−1.702 z}) of the Gaussian cdf: C has no ``erfinv``, and the
+    guides and the feedforward start need no precision (|ΔΦ| < 0.01).
+
+    Parameters
+    ----------
+    position_mm : casadi.SX or casadi.MX
+        Position [mm] (clipped to 2–98 % of the stroke).
+    params : Parameters
+    tlimit : float
+        Cap on the heating-curve temperature [°C].
+
+    Returns
+    -------
+    (heating, cooling)
+        [°C], same shape as ``position_mm``.
+    """
+    fraction = ca.fmin(ca.fmax(position_mm / (1e3 * params.stroke), 0.02), 0.98)
+    logit = ca.log(fraction / (1 - fraction)) / 1.702
+    return (ca.fmin(params.mu_plus + params.sigma_plus * logit, tlimit),
+            params.mu_minus + params.sigma_minus * logit)
 
 
 def cooling_time_constant(params: Parameters) -> float:
@@ -383,10 +410,10 @@ class NMPC:
         # one-sided Jacobians from them (mpc/rti.py).
         self._branch_flows = None
         if disc.flows is not None:
-            weighted = ca.SX.sym("u_weight", 2)  # (u, heating weight)
-            weighted_voltage = vmax * ca.sqrt(ca.fmax(weighted[0], 0) + _POWER_FLOOR)
-            branch_dynamics = ca.Function("sma_power_dynamics_branch", [x, weighted], [
-                self.model.rate(x, weighted_voltage, theta, heating_weight=weighted[1])])
+            weight = ca.SX.sym("heating_weight")
+            branch_dynamics = ca.Function("sma_power_dynamics_branch",
+                                          [x, ca.vertcat(u, weight)],
+                                          [self.model.rate(x, voltage, theta, weight)])
             self._branch_flows = s.transcription.discretise(branch_dynamics, 2, 2,
                                                             self.intervals).flows
         slacks = [ca.SX.sym(f"s_{k}") for k in range(n + 1)]
@@ -396,13 +423,7 @@ class NMPC:
         stroke_mm = 1e3 * p.stroke
         tlimit = self.limits.tmax - s.temperature_margin
 
-        # Temperatures at which the major curves give the reference (inverse of the erf
-        # curves), with the logistic approximation Φ(z) ≈ 1/(1 + e^{−1.702 z}) of the
-        # Gaussian cdf: C has no erfinv, and a guide needs no precision (|ΔΦ| < 0.01).
-        fraction = ca.fmin(ca.fmax(reference / stroke_mm, 0.02), 0.98)
-        logit = ca.log(fraction / (1 - fraction)) / 1.702
-        heat_guide = ca.fmin(p.mu_plus + p.sigma_plus * logit, tlimit)
-        cool_guide = p.mu_minus + p.sigma_minus * logit
+        heat_guide, cool_guide = curve_temperatures(reference, p, tlimit)
         heat_on = ca.if_else(reference > position_now + s.guide_deadband, 1.0, 0.0)
         cool_on = ca.if_else(reference < position_now - s.guide_deadband, 1.0, 0.0)
 
@@ -520,11 +541,7 @@ class NMPC:
     @cached_property
     def step_function(self) -> ca.Function:
         """The real-time-iteration step (:func:`mpc.rti.rti_step_function`)."""
-        from .rti import rti_step_function
-
-        s = self.settings
-        return rti_step_function(self, compile_stages=s.compile_stages, qp_solver=s.qp_solver,
-                                 line_search=s.line_search)
+        return rti.rti_step_function(self)
 
     # ------------------------------------------------------------------ warm starts
     def model_state(self, temperature_C: float, position_mm: float) -> np.ndarray:
@@ -769,15 +786,13 @@ class NMPC:
         return plan, solution
 
     def _solve_rti(self, state, reference, warm):
-        from .rti import QP_RESIDUAL_TOLERANCE
-
         _, warm_next, solution, residual, step_length = self.solver(
             state, np.asarray(reference, float), warm)
         solution = np.asarray(solution).ravel()
         warm_next = np.asarray(warm_next).ravel()
         residual = float(residual)
         w = solution[:self.n_w]
-        success = bool(np.all(np.isfinite(solution)) and residual <= QP_RESIDUAL_TOLERANCE)
+        success = bool(np.all(np.isfinite(solution)) and residual <= rti.QP_RESIDUAL_TOLERANCE)
         u = np.clip(w[self._iu], 0.0, 1.0) if success else \
             np.clip(warm[self._iu], 0.0, 1.0)
         solution[-1] = u[0]

@@ -71,7 +71,7 @@ def _selection(rows: int, placement) -> ca.DM:
                                      list(range(len(placement)))), 1.0)
 
 
-def _stage_functions(problem, compile_stages: bool):
+def _stage_functions(problem):
     """Per interval: ``(flow, h)`` and ``(stage, h)``, ``flow(x, u, h) -> x⁺`` and
     ``stage(x, u, h, r⁺) -> (x⁺, A, B)``.
 
@@ -112,14 +112,12 @@ def _stage_functions(problem, compile_stages: bool):
         value = ca.Function(f"rti_flow_{k}", [x, u, h], [x_next], {"cse": True})
         stage = ca.Function(f"rti_stage_{k}", [x, u, h, r_next], [x_next, a_k, b_k],
                             {"cse": True})
-        if compile_stages:
+        if s.compile_stages:
             value, stage = compiled(value), compiled(stage)
         made[integrator.name()] = (value, stage)
     plain = [(made[integrator.name()][0], length) for integrator, length in flows]
     with_jacobian = [(made[integrator.name()][1], length) for integrator, length in flows]
     return plain, with_jacobian
-
-
 
 
 def _feedforward(problem):
@@ -128,14 +126,14 @@ def _feedforward(problem):
     reference's direction (heating if it rises) gives r_next."""
     from sma_casadi.model import SMAModel
 
+    from .nmpc import curve_temperatures
+
     p = problem.params
     stroke_mm = 1e3 * p.stroke
     r_now, r_next = ca.SX.sym("r_now"), ca.SX.sym("r_next")
-    fraction = ca.fmin(ca.fmax(r_next / stroke_mm, 0.02), 0.98)
-    logit = ca.log(fraction / (1 - fraction)) / 1.702
-    tlimit = problem.limits.tmax - problem.settings.temperature_margin
-    target = ca.if_else(r_next >= r_now, ca.fmin(p.mu_plus + p.sigma_plus * logit, tlimit),
-                        p.mu_minus + p.sigma_minus * logit)
+    heating, cooling = curve_temperatures(
+        r_next, p, problem.limits.tmax - problem.settings.temperature_margin)
+    target = ca.if_else(r_next >= r_now, heating, cooling)
     xi = 1 - r_next / stroke_mm
     resistance = SMAModel().resistance(ca.vertcat(target, xi), ca.DM(p.to_vector()))
     loss = p.convection(target) * p.surface_area * (target - p.ambient_temperature)
@@ -143,8 +141,7 @@ def _feedforward(problem):
     return ca.Function("feedforward", [r_now, r_next], [u]).map(problem.settings.horizon)
 
 
-def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "daqp",
-                      line_search: bool = True) -> ca.Function:
+def rti_step_function(problem) -> ca.Function:
     """``rti_step(state, reference, warm) -> (voltage, warm_next, solution, qp_residual,
     step_length)``.
 
@@ -152,16 +149,10 @@ def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "da
     ----------
     problem : mpc.nmpc.NMPC
         Provides the NLP symbols (``_nlp``, ``_residuals``, ``_linear_cost``), the
-        bounds, the variable layout, the shooting integrators (``_disc.flows``) and
-        ``shift_matrices``.
-    compile_stages : bool
-        Compile the stage integrators and their Jacobians with the system C compiler
-        (:func:`sma_casadi.compile.compiled`; interpreted when there is none).
-    qp_solver : str
-        CasADi conic plugin (a key of :data:`QP_OPTIONS`).
-    line_search : bool
-        Backtrack along the QP direction on the nonlinear merit (:data:`STEP_LENGTHS`);
-        False: the full step (the classic RTI).
+        bounds, the variable layout, the shooting integrators (``_disc.flows``),
+        ``shift_matrices`` and the settings (``compile_stages``, ``qp_solver``,
+        ``line_search``, ``coast_fractions``, ``feedforward_start``,
+        ``branch_jacobians``, ``dual_warm_start``, ``regularisation``).
 
     Returns
     -------
@@ -199,9 +190,9 @@ def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "da
     a_path = ca.DM(path_jacobian(np.zeros(n_w), np.zeros(p_sym.numel())))
     if ca.norm_inf(path_jacobian(np.ones(n_w), np.ones(p_sym.numel())) - a_path) > 0:
         raise ValueError("rti: the temperature limit must be linear in the NLP variables")
-    if compile_stages:
+    if s.compile_stages:
         residuals, merit = compiled(residuals), compiled(merit)
-    flow, flow_jac = _stage_functions(problem, compile_stages)
+    flow, flow_jac = _stage_functions(problem)
 
     # Layout: w = P_x X + P_u u + P_s s, X the stacked node states (2(N + 1)).
     node_rows = np.ravel(np.column_stack([problem._iT, problem._ixi]))
@@ -217,9 +208,9 @@ def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "da
     to_free = _selection(free.size, np.searchsorted(free, us_index)).T  # [u; s] → free
     n_f = free.size
     tlimit = float(problem._ubg[inequality[0]])
-    qp = ca.conic("rti_qp", qp_solver, {"h": ca.Sparsity.dense(n_f, n_f),
-                                        "a": ca.Sparsity.dense(inequality.size, n_f)},
-                  {**QP_OPTIONS.get(qp_solver, {}), "error_on_fail": False})
+    qp = ca.conic("rti_qp", s.qp_solver, {"h": ca.Sparsity.dense(n_f, n_f),
+                                          "a": ca.Sparsity.dense(inequality.size, n_f)},
+                  {**QP_OPTIONS.get(s.qp_solver, {}), "error_on_fail": False})
 
     state = ca.MX.sym("state", 2)
     reference = ca.MX.sym("reference", n + 1)
@@ -227,48 +218,53 @@ def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "da
     x0 = ca.vertcat(state[0], ca.fmin(ca.fmax(state[1], 0), 1))
     parameters = ca.vertcat(reference, warm[-1], 1e3 * problem.params.stroke * (1 - x0[1]))
 
+    def nlp_vector(nodes, u):
+        """NLP vectors (n_w × m) of node states (N + 1 of 2 × m) and inputs u (N × m);
+        the slacks are the least that satisfy the temperature limit."""
+        temperatures = ca.vertcat(*[x[0, :] for x in nodes])
+        return (ca.mtimes(place_x, ca.vertcat(*nodes)) + ca.mtimes(place_u, u)
+                + ca.mtimes(place_s, ca.fmax(temperatures - tlimit, 0)))
+
     def simulate(u, mapped=False):
-        """States of the inputs u (N × m, m trials at once) as NLP vectors (n_w × m)."""
+        """The NLP vectors of inputs u (N × m, m trials at once), simulated from x_0."""
         trials = u.shape[1]
         nodes = [ca.repmat(x0, 1, trials)]
         for k in range(n):
             stage, length = flow[k]
             stage = stage.map(trials) if mapped else stage
             nodes.append(stage(nodes[-1], u[k, :], length))
-        temperatures = ca.vertcat(*[x[0, :] for x in nodes])
-        return (ca.mtimes(place_x, ca.vertcat(*nodes)) + ca.mtimes(place_u, u)
-                + ca.mtimes(place_s, ca.fmax(temperatures - tlimit, 0)))
+        return nlp_vector(nodes, u)
 
-    def best_of(candidates, values, first, first_value, labels):
+    def best_of(candidates, values, first, first_value, labels=None):
         """The column of ``candidates`` with the lowest value if below ``first_value``
-        (else ``first``), and its label (0 for ``first``)."""
-        chosen, best, label = first, first_value, ca.MX(0.0)
+        (else ``first``), and its label (0 for ``first``; None without labels)."""
+        chosen, best, label = first, first_value, ca.MX(0.0) if labels else None
         for i in range(candidates.shape[1]):
             better = values[i] < best
             chosen = ca.if_else(better, candidates[:, i], chosen)
-            label = ca.if_else(better, labels[i], label)
+            if labels:
+                label = ca.if_else(better, labels[i], label)
             best = ca.fmin(best, values[i])
         return chosen, label
 
-    # ---- before the QP: start, simulate, linearise, condense.
+    # ---- start, simulate, linearise, condense.
     u_bar = ca.fmin(ca.fmax(warm[problem._iu.tolist()], 0), 1)
-    if line_search and (s.coast_fractions or s.feedforward_start):
-        # Also start from the shifted plan with the power cut over its first part:
-        # holding at the top of a reversal is a local minimum of the plan (the wire
-        # moves only after ~26 °C of cooling, which no small step shows).
-        cut = [max(1, round(f * n)) for f in s.coast_fractions]
-        extra = [ca.vertcat(ca.DM.zeros(m), u_bar[m:]) for m in cut]
-        labels = list(s.coast_fractions)
+    if s.line_search and (s.coast_fractions or s.feedforward_start):
+        # Also start with the power cut over the first part of the horizon: holding
+        # at the top of a reversal is a local minimum of the plan (the wire moves
+        # only after ~26 °C of cooling, which no small step shows). And from the
+        # quasi-static inverse of the model along the reference: it knows where the
+        # wire must be cooled or heated to, which the shifted plan, refined one step
+        # per sample, learns too late at fast reversals.
+        bases = [u_bar]
         if s.feedforward_start:
-            # The quasi-static inverse of the model along the reference: it knows
-            # where the wire must be cooled or heated to, which the shifted plan,
-            # refined one step per sample, learns too late at fast reversals.
-            ff = _feedforward(problem)(reference[:-1].T, reference[1:].T).T
-            extra += [ff] + [ca.vertcat(ca.DM.zeros(m), ff[m:]) for m in cut]
-            labels += [2.0] + [2.0 + f for f in s.coast_fractions]
-        starts = ca.horzcat(u_bar, *extra)
+            bases.append(_feedforward(problem)(reference[:-1].T, reference[1:].T).T)
+        cut = [max(1, round(f * n)) for f in s.coast_fractions]
+        candidates = ([ca.vertcat(ca.DM.zeros(m), u_bar[m:]) for m in cut] + bases[1:]
+                      + [ca.vertcat(ca.DM.zeros(m), b[m:]) for b in bases[1:] for m in cut])
+        starts = ca.horzcat(u_bar, *candidates)
         start_merit = merit.map(starts.shape[1])(simulate(starts, mapped=True), parameters)
-        u_bar, _ = best_of(starts[:, 1:], start_merit[1:], u_bar, start_merit[0], labels)
+        u_bar, _ = best_of(starts[:, 1:], start_merit[1:], u_bar, start_merit[0])
     nodes, sensitivity = [x0], ca.MX.zeros(2, n)
     sensitivities = [sensitivity]
     for k in range(n):
@@ -279,9 +275,7 @@ def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "da
         unit[0, k] = 1.0
         sensitivity = ca.mtimes(a_k, sensitivity) + ca.mtimes(b_k, ca.DM(unit))
         sensitivities.append(sensitivity)
-    temperatures = ca.vertcat(*[x[0] for x in nodes])
-    w_bar = (ca.mtimes(place_x, ca.vertcat(*nodes)) + ca.mtimes(place_u, u_bar)
-             + ca.mtimes(place_s, ca.fmax(temperatures - tlimit, 0)))
+    w_bar = nlp_vector(nodes, u_bar)
     # dw = Z d, d in free order; the slacks' own sensitivity is the identity.
     z = ca.mtimes(ca.horzcat(ca.mtimes(place_x, ca.vertcat(*sensitivities)) + place_u,
                              place_s), to_free)
@@ -290,69 +284,47 @@ def rti_step_function(problem, compile_stages: bool = True, qp_solver: str = "da
     g_in = path(w_bar, parameters)
     w_bar_free = w_bar[free.tolist()]
     warm_lam_x, warm_lam_g = warm[n_w:2 * n_w], warm[2 * n_w:2 * n_w + n_g]
-    qp_data = {
-        "h": 2 * ca.mtimes(jz.T, jz) + s.regularisation * ca.DM.eye(n_f),
-        "g": 2 * ca.mtimes(jz.T, r_bar) + ca.mtimes(z.T, c),
-        "a": ca.mtimes(a_path, z),
-        "lba": ca.DM(problem._lbg[inequality]) - g_in,
-        "uba": ca.DM(problem._ubg[inequality]) - g_in,
-        "lbx": ca.DM(problem._lbx[free]) - w_bar_free,
-        "ubx": ca.DM(problem._ubx[free]) - w_bar_free,
-        "lam_x0": warm_lam_x[free.tolist()] if s.dual_warm_start else ca.DM.zeros(n_f),
-        "lam_a0": warm_lam_g[inequality.tolist()] if s.dual_warm_start
-        else ca.DM.zeros(inequality.size),
-    }
-    carried = {"w_bar": w_bar, "z": z, "u_bar": u_bar}
-    before = ca.Function("rti_before", [state, reference, warm],
-                         list(qp_data.values()) + list(carried.values()),
-                         ["state", "reference", "warm"], list(qp_data) + list(carried))
+    hessian = 2 * ca.mtimes(jz.T, jz) + s.regularisation * ca.DM.eye(n_f)
+    gradient = 2 * ca.mtimes(jz.T, r_bar) + ca.mtimes(z.T, c)
+    a_in = ca.mtimes(a_path, z)
+    lb_in = ca.DM(problem._lbg[inequality]) - g_in
+    ub_in = ca.DM(problem._ubg[inequality]) - g_in
+    result = qp(h=hessian, g=gradient, a=a_in, lba=lb_in, uba=ub_in,
+                lbx=ca.DM(problem._lbx[free]) - w_bar_free,
+                ubx=ca.DM(problem._ubx[free]) - w_bar_free, x0=ca.DM.zeros(n_f),
+                lam_x0=warm_lam_x[free.tolist()] if s.dual_warm_start else ca.DM.zeros(n_f),
+                lam_a0=warm_lam_g[inequality.tolist()] if s.dual_warm_start
+                else ca.DM.zeros(inequality.size))
+    d_free, lam_free, lam_in = result["x"], result["lam_x"], result["lam_a"]
 
-    # ---- after the QP: check it, line search, shift.
-    qp_in = {key: ca.MX.sym(key, value.sparsity()) for key, value in qp_data.items()}
-    kept = {key: ca.MX.sym(key, value.sparsity()) for key, value in carried.items()}
-    d_free = ca.MX.sym("d", n_f)
-    lam_free = ca.MX.sym("lam_x", n_f)
-    lam_in = ca.MX.sym("lam_a", inequality.size)
-    stationarity = ca.mmax(ca.fabs(ca.mtimes(qp_in["h"], d_free) + qp_in["g"]
-                                   + ca.mtimes(qp_in["a"].T, lam_in) + lam_free))
-    ad = ca.mtimes(qp_in["a"], d_free)
-    violation = ca.mmax(ca.vertcat(ca.fmax(qp_in["lba"] - ad, 0), ca.fmax(ad - qp_in["uba"], 0)))
-    qp_residual = (stationarity + violation) / (1 + ca.mmax(ca.fabs(qp_in["g"])))
-    du = ca.mtimes(place_u.T, ca.mtimes(kept["z"], d_free))
-    if line_search:
+    # ---- check the QP, line search, shift.
+    stationarity = ca.mmax(ca.fabs(ca.mtimes(hessian, d_free) + gradient
+                                   + ca.mtimes(a_in.T, lam_in) + lam_free))
+    ad = ca.mtimes(a_in, d_free)
+    violation = ca.mmax(ca.vertcat(ca.fmax(lb_in - ad, 0), ca.fmax(ad - ub_in, 0)))
+    qp_residual = (stationarity + violation) / (1 + ca.mmax(ca.fabs(gradient)))
+    du = ca.mtimes(place_u.T, ca.mtimes(z, d_free))
+    if s.line_search:
         lengths = ca.DM(STEP_LENGTHS).T
-        trial_u = ca.fmin(ca.fmax(ca.repmat(kept["u_bar"], 1, lengths.numel())
+        trial_u = ca.fmin(ca.fmax(ca.repmat(u_bar, 1, lengths.numel())
                                   + ca.mtimes(du, lengths), 0), 1)
         trial_w = simulate(trial_u, mapped=True)
         trial_merit = merit.map(lengths.numel())(trial_w, parameters)
-        w_new, step_length = best_of(trial_w, trial_merit, kept["w_bar"],
-                                     merit(kept["w_bar"], parameters), STEP_LENGTHS)
+        w_new, step_length = best_of(trial_w, trial_merit, w_bar, merit(w_bar, parameters),
+                                     STEP_LENGTHS)
     else:
-        w_new = simulate(ca.fmin(ca.fmax(kept["u_bar"] + du, 0), 1))
+        w_new = simulate(ca.fmin(ca.fmax(u_bar + du, 0), 1))
         step_length = ca.MX(1.0)
     u0 = w_new[int(problem._iu[0])]
     lam_x = ca.mtimes(_selection(n_w, free), lam_free)
     lam_g = ca.mtimes(_selection(n_g, inequality), lam_in)  # defect duals unused here
     mw, mg = (ca.sparsify(ca.DM(mat)) for mat in problem.shift_matrices)
-    after_inputs = [state, reference, warm, *qp_in.values(), *kept.values(), d_free, lam_free,
-                    lam_in]
-    after = ca.Function("rti_after", after_inputs, [
+    problem._rti_parts = ca.Function(
+        "rti_direction", [state, reference, warm], [w_bar, ca.mtimes(z, d_free)],
+        ["state", "reference", "warm"], ["w_bar", "dw"])
+    return ca.Function("rti_step", [state, reference, warm], [
         problem.limits.vmax * ca.sqrt(u0),
         ca.vertcat(ca.mtimes(mw, w_new), ca.mtimes(mw, lam_x), ca.mtimes(mg, lam_g), u0),
-        ca.vertcat(w_new, lam_x, lam_g, u0), qp_residual, step_length])
-
-    problem._rti_stages = (before, qp, after)  # for benchmarks/nmpc_solvers.py profiles
-    # ---- the step: before → QP → after.
-    prepared = before(state, reference, warm)
-    data = dict(zip(list(qp_data) + list(carried), prepared, strict=True))
-    result = qp(**{key: data[key] for key in qp_data}, x0=ca.DM.zeros(n_f))
-    outputs = after(state, reference, warm, *[data[key] for key in qp_data],
-                    *[data[key] for key in carried], result["x"], result["lam_x"],
-                    result["lam_a"])
-    problem._rti_parts = ca.Function(
-        "rti_direction", [state, reference, warm],
-        [data["w_bar"], ca.mtimes(data["z"], result["x"])],
-        ["state", "reference", "warm"], ["w_bar", "dw"])
-    return ca.Function("rti_step", [state, reference, warm], list(outputs),
-                       ["state", "reference", "warm"],
-                       ["voltage", "warm_next", "solution", "qp_residual", "step_length"])
+        ca.vertcat(w_new, lam_x, lam_g, u0), qp_residual, step_length],
+        ["state", "reference", "warm"],
+        ["voltage", "warm_next", "solution", "qp_residual", "step_length"])
