@@ -210,15 +210,16 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
         guess_voltage = guess.voltage
     guess_voltage = np.clip(np.asarray(guess_voltage, dtype=float), 0, vmax)
     step = model.discrete_step(ts).mapaccum(n)
+
+    def simulate(voltage):
+        """The exact plant's state at every sample (before its input) [2 × n]."""
+        return np.hstack([x0[:, None], np.asarray(step(x0, voltage[None, :], theta))[:, :-1]])
+
+    guess_states = simulate(guess_voltage)
     first = 0  # the first sample whose input is optimised
     if settings.lead_time is not None:
         first = max(0, lead - int(round(settings.lead_time / ts)))
-    if first:
-        replayed = np.asarray(model.discrete_step(ts).mapaccum(first)(
-            x0, guess_voltage[None, :first], theta))
-        x_start = replayed[:, -1]
-    else:
-        x_start = x0
+    x_start = guess_states[:, first]
     full_reference, full_lead = reference, lead
     reference, lead = reference[first:], lead - first
     n = reference.size
@@ -261,15 +262,13 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
     opti.set_initial(U, u_guess[None, :])
     opti.set_initial(X, x_guess)
     # Playback on the exact plant, sample by sample (what the run will give).
-    def playback(voltage):
-        states = np.hstack([x0[:, None],
-                            np.asarray(step(x0, voltage[None, :], theta))[:, :-1]])
+    def playback(states):
         position = 1e3 * model_params.stroke * (1 - states[1])
         error = position[full_lead:] - full_reference[full_lead:]
         feasible = states[0].max() <= limits.tmax + 1e-6
         return position, states[0], float(np.sqrt(np.mean(error**2))), feasible
 
-    guess_position, guess_temperature, guess_rmse, _ = playback(guess_voltage)
+    guess_position, guess_temperature, guess_rmse, _ = playback(guess_states)
     voltage, position, temperature, rmse = (guess_voltage, guess_position, guess_temperature,
                                             guess_rmse)
     improved, status, elapsed = False, "not solved", 0.0
@@ -288,7 +287,7 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
         status = opti.stats()["return_status"]
         trial = np.concatenate([guess_voltage[:first],
                                 np.repeat(vmax * np.sqrt(np.clip(u_opt, 0.0, 1.0)), lengths)])
-        trial_position, trial_temperature, trial_rmse, feasible = playback(trial)
+        trial_position, trial_temperature, trial_rmse, feasible = playback(simulate(trial))
         if feasible and trial_rmse <= guess_rmse:
             voltage, position, temperature, rmse = (trial, trial_position, trial_temperature,
                                                     trial_rmse)
