@@ -71,8 +71,8 @@ def build(name, model_params, plant_params, limits, gains, freq, guess=None):
         # exact plant and never worse than the best run it starts from), over the
         # window and the 5 cooling time constants before it (enough to reach any
         # state; the best run's input is replayed before them). Periods up to 10 s:
-        # exact Hessian on one block per sample (150 iterations stopped at 0.41 mm at
-        # 1 Hz on `paper`, 600 reach 0.10 mm). Slower runs: coarser blocks and a
+        # exact Hessian on one block per sample (in development runs at 1 Hz, 150
+        # iterations stopped far short of 600). Slower runs: coarser blocks and a
         # limited-memory Hessian keep Ipopt to about a minute per attempt.
         period = Sine(freq).period
         lead = max(period, 5 * cooling_time_constant(plant_params))

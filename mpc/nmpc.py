@@ -243,14 +243,13 @@ class NMPCSettings:
         cost) with copies of it whose power is off over these fractions of the
         horizon, and the best is linearised. Holding at the top of a reversal is
         a local minimum (the wire moves only after ~26 °C of cooling), which no
-        small step leaves. A copy with the power full on was tried and tracked worse;
-        (0.25, 0.5) tracked as (0.25,) once the feedforward start was there.
+        small step leaves.
     feedforward_start : bool
         ``rti`` with the line search: the quasi-static feedforward (the steady-state
         power at the major-curve temperature of each node's reference, heating curve
         where the reference rises) and its coasted copies also compete as starts.
-        At 1 Hz on ``paper`` it halves the RMSE (median of 8 runs 0.33 against
-        0.44 mm; 0.2 Hz: 0.020 against 0.053 mm).
+        At 1 Hz on ``paper`` the median RMSE of ``experiments/nmpc_robustness.py``
+        is 0.32 mm with it, 0.56 mm without (docs/nmpc.md).
     """
 
     horizon: int = 20

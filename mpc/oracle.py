@@ -84,8 +84,8 @@ class OracleSettings:
         Ipopt's initial barrier parameter, tried in turn until the played-back result
         beats the initial guess (Ipopt's default is 0.1). The guess is a good
         feasible run, and a small value keeps the first iterates near it; which value
-        works differs from run to run (at 1 Hz on ``paper`` 1e-5 did and 1e-3 and
-        0.1 did not, at 2 Hz the reverse).
+        works differs from run to run (in development runs on ``paper``, at 1 Hz
+        1e-5 did and 1e-3 and 0.1 did not, at 2 Hz 1e-3 did and 1e-5 did not).
     verbose : bool
         Print Ipopt's iterations.
     """
