@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -171,6 +172,12 @@ def write(record, out_dir):
 
 def merge(directories, out_dir):
     """Concatenate the records of runs made per preset (e.g. one process per core)."""
+    missing = [str(Path(d) / "full_benchmark.json") for d in directories
+               if not (Path(d) / "full_benchmark.json").is_file()]
+    if missing:
+        print(f"error: --merge: no {missing[0]} (run the benchmark with --out-dir there first)",
+              file=sys.stderr)
+        return 2
     records = [json.loads((Path(d) / "full_benchmark.json").read_text()) for d in directories]
     merged = dict(records[0])
     merged["settings"] = dict(records[0]["settings"],
