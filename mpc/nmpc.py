@@ -17,9 +17,10 @@ Formulation choices (see docs/nmpc.md):
   heating and cooling curves give the reference. Far from the transformation the
   hysteresis is flat (dξ/dT ≈ 1e-50 at ambient, ≈ 1e-13 at the top of a reversal,
   26 °C above the cooling curve), so the position cost alone has zero gradient and
-  a gradient-based NMPC stays where it is. Where the reference ahead is above the
-  measured position (``heat_j``) T is pulled up to T_H(r_j), where it is below
-  (``cool_j``) down to T_C(r_j); one-sided, and consistent with the position cost
+  a gradient-based NMPC stays where it is. Where the reference rises (``heat_j``:
+  above the node before it; node 1 compares with the measured position) T is
+  pulled up to T_H(r_j), where it falls (``cool_j``) down to T_C(r_j)
+  (:func:`guide_switches`); one-sided, and consistent with the position cost
   (on each branch the wire is at r exactly at that temperature), so the weight can
   stay small without biasing the tracking.
 - **Soft temperature limit with an exact (L1) penalty** ρ s: ρ exceeds any
@@ -58,7 +59,8 @@ from . import rti
 from .transcription import MultipleShooting
 
 __all__ = ["NMPCSettings", "NMPC", "NMPCPlan", "NMPCController", "bench_factory",
-           "SOLVERS", "cooling_time_constant", "curve_temperatures", "graded_multiples"]
+           "SOLVERS", "cooling_time_constant", "curve_temperatures", "graded_multiples",
+           "guide_switches"]
 
 #: Solver presets (``settings.solver`` picks one).
 SOLVERS = ("rti", "sqp-qrqp", "sqp-osqp", "ipopt", "fatrop")
@@ -128,6 +130,48 @@ def curve_temperatures(position_mm, params: Parameters, tlimit: float):
     logit = ca.log(fraction / (1 - fraction)) / 1.702
     return (ca.fmin(params.mu_plus + params.sigma_plus * logit, tlimit),
             params.mu_minus + params.sigma_minus * logit)
+
+
+def guide_switches(reference, position_now, deadband: float, rule: str = "direction"):
+    """Which temperature guide is on at each node: (heat, cool), 1 or 0 per node.
+
+    ``direction``: node 1 compares its reference with the measured position (beyond
+    ``deadband``, the noise of the sensor); every later node with the reference at
+    the node before it. The wire follows the reference along the branch of the
+    reference's own direction, so after a reversal within the horizon the guide
+    changes side with it. ``measured`` (the first version, kept for comparison):
+    every node compares with the measured position. Across a reversal that pulls
+    the wrong way: descending towards the bottom of a sine, the nodes after it are
+    still below the measured position, so the cooling guide held their temperature
+    down where the wire has to be heated, and the plan's reheat came late (median
+    RMSE at 1 Hz on ``paper``, ``experiments/nmpc_robustness.py``: 0.32 mm with
+    ``measured``, 0.19 mm with ``direction``; docs/nmpc.md).
+
+    Parameters
+    ----------
+    reference : casadi.SX or casadi.DM
+        Node references (N + 1) [mm]; node 0 is now (its switches are unused).
+    position_now : casadi.SX or float
+        Measured position [mm].
+    deadband : float
+        [mm].
+    rule : {"direction", "measured"}
+
+    Returns
+    -------
+    (heat, cool)
+        Same shape as ``reference``.
+    """
+    n = reference.numel() - 1
+    if rule == "direction":
+        before = ca.vertcat(position_now, position_now, reference[1:n])
+        band = ca.DM([deadband] * 2 + [0.0] * (n - 1))
+    elif rule == "measured":
+        before, band = ca.repmat(position_now, n + 1, 1), ca.DM([deadband] * (n + 1))
+    else:
+        raise ValueError(f"guide_rule must be 'direction' or 'measured', not {rule!r}")
+    return (ca.if_else(reference > before + band, 1.0, 0.0),
+            ca.if_else(reference < before - band, 1.0, 0.0))
 
 
 def cooling_time_constant(params: Parameters) -> float:
@@ -203,8 +247,12 @@ class NMPCSettings:
         w_g [1/°C²] on the one-sided distance to the heating (cooling) curve
         temperature of the reference; breaks the flat dead zones of the hysteresis.
     guide_deadband : float
-        The guides are on at node j only where the reference differs from the
+        The guides are on at node 1 only where its reference differs from the
         measured position by more than this [mm].
+    guide_rule : {"direction", "measured"}
+        Which guide is on at each node (:func:`guide_switches`): ``direction`` of
+        the reference (the default), or the side of the measured position (the
+        first version, for comparison).
     temperature_penalty : float
         ρ [1/°C], the exact L1 penalty on the temperature slack.
     slack_weight : float
@@ -237,7 +285,14 @@ class NMPCSettings:
         which at a hold averages the branches (kept for comparison).
     line_search : bool
         ``rti``: backtrack along the Gauss–Newton direction on the nonlinear cost
-        (:data:`mpc.rti.STEP_LENGTHS`); False takes the full step.
+        (``step_lengths``); False takes the full step.
+    step_lengths : tuple of float
+        ``rti``: the steps along the Gauss–Newton direction tried together by the
+        line search (then 0: keep the start). Far from the linearisation point (a
+        reversal late in the horizon) the full step often raises the cost and a
+        short one lowers it: with 0.1 added to (1, ½, ¼) the worst of the 18 runs
+        of ``experiments/nmpc_robustness.py`` at 0.5 Hz on ``paper`` went from
+        0.049 to 0.035 mm at the same step time.
     coast_fractions : tuple of float
         ``rti`` with the line search: the shifted plan competes (on the nonlinear
         cost) with copies of it whose power is off over these fractions of the
@@ -266,6 +321,8 @@ class NMPCSettings:
     rate_weight: float = 1e-3
     guide_weight: float = 1e-4
     guide_deadband: float = 0.05
+    guide_rule: str = "direction"
+    step_lengths: tuple = (1.0, 0.5, 0.25, 0.1)
     temperature_penalty: float = 1e3
     slack_weight: float = 1.0
     temperature_margin: float = 0.5
@@ -423,8 +480,8 @@ class NMPC:
         tlimit = self.limits.tmax - s.temperature_margin
 
         heat_guide, cool_guide = curve_temperatures(reference, p, tlimit)
-        heat_on = ca.if_else(reference > position_now + s.guide_deadband, 1.0, 0.0)
-        cool_on = ca.if_else(reference < position_now - s.guide_deadband, 1.0, 0.0)
+        heat_on, cool_on = guide_switches(reference, position_now, s.guide_deadband,
+                                          s.guide_rule)
 
         residuals, linear = [], 0
         blocks_w, blocks_g, lbg, ubg = [], [], [], []

@@ -81,11 +81,13 @@ class OracleSettings:
         constants suffice to reach any state; restricting the search keeps the
         input feasible and the playback exact, at a fraction of the cost.
     mu_init : tuple of float
-        Ipopt's initial barrier parameter, tried in turn until the played-back result
-        beats the initial guess (Ipopt's default is 0.1). The guess is a good
-        feasible run, and a small value keeps the first iterates near it; which value
-        works differs from run to run (in development runs on ``paper``, at 1 Hz
-        1e-5 did and 1e-3 and 0.1 did not, at 2 Hz 1e-3 did and 1e-5 did not).
+        Ipopt's initial barrier parameter: Ipopt runs once from the guess with each,
+        and the best played-back result is kept if it beats the initial guess
+        (Ipopt's default is 0.1). The guess is a good feasible run, and a small
+        value keeps the first iterates near it; which value finds the better local
+        optimum differs from run to run (in development runs on ``paper``, at 1 Hz
+        1e-5 did and 1e-3 and 0.1 did not, at 2 Hz 1e-3 did and 1e-5 did not), so
+        all are tried (the time adds up).
     verbose : bool
         Print Ipopt's iterations.
     """
@@ -116,7 +118,7 @@ class OracleSolution:
     rmse_mm : float
         Predicted RMSE over the window.
     status : str
-        Ipopt's return status.
+        Ipopt's return status of the attempt kept (else of the last attempt).
     solve_time_s : float
     blocks : (int, int)
         Samples per block in the lead-in and in the window.
@@ -271,7 +273,7 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
     guess_position, guess_temperature, guess_rmse, _ = playback(guess_states)
     voltage, position, temperature, rmse = (guess_voltage, guess_position, guess_temperature,
                                             guess_rmse)
-    improved, status, elapsed = False, "not solved", 0.0
+    improved, status, kept_status, elapsed = False, "not solved", None, 0.0
     for mu_init in settings.mu_init:
         opti.solver("ipopt", {"print_time": False},
                     {"print_level": 5 if settings.verbose else 0, "sb": "yes",
@@ -288,13 +290,12 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
         trial = np.concatenate([guess_voltage[:first],
                                 np.repeat(vmax * np.sqrt(np.clip(u_opt, 0.0, 1.0)), lengths)])
         trial_position, trial_temperature, trial_rmse, feasible = playback(simulate(trial))
-        if feasible and trial_rmse <= guess_rmse:
+        if feasible and trial_rmse <= rmse:
             voltage, position, temperature, rmse = (trial, trial_position, trial_temperature,
                                                     trial_rmse)
-            improved = True
-            break
+            improved, kept_status = True, status
     return OracleSolution(voltage=voltage, position=position, temperature=temperature,
-                          rmse_mm=rmse, status=status, solve_time_s=elapsed,
+                          rmse_mm=rmse, status=kept_status or status, solve_time_s=elapsed,
                           blocks=(m_lead, m_win), improved=improved, guess_rmse_mm=guess_rmse)
 
 

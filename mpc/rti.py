@@ -23,7 +23,7 @@ slacks s. Every sample:
    variables): ``min ½ dᵀ(2(JZ)ᵀ(JZ) + δI)d + (2(JZ)ᵀr + Zᵀc)ᵀd`` under the
    linearised temperature limit and the bounds, solved by ``daqp``.
 3. **Line search** on the nonlinear merit φ along the QP direction: the steps
-   :data:`STEP_LENGTHS` are simulated together (each integrator mapped over them)
+   ``settings.step_lengths`` are simulated together (each integrator mapped over them)
    and the one with the lowest φ is taken if it is below the start's, else the
    start is kept. The applied plan's predicted cost never rises. (Backtracking one
    step at a time through short-circuiting ``if_else`` cost more than simulating
@@ -43,14 +43,11 @@ import numpy as np
 
 from sma_casadi.compile import compiled
 
-__all__ = ["rti_step_function", "QP_RESIDUAL_TOLERANCE", "STEP_LENGTHS"]
+__all__ = ["rti_step_function", "QP_RESIDUAL_TOLERANCE"]
 
 #: A step whose QP optimality residual (relative to the gradient) exceeds this is a
 #: failed solve (the QP solver hit its iteration limit or a singular KKT system).
 QP_RESIDUAL_TOLERANCE = 1e-5
-
-#: Step lengths tried in turn by the line search (then 0: keep the shifted plan).
-STEP_LENGTHS = (1.0, 0.5, 0.25)
 
 #: Options per QP plugin (silent, no exceptions: failures are detected by the residual).
 QP_OPTIONS = {
@@ -151,7 +148,7 @@ def rti_step_function(problem) -> ca.Function:
         Provides the NLP symbols (``_nlp``, ``_residuals``, ``_linear_cost``), the
         bounds, the variable layout, the shooting integrators (``_disc.flows``),
         ``shift_matrices`` and the settings (``compile_stages``, ``qp_solver``,
-        ``line_search``, ``coast_fractions``, ``feedforward_start``,
+        ``line_search``, ``step_lengths``, ``coast_fractions``, ``feedforward_start``,
         ``branch_jacobians``, ``dual_warm_start``, ``regularisation``).
 
     Returns
@@ -305,13 +302,14 @@ def rti_step_function(problem) -> ca.Function:
     qp_residual = (stationarity + violation) / (1 + ca.mmax(ca.fabs(gradient)))
     du = ca.mtimes(place_u.T, ca.mtimes(z, d_free))
     if s.line_search:
-        lengths = ca.DM(STEP_LENGTHS).T
+        steps = tuple(s.step_lengths)
+        lengths = ca.DM(steps).T
         trial_u = ca.fmin(ca.fmax(ca.repmat(u_bar, 1, lengths.numel())
                                   + ca.mtimes(du, lengths), 0), 1)
         trial_w = simulate(trial_u, mapped=True)
         trial_merit = merit.map(lengths.numel())(trial_w, parameters)
         w_new, step_length = best_of(trial_w, trial_merit, w_bar, merit(w_bar, parameters),
-                                     STEP_LENGTHS)
+                                     steps)
     else:
         w_new = simulate(ca.fmin(ca.fmax(u_bar + du, 0), 1))
         step_length = ca.MX(1.0)

@@ -144,6 +144,31 @@ def test_plan_holding_at_the_top_of_a_reversal_cools():
     assert plan.power_fraction[0] == pytest.approx(hold, abs=0.02)  # the trap is real
 
 
+def test_guides_follow_the_direction_of_the_reference_across_a_reversal():
+    """Descending towards the bottom of a sine: after the bottom the wire must be heated.
+    The first rule (side of the measured position) kept the cooling guide on there."""
+    import casadi as ca
+
+    from mpc.nmpc import guide_switches
+
+    reference = ca.DM([4.5, 4.4, 3.0, 1.5, 1.0, 1.5, 3.0])  # node 0 = now
+    heat, cool = (np.ravel(ca.DM(v)) for v in guide_switches(reference, 4.5, 0.05))
+    np.testing.assert_array_equal(cool[1:], [1, 1, 1, 1, 0, 0])
+    np.testing.assert_array_equal(heat[1:], [0, 0, 0, 0, 1, 1])
+    heat, cool = (np.ravel(ca.DM(v)) for v in guide_switches(reference, 4.5, 0.05,
+                                                              "measured"))
+    np.testing.assert_array_equal(cool[1:], [1, 1, 1, 1, 1, 1])  # the wrong way
+    assert not heat.any()
+    # Node 1 compares with the measurement, beyond the deadband: far below the
+    # reference (the cold start) it heats even where the reference falls.
+    heat, _ = (np.ravel(ca.DM(v)) for v in guide_switches(reference, 0.0, 0.05))
+    assert heat[1] == 1
+    heat, cool = (np.ravel(ca.DM(v)) for v in guide_switches(reference, 4.42, 0.05))
+    assert heat[1] == cool[1] == 0
+    with pytest.raises(ValueError, match="guide_rule"):
+        guide_switches(reference, 4.5, 0.05, "nearest")
+
+
 def test_node_reference_averages_over_the_interval():
     problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=4, interval=0.05))
     preview = np.arange(problem.preview_length, dtype=float)
