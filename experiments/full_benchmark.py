@@ -15,7 +15,10 @@ rows appear when ``<gains-dir>/<preset>_<controller>.json`` or
 the plant h0 ±10 % and μ± + 2 °C while the controllers keep the nominal model
 at ``--mismatch-freqs`` (with ``--mismatch-oracle`` also the oracle, which knows
 the true plant: it is the limit, not a controller). The oracle starts from the
-best run of the same scenario.
+best run of the same scenario and tracks the optimised part of the run (the
+lead-in before the window and the window); ``oracle_window`` minimises the
+window's error alone (``OracleSettings.lead_weight = 0``), the strict bound on
+the metric, which exploits the window's start (see :mod:`mpc.oracle`).
 
 Writes ``<out-dir>/full_benchmark.json`` (BENCH.json rows plus ``preset``,
 ``scenario``, ``cold_solve_ms``), ``full_benchmark.md`` and
@@ -67,7 +70,7 @@ def build(name, model_params, plant_params, limits, gains, freq, guess=None):
     and starts from ``guess``, the best controller's voltage on the same run)."""
     if name == "nmpc":
         return NMPCController(model_params, limits)
-    if name == "oracle":
+    if name in ("oracle", "oracle_window"):
         # Ipopt optimises a model with 2 RK4 steps per sample (the playback is on the
         # exact plant and never worse than the best run it starts from), over the
         # window and the 5 cooling time constants before it (enough to reach any
@@ -75,14 +78,17 @@ def build(name, model_params, plant_params, limits, gains, freq, guess=None):
         # exact Hessian on one block per sample (in development runs at 1 Hz, 150
         # iterations stopped far short of 600). Slower runs: coarser blocks and a
         # limited-memory Hessian keep Ipopt to about a minute per attempt.
+        # oracle_window: only the window's error counts (lead_weight 0), the strict
+        # bound on the metric, which exploits the window's start (mpc/oracle.py).
         period = Sine(freq).period
+        weight = {"lead_weight": 0.0} if name == "oracle_window" else {}
         lead = max(period, 5 * cooling_time_constant(plant_params))
         settings = (OracleSettings(max_iter=100, substeps=2, window_intervals=500,
                                    lead_intervals=100, hessian="limited-memory",
-                                   lead_time=lead)
+                                   lead_time=lead, **weight)
                     if period > 10.0 else
                     OracleSettings(max_iter=600 if period <= 2.0 else 300, substeps=2,
-                                   window_intervals=1000, lead_time=lead))
+                                   window_intervals=1000, lead_time=lead, **weight))
         return OracleController(plant_params, limits, settings, reference=Sine(freq),
                                 guess_voltage=guess)
     kind = name.removesuffix("_tuned")
@@ -112,7 +118,7 @@ def run_one(name, model_params, plant_params, limits, gains, freq, guess=None):
     row = {"controller": name, "freq_hz": float(freq), **m.to_dict(),
            "solve_time_ms": step_time_stats(times), "failures": int(run.failures),
            "build_time_s": build_time, "cold_solve_ms": cold}
-    if name == "oracle":
+    if name.startswith("oracle"):
         solution = controller.solution
         row.update(oracle_status=solution.status, oracle_improved=solution.improved,
                    oracle_guess_rmse_mm=solution.guess_rmse_mm,
@@ -197,7 +203,7 @@ def main(argv=None):
     parser.add_argument("--gains-dir", default="out/tuned")
     parser.add_argument("--presets", default="paper,flexinol_381um")
     parser.add_argument("--freqs", help="comma-separated [Hz] (default: the nine of the issue)")
-    parser.add_argument("--controllers", default="pid,cascade,nmpc,oracle")
+    parser.add_argument("--controllers", default="pid,cascade,nmpc,oracle,oracle_window")
     parser.add_argument("--quick", action="store_true",
                         help="paper only, 0.2/1/2 Hz, no mismatch run")
     parser.add_argument("--no-mismatch", action="store_true")
@@ -230,19 +236,21 @@ def main(argv=None):
             scenarios["h0-10%,mu+2C"] = nominal.replace(h0=0.9 * nominal.h0, **shift)
         # Every controller runs before the oracle, whose initial guess is the best run
         # (lowest RMSE) of this scenario and frequency.
-        names = sorted(names, key=lambda n: n == "oracle")
+        names = sorted(names, key=lambda n: n.startswith("oracle"))
         for scenario, plant in scenarios.items():
             guesses = {}
             run_freqs = freqs if scenario == "nominal" else tuple(
                 f for f in (float(x) for x in args.mismatch_freqs.split(",")) if f in freqs)
             for name in names:
-                if name == "oracle" and scenario != "nominal" and not args.mismatch_oracle:
+                if (name.startswith("oracle") and scenario != "nominal"
+                        and not args.mismatch_oracle):
                     continue
                 for freq in run_freqs:
                     row, run = run_one(name, nominal, plant, limits, gains, freq,
                                        guesses.get(freq, (None, None))[1])
                     best = guesses.get(freq)
-                    if name != "oracle" and (best is None or row["rmse_mm"] < best[0]):
+                    if not name.startswith("oracle") and (best is None
+                                                          or row["rmse_mm"] < best[0]):
                         guesses[freq] = (row["rmse_mm"], run.voltage)
                     row = {"preset": preset_name, "scenario": scenario, **row}
                     rows.append(row)

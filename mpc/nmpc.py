@@ -60,7 +60,7 @@ from .transcription import MultipleShooting
 
 __all__ = ["NMPCSettings", "NMPC", "NMPCPlan", "NMPCController", "bench_factory",
            "SOLVERS", "cooling_time_constant", "curve_temperatures", "graded_multiples",
-           "guide_switches"]
+           "guide_switches", "voltage_of_power"]
 
 #: Solver presets (``settings.solver`` picks one).
 SOLVERS = ("rti", "sqp-qrqp", "sqp-osqp", "ipopt", "fatrop")
@@ -69,10 +69,37 @@ SOLVERS = ("rti", "sqp-qrqp", "sqp-osqp", "ipopt", "fatrop")
 #: iteration limit by design.
 ACCEPTED_STATUS = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level",
                              "Maximum_Iterations_Exceeded", "SUCCESS"})
-_POWER_FLOOR = 1e-6  # v = vmax √(max(u, 0) + floor): d(v²)/du ≠ 0 at u = 0, never NaN
+_POWER_FLOOR = 1e-6  # v = vmax √(u + floor): d(v²)/du ≠ 0 at u = 0, never NaN
 #: Sane box for the warm-start states [°C]: a wild QP step must not poison the next
 #: linearisation (exp/erf overflow); the measured x_0 is never clipped in T.
 _T_WARM_BOX = (-50.0, 300.0)
+
+
+def voltage_of_power(power_fraction, vmax: float, floor: float):
+    """v = vmax √(u + floor) for the normalised power u ≥ 0 (and vmax √floor below 0).
+
+    ``if_else``, not ``fmax(u, 0)``: CasADi differentiates ``fmax`` at the tie u = 0
+    as ½, and the plan sits at u = 0 wherever it coasts. With half the slope there,
+    every Gauss–Newton step that restarts the heating after a coast doubled the power
+    it asked for, raised the cost, and the line search kept the start (at the top of
+    the 0.5 Hz sine on ``paper`` the plan then stayed at the shifted one for several
+    samples and the wire came down late).
+
+    Parameters
+    ----------
+    power_fraction : casadi.SX or casadi.MX
+        u = (v / vmax)².
+    vmax : float
+        [V].
+    floor : float
+        Keeps d(v²)/du finite and the square root real at u = 0.
+
+    Returns
+    -------
+    casadi.SX or casadi.MX
+        [V].
+    """
+    return vmax * ca.sqrt(ca.if_else(power_fraction >= 0, power_fraction, 0) + floor)
 
 
 def graded_multiples(horizon: int, total: int) -> list[int]:
@@ -456,7 +483,7 @@ class NMPC:
         vmax, n = self.limits.vmax, s.horizon
         x = ca.SX.sym("x", 2)
         u = ca.SX.sym("u")
-        voltage = vmax * ca.sqrt(ca.fmax(u, 0) + _POWER_FLOOR)
+        voltage = voltage_of_power(u, vmax, _POWER_FLOOR)
         dynamics = ca.Function("sma_power_dynamics", [x, u],
                                [self.model.dynamics(x, voltage, theta)])
         disc = s.transcription.discretise(dynamics, 2, 1, self.intervals)

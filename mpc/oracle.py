@@ -2,19 +2,20 @@
 
 One optimisation over the whole run with full knowledge of the reference and the
 exact plant model (the plant's own RK4 step, same sample time, same limits
-0 ≤ v ≤ vmax and T ≤ tmax as a hard constraint), minimising the benchmark's own
-metric, the squared position error over the last full period. No controller
-with the same limits can do better (up to the solver finding a local optimum).
+0 ≤ v ≤ vmax and T ≤ tmax as a hard constraint), minimising the squared position
+error over the run; the benchmark reports it, like every row, over the last full
+period. With ``OracleSettings.lead_weight = 0`` only that period counts, which no
+controller with the same limits can beat (up to the solver finding a local
+optimum), but which exploits the scoring window (see ``lead_weight``).
 
 Tractability on long runs (0.005 Hz: 40 000 samples): the input is piecewise
 constant on blocks of samples, at most ``window_intervals`` blocks over the
 metrics window and ``lead_intervals`` blocks over the lead-in before it. Where
 a block is one sample (the window of every run at ≥ 0.05 Hz with the defaults)
-the oracle is an exact lower bound; on coarser blocks it is a bound for
-controllers restricted to those blocks, which at those slow references is a
-negligible restriction. Each block's position error is summed over every
-sample inside it, and T ≤ tmax is imposed at block boundaries (under a constant
-input the temperature is monotone within a block).
+the input is free at every sample, as a controller's; coarser blocks restrict
+it, which at those slow references is a negligible restriction. Each block's
+position error is summed over every sample inside it, and T ≤ tmax is imposed at
+block boundaries (under a constant input the temperature is monotone within a block).
 
 The initial guess is a feasible closed-loop run on the same plant and reference
 (the NMPC's when given — the benchmark passes its run —, else the cascade PID's;
@@ -41,6 +42,8 @@ from sma_casadi.controllers import ControllerLimits
 from sma_casadi.model import ModelSettings, SMAModel
 from sma_casadi.parameters import Parameters
 from sma_casadi.reference import Sine
+
+from .nmpc import voltage_of_power
 
 __all__ = ["OracleSettings", "OracleSolution", "solve_oracle", "OracleController",
            "bench_factory"]
@@ -88,6 +91,16 @@ class OracleSettings:
         optimum differs from run to run (in development runs on ``paper``, at 1 Hz
         1e-5 did and 1e-3 and 0.1 did not, at 2 Hz 1e-3 did and 1e-5 did not), so
         all are tried (the time adds up).
+    lead_weight : float
+        Weight of the squared error over the optimised part before the window,
+        relative to the window's. 1 (the default): the oracle tracks the whole
+        optimised run, as a controller does. 0: only the window counts, a strict
+        bound on the benchmark's metric, but not what the wire allows while it
+        tracks: on ``paper`` at 0.5 Hz that oracle left the wire 4.4 mm above the
+        reference for the second before the window, to arrive at the window's start
+        from above, on the cooling curve; heating from there, the wire rises on an
+        inner branch of the hysteresis, 4 °C cooler than after a full reversal, and
+        the next top needs less cooling (docs/nmpc.md, "Oracle").
     verbose : bool
         Print Ipopt's iterations.
     """
@@ -102,6 +115,7 @@ class OracleSettings:
     hessian: str = "exact"
     lead_time: float | None = None
     mu_init: tuple = (1e-5, 1e-3)
+    lead_weight: float = 1.0
     verbose: bool = False
 
 
@@ -151,7 +165,7 @@ def _block_function(samples: int, sample_time: float, vmax: float, switch_smooth
     r = ca.SX.sym("r", samples)
     theta = ca.SX.sym("theta", model.n_parameters)
     p = SMAModel.unpack(theta)
-    voltage = vmax * ca.sqrt(ca.fmax(u, 0) + _POWER_FLOOR)
+    voltage = voltage_of_power(u, vmax, _POWER_FLOOR)
     sse = 0
     xk = x
     for i in range(samples):
@@ -243,7 +257,8 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
         x_next, sse = block(X[:, idx], U[:, idx], refs, np.tile(np.asarray(theta)[:, None],
                                                                 (1, len(idx))))
         opti.subject_to(X[:, [b + 1 for b in idx]] == x_next)
-        weights = np.array([1.0 if edges[b] >= lead else 0.0 for b in idx])
+        weights = np.array([1.0 if edges[b] >= lead else settings.lead_weight
+                            for b in idx])
         cost += ca.dot(ca.DM(weights), sse.T)
     cost = cost / window_samples
     # A tiny regulariser on input changes keeps the lead-in (unweighted) well posed.

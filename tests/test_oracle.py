@@ -70,3 +70,22 @@ def test_lead_time_replays_the_guess_before_the_optimised_part():
     np.testing.assert_allclose(run.position, oracle.solution.position, atol=1e-6)
     assert _window_rmse(run) <= _window_rmse(cascade) + 1e-9
     assert oracle.solution.improved and _window_rmse(run) < _window_rmse(cascade) - 1e-3
+
+
+def test_lead_weight_zero_counts_the_window_alone():
+    """``lead_weight=0``: the strict bound on the window's metric, careless before it;
+    the default also tracks over the optimised lead-in, at a small cost in the window."""
+    loop = ClosedLoopSettings(duration=N * TS)
+    cascade = run_closed_loop(default_controller("cascade", PARAMS, LIMITS), PARAMS,
+                              Short(2.0), loop)
+    lead_in = slice(N - WINDOW - 30, N - WINDOW)
+    results = {}
+    for weight in (0.0, 1.0):
+        settings = OracleSettings(max_iter=40, lead_time=0.3, substeps=2, lead_weight=weight)
+        oracle = OracleController(PARAMS, LIMITS, settings, reference=Short(2.0),
+                                  guess_voltage=cascade.voltage)
+        run = run_closed_loop(oracle, PARAMS, Short(2.0), loop)
+        error = run.position - run.reference
+        results[weight] = (_window_rmse(run), float(np.sqrt(np.mean(error[lead_in] ** 2))))
+    assert results[0.0][0] <= results[1.0][0] + 1e-9
+    assert results[1.0][1] < 0.9 * results[0.0][1]
