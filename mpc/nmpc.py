@@ -171,8 +171,8 @@ def guide_switches(reference, position_now, deadband: float, rule: str = "direct
     the wrong way: descending towards the bottom of a sine, the nodes after it are
     still below the measured position, so the cooling guide held their temperature
     down where the wire has to be heated, and the plan's reheat came late (median
-    RMSE at 1 Hz on ``paper``, ``experiments/nmpc_robustness.py``: 0.32 mm with
-    ``measured``, 0.19 mm with ``direction``; docs/nmpc.md).
+    RMSE at 1 Hz on ``paper``, ``experiments/nmpc_robustness.py``: 0.290 mm with
+    ``measured``, 0.181 mm with ``direction``; docs/nmpc.md).
 
     Parameters
     ----------
@@ -289,7 +289,16 @@ class NMPCSettings:
         of the prediction and for temperatures between nodes.
     switch_smoothing : float
         Width ε [°C/s] of the heating/cooling switch in the prediction model
-        (the plant uses a sharper one); a wider switch keeps the NLP smooth.
+        (the plant's is 0.01). On slow references the wire cools at ~1 °C/s, and a
+        wide switch mixes the flat heating branch into the predicted cooling: the
+        plan cooled too far and the wire ran 0.1–0.3 mm below the descending
+        reference. ``paper``, 0.005 / 0.01 / 0.02 / 0.05 Hz: RMSE 0.155 / 0.154 /
+        0.148 / 0.080 mm with 0.5 (the earlier default), 0.039 / 0.108 / 0.054 /
+        0.012 with 0.2 (``experiments/full_benchmark.py`` before and after the
+        change); at 0.5 and 1 Hz the median RMSE of ``experiments/nmpc_robustness.py``
+        is the same within 0.001 mm. The real-time iteration's
+        Jacobians are one-sided (``branch_jacobians``), so a sharp switch does not
+        make its QPs harder.
     regularisation : float
         Added to the diagonal of the Gauss–Newton Hessian (a Levenberg–Marquardt
         damping of the step); keeps the QP strictly convex in every variable.
@@ -353,7 +362,7 @@ class NMPCSettings:
     temperature_penalty: float = 1e3
     slack_weight: float = 1.0
     temperature_margin: float = 0.5
-    switch_smoothing: float = 0.5
+    switch_smoothing: float = 0.2
     regularisation: float = 1e-8
     fallback_infeasibility: float = 50.0
     jit: bool = False
