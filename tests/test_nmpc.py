@@ -169,6 +169,20 @@ def test_guides_follow_the_direction_of_the_reference_across_a_reversal():
         guide_switches(reference, 4.5, 0.05, "nearest")
 
 
+def test_power_has_its_full_slope_at_zero():
+    """v² = vmax² (u + floor) has slope vmax² at u = 0, where every coasting plan sits
+    (``fmax(u, 0)`` gave ½ there, and each step restarting the heating overshot)."""
+    import casadi as ca
+
+    from mpc.nmpc import voltage_of_power
+
+    u = ca.SX.sym("u")
+    slope = ca.Function("slope", [u], [ca.jacobian(voltage_of_power(u, 10.0, 1e-6) ** 2, u)])
+    assert float(slope(0.0)) == pytest.approx(100.0)
+    assert float(slope(0.3)) == pytest.approx(100.0)
+    assert float(voltage_of_power(ca.DM(-0.5), 10.0, 1e-6)) == pytest.approx(10.0 * 1e-3)
+
+
 def test_node_reference_averages_over_the_interval():
     problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=4, interval=0.05))
     preview = np.arange(problem.preview_length, dtype=float)
