@@ -171,8 +171,8 @@ def guide_switches(reference, position_now, deadband: float, rule: str = "direct
     the wrong way: descending towards the bottom of a sine, the nodes after it are
     still below the measured position, so the cooling guide held their temperature
     down where the wire has to be heated, and the plan's reheat came late (median
-    RMSE at 1 Hz on ``paper``, ``experiments/nmpc_robustness.py``: 0.290 mm with
-    ``measured``, 0.181 mm with ``direction``; docs/nmpc.md).
+    RMSE at 1 Hz on ``paper``, ``experiments/nmpc_robustness.py``: 0.351 mm with
+    ``measured``, 0.182 mm with ``direction``; docs/nmpc.md).
 
     Parameters
     ----------
@@ -325,10 +325,10 @@ class NMPCSettings:
     step_lengths : tuple of float
         ``rti``: the steps along the Gauss–Newton direction tried together by the
         line search (then 0: keep the start). Far from the linearisation point (a
-        reversal late in the horizon) the full step often raises the cost and a
-        short one lowers it: with 0.1 added to (1, ½, ¼) the worst of the 18 runs
-        of ``experiments/nmpc_robustness.py`` at 0.5 Hz on ``paper`` went from
-        0.049 to 0.035 mm at the same step time.
+        reversal late in the horizon) the full step can raise the cost where a
+        short one lowers it. ``experiments/nmpc_robustness.py`` on ``paper``, worst
+        of 18 runs at 0.2 Hz: 0.004 mm with 0.1 added to (1, ½, ¼), 0.014 mm
+        without; the same at 0.5 and 1 Hz (docs/nmpc.md).
     coast_fractions : tuple of float
         ``rti`` with the line search: the shifted plan competes (on the nonlinear
         cost) with copies of it whose power is off over these fractions of the
@@ -339,8 +339,10 @@ class NMPCSettings:
         ``rti`` with the line search: the quasi-static feedforward (the steady-state
         power at the major-curve temperature of each node's reference, heating curve
         where the reference rises) and its coasted copies also compete as starts.
-        At 1 Hz on ``paper`` the median RMSE of ``experiments/nmpc_robustness.py``
-        is 0.32 mm with it, 0.56 mm without (docs/nmpc.md).
+        Since the power-derivative fix (:func:`voltage_of_power`) it matters little
+        on ``paper``: median RMSE of ``experiments/nmpc_robustness.py`` 0.003 mm with
+        it, 0.006 without at 0.2 Hz, the same at 0.5 and 1 Hz (before the fix it
+        halved the error at 1 Hz; docs/nmpc.md).
     """
 
     horizon: int = 20

@@ -27,7 +27,7 @@ slacks s. Every sample:
    and the one with the lowest φ is taken if it is below the start's, else the
    start is kept. The applied plan's predicted cost never rises. (Backtracking one
    step at a time through short-circuiting ``if_else`` cost more than simulating
-   all three: CasADi evaluates the branches as nested Function calls.)
+   all of them: CasADi evaluates the branches as nested Function calls.)
 4. **Shift** the accepted solution (primal and dual) by one sample.
 
 The stage integrators and their Jacobians (one interval, a few hundred operations)
