@@ -1,9 +1,9 @@
 """The full controller benchmark: PID, cascade (default and tuned), NMPC and the oracle.
 
-    python experiments/full_benchmark.py                    # everything (~40 min)
+    python experiments/full_benchmark.py                    # everything (~2.5 h in one process)
     python experiments/full_benchmark.py --quick            # 3 frequencies, paper, no mismatch
     python experiments/full_benchmark.py --gains-dir out/tuned --out-dir out/full_benchmark
-    python experiments/full_benchmark.py --presets paper --out-dir out/fb_paper &   # one per core
+    python experiments/full_benchmark.py --presets paper --out-dir out/fb_paper &  # ~75 min each
     python experiments/full_benchmark.py --presets flexinol_381um --out-dir out/fb_thick
     python experiments/full_benchmark.py --merge out/fb_paper out/fb_thick  # -> out/full_benchmark
 
