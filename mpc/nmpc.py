@@ -254,8 +254,8 @@ class NMPCSettings:
     qp_solver : str
         The QP solver of ``rti`` (a CasADi conic plugin, see :data:`mpc.rti.QP_OPTIONS`).
         ``daqp`` by measurement (``benchmarks/nmpc_solvers.py``): ``qrqp`` reports
-        convergence on these QPs with bounds violated (|pr| ≈ 3), ``qpoases`` is slower
-        and tracked worse, ``osqp`` is much slower.
+        convergence on these QPs with bounds violated (|pr| ≈ 3), ``qpoases`` gives
+        the same steps slightly slower, ``osqp`` is much slower.
     max_iter : int
         Iteration limit per sample of the ``sqp-*`` solvers (1: the same QP as
         ``rti``; also what :meth:`NMPC.codegen_function` uses); Ipopt and fatrop
