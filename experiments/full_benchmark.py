@@ -17,8 +17,9 @@ at ``--mismatch-freqs`` (with ``--mismatch-oracle`` also the oracle, which knows
 the true plant: it is the limit, not a controller). The oracle starts from the
 best run of the same scenario and tracks the optimised part of the run (the
 lead-in before the window and the window); ``oracle_window`` minimises the
-window's error alone (``OracleSettings.lead_weight = 0``), the strict bound on
-the metric, which exploits the window's start (see :mod:`mpc.oracle`).
+window's error alone (``OracleSettings.lead_weight = 0``), a bound on the
+metric itself as far as Ipopt finds it, which exploits the window's start (see
+:mod:`mpc.oracle`).
 
 Writes ``<out-dir>/full_benchmark.json`` (BENCH.json rows plus ``preset``,
 ``scenario``, ``cold_solve_ms``), ``full_benchmark.md`` and

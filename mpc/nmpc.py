@@ -164,41 +164,50 @@ def guide_switches(reference, position_now, deadband: float, rule: str = "direct
 
     ``direction``: node 1 compares its reference with the measured position (beyond
     ``deadband``, the noise of the sensor); every later node with the reference at
-    the node before it. The wire follows the reference along the branch of the
-    reference's own direction, so after a reversal within the horizon the guide
-    changes side with it. ``measured`` (the first version, kept for comparison):
-    every node compares with the measured position. Across a reversal that pulls
-    the wrong way: descending towards the bottom of a sine, the nodes after it are
-    still below the measured position, so the cooling guide held their temperature
-    down where the wire has to be heated, and the plan's reheat came late (median
-    RMSE at 1 Hz on ``paper``, ``experiments/nmpc_robustness.py``: 0.351 mm with
-    ``measured``, 0.182 mm with ``direction``; docs/nmpc.md).
+    the node before it, and keeps the previous node's switches where the two are
+    equal (a held reference after a step keeps the step's guide). The wire follows
+    the reference along the branch of the reference's own direction, so after a
+    reversal within the horizon the guide changes side with it. ``measured`` (the
+    first version, kept for comparison): every node compares with the measured
+    position. Across a reversal that pulls the wrong way: descending towards the
+    bottom of a sine, the nodes after it are still below the measured position, so
+    the cooling guide held their temperature down where the wire has to be heated,
+    and the plan's reheat came late (median RMSE at 1 Hz on ``paper``,
+    ``experiments/nmpc_robustness.py``: 0.351 mm with ``measured``, 0.182 mm with
+    ``direction``; docs/nmpc.md).
 
     Parameters
     ----------
     reference : casadi.SX or casadi.DM
-        Node references (N + 1) [mm]; node 0 is now (its switches are unused).
+        Node references, a column of N + 1 ≥ 2 [mm]; node 0 is now (its switches
+        are those of node 1).
     position_now : casadi.SX or float
         Measured position [mm].
     deadband : float
-        [mm].
+        [mm]: ``direction`` at node 1, ``measured`` at every node.
     rule : {"direction", "measured"}
+        The rule (see above).
 
     Returns
     -------
-    (heat, cool)
-        Same shape as ``reference``.
+    heat, cool : casadi.SX or casadi.DM
+        Columns like ``reference``: 1 where the heating (cooling) guide is on.
     """
     n = reference.numel() - 1
-    if rule == "direction":
-        before = ca.vertcat(position_now, position_now, reference[1:n])
-        band = ca.DM([deadband] * 2 + [0.0] * (n - 1))
-    elif rule == "measured":
-        before, band = ca.repmat(position_now, n + 1, 1), ca.DM([deadband] * (n + 1))
-    else:
+    if n < 1 or reference.size2() != 1:
+        raise ValueError("guide_switches: reference must be a column of at least 2 nodes")
+    if rule == "measured":
+        return (ca.if_else(reference > position_now + deadband, 1.0, 0.0),
+                ca.if_else(reference < position_now - deadband, 1.0, 0.0))
+    if rule != "direction":
         raise ValueError(f"guide_rule must be 'direction' or 'measured', not {rule!r}")
-    return (ca.if_else(reference > before + band, 1.0, 0.0),
-            ca.if_else(reference < before - band, 1.0, 0.0))
+    heat = [ca.if_else(reference[1] > position_now + deadband, 1.0, 0.0)]
+    cool = [ca.if_else(reference[1] < position_now - deadband, 1.0, 0.0)]
+    for k in range(2, n + 1):
+        rising, falling = reference[k] > reference[k - 1], reference[k] < reference[k - 1]
+        heat.append(ca.if_else(rising, 1.0, ca.if_else(falling, 0.0, heat[-1])))
+        cool.append(ca.if_else(falling, 1.0, ca.if_else(rising, 0.0, cool[-1])))
+    return ca.vertcat(heat[0], *heat), ca.vertcat(cool[0], *cool)
 
 
 def cooling_time_constant(params: Parameters) -> float:
@@ -274,8 +283,9 @@ class NMPCSettings:
         w_g [1/°C²] on the one-sided distance to the heating (cooling) curve
         temperature of the reference; breaks the flat dead zones of the hysteresis.
     guide_deadband : float
-        The guides are on at node 1 only where its reference differs from the
-        measured position by more than this [mm].
+        The guides are on only where the reference differs from the measured
+        position by more than this [mm] (``direction``: at node 1, whose switches
+        later nodes inherit while the reference holds; ``measured``: every node).
     guide_rule : {"direction", "measured"}
         Which guide is on at each node (:func:`guide_switches`): ``direction`` of
         the reference (the default), or the side of the measured position (the
@@ -293,10 +303,12 @@ class NMPCSettings:
         wide switch mixes the flat heating branch into the predicted cooling: the
         plan cooled too far and the wire ran 0.1–0.3 mm below the descending
         reference. ``paper``, 0.005 / 0.01 / 0.02 / 0.05 Hz: RMSE 0.155 / 0.154 /
-        0.148 / 0.080 mm with 0.5 (the earlier default), 0.039 / 0.108 / 0.054 /
-        0.012 with 0.2 (``experiments/full_benchmark.py`` before and after the
-        change); at 0.5 and 1 Hz the median RMSE of ``experiments/nmpc_robustness.py``
-        is the same within 0.001 mm. The real-time iteration's
+        0.148 / 0.080 mm with 0.5 (the earlier default; ``experiments/full_benchmark.py``
+        at commit fa31dfc, with the direction guides and the power-derivative fix),
+        0.039 / 0.108 / 0.054 / 0.012 with 0.2 (session 2, commit 8b8618b, had
+        0.024 / 0.104 / 0.039 / 0.074 with the old guides); at 0.5 and 1 Hz the
+        median RMSE of ``experiments/nmpc_robustness.py`` is the same within
+        0.001 mm. The real-time iteration's
         Jacobians are one-sided (``branch_jacobians``), so a sharp switch does not
         make its QPs harder.
     regularisation : float
@@ -452,6 +464,10 @@ class NMPC:
                              f"{ts} s")
         self.interval = interval
         self.steps_per_interval = int(round(ratio))
+        if s.line_search and s.solver == "rti" and not (
+                s.step_lengths and all(0 < a <= 1 for a in s.step_lengths)):
+            raise ValueError(f"step_lengths must be a non-empty tuple of steps in (0, 1], "
+                             f"not {s.step_lengths!r}")
         if s.grid not in ("uniform", "graded"):
             raise ValueError(f"grid must be 'uniform' or 'graded', not {s.grid!r}")
         multiples = ([1] + [self.steps_per_interval] * (s.horizon - 1) if s.grid == "uniform"

@@ -93,7 +93,9 @@ class OracleSettings:
         all are tried (the time adds up).
     lead_weight : float
         Weight of the squared error over the optimised part before the window,
-        relative to the window's. 1 (the default): the oracle tracks the whole
+        relative to the window's (attempts are still kept, and compared with the
+        guess, by the window's RMSE: the oracle is never worse than its guess on the
+        benchmark's metric). 1 (the default): the oracle tracks the whole
         optimised run, as a controller does. 0: only the window counts, a strict
         bound on the benchmark's metric, but not what the wire allows while it
         tracks: on ``paper`` at 0.5 Hz that oracle left the wire 4.4 mm above the
@@ -261,7 +263,7 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
                             for b in idx])
         cost += ca.dot(ca.DM(weights), sse.T)
     cost = cost / window_samples
-    # A tiny regulariser on input changes keeps the lead-in (unweighted) well posed.
+    # A tiny regulariser on input changes keeps the lead-in well posed (with lead_weight 0).
     cost += 1e-6 * ca.sumsqr(U[:, 1:] - U[:, :-1])
     opti.minimize(cost)
     opti.subject_to(opti.bounded(0, U, 1))
@@ -356,8 +358,9 @@ class OracleController:
     solve_time : float
         Wall time of the whole-run solve [s] (spent in :meth:`prepare`).
     failures : int
-        1 when Ipopt did not converge (the solution is then the better of its last
-        iterate and the guess).
+        1 when the attempt kept (else the last attempt) did not converge; the
+        solution is then the best played-back attempt or, if none beat it on the
+        window, the guess.
     """
 
     preview_length = 1

@@ -167,6 +167,10 @@ def test_guides_follow_the_direction_of_the_reference_across_a_reversal():
     assert heat[1] == cool[1] == 0
     with pytest.raises(ValueError, match="guide_rule"):
         guide_switches(reference, 4.5, 0.05, "nearest")
+    # A held reference after a step keeps the step's guide at every node.
+    heat, cool = (np.ravel(ca.DM(v)) for v in guide_switches(ca.DM([6.0, 2, 2, 2]), 6.0, 0.05))
+    np.testing.assert_array_equal(cool, [1, 1, 1, 1])
+    assert not heat.any()
 
 
 def test_power_has_its_full_slope_at_zero():
@@ -289,3 +293,10 @@ def test_feedforward_start_holds_the_wire_at_the_reference():
         x = np.asarray(step(x, LIMITS.vmax * np.sqrt(u), PARAMS.to_vector())).ravel()
     assert abs(x[0] - temperature) < 1.0
     assert abs(8.0 * (1 - x[1]) - 4.0) < 0.3
+
+
+def test_empty_step_lengths_are_refused():
+    with pytest.raises(ValueError, match="step_lengths"):
+        NMPC(PARAMS, LIMITS, NMPCSettings(step_lengths=()))
+    with pytest.raises(ValueError, match="step_lengths"):
+        NMPC(PARAMS, LIMITS, NMPCSettings(step_lengths=(1.0, 1.5)))
