@@ -196,13 +196,13 @@ def guide_switches(reference, position_now, deadband: float, rule: str = "direct
     n = reference.numel() - 1
     if n < 1 or reference.size2() != 1:
         raise ValueError("guide_switches: reference must be a column of at least 2 nodes")
-    if rule == "measured":
-        return (ca.if_else(reference > position_now + deadband, 1.0, 0.0),
-                ca.if_else(reference < position_now - deadband, 1.0, 0.0))
-    if rule != "direction":
+    if rule not in ("direction", "measured"):
         raise ValueError(f"guide_rule must be 'direction' or 'measured', not {rule!r}")
-    heat = [ca.if_else(reference[1] > position_now + deadband, 1.0, 0.0)]
-    cool = [ca.if_else(reference[1] < position_now - deadband, 1.0, 0.0)]
+    measured = (ca.if_else(reference > position_now + deadband, 1.0, 0.0),
+                ca.if_else(reference < position_now - deadband, 1.0, 0.0))
+    if rule == "measured":
+        return measured
+    heat, cool = [measured[0][1]], [measured[1][1]]  # node 1 is measured either way
     for k in range(2, n + 1):
         rising, falling = reference[k] > reference[k - 1], reference[k] < reference[k - 1]
         heat.append(ca.if_else(rising, 1.0, ca.if_else(falling, 0.0, heat[-1])))

@@ -290,7 +290,7 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
     guess_position, guess_temperature, guess_rmse, _ = playback(guess_states)
     voltage, position, temperature, rmse = (guess_voltage, guess_position, guess_temperature,
                                             guess_rmse)
-    improved, status, kept_status, elapsed = False, "not solved", None, 0.0
+    status, kept_status, elapsed = "not solved", None, 0.0  # kept: the attempt applied
     for mu_init in settings.mu_init:
         opti.solver("ipopt", {"print_time": False},
                     {"print_level": 5 if settings.verbose else 0, "sb": "yes",
@@ -310,10 +310,11 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
         if feasible and trial_rmse <= rmse:
             voltage, position, temperature, rmse = (trial, trial_position, trial_temperature,
                                                     trial_rmse)
-            improved, kept_status = True, status
+            kept_status = status
     return OracleSolution(voltage=voltage, position=position, temperature=temperature,
                           rmse_mm=rmse, status=kept_status or status, solve_time_s=elapsed,
-                          blocks=(m_lead, m_win), improved=improved, guess_rmse_mm=guess_rmse)
+                          blocks=(m_lead, m_win), improved=kept_status is not None,
+                          guess_rmse_mm=guess_rmse)
 
 
 def _sine_from_preview(preview, sample_time):
