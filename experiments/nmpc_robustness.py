@@ -23,7 +23,7 @@ import argparse
 import ast
 import itertools
 import json
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 
@@ -51,9 +51,16 @@ def main(argv=None):
                         help="an NMPCSettings field for every run (repeatable)")
     args = parser.parse_args(argv)
     overrides = {}
+    known = {f.name for f in fields(NMPCSettings)} | {"max_substeps"}
     for item in args.set:
         name, _, value = item.partition("=")
-        value = ast.literal_eval(value)
+        if name not in known:
+            parser.error(f"--set {item!r}: {name!r} is not an NMPCSettings field "
+                         f"(nor max_substeps)")
+        try:
+            value = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            parser.error(f"--set {item!r}: the value must be a Python literal")
         if name == "max_substeps":
             name, value = "transcription", MultipleShooting(max_substeps=value)
         overrides[name] = value
