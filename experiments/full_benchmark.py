@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc.nmpc import NMPCController, cooling_time_constant
-from mpc.oracle import OracleController, OracleSettings
+from mpc.nmpc import NMPCController
+from mpc.oracle import OracleController, settings_for_period
 from sma_casadi.bench import machine_info, pid_factory, step_time_stats
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits, load_gains
@@ -72,24 +72,10 @@ def build(name, model_params, plant_params, limits, gains, freq, guess=None):
     if name == "nmpc":
         return NMPCController(model_params, limits)
     if name in ("oracle", "oracle_window"):
-        # Ipopt optimises a model with 2 RK4 steps per sample (the playback is on the
-        # exact plant and never worse than the best run it starts from), over the
-        # window and the 5 cooling time constants before it (enough to reach any
-        # state; the best run's input is replayed before them). Periods up to 10 s:
-        # exact Hessian on one block per sample (in development runs at 1 Hz, 150
-        # iterations stopped far short of 600). Slower runs: coarser blocks and a
-        # limited-memory Hessian keep Ipopt to about a minute per attempt.
-        # oracle_window: only the window's error counts (lead_weight 0), the strict
-        # bound on the metric, which exploits the window's start (mpc/oracle.py).
-        period = Sine(freq).period
-        weight = {"lead_weight": 0.0} if name == "oracle_window" else {}
-        lead = max(period, 5 * cooling_time_constant(plant_params))
-        settings = (OracleSettings(max_iter=100, substeps=2, window_intervals=500,
-                                   lead_intervals=100, hessian="limited-memory",
-                                   lead_time=lead, **weight)
-                    if period > 10.0 else
-                    OracleSettings(max_iter=600 if period <= 2.0 else 300, substeps=2,
-                                   window_intervals=1000, lead_time=lead, **weight))
+        # oracle_window: only the window's error counts (lead_weight 0), the bound on
+        # the metric itself, which exploits the window's start (mpc/oracle.py).
+        settings = settings_for_period(Sine(freq).period, plant_params,
+                                       0.0 if name == "oracle_window" else 1.0)
         return OracleController(plant_params, limits, settings, reference=Sine(freq),
                                 guess_voltage=guess)
     kind = name.removesuffix("_tuned")

@@ -43,10 +43,10 @@ from sma_casadi.model import ModelSettings, SMAModel
 from sma_casadi.parameters import Parameters
 from sma_casadi.reference import Sine
 
-from .nmpc import voltage_of_power
+from .nmpc import cooling_time_constant, voltage_of_power
 
 __all__ = ["OracleSettings", "OracleSolution", "solve_oracle", "OracleController",
-           "bench_factory"]
+           "bench_factory", "settings_for_period"]
 
 _POWER_FLOOR = 1e-9
 
@@ -119,6 +119,40 @@ class OracleSettings:
     mu_init: tuple = (1e-5, 1e-3)
     lead_weight: float = 1.0
     verbose: bool = False
+
+
+def settings_for_period(period: float, params: Parameters,
+                        lead_weight: float = 1.0) -> OracleSettings:
+    """The settings the full benchmark uses for a sinusoid of this period.
+
+    Ipopt optimises a model with 2 RK4 steps per sample (the playback is on the exact
+    plant) over the window and max(one period, 5 cooling time constants) before it
+    (enough to reach any state; the guess's input is replayed before them). Periods
+    up to 10 s: exact Hessian on one block per sample, up to 600 iterations at
+    periods ≤ 2 s (in development runs at 1 Hz, 150 iterations stopped far short of
+    600), 300 above. Slower runs: coarser blocks and a limited-memory Hessian keep
+    Ipopt to about a minute per attempt.
+
+    Parameters
+    ----------
+    period : float
+        [s].
+    params : Parameters
+        The plant (its cooling time constant sets the lead-in).
+    lead_weight : float
+        See :class:`OracleSettings` (0: the ``oracle_window`` of the full benchmark).
+
+    Returns
+    -------
+    OracleSettings
+    """
+    lead = max(period, 5 * cooling_time_constant(params))
+    if period > 10.0:
+        return OracleSettings(max_iter=100, substeps=2, window_intervals=500,
+                              lead_intervals=100, hessian="limited-memory", lead_time=lead,
+                              lead_weight=lead_weight)
+    return OracleSettings(max_iter=600 if period <= 2.0 else 300, substeps=2,
+                          window_intervals=1000, lead_time=lead, lead_weight=lead_weight)
 
 
 @dataclass
@@ -344,6 +378,7 @@ class OracleController:
         The exact plant (the oracle knows it).
     limits : ControllerLimits
     settings : OracleSettings, optional
+        Default: :func:`settings_for_period` of the run's period (the full benchmark's).
     reference : Sine, optional
         The run's reference (its ``period`` sets the window); default: recognised.
     duration : float, optional
@@ -371,7 +406,7 @@ class OracleController:
                  duration: float | None = None, guess_voltage=None, name: str = "oracle"):
         self.params = model_params
         self.limits = limits or ControllerLimits()
-        self.settings = settings or OracleSettings()
+        self.settings = settings
         self.reference = reference
         self.duration = duration
         self.guess_voltage = guess_voltage
@@ -401,7 +436,8 @@ class OracleController:
             guess = None
         start = _time.perf_counter()
         self.solution = solve_oracle(self.params, self.limits, reference, window,
-                                     settings=self.settings, guess_voltage=guess)
+                                     settings=self.settings or settings_for_period(
+                                         period, self.params), guess_voltage=guess)
         self.solve_time = _time.perf_counter() - start
         self.failures = int(self.solution.status not in ("Solve_Succeeded",
                                                          "Solved_To_Acceptable_Level"))
