@@ -133,7 +133,7 @@ def _feedforward(problem):
     target = ca.if_else(r_next >= r_now, heating, cooling)
     xi = 1 - r_next / stroke_mm
     resistance = SMAModel().resistance(ca.vertcat(target, xi), ca.DM(p.to_vector()))
-    loss = p.convection(target) * p.surface_area * (target - p.ambient_temperature)
+    loss = p.heat_loss(target)
     u = ca.fmin(ca.fmax(loss * resistance / problem.limits.vmax ** 2, 0), 1)
     return ca.Function("feedforward", [r_now, r_next], [u]).map(problem.settings.horizon)
 

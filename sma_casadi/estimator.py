@@ -37,6 +37,7 @@ import numpy as np
 from .controllers import CascadePIDController, ControllerLimits, SymbolicController
 from .data import ExperimentLog, write_csv
 from .errors import InputError
+from .hysteresis import curve_temperature
 from .model import ModelSettings, SMAModel
 from .parameters import Parameters
 
@@ -273,10 +274,10 @@ class ExtendedKalmanFilter:
         spread = self.settings.band_margin * math.sqrt(max(self.covariance[1, 1], 0.0))
         low_xi, high_xi = xi - spread, xi + spread
         if low_xi > 0.0:
-            upper = p.mu_plus + p.sigma_plus * math.sqrt(2.0) * float(ca.erfinv(1 - 2 * low_xi))
+            upper = float(curve_temperature(low_xi, p.mu_plus, p.sigma_plus))
             temperature = min(temperature, upper)
         if high_xi < 1.0:
-            lower = p.mu_minus + p.sigma_minus * math.sqrt(2.0) * float(ca.erfinv(1 - 2 * high_xi))
+            lower = float(curve_temperature(high_xi, p.mu_minus, p.sigma_minus))
             temperature = max(temperature, lower)
         return temperature
 

@@ -11,8 +11,8 @@ import math
 
 import casadi as ca
 
-__all__ = ["austenite_curve", "curve_slope", "major_curves", "martensite_rate_per_kelvin",
-           "switch_weight", "martensite_rate"]
+__all__ = ["austenite_curve", "curve_temperature", "curve_slope", "major_curves",
+           "martensite_rate_per_kelvin", "switch_weight", "martensite_rate"]
 
 #: Floor on the band width D = ξ_H − ξ_C: in float64 the erf form gives D = 0
 #: exactly in both tails, and the literal formula would return 0/0.
@@ -35,6 +35,32 @@ def austenite_curve(temperature, mu, sigma):
         h(T) in [0, 1].
     """
     return 0.5 * (1.0 + ca.erf((temperature - mu) / (sigma * math.sqrt(2.0))))
+
+
+def curve_temperature(xi, mu, sigma):
+    """The temperature at which a major curve ξ = 1 − h(T) passes through ξ.
+
+    T = μ + σ √2 erfinv(1 − 2ξ), the inverse of ``1 - austenite_curve``: with
+    (μ+, σ+) the heating curve ξ_H, with (μ−, σ−) the cooling curve ξ_C.
+
+    Parameters
+    ----------
+    xi : float or casadi.SX
+        Martensite fraction, strictly inside (0, 1) (±inf at the ends).
+    mu, sigma : float or casadi.SX
+        Mean and spread of the curve [°C].
+
+    Returns
+    -------
+    float or casadi.SX
+        T [°C].
+
+    Examples
+    --------
+    >>> float(curve_temperature(0.5, 73.0, 3.0))
+    73.0
+    """
+    return mu + sigma * math.sqrt(2.0) * ca.erfinv(1 - 2 * xi)
 
 
 def curve_slope(temperature, mu, sigma):

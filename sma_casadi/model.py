@@ -14,6 +14,7 @@ import casadi as ca
 
 from .hysteresis import major_curves, martensite_rate
 from .parameters import Parameters
+from .thermal import heat_loss
 
 __all__ = ["ModelSettings", "SMAModel", "OUTPUT_NAMES", "STATE_NAMES"]
 
@@ -168,9 +169,9 @@ class SMAModel:
         """
         p = self.unpack(theta)
         temperature, xi = x[0], x[1]
-        convection = p["h0"] + p["h1"] * temperature + p["h2"] * temperature**2
         heat_in = v**2 / self.resistance(x, theta)
-        heat_out = convection * p["surface_area"] * (temperature - p["ambient_temperature"])
+        heat_out = heat_loss(temperature, p["h0"], p["h1"], p["h2"], p["surface_area"],
+                             p["ambient_temperature"])
         temperature_rate = (heat_in - heat_out) / (p["density"] * p["specific_heat"] * p["volume"])
         xi_rate = martensite_rate(temperature, temperature_rate, xi, p["mu_plus"],
                                   p["sigma_plus"], p["mu_minus"], p["sigma_minus"],

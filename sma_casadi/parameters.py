@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 from .errors import InputError
+from .thermal import convection, heat_loss
 
 __all__ = [
     "Parameters",
@@ -112,7 +113,18 @@ class Parameters:
         temperature : float
             T [°C].
         """
-        return self.h0 + self.h1 * temperature + self.h2 * temperature**2
+        return convection(temperature, self.h0, self.h1, self.h2)
+
+    def heat_loss(self, temperature):
+        """Heat carried away by convection, h(T) A_s (T − T_e) [W].
+
+        Parameters
+        ----------
+        temperature : float or casadi.SX
+            T [°C].
+        """
+        return heat_loss(temperature, self.h0, self.h1, self.h2, self.surface_area,
+                         self.ambient_temperature)
 
     def thermal_time_constant(self, temperature: float) -> float:
         """Thermal time constant ρ c V / (h(T) A_s) [s] linearised at ``temperature``.

@@ -112,8 +112,7 @@ def operating_point(params: Parameters, model: SMAModel | None = None):
     xi = float(major_curves(temperature, params.mu_plus, params.sigma_plus, params.mu_minus,
                             params.sigma_minus)[0])
     resistance = float(model.outputs([temperature, xi], 0, params.to_vector())[2])
-    excess = temperature - params.ambient_temperature
-    loss = params.convection(temperature) * params.surface_area * excess
+    loss = params.heat_loss(temperature)
     return [temperature, xi], math.sqrt(loss * resistance)
 
 
