@@ -1,0 +1,102 @@
+"""Quasi-static temperature–strain loops: reading them and fitting the major curves."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from identification.loops import fit_loops, is_loop_file, read_loop
+from sma_casadi.data import DataError
+from sma_casadi.errors import InputError
+from sma_casadi.hysteresis import major_curves
+from sma_casadi.parameters import preset
+
+TRUTH = dict(mu_plus=78.9, sigma_plus=11.2, mu_minus=34.0, sigma_minus=5.8)
+CC = 1 / 6.5e6   # dT/dσ [K/Pa]: 6.5 MPa per °C
+
+
+def write_loop(path, stress_mpa=None, cc=0.0, noise=2e-5, seed=0, signal="strain",
+               amplitude=0.04, zero=0.001, points=120):
+    """A loop heated from 0 to 160 °C and cooled back, strain = amplitude·ξ + zero."""
+    rng = np.random.default_rng(seed)
+    up = np.linspace(0, 160, points)
+    temperature = np.concatenate([up, up[::-1][1:]])
+    heating = np.concatenate([np.ones(points, bool), np.zeros(points - 1, bool)])
+    shift = 0.0 if stress_mpa is None else cc * stress_mpa * 1e6
+    xi_h, xi_c = major_curves(temperature, TRUTH["mu_plus"] + shift, TRUTH["sigma_plus"],
+                              TRUTH["mu_minus"] + shift, TRUTH["sigma_minus"])
+    xi = np.where(heating, np.asarray(xi_h, float).ravel(), np.asarray(xi_c, float).ravel())
+    value = amplitude * (xi if signal == "strain" else 1 - xi) + zero
+    value = value + noise * rng.standard_normal(len(value))
+    header = ["temperature_C", signal] + ([] if stress_mpa is None else ["stress_MPa"])
+    lines = ["# isobaric loop", ",".join(header)]
+    for k in range(len(value)):
+        cells = [f"{temperature[k]:.4f}", f"{value[k]:.8g}"]
+        if stress_mpa is not None:
+            cells.append(f"{stress_mpa:g}")
+        lines.append(",".join(cells))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_a_loop_file_is_recognised_and_read_in_test_order(tmp_path):
+    path = write_loop(tmp_path / "loop.csv", stress_mpa=150)
+    assert is_loop_file(path)
+    loop = read_loop(path)
+    assert loop.signal_name == "strain" and loop.stress_mpa == 150
+    assert loop.heating[:120].all() and not loop.heating[121:].any()
+
+
+def test_the_major_curves_are_recovered_from_one_loop(tmp_path):
+    loop = read_loop(write_loop(tmp_path / "loop.csv"))
+    result = fit_loops([loop], list(TRUTH), preset("flexinol_381um"))
+    assert result.status == "converged"
+    for name, truth in TRUTH.items():
+        entry = result.parameters[name]
+        assert abs(entry["value"] - truth) <= 4 * entry["std"] + 1e-3 * truth, (name, entry)
+        assert abs(entry["value"] - truth) < 0.01 * truth
+    assert result.to_json()["channels"]["strain"]["rmse"] < 4e-5
+
+
+def test_loops_at_several_stresses_give_the_clausius_clapeyron_coefficient(tmp_path):
+    loops = [read_loop(write_loop(tmp_path / f"loop_{s}.csv", stress_mpa=s, cc=CC, seed=s,
+                                  signal="position_mm", amplitude=30.0, noise=0.01))
+             for s in (50, 150, 250)]
+    result = fit_loops(loops, [*TRUTH, "clausius_clapeyron"], preset("flexinol_381um"))
+    cc = result.parameters["clausius_clapeyron"]
+    assert abs(cc["value"] - CC) < 0.02 * CC and abs(cc["value"] - CC) <= 4 * cc["std"]
+    assert result.params.mu_plus == pytest.approx(TRUTH["mu_plus"], rel=0.01)
+
+
+def test_the_loop_figure_is_written(tmp_path):
+    loop = read_loop(write_loop(tmp_path / "loop.csv"))
+    result = fit_loops([loop], ["mu_plus", "mu_minus"], preset("flexinol_381um"))
+    result.plot(tmp_path / "loops.png")
+    assert (tmp_path / "loops.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("text, words", [
+    ("temperature_C,stress_MPa\n1,2\n", "strain or position_mm missing"),
+    ("strain\n0.1\n", "temperature_C missing"),
+    ("temperature_C,strain\n" + "".join(f"{t},0.01\n" for t in range(20)), "only rises"),
+    ("temperature_C,strain\n1,x\n", "row 2, column strain: 'x' is not a number"),
+    ("temperature_C,strain\n1,\n", "empty cell"),
+    ("temperature_C,strain\n1,0\n2,0\n1,0\n", "at least 8"),
+    ("temperature_C,strain,stress_MPa\n" + "".join(f"{t},0,{t}\n" for t in (*range(10),
+                                                                          *range(9, 0, -1))),
+     "stress varies"),
+])
+def test_a_bad_loop_file_is_one_line_naming_the_place(tmp_path, text, words):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(DataError, match="bad.csv") as err:
+        read_loop(path)
+    assert words in str(err.value) and "\n" not in str(err.value)
+
+
+def test_clausius_clapeyron_needs_two_stresses(tmp_path):
+    loop = read_loop(write_loop(tmp_path / "loop.csv", stress_mpa=100))
+    with pytest.raises(InputError, match="two or more stresses"):
+        fit_loops([loop], ["mu_plus", "clausius_clapeyron"], preset("paper"))
+    with pytest.raises(InputError, match="cannot be fitted"):
+        fit_loops([loop], ["h0"], preset("paper"))
