@@ -13,14 +13,29 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["jit_options", "compiled"]
+__all__ = ["find_c_compiler", "jit_options", "compiled"]
 
 _JIT_DIR: str | None = None
 _COMPILED: dict = {}
 
 
+def find_c_compiler() -> str | None:
+    """The system C compiler, for the JIT and for the generated C alike.
+
+    Returns
+    -------
+    str or None
+        The full path of ``$CC`` if it is set and found, else of ``cc``, ``gcc`` or
+        ``clang`` (the first found); None when there is none.
+    """
+    for candidate in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if candidate and shutil.which(candidate):
+            return shutil.which(candidate)
+    return None
+
+
 def jit_options(flags: tuple[str, ...] = ("-O2",)) -> dict | None:
-    """CasADi options that JIT-compile a Function, or None without a C compiler (gcc).
+    """CasADi options that JIT-compile a Function, or None without a C compiler.
 
     Parameters
     ----------
@@ -30,18 +45,22 @@ def jit_options(flags: tuple[str, ...] = ("-O2",)) -> dict | None:
     Returns
     -------
     dict or None
-        ``{"jit": True, "compiler": "shell", "jit_options": ...}`` (the objects land in
-        one private temporary directory per user), None when ``gcc`` is not found.
+        ``{"jit": True, "compiler": "shell", "jit_options": ...}``: CasADi's shell
+        compiler calls :func:`find_c_compiler`'s compiler (to compile and link), and
+        the objects land in one private temporary directory per user. None when
+        :func:`find_c_compiler` finds none.
     """
     global _JIT_DIR
-    if shutil.which("gcc") is None:
+    compiler = find_c_compiler()
+    if compiler is None:
         return None
     if _JIT_DIR is None:
         path = Path(tempfile.gettempdir()) / f"sma_casadi_jit_{os.getuid()}"
         path.mkdir(mode=0o700, exist_ok=True)
         _JIT_DIR = str(path)
     return {"jit": True, "compiler": "shell",
-            "jit_options": {"flags": list(flags), "directory": _JIT_DIR, "verbose": False}}
+            "jit_options": {"flags": list(flags), "directory": _JIT_DIR, "verbose": False,
+                            "compiler": compiler, "linker": compiler}}
 
 
 def compiled(function: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
