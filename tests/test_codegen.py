@@ -13,6 +13,7 @@ import pytest
 
 from mpc.codegen import (
     CControllerSpec,
+    CodegenError,
     CodegenSettings,
     GeneratedCode,
     build_harness,
@@ -103,8 +104,25 @@ def test_settings_are_checked(tmp_path):
     with pytest.raises(InputError, match="real type"):
         generate_c_code(spec, tmp_path / "b", CodegenSettings(real_type="long double"))
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
-    with pytest.raises(ValueError, match="smoothing"):
+    with pytest.raises(CodegenError, match="smoothing"):
         controller_spec(PIDController(PID_GAINS, ControllerLimits(smoothing=0.1)))
+    no_harness = generate_c_code(spec, tmp_path / "c", CodegenSettings(harness=False))
+    with pytest.raises(CodegenError, match="without the harness"):
+        build_harness(no_harness)
+
+
+def test_one_compiler_policy_for_the_jit_and_the_generated_code(monkeypatch):
+    from sma_casadi import compile as jit
+
+    assert find_c_compiler is jit.find_c_compiler
+    options = jit.jit_options()
+    compiler = find_c_compiler()
+    assert (options is None) == (compiler is None)
+    if compiler is not None:
+        assert options["jit_options"]["compiler"] == compiler
+    monkeypatch.setenv("CC", "no-such-compiler-sma")
+    monkeypatch.setenv("PATH", "")
+    assert find_c_compiler() is None and jit.jit_options() is None
 
 
 @needs_compiler

@@ -103,29 +103,45 @@ def test_single_precision_is_refused_with_daqp(controller, tmp_path):
 
 def test_fallback_is_the_python_controllers(controller, monkeypatch):
     """With every QP rejected, the C step's fallback must replay NMPCController's."""
-    monkeypatch.setattr(rti, "QP_RESIDUAL_TOLERANCE", -1.0)
     problem = controller.problem
-    step = nmpc_spec(problem).step
-    fresh = nmpc.NMPCController(PARAMS, LIMITS, SETTINGS)
-    # a warm start with power planned, so that the fallback applies a voltage
-    state = problem.model_state(40.0, 1.0)
-    warm = problem.shift(np.asarray(problem.step_function(
-        state, np.full(SETTINGS.horizon + 1, 6.0), problem.initial_warm_start(state))[2]
-        ).ravel())
-    assert warm[problem._iu[0]] > 0.01
-    fresh.reset()
-    fresh._warm = warm.copy()
-    memory = warm.copy()
-    for k in range(5):
-        sample = {"position_mm": 1.0 + 0.1 * k, "temperature_C": 40.0 + k}
-        preview = np.full(problem.preview_length, 6.0)
-        expected = fresh.step(0.0, sample, preview)
-        voltage, memory = step(memory, [sample["position_mm"], sample["temperature_C"]],
-                               problem.node_reference(preview))
+    step_accepting = nmpc_spec(problem).step
+    fresh = nmpc.NMPCController(PARAMS, LIMITS, SETTINGS, keep_plans=True)
+    preview = np.full(problem.preview_length, 6.0)
+    nodes = problem.node_reference(preview)
+
+    def sample(k):
+        return {"position_mm": 1.0 + 0.1 * k, "temperature_C": 40.0 + k}
+
+    def measurement(k):
+        return [sample(k)["position_mm"], sample(k)["temperature_C"]]
+
+    # one accepted step plans power, so that the fallbacks below apply a voltage
+    fresh.reset(sample(0))
+    fresh.step(0.0, sample(0), preview)
+    assert fresh.plans[-1].success
+    memory = np.asarray(fresh.plans[-1].warm_next, dtype=float).ravel()
+    tolerance = rti.QP_RESIDUAL_TOLERANCE
+    monkeypatch.setattr(rti, "QP_RESIDUAL_TOLERANCE", -1.0)
+    step_rejecting = nmpc_spec(problem).step
+    for k in range(1, 6):
+        expected = fresh.step(0.0, sample(k), preview)
+        # NMPCController's fallback memory: the shifted plan, u_previous the applied input
+        shifted = problem.shift(memory)
+        shifted[-1] = (expected / LIMITS.vmax) ** 2
+        voltage, memory = step_rejecting(memory, measurement(k), nodes)
         memory = np.asarray(memory).ravel()
         assert float(voltage) == pytest.approx(expected, abs=1e-12)
-        np.testing.assert_allclose(memory, fresh._warm, rtol=0, atol=1e-12)
+        assert k > 1 or expected > 0.1
+        np.testing.assert_allclose(memory, shifted, rtol=0, atol=1e-12)
     assert fresh.failures == 5
+    # the memory the fallbacks left is Python's: the next accepted step agrees in full
+    monkeypatch.setattr(rti, "QP_RESIDUAL_TOLERANCE", tolerance)
+    expected = fresh.step(0.0, sample(6), preview)
+    assert fresh.plans[-1].success
+    voltage, memory = step_accepting(memory, measurement(6), nodes)
+    assert float(voltage) == pytest.approx(expected, abs=1e-12)
+    np.testing.assert_allclose(np.asarray(memory).ravel(), fresh.plans[-1].warm_next,
+                               rtol=0, atol=1e-12)
 
 
 @needs_compiler
