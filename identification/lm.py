@@ -1,9 +1,11 @@
 """A bounded Levenberg–Marquardt on an exact Jacobian (Gauss–Newton Hessian JᵀJ).
 
-The step solves ``(JᵀJ + λ diag(JᵀJ)) δ = −Jᵀr`` on the free unknowns (those
-not held at a bound by a gradient pointing outwards) and is projected onto the
-bounds. λ follows Nielsen's gain-ratio update. Trial points are evaluated
-without the Jacobian; it is computed only at accepted points.
+The step (:func:`sma_casadi.optim.bounded_lm_step`, ``"projected"``) solves
+``(JᵀJ + λ diag(JᵀJ)) δ = −Jᵀr`` on the free unknowns (those not held at a
+bound by a gradient pointing outwards) and is projected onto the bounds. λ
+follows Nielsen's gain-ratio update (:func:`sma_casadi.optim.nielsen_damping`).
+Trial points are evaluated without the Jacobian; it is computed only at
+accepted points.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
+from sma_casadi.optim import bounded_lm_step, nielsen_damping
 
 __all__ = ["SolverResult", "levenberg_marquardt"]
 
@@ -104,20 +108,15 @@ def levenberg_marquardt(fun: Callable, u0, lower, upper, *, fixed=None, max_iter
         if not free.any() or np.max(np.abs(grad[free])) <= gtol * max(1.0, cost):
             status, message = "converged", "projected gradient below tolerance"
             break
-        jf = jac[:, free]
-        hess = jf.T @ jf
-        diag = np.maximum(np.diag(hess), 1e-12 * max(1.0, np.max(np.diag(hess))))
         iteration += 1
         try:
-            delta = np.linalg.solve(hess + lam * np.diag(diag), -grad[free])
+            lm_step = bounded_lm_step(jac, r, u, lower, upper, lam, hold=~free,
+                                      variant="projected")
         except np.linalg.LinAlgError:
             lam *= nu
             nu *= 2
             continue
-        trial = u.copy()
-        trial[free] += delta
-        trial = np.clip(trial, lower, upper)
-        step = trial - u
+        trial, step = lm_step.point, lm_step.step
         if np.linalg.norm(step) <= xtol * (np.linalg.norm(u) + xtol):
             status, message = "converged", "step below tolerance"
             break
@@ -128,7 +127,7 @@ def levenberg_marquardt(fun: Callable, u0, lower, upper, *, fixed=None, max_iter
             except RuntimeError:
                 r_new = None
         cost_new = 0.5 * float(r_new @ r_new) if _finite(r_new) else np.inf
-        predicted = -(grad @ step) - 0.5 * float(np.sum((jac @ step) ** 2))
+        predicted = 0.5 * lm_step.predicted  # of ½‖r‖² (halving is exact)
         rho = (cost - cost_new) / predicted if predicted > 0 else -1.0
         if cost_new < cost and rho > 0:
             decrease = cost - cost_new
@@ -141,7 +140,7 @@ def levenberg_marquardt(fun: Callable, u0, lower, upper, *, fixed=None, max_iter
                 nu *= 2
                 continue
             u, r, jac, cost = trial, r_acc, jac_acc, 0.5 * float(r_acc @ r_acc)
-            lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            lam = nielsen_damping(lam, rho)
             nu = 2.0
             if report is not None:
                 report(iteration, cost, lam)

@@ -13,14 +13,14 @@ from mpc.tuning import (
     TuningFailed,
     TuningProblem,
     TuningSettings,
-    _block_maximum,
-    _error_residual,
+    block_maximum,
+    error_residual,
     evaluate_gains,
     robust_variants,
     tune_gains,
     tuning_scenarios,
 )
-from mpc.tuning_lm import bounded_gauss_newton_step
+from mpc.tuning.lm import LevenbergMarquardt, bounded_gauss_newton_step
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import CascadeGains, PIDController, PIDGains
 from sma_casadi.errors import InputError
@@ -135,7 +135,7 @@ def test_gain_scaling_round_trip_and_bounds():
 def test_block_maximum_is_a_tight_upper_bound():
     values = np.random.default_rng(1).normal(60.0, 10.0, 103)
     x = ca.MX.sym("x", 1, values.size)
-    fn = ca.Function("m", [x], [_block_maximum(x, 10, 20.0)])
+    fn = ca.Function("m", [x], [block_maximum(x, 10, 20.0)])
     bounds = np.asarray(fn(values[None, :])).ravel()
     padded = np.concatenate([values, np.full(7, values[-1])]).reshape(-1, 10)
     true_max = padded.max(axis=1)
@@ -157,7 +157,12 @@ def test_result_json_has_the_design_keys(tmp_path):
     assert (tmp_path / "tune.png").stat().st_size > 0 and len(fig.axes) == 2
 
 
-@pytest.mark.parametrize("module", ["mpc.tuning", "mpc.tuning_lm", "mpc.tune_cli"])
+@pytest.mark.parametrize("module", ["mpc.tuning", "mpc.tuning.settings", "mpc.tuning.kinds",
+                                    "mpc.tuning.scenarios", "mpc.tuning.scaling",
+                                    "mpc.tuning.problem", "mpc.tuning.lm", "mpc.tuning.ipopt",
+                                    "mpc.tuning.evaluate", "mpc.tuning.solve",
+                                    "mpc.tuning.result", "mpc.tuning.plots", "mpc.tuning_lm",
+                                    "mpc.tune_cli", "sma_casadi.optim"])
 def test_every_public_argument_is_documented(module):
     from test_docs import gaps
 
@@ -211,7 +216,7 @@ def test_gauss_newton_hessian_is_scaled_upper_triangle_of_jtj():
 def test_iae_residual_squares_to_the_smoothed_absolute_value():
     e = ca.DM([-1.0, -0.02, 0.0, 1e-4, 0.5])
     delta = 0.01
-    r = np.asarray(ca.evalf(_error_residual(e, "iae", delta))).ravel()
+    r = np.asarray(ca.evalf(error_residual(e, "iae", delta))).ravel()
     np.testing.assert_allclose(r**2, np.sqrt(np.asarray(e).ravel()**2 + delta**2) - delta,
                                rtol=1e-12, atol=1e-15)
     assert np.all(np.sign(r) == np.sign(np.asarray(e).ravel()))
@@ -234,8 +239,6 @@ def test_bounded_gauss_newton_step():
 
 
 def test_levenberg_marquardt_stays_feasible_once_feasible():
-    from mpc.tuning_lm import LevenbergMarquardt
-
     problem = _problem(window=0.5)
     solver = LevenbergMarquardt(problem)
     lower, _ = problem.scaling.bounds()
