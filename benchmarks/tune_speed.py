@@ -33,7 +33,13 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc.tuning import GainScaling, TuningSettings, _gains_from_vector, exact_objective, tune_gains
+from mpc.tuning import (
+    GainScaling,
+    TuningSettings,
+    exact_objective,
+    gains_from_vector,
+    tune_gains,
+)
 from sma_casadi.bench import machine_info
 from sma_casadi.data import atomic_write_text
 from sma_casadi.parameters import preset
@@ -73,7 +79,7 @@ def nelder_mead(kind, params, settings, budget, progress=print):
                       options={"maxfev": budget, "initial_simplex": np.array(simplex),
                                "xatol": 1e-4, "fatol": 1e-6})
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu
-    gains = _gains_from_vector(kind, scaling.gains(np.clip(result.x, lower, upper)))
+    gains = gains_from_vector(kind, scaling.gains(np.clip(result.x, lower, upper)))
     return {"wall_time_s": wall, "cpu_time_s": cpu, "objective": float(result.fun),
             "evaluations": len(trace),
             "gains": gains.to_dict(), "converged": bool(result.success),

@@ -58,7 +58,7 @@ class TuningSettings:
     max_iter : int
         Iterations per round (Ipopt iterations, or Levenberg–Marquardt trial points).
     solver : {"levenberg-marquardt", "ipopt"}
-        ``"levenberg-marquardt"`` (default, :mod:`mpc.tuning_lm`): bounded LM on the
+        ``"levenberg-marquardt"`` (default, :mod:`mpc.tuning.lm`): bounded LM on the
         residuals with the Gauss–Newton Hessian JᵀJ, tmax by a quadratic penalty
         while infeasible and by rejecting infeasible trial points after.
         ``"ipopt"``: interior point with the Hessian below and tmax as block
