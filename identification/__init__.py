@@ -14,8 +14,11 @@ Example
 >>> print(result.summary())                                 # doctest: +SKIP
 """
 
-from .fit import fit, load_logs
-from .problem import FitInputError, FitProblem
+from sma_casadi.data import load_logs
+
+from .fit import fit
+from .inputs import FitInputError
+from .problem import FitProblem
 from .profile import ProfileResult, profile_likelihood
 from .result import FitResult
 from .settings import FitSettings, default_bounds

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .inputs import FitInputError
+
 __all__ = ["start_points"]
 
 
@@ -19,6 +21,7 @@ def start_points(problem, n_starts: int, seed: int = 0, max_tries: int = 200) ->
     Parameters
     ----------
     problem : FitProblem
+        The problem (bounds, start vector, validity, offsets).
     n_starts : int
         Number of starts (≥ 1).
     seed : int
@@ -32,7 +35,7 @@ def start_points(problem, n_starts: int, seed: int = 0, max_tries: int = 200) ->
         Unknown vectors ``u`` (at most ``n_starts``).
     """
     if n_starts < 1:
-        raise ValueError("the number of starts must be at least 1")
+        raise FitInputError(f"--starts must be at least 1, got {n_starts}")
     starts = [problem.start_vector()]
     if n_starts == 1:
         return starts

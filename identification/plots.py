@@ -6,10 +6,11 @@ import numpy as np
 
 from sma_casadi.graphics import save_figure
 
-__all__ = ["plot_measured_vs_model", "plot_profile"]
+__all__ = ["plot_measured_vs_model", "plot_profile", "CHANNEL_LABELS"]
 
-LABELS = {"temperature_C": "temperature [°C]", "resistance_ohm": "resistance [Ω]",
-          "position_mm": "position [mm]", "current_A": "current [A]"}
+#: Axis label of each channel.
+CHANNEL_LABELS = {"temperature_C": "temperature [°C]", "resistance_ohm": "resistance [Ω]",
+                  "position_mm": "position [mm]", "current_A": "current [A]"}
 
 
 def _pyplot():
@@ -59,7 +60,7 @@ def plot_measured_vs_model(predictions, channels, path=None, title=None):
             axr.plot(t, res, ".", ms=1.5, color="tab:red")
             axr.axhline(0.0, color="k", lw=0.6)
             if col == 0:
-                ax.set_ylabel(LABELS.get(c, c))
+                ax.set_ylabel(CHANNEL_LABELS.get(c, c))
                 axr.set_ylabel("residual")
             if k == 0:
                 rms = float(np.sqrt(np.mean(res**2)))

@@ -1,9 +1,7 @@
-"""The least-squares problem: weighted residuals of logs and their exact Jacobian.
+"""The least-squares problem: residuals of logs and their exact Jacobian.
 
-Single shooting over each whole log: the state is integrated with fixed-step
-RK4 (the model's :meth:`~sma_casadi.model.SMAModel.rk4`) accumulated with
-CasADi's ``mapaccum``, and the state sensitivities ∂x/∂z are propagated with it
-(forward mode, exact derivatives of the discretised model, no finite differences).
+Single shooting over each whole log: the state is integrated along the log's
+samples with exact forward sensitivities (:mod:`identification.integration`).
 
 Unknowns ``u = (z, offsets)``: ``z`` the estimated canonical parameters divided by
 their scale (so that ``z ≈ 1``), then one additive offset per experiment and
@@ -17,186 +15,27 @@ is fully martensitic (ξ0 = 1) for a wire starting cold.
 
 from __future__ import annotations
 
-import math
 import warnings
-from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
-from sma_casadi.compile import jit_options
-from sma_casadi.data import MEASUREMENT_COLUMNS, ExperimentLog
-from sma_casadi.errors import InputError
-from sma_casadi.hysteresis import austenite_curve
-from sma_casadi.model import OUTPUT_NAMES, ModelSettings, SMAModel
+from sma_casadi.data import ExperimentLog
+from sma_casadi.model import OUTPUT_NAMES
 from sma_casadi.parameters import ParameterError, Parameters
-from sma_casadi.simulator import refine_grid
 
-from .settings import OFFSET_CHANNELS, FitSettings, default_bounds, typical_scale
+from .inputs import (
+    ExperimentData,
+    FitInputError,
+    fitted_channels,
+    parse_names,
+    prepare_experiments,
+    search_bounds,
+)
+from .integration import SamplingGrid, model_functions
+from .noise import data_noise
+from .settings import FitSettings
 
 __all__ = ["FitProblem", "ExperimentData", "FitInputError", "parse_names"]
-
-
-class FitInputError(InputError):
-    """Bad fit input (names, channels, bounds); the message is one line."""
-
-
-def parse_names(text, what: str = "--estimate") -> list[str]:
-    """Split ``"h0,h2, mu_plus"`` (or a list of such strings) into names, keeping order.
-
-    Parameters
-    ----------
-    text : str or iterable of str
-    what : str
-        Option name used in error messages.
-
-    Returns
-    -------
-    list of str
-    """
-    items = [text] if isinstance(text, str) else list(text)
-    names: list[str] = []
-    for item in items:
-        for name in str(item).split(","):
-            name = name.strip()
-            if name and name not in names:
-                names.append(name)
-    if not names:
-        raise FitInputError(f"{what}: no names given")
-    return names
-
-
-@dataclass
-class ExperimentData:
-    """One log prepared for fitting.
-
-    Attributes
-    ----------
-    name : str
-        Label (file stem).
-    time, voltage : ndarray
-        Sample times [s] and heating-equivalent voltage [V].
-    measured : dict of str to (ndarray, ndarray)
-        Per fitted channel, the sample indices where it is measured and the values.
-    initial_temperature : float or None
-        First measured temperature, used as T0 (else the ambient is used).
-    """
-
-    name: str
-    time: np.ndarray
-    voltage: np.ndarray
-    measured: dict
-    initial_temperature: float | None
-
-
-# ---------------------------------------------------------------------------
-# Symbolic functions (built once per estimated set and process, optionally compiled)
-
-_FUNCTION_CACHE: dict = {}
-
-
-def _symbolic_functions(est_index: tuple[int, ...], smoothing: float, jit: bool | None,
-                        initial_direction: bool = False):
-    key = (est_index, smoothing, jit, initial_direction)
-    if key in _FUNCTION_CACHE:
-        return _FUNCTION_CACHE[key]
-    model = SMAModel(ModelSettings(switch_smoothing=smoothing))
-    n_est = len(est_index)
-    n_theta = SMAModel.n_parameters
-    x = ca.SX.sym("x", 2)
-    n_dir = n_est + int(initial_direction)
-    sens = ca.SX.sym("S", 2, n_dir)
-    v = ca.SX.sym("v")
-    z = ca.SX.sym("z", n_est)
-    scale = ca.SX.sym("scale", n_est)
-    base = ca.SX.sym("theta_base", n_theta)
-    h = ca.SX.sym("h")
-    t0 = ca.SX.sym("T0")
-    use_t0 = ca.SX.sym("use_T0")
-    entries = [base[i] for i in range(n_theta)]
-    for j, i in enumerate(est_index):
-        entries[i] = scale[j] * z[j]
-    theta = ca.vertcat(*entries)
-    # sensitivity directions: the scaled parameters, then (optionally) the initial temperature
-    directions = ca.vertcat(z, t0) if initial_direction else z
-    xa = ca.vertcat(x, ca.vec(sens))
-    x_next = model.rk4(x, v, theta, h)
-    sens_next = ca.jacobian(x_next, x) @ sens + ca.jacobian(x_next, directions)
-    y = model.outputs(x, v, theta)
-    dy = ca.jacobian(y, x) @ sens + ca.jacobian(y, directions)
-    p = SMAModel.unpack(theta)
-    temp0 = use_t0 * t0 + (1 - use_t0) * p["ambient_temperature"]
-    x0 = ca.vertcat(temp0, 1.0 - austenite_curve(temp0, p["mu_plus"], p["sigma_plus"]))
-    xa0 = ca.vertcat(x0, ca.vec(ca.jacobian(x0, directions)))
-    common = [v, z, scale, base]
-    specs = {
-        "step_sens": ([xa, *common, h], [ca.vertcat(x_next, ca.vec(sens_next))]),
-        "step": ([x, *common, h], [x_next]),
-        "output_sens": ([xa, *common], [ca.vertcat(y, ca.vec(dy))]),
-        "output": ([x, *common], [y]),
-        "initial": ([z, scale, base, t0, use_t0], [xa0]),
-    }
-    options = jit_options() if jit in (None, True) else None
-    if jit is True and options is None:
-        warnings.warn("jit requested but no C compiler (gcc) found: running interpreted",
-                      stacklevel=3)
-    functions = {}
-    for name, (inputs, outputs) in specs.items():
-        built = None
-        if options is not None:
-            try:
-                built = ca.Function(f"fit_{name}", inputs, outputs, options)
-            except RuntimeError:
-                options = None
-        functions[name] = built or ca.Function(f"fit_{name}", inputs, outputs)
-    _FUNCTION_CACHE[key] = functions
-    return functions
-
-
-class _Grid:
-    """RK4 plan of one experiment: K equal steps per interval (fold) or a refined step list."""
-
-    def __init__(self, time: np.ndarray, max_step: float):
-        dt = np.diff(time)
-        self.n = len(time)
-        self.dt = dt
-        interval, lengths, end = refine_grid(time, max_step)
-        counts = np.diff(np.r_[-1, end])
-        k = int(counts.max()) if len(counts) else 1
-        if len(dt) and k * len(dt) <= 1.5 * len(lengths):
-            self.mode, self.k = "fold", k
-        else:
-            self.mode, self.k = "steps", 1
-            self.interval, self.lengths, self.end = interval, lengths, end
-        self._cache: dict = {}
-
-    def accumulator(self, step: ca.Function, tag: str) -> ca.Function:
-        if tag not in self._cache:
-            if self.mode == "fold":
-                fold = step.fold(self.k)
-                args = [ca.MX.sym(step.name_in(i), step.size_in(i)) for i in range(step.n_in())]
-                xa, v, z, scale, base, h = args
-                out = fold(xa, ca.repmat(v, 1, self.k), z, scale, base,
-                           ca.repmat(h / self.k, 1, self.k))
-                interval = ca.Function(f"{tag}_interval", args, [out])
-                self._cache[tag] = interval.mapaccum(self.n - 1)
-            else:
-                self._cache[tag] = step.mapaccum(len(self.lengths))
-        return self._cache[tag]
-
-    def integrate(self, step, tag, xa0, voltage, z, scale, base):
-        """States at every sample (columns), starting from ``xa0``."""
-        xa0 = np.asarray(xa0, dtype=float).ravel()
-        if self.n == 1:
-            return xa0[:, None]
-        acc = self.accumulator(step, tag)
-        if self.mode == "fold":
-            traj = acc(xa0, voltage[None, :-1], z, scale, base, self.dt[None, :])
-            traj = np.asarray(traj)
-        else:
-            traj = np.asarray(acc(xa0, voltage[self.interval][None, :], z, scale, base,
-                                  self.lengths[None, :]))[:, self.end]
-        return np.hstack([xa0[:, None], traj])
 
 
 class FitProblem:
@@ -214,15 +53,44 @@ class FitProblem:
 
     Attributes
     ----------
+    settings : FitSettings
+        The settings given.
+    base : Parameters
+        The base parameter set.
     estimate : list of str
+        Estimated parameter names.
+    est_index : tuple of int
+        Their indices in the full parameter vector θ.
+    base_vector : ndarray
+        θ of ``base``.
     channels : list of str
         Fitted channels, in :data:`~sma_casadi.data.MEASUREMENT_COLUMNS` order.
+    experiments : list of ExperimentData
+        The logs prepared for fitting (unique names).
     offset_keys : list of (str, str)
         ``(experiment name, channel)`` of each offset unknown.
+    fit_initial : bool
+        Whether the initial temperature of each experiment is an unknown.
+    layout : list of (int, str, slice)
+        ``(experiment index, channel, slice of the residual vector)``.
+    n_residuals : int
+        Length of the residual vector.
     lower, upper : ndarray
-        Bounds of the unknowns ``u`` (scaled parameters, then offsets).
+        Bounds of the unknowns ``u`` (scaled parameters, then offsets, then T0s).
     scale : ndarray
         Scale of each estimated parameter (value = scale · z).
+    bounds : dict of str to (float, float)
+        Bounds of each estimated parameter (canonical units).
+    model_settings : ModelSettings
+        Numerical settings of the model (:meth:`FitSettings.model_settings`).
+    max_step : float
+        Largest RK4 step [s].
+    functions : dict of str to casadi.Function
+        The model functions (:func:`~identification.integration.model_functions`).
+    grids : list of SamplingGrid
+        RK4 plan of each experiment.
+    n_evaluations, n_jacobians : int
+        Counters of residual and Jacobian evaluations.
     """
 
     def __init__(self, logs: list[ExperimentLog], estimate: list[str], base: Parameters,
@@ -245,78 +113,21 @@ class FitProblem:
         self.fit_initial = settings.initial_temperature == "estimate"
         self._setup_channels(logs)
         self._setup_bounds()
-        model_defaults = ModelSettings()
-        self.max_step = settings.max_step or model_defaults.max_step
+        self.model_settings = settings.model_settings()
+        self.max_step = self.model_settings.max_step
         if not self.max_step > 0:
             raise FitInputError(f"max_step must be positive, got {self.max_step}")
-        smoothing = settings.switch_smoothing or model_defaults.switch_smoothing
-        self.functions = _symbolic_functions(self.est_index, smoothing, settings.jit,
-                                             self.fit_initial)
-        self.grids = [_Grid(e.time, self.max_step) for e in self.experiments]
+        self.functions = model_functions(self.est_index, self.model_settings, settings.jit,
+                                         self.fit_initial)
+        self.grids = [SamplingGrid(e.time, self.max_step) for e in self.experiments]
         self.n_evaluations = 0
         self.n_jacobians = 0
 
     # -- set-up ------------------------------------------------------------------------------
     def _setup_channels(self, logs):
-        if not logs:
-            raise FitInputError("no experiment log given")
-        present = [c for c in MEASUREMENT_COLUMNS
-                   if any(c in lg.channels and np.isfinite(lg.channels[c]).any() for lg in logs)]
-        requested = self.settings.channels
-        if requested:
-            bad = [c for c in requested if c not in MEASUREMENT_COLUMNS]
-            if bad:
-                raise FitInputError(f"--channels: unknown channel(s) {', '.join(bad)}; "
-                                    f"known: {', '.join(MEASUREMENT_COLUMNS)}")
-            missing = [c for c in requested if c not in present]
-            if missing:
-                raise FitInputError(f"--channels: {', '.join(missing)} not measured in any log")
-            channels = [c for c in MEASUREMENT_COLUMNS if c in requested]
-        else:
-            channels = present
-        if not channels:
-            raise FitInputError(f"{logs[0].path}: no measured channel in any log: need one of "
-                                + ", ".join(MEASUREMENT_COLUMNS))
-        for name in self.settings.sigma:
-            if name not in channels:
-                raise FitInputError(f"--sigma: {name} is not a fitted channel "
-                                    f"({', '.join(channels)})")
-            if not (self.settings.sigma[name] > 0 and math.isfinite(self.settings.sigma[name])):
-                raise FitInputError(f"--sigma {name}: must be a positive number")
-        for name in self.settings.offsets:
-            if name not in OFFSET_CHANNELS:
-                raise FitInputError(f"--offsets: unknown channel {name!r}; "
-                                    f"choose from {', '.join(OFFSET_CHANNELS)}")
-            if name not in channels:
-                raise FitInputError(f"--offsets: {name} is not a fitted channel")
-        self.channels = channels
-        self.experiments: list[ExperimentData] = []
-        seen = {}
-        for log in logs:
-            measured = {}
-            for c in channels:
-                values = log.channels.get(c)
-                if values is None:
-                    continue
-                idx = np.flatnonzero(np.isfinite(values))
-                if len(idx):
-                    measured[c] = (idx, np.asarray(values, dtype=float)[idx])
-            if not measured:
-                raise FitInputError(f"{log.path}: no measured channel among "
-                                    f"{', '.join(channels)}")
-            temp = log.channels.get("temperature_C")
-            t0 = None
-            if temp is not None and np.isfinite(temp).any():
-                t0 = float(temp[np.flatnonzero(np.isfinite(temp))[0]])
-            name = log.name
-            if name in seen:
-                seen[name] += 1
-                name = f"{name}#{seen[name]}"
-            else:
-                seen[name] = 1
-            self.experiments.append(ExperimentData(name=name, time=np.asarray(log.time, float),
-                                                   voltage=np.asarray(log.voltage, float),
-                                                   measured=measured, initial_temperature=t0))
+        self.channels = fitted_channels(logs, self.settings)
+        self.experiments = prepare_experiments(logs, self.channels)
+        channels = self.channels
         self.offset_keys = [(e.name, c) for e in self.experiments for c in self.settings.offsets
                             if c in e.measured]
         # residual layout: (experiment index, channel, slice)
@@ -331,30 +142,11 @@ class FitProblem:
         self.n_residuals = start
 
     def _setup_bounds(self):
-        bounds = dict(self.settings.bounds)
-        extra = [n for n in bounds if n not in self.estimate]
-        if extra:
-            raise FitInputError(f"--bounds: {', '.join(extra)} not estimated (add to --estimate)")
-        lo, hi, scale = [], [], []
-        for name in self.estimate:
-            start = getattr(self.base, name)
-            b = bounds.get(name, default_bounds(name, start))
-            b = (float(b[0]), float(b[1]))
-            if not b[0] < b[1]:
-                raise FitInputError(f"--bounds {name}: lower bound {b[0]:g} must be below the "
-                                    f"upper bound {b[1]:g}")
-            if not b[0] <= start <= b[1]:
-                raise FitInputError(f"--bounds {name}: [{b[0]:g}, {b[1]:g}] excludes the start "
-                                    f"value {start:g}")
-            s = typical_scale(start, b)
-            scale.append(s)
-            lo.append(b[0] / s)
-            hi.append(b[1] / s)
+        self.scale, lo, hi, self.bounds = search_bounds(self.estimate, self.base,
+                                                        self.settings.bounds)
         n_nuisance = len(self.offset_keys) + self.n_initial
-        self.scale = np.asarray(scale)
         self.lower = np.r_[lo, np.full(n_nuisance, -np.inf)]
         self.upper = np.r_[hi, np.full(n_nuisance, np.inf)]
-        self.bounds = {n: (lo[j] * scale[j], hi[j] * scale[j]) for j, n in enumerate(self.estimate)}
 
     # -- unknowns ----------------------------------------------------------------------------
     @property
@@ -373,18 +165,50 @@ class FitProblem:
         return self.n_z + len(self.offset_keys) + self.n_initial
 
     def initial_guess(self, index: int) -> float:
-        """First measured temperature of an experiment, else the (base) ambient."""
+        """First measured temperature of an experiment, else the (base) ambient.
+
+        Parameters
+        ----------
+        index : int
+            Experiment index.
+
+        Returns
+        -------
+        float
+            T0 [°C].
+        """
         t0 = self.experiments[index].initial_temperature
         return self.base.ambient_temperature if t0 is None else t0
 
     def initial_temperatures(self, u) -> dict:
-        """``{experiment: T0}`` estimated (empty unless ``initial_temperature="estimate"``)."""
+        """``{experiment: T0}`` estimated (empty unless ``initial_temperature="estimate"``).
+
+        Parameters
+        ----------
+        u : ndarray
+            Unknowns.
+
+        Returns
+        -------
+        dict of str to float
+        """
         first = self.n_z + len(self.offset_keys)
         return {e.name: float(u[first + i]) for i, e in enumerate(self.experiments)
                 if self.fit_initial}
 
     def start_vector(self, values: dict | None = None) -> np.ndarray:
-        """Unknowns for the base values (or ``values``), offsets from a linear fit to them."""
+        """Unknowns for the base values (or ``values``), offsets from a linear fit to them.
+
+        Parameters
+        ----------
+        values : dict of str to float, optional
+            Values of estimated parameters replacing the base ones.
+
+        Returns
+        -------
+        ndarray
+            ``u``.
+        """
         z = np.asarray([(values or {}).get(n, getattr(self.base, n)) for n in self.estimate])
         u = np.r_[z / self.scale, np.zeros(len(self.offset_keys)),
                   [self.initial_guess(i) for i in range(self.n_initial)]]
@@ -393,17 +217,47 @@ class FitProblem:
         return u
 
     def theta(self, u) -> np.ndarray:
-        """Full parameter vector θ for the unknowns ``u``."""
+        """Full parameter vector θ for the unknowns ``u``.
+
+        Parameters
+        ----------
+        u : ndarray
+            Unknowns.
+
+        Returns
+        -------
+        ndarray
+        """
         theta = self.base_vector.copy()
         theta[list(self.est_index)] = self.scale * np.asarray(u[: self.n_z])
         return theta
 
     def parameters(self, u) -> Parameters:
-        """The :class:`Parameters` of the unknowns ``u``."""
+        """The :class:`Parameters` of the unknowns ``u``.
+
+        Parameters
+        ----------
+        u : ndarray
+            Unknowns.
+
+        Returns
+        -------
+        Parameters
+        """
         return Parameters.from_vector(self.theta(u))
 
     def is_valid(self, u) -> bool:
-        """Whether ``u`` gives a physically valid parameter set (μ+ > μ−, positive σ, …)."""
+        """Whether ``u`` gives a physically valid parameter set (μ+ > μ−, positive σ, …).
+
+        Parameters
+        ----------
+        u : ndarray
+            Unknowns.
+
+        Returns
+        -------
+        bool
+        """
         if not np.all(np.isfinite(u)):
             return False
         try:
@@ -415,7 +269,17 @@ class FitProblem:
         return True
 
     def offsets(self, u) -> dict:
-        """``{(experiment, channel): offset}`` of the unknowns ``u``."""
+        """``{(experiment, channel): offset}`` of the unknowns ``u``.
+
+        Parameters
+        ----------
+        u : ndarray
+            Unknowns.
+
+        Returns
+        -------
+        dict of (str, str) to float
+        """
         n_off = len(self.offset_keys)
         return dict(zip(self.offset_keys, np.asarray(u[self.n_z:self.n_z + n_off]).tolist(),
                         strict=True))
@@ -434,7 +298,20 @@ class FitProblem:
     def outputs(self, u, index: int, sensitivities: bool = False) -> np.ndarray:
         """Model outputs of experiment ``index`` at its samples (rows :data:`OUTPUT_NAMES`).
 
-        With ``sensitivities``, the rows ``5 + 5 j + k`` hold ∂y_k/∂z_j.
+        Parameters
+        ----------
+        u : ndarray
+            Unknowns.
+        index : int
+            Experiment index.
+        sensitivities : bool
+            Also return the sensitivities: rows ``5 + 5 j + k`` hold ∂y_k/∂z_j
+            (then ∂y_k/∂T0 when the initial temperature is estimated).
+
+        Returns
+        -------
+        ndarray
+            ``(5, n)``, or ``(5 (1 + n_directions), n)`` with ``sensitivities``.
         """
         z, scale, base = self._args(u)
         e, grid = self.experiments[index], self.grids[index]
@@ -451,6 +328,13 @@ class FitProblem:
 
     def raw_residuals(self, u, jacobian: bool = False):
         """Unweighted residuals model − measurement (and their Jacobian w.r.t. ``u``).
+
+        Parameters
+        ----------
+        u : ndarray
+            Unknowns.
+        jacobian : bool
+            Also return the Jacobian.
 
         Returns
         -------
@@ -485,14 +369,35 @@ class FitProblem:
         return (r, jac) if jacobian else r
 
     def weights(self, sigma: dict) -> np.ndarray:
-        """1/σ of each residual for the per-channel noise ``sigma``."""
+        """1/σ of each residual for the per-channel noise ``sigma``.
+
+        Parameters
+        ----------
+        sigma : dict of str to float
+            Noise std per fitted channel.
+
+        Returns
+        -------
+        ndarray
+            ``(n_residuals,)``.
+        """
         w = np.empty(self.n_residuals)
         for _, channel, sl in self.layout:
             w[sl] = 1.0 / sigma[channel]
         return w
 
     def channel_rmse(self, r) -> dict:
-        """Root-mean-square of the unweighted residuals ``r`` per channel."""
+        """Root-mean-square of the unweighted residuals ``r`` per channel.
+
+        Parameters
+        ----------
+        r : ndarray
+            Unweighted residuals (:meth:`raw_residuals`).
+
+        Returns
+        -------
+        dict of str to float
+        """
         out = {}
         for c in self.channels:
             parts = [r[sl] for _, ch, sl in self.layout if ch == c]
@@ -501,14 +406,30 @@ class FitProblem:
         return out
 
     def channel_counts(self) -> dict:
-        """Number of measured samples per fitted channel."""
+        """Number of measured samples per fitted channel.
+
+        Returns
+        -------
+        dict of str to int
+        """
         counts = dict.fromkeys(self.channels, 0)
         for _, c, sl in self.layout:
             counts[c] += sl.stop - sl.start
         return counts
 
     def best_offsets(self, u) -> np.ndarray:
-        """``u`` with every offset set to the mean residual (its least-squares value)."""
+        """``u`` with every offset set to the mean residual (its least-squares value).
+
+        Parameters
+        ----------
+        u : ndarray
+            Unknowns.
+
+        Returns
+        -------
+        ndarray
+            A copy of ``u``.
+        """
         u = np.array(u, dtype=float)
         if not self.offset_keys:
             return u
@@ -522,23 +443,10 @@ class FitProblem:
         return u
 
     def data_noise(self) -> dict:
-        """Noise of each channel estimated from the data alone (robust, from differences).
+        """Noise of each channel from the data alone (:func:`~identification.noise.data_noise`).
 
-        σ ≈ 1.4826 · MAD(Δy) / √2 over consecutive measured samples, pooled over
-        experiments: a model-free start for the weights before residuals exist.
+        Returns
+        -------
+        dict of str to float
         """
-        out = {}
-        for c in self.channels:
-            diffs = []
-            scale = 0.0
-            for e in self.experiments:
-                if c in e.measured:
-                    idx, values = e.measured[c]
-                    consecutive = np.diff(idx) == 1
-                    diffs.append(np.diff(values)[consecutive])
-                    scale = max(scale, float(np.ptp(values)) if len(values) else 0.0)
-            d = np.concatenate(diffs) if diffs else np.zeros(0)
-            sigma = 1.4826 * float(np.median(np.abs(d - np.median(d)))) / math.sqrt(2) if len(
-                d) else 0.0
-            out[c] = max(sigma, 1e-6 * scale, 1e-12)
-        return out
+        return data_noise(self.experiments, self.channels)

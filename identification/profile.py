@@ -7,7 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .problem import FitInputError
+from .inputs import FitInputError
+from .single_shooting import solve
 
 __all__ = ["ProfileResult", "profile_likelihood"]
 
@@ -22,6 +23,7 @@ class ProfileResult:
     Attributes
     ----------
     name : str
+        The profiled parameter.
     values : ndarray
         Grid of the profiled parameter.
     delta_chi2 : ndarray
@@ -53,7 +55,17 @@ class ProfileResult:
                 "threshold": self.threshold, "ci95": [num(self.ci95[0]), num(self.ci95[1])]}
 
     def plot(self, path=None):
-        """Plot Δχ² against the parameter (saved as PNG when ``path`` is given)."""
+        """Plot Δχ² against the parameter.
+
+        Parameters
+        ----------
+        path : str or Path, optional
+            Save as PNG there (atomically).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
         from .plots import plot_profile
 
         return plot_profile(self, path)
@@ -87,8 +99,6 @@ def profile_likelihood(result, name: str, points: int = 13, span: float = 3.0) -
     -------
     ProfileResult
     """
-    from .fit import solve
-
     problem = result.problem
     if name not in problem.estimate:
         raise FitInputError(f"--profile: {name} is not estimated (estimated: "

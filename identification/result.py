@@ -12,10 +12,11 @@ from sma_casadi.data import atomic_write_text
 from sma_casadi.model import OUTPUT_NAMES
 from sma_casadi.parameters import Parameters, save_parameters
 
-__all__ = ["FitResult", "CHANNEL_LABELS"]
+from .plots import CHANNEL_LABELS, plot_measured_vs_model
+from .solution import FitSolution
+from .uncertainty import at_bound, fisher_uncertainty
 
-CHANNEL_LABELS = {"temperature_C": "temperature [°C]", "resistance_ohm": "resistance [Ω]",
-                  "position_mm": "position [mm]", "current_A": "current [A]"}
+__all__ = ["FitResult", "CHANNEL_LABELS"]
 
 
 def _num(x):
@@ -68,6 +69,24 @@ class FitResult:
         Set by :meth:`validate`.
     profiles : list of ProfileResult
         Set by :meth:`profile`.
+
+    Parameters
+    ----------
+    problem : FitProblem
+        The problem that was solved (kept as ``problem``).
+    u : ndarray
+        Unknowns at the optimum (kept as ``u``).
+    status, message, cost, iterations, sigma, uncertainty, wall_time
+        As the attributes.
+    at_bound : list of bool
+        Per estimated parameter (empty when the fit failed).
+    starts : dict
+        ``{"n", "reached_best", "costs"}``.
+
+    Notes
+    -----
+    :meth:`from_solution` builds a result from a solver's :class:`FitSolution`
+    (uncertainty and at-bound flags included); :meth:`failed` one for a failed fit.
     """
 
     def __init__(self, problem, u, status, message, cost, iterations, sigma, uncertainty,
@@ -116,8 +135,60 @@ class FitResult:
                                  "converging: raise max_iterations or improve the start")
 
     @classmethod
+    def from_solution(cls, problem, solution: FitSolution, wall_time: float) -> FitResult:
+        """The result of a solver's solution: at-bound flags, Fisher uncertainty, diagnostics.
+
+        Parameters
+        ----------
+        problem : FitProblem
+            The problem solved (its settings give the identifiability thresholds).
+        solution : FitSolution
+            What the solver returned.
+        wall_time : float
+            Duration of the fit [s].
+
+        Returns
+        -------
+        FitResult
+            :meth:`failed` when the solver failed.
+        """
+        if not solution.ok:
+            return cls.failed(problem, solution.message, solution.starts, wall_time)
+        u = solution.u
+        n_z = problem.n_z
+        flags = at_bound(u, problem.lower, problem.upper, n_z)
+        settings = problem.settings
+        unc = fisher_uncertainty(solution.jacobian, problem.estimate, problem.scale,
+                                 problem.scale * u[:n_z], flags, problem.channels,
+                                 correlation_threshold=settings.correlation_threshold,
+                                 condition_threshold=settings.condition_threshold)
+        return cls(problem=problem, u=u, status=solution.status, message=solution.message,
+                   cost=solution.cost, iterations=solution.iterations, sigma=solution.sigma,
+                   uncertainty=unc, at_bound=flags,
+                   starts={"n": solution.starts, "reached_best": solution.reached_best,
+                           "costs": solution.start_costs},
+                   wall_time=wall_time)
+
+    @classmethod
     def failed(cls, problem, reason: str, starts: int, wall_time: float) -> FitResult:
-        """A result for a fit whose solver failed (``status == "failed"``)."""
+        """A result for a fit whose solver failed (``status == "failed"``).
+
+        Parameters
+        ----------
+        problem : FitProblem
+            The problem.
+        reason : str
+            The solver's message.
+        starts : int
+            Number of starts tried.
+        wall_time : float
+            Duration of the fit [s].
+
+        Returns
+        -------
+        FitResult
+            Values at their start, no uncertainty.
+        """
         z = np.asarray([getattr(problem.base, n) for n in problem.estimate]) / problem.scale
         u = np.r_[z, np.zeros(len(problem.offset_keys)),
                   [problem.initial_guess(i) for i in range(problem.n_initial)]]
@@ -199,11 +270,31 @@ class FitResult:
         return doc
 
     def save(self, path) -> Path:
-        """Write FIT.json atomically; returns the path."""
+        """Write FIT.json atomically.
+
+        Parameters
+        ----------
+        path : str or Path
+            Destination.
+
+        Returns
+        -------
+        Path
+        """
         return atomic_write_text(path, json.dumps(self.to_json(), indent=2) + "\n")
 
     def save_parameters(self, path) -> Path:
-        """Write the full parameter set as TOML/JSON that ``--params`` accepts."""
+        """Write the full parameter set as TOML/JSON that ``--params`` accepts.
+
+        Parameters
+        ----------
+        path : str or Path
+            Destination (``.toml`` or ``.json``).
+
+        Returns
+        -------
+        Path
+        """
         return save_parameters(self.parameters, path)
 
     def summary(self) -> str:
@@ -261,21 +352,47 @@ class FitResult:
         -------
         matplotlib.figure.Figure
         """
-        from .plots import plot_measured_vs_model
-
         return plot_measured_vs_model(self.predictions(), self.problem.channels, path,
                                       title=f"fit ({self.status}): "
                                       + ", ".join(self.estimate))
 
     def validate(self, logs, supply: float | None = None):
-        """Prediction RMSE per channel on held-out logs (see :func:`identification.validate`)."""
+        """Prediction RMSE per channel on held-out logs (see :func:`identification.validate`).
+
+        Parameters
+        ----------
+        logs : iterable of str, Path or ExperimentLog
+            Logs that were not fitted.
+        supply : float, optional
+            PWM supply [V] for logs with ``duty``.
+
+        Returns
+        -------
+        ValidationResult
+            Also kept as ``validation`` (and written to FIT.json).
+        """
         from .validation import validate
 
         self.validation = validate(self, logs, supply=supply)
         return self.validation
 
     def profile(self, name: str, points: int = 13, span: float = 3.0):
-        """Profile likelihood of one parameter (see :func:`identification.profile_likelihood`)."""
+        """Profile likelihood of one parameter (see :func:`identification.profile_likelihood`).
+
+        Parameters
+        ----------
+        name : str
+            An estimated parameter.
+        points : int
+            Grid points.
+        span : float
+            Half-width of the grid in Fisher stds.
+
+        Returns
+        -------
+        ProfileResult
+            Also appended to ``profiles`` (and written to FIT.json).
+        """
         from .profile import profile_likelihood
 
         prof = profile_likelihood(self, name, points=points, span=span)

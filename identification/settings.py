@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
+from sma_casadi.model import ModelSettings
 from sma_casadi.parameters import Parameters
 
 __all__ = ["FitSettings", "default_bounds", "OFFSET_CHANNELS"]
@@ -14,7 +15,7 @@ __all__ = ["FitSettings", "default_bounds", "OFFSET_CHANNELS"]
 OFFSET_CHANNELS = ("position_mm", "temperature_C", "resistance_ohm", "current_A")
 
 
-@dataclass
+@dataclass(frozen=True)
 class FitSettings:
     """Numerical settings of :func:`identification.fit`.
 
@@ -53,10 +54,17 @@ class FitSettings:
         Stop when the projected, scaled gradient's largest entry is below ``gtol``.
     sigma_rounds : int
         Maximum number of noise re-estimation rounds (each refits from the last optimum).
+    model : ModelSettings, optional
+        Numerical settings of the model that is fitted (switch width ε, largest
+        RK4 step, band projection); default ``ModelSettings()``. The effective
+        settings are :meth:`model_settings`.
     max_step : float, optional
-        Largest RK4 step [s]; default the model's ``ModelSettings.max_step`` (1 ms).
+        Largest RK4 step [s]; when given (and non-zero) it overrides
+        ``model.max_step`` (default 1 ms). Kept so that ``FitSettings(max_step=…)``
+        and ``--max-step`` work without building a ``ModelSettings``.
     switch_smoothing : float, optional
-        Duhem switch width ε [°C/s]; default the model's.
+        Duhem switch width ε [°C/s]; when given (and non-zero) it overrides
+        ``model.switch_smoothing``. Same results as passing it in ``model``.
     multiple_shooting : float, optional
         Segment length [s]; when given, the fit uses multiple shooting (shooting
         nodes every ``multiple_shooting`` seconds, continuity enforced by Ipopt
@@ -92,6 +100,7 @@ class FitSettings:
     xtol: float = 1e-9
     gtol: float = 1e-9
     sigma_rounds: int = 4
+    model: ModelSettings | None = None
     max_step: float | None = None
     switch_smoothing: float | None = None
     multiple_shooting: float | None = None
@@ -102,8 +111,26 @@ class FitSettings:
     verbose: bool = False
     progress: Callable[[str], None] | None = None
 
+    def model_settings(self) -> ModelSettings:
+        """The model's numerical settings: ``model`` with the ``max_step`` and
+        ``switch_smoothing`` overrides applied.
+
+        Returns
+        -------
+        ModelSettings
+        """
+        model = self.model or ModelSettings()
+        return replace(model, switch_smoothing=self.switch_smoothing or model.switch_smoothing,
+                       max_step=self.max_step or model.max_step)
+
     def report(self, message: str) -> None:
-        """Send a progress message to ``progress`` or stderr (if ``verbose``)."""
+        """Send a progress message to ``progress`` or stderr (if ``verbose``).
+
+        Parameters
+        ----------
+        message : str
+            One line of progress.
+        """
         if self.progress is not None:
             self.progress(message)
         elif self.verbose:
@@ -152,7 +179,20 @@ def default_bounds(name: str, start: float) -> tuple[float, float]:
 
 
 def typical_scale(start: float, bounds: tuple[float, float]) -> float:
-    """Scale that maps a parameter to ≈ 1: ``|start|``, else the bounds' magnitude, else 1."""
+    """Scale that maps a parameter to ≈ 1: ``|start|``, else the bounds' magnitude, else 1.
+
+    Parameters
+    ----------
+    start : float
+        Start value (canonical units).
+    bounds : (float, float)
+        Its search interval.
+
+    Returns
+    -------
+    float
+        Positive scale (value = scale · z).
+    """
     if start != 0 and math.isfinite(start):
         return abs(start)
     finite = [abs(b) for b in bounds if math.isfinite(b) and b != 0]

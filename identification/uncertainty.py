@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Uncertainty", "fisher_uncertainty", "TEMPERATURE_SCALE_GROUP"]
+__all__ = ["Uncertainty", "fisher_uncertainty", "at_bound", "TEMPERATURE_SCALE_GROUP"]
 
 #: Parameters that trade off against a scaling of the (unmeasured) temperature:
 #: heating gain 1/(ρ c V), convection h(T), the transformation curves μ±, σ±.
@@ -64,11 +64,42 @@ class Uncertainty:
     warnings: list[str] = field(default_factory=list)
 
     def ci95(self, values) -> list:
-        """Wald 95 % intervals ``value ± 1.96 std`` (``None`` where not identifiable)."""
+        """Wald 95 % intervals ``value ± 1.96 std`` (``None`` where not identifiable).
+
+        Parameters
+        ----------
+        values : sequence of float
+            The estimates, in the order of ``names``.
+
+        Returns
+        -------
+        list of [float, float] or None
+        """
         out = []
         for v, s in zip(values, self.std, strict=True):
             out.append(None if not math.isfinite(s) else [v - Z95 * s, v + Z95 * s])
         return out
+
+
+def at_bound(u, lower, upper, n: int) -> list[bool]:
+    """Whether each of the first ``n`` unknowns sits at a bound (within 10⁻⁷ of the width).
+
+    Parameters
+    ----------
+    u : ndarray
+        Unknowns (scaled parameters first).
+    lower, upper : ndarray
+        Their bounds.
+    n : int
+        Number of parameters checked (the offsets after them are unbounded).
+
+    Returns
+    -------
+    list of bool
+    """
+    width = upper[:n] - lower[:n]
+    return [bool(u[j] - lower[j] <= 1e-7 * width[j] or upper[j] - u[j] <= 1e-7 * width[j])
+            for j in range(n)]
 
 
 def fisher_uncertainty(jacobian, names, scale, values, at_bound, channels, *,

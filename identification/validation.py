@@ -7,8 +7,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sma_casadi.model import ModelSettings, SMAModel
+from sma_casadi.data import load_logs
+from sma_casadi.hysteresis import austenite_curve
+from sma_casadi.model import SMAModel
 from sma_casadi.simulator import simulate
+
+from .inputs import FitInputError, unique_names
 
 __all__ = ["ValidationResult", "validate", "initial_state"]
 
@@ -22,7 +26,9 @@ def initial_state(params, log) -> tuple[float, float]:
     Parameters
     ----------
     params : Parameters
+        The parameter set (ambient temperature and heating curve).
     log : ExperimentLog
+        The log (its first ``temperature_C`` sample, if any).
 
     Returns
     -------
@@ -32,8 +38,7 @@ def initial_state(params, log) -> tuple[float, float]:
     t0 = params.ambient_temperature
     if temp is not None and np.isfinite(temp).any():
         t0 = float(temp[np.flatnonzero(np.isfinite(temp))[0]])
-    h_plus = 0.5 * (1.0 + math.erf((t0 - params.mu_plus) / (params.sigma_plus * math.sqrt(2))))
-    return t0, 1.0 - h_plus
+    return t0, 1.0 - float(austenite_curve(t0, params.mu_plus, params.sigma_plus))
 
 
 @dataclass
@@ -50,6 +55,7 @@ class ValidationResult:
     predictions : list of dict
         Signals for plotting (same layout as :meth:`FitResult.predictions`).
     channels : list of str
+        Channels validated (fitted channels present in some held-out log).
     """
 
     rmse: dict
@@ -76,7 +82,17 @@ class ValidationResult:
                          for name, chans in self.rmse.items())
 
     def plot(self, path=None):
-        """Measured vs predicted per channel and held-out log, with residuals (PNG)."""
+        """Measured vs predicted per channel and held-out log, with residuals.
+
+        Parameters
+        ----------
+        path : str or Path, optional
+            Save as PNG there (atomically).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
         from .plots import plot_measured_vs_model
 
         return plot_measured_vs_model(self.predictions, self.channels, path,
@@ -99,22 +115,13 @@ def validate(result, logs, supply: float | None = None) -> ValidationResult:
     -------
     ValidationResult
     """
-    from .fit import load_logs
-
     problem = result.problem
     params = result.parameters
-    defaults = ModelSettings()
-    model = SMAModel(ModelSettings(
-        switch_smoothing=problem.settings.switch_smoothing or defaults.switch_smoothing,
-        max_step=problem.max_step))
+    model = SMAModel(problem.model_settings)
     rmse, offsets, predictions = {}, {}, []
     channels = []
-    seen: dict = {}
-    for log in load_logs(logs, supply):
-        name = log.name
-        seen[name] = seen.get(name, 0) + 1
-        if seen[name] > 1:
-            name = f"{name}#{seen[name]}"
+    logs = load_logs(logs, supply)
+    for log, name in zip(logs, unique_names(log.name for log in logs), strict=True):
         sim = simulate(params, log.time, log.voltage, x0=initial_state(params, log), model=model)
         model_signals = {"temperature_C": sim.temperature, "resistance_ohm": sim.resistance,
                          "position_mm": sim.position, "current_A": sim.current}
@@ -134,8 +141,6 @@ def validate(result, logs, supply: float | None = None) -> ValidationResult:
             if c not in channels:
                 channels.append(c)
         if not rmse[name]:
-            from .problem import FitInputError
-
             raise FitInputError(f"{log.path}: none of the fitted channels "
                                 f"({', '.join(problem.channels)}) is measured")
         predictions.append({"name": name, "time": log.time, "measured": measured,

@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["DataError", "ExperimentLog", "read_log", "write_csv", "atomic_write_text",
+__all__ = ["DataError", "ExperimentLog", "read_log", "load_logs", "write_csv", "atomic_write_text",
            "new_file_mode", "write_error", "MEASUREMENT_COLUMNS", "KNOWN_COLUMNS"]
 
 #: Measured channels a log may carry, in the order the fit uses them.
@@ -218,6 +218,31 @@ def read_log(path: str | Path, supply: float | None = None,
                         header_line)
     return ExperimentLog(path=path, time=time, voltage=voltage, channels=channels, meta=meta,
                          ignored_columns=ignored)
+
+
+def load_logs(logs, supply: float | None = None) -> list[ExperimentLog]:
+    """Read logs given as paths (or pass :class:`ExperimentLog` objects through).
+
+    Each path is read with ``read_log(path, supply, require_measurement=True)``.
+
+    Parameters
+    ----------
+    logs : str, Path, ExperimentLog or iterable of them
+        One log or several.
+    supply : float, optional
+        PWM supply voltage [V] for logs with a ``duty`` column.
+
+    Returns
+    -------
+    list of ExperimentLog
+    """
+    if isinstance(logs, str | Path | ExperimentLog):
+        logs = [logs]
+    out = []
+    for log in logs:
+        out.append(log if isinstance(log, ExperimentLog)
+                   else read_log(log, supply=supply, require_measurement=True))
+    return out
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:

@@ -14,19 +14,17 @@ continuous, so the uncertainty is computed exactly as for single shooting.
 from __future__ import annotations
 
 import math
-import time as _time
 
 import casadi as ca
 import numpy as np
 
 from sma_casadi.model import OUTPUT_NAMES
 
-from .lm import SolverResult
-from .problem import FitInputError
-from .result import FitResult
-from .uncertainty import fisher_uncertainty
+from .inputs import FitInputError
+from .noise import estimated_sigma, initial_sigma, weighted_residuals
+from .solution import FitSolution
 
-__all__ = ["fit_multiple_shooting"]
+__all__ = ["solve_multiple_shooting", "gauss_newton_hess_lag"]
 
 
 def _build(problem, segment: float, sigma: dict):
@@ -44,12 +42,7 @@ def _build(problem, segment: float, sigma: dict):
                                 "intervals can share one RK4 step count; use single shooting")
         dt = np.diff(e.time)
         n = len(e.time)
-        step = fun["step"]
-        args = [ca.MX.sym(step.name_in(j), step.size_in(j)) for j in range(step.n_in())]
-        xs, vs, zs, ss, bs, hs = args
-        fold = step.fold(grid.k)
-        interval = ca.Function("interval", args, [fold(xs, ca.repmat(vs, 1, grid.k), zs, ss, bs,
-                                                       ca.repmat(hs / grid.k, 1, grid.k))])
+        interval = grid.interval_function(fun["step"], "ms")
         cuts = [0]
         for k in range(1, n):
             if e.time[k] - e.time[cuts[-1]] >= segment - 1e-12 and k < n - 1:
@@ -91,37 +84,63 @@ def _build(problem, segment: float, sigma: dict):
     return w, r, g, np.asarray(node_guess, float).ravel(), len(nodes_all)
 
 
-def fit_multiple_shooting(problem, settings, started: float) -> FitResult:
-    """Fit ``problem`` by multiple shooting with Ipopt (see module docstring).
+def gauss_newton_hess_lag(w, r, n_constraints: int) -> ca.Function:
+    """Ipopt's ``hess_lag`` option: the Gauss–Newton Hessian λ_f JᵀJ of ½‖r‖².
+
+    The constraints' curvature is left out, as in CasADi's ``sysid.py``.
+
+    Parameters
+    ----------
+    w : casadi.MX
+        Decision vector.
+    r : casadi.MX
+        Residual vector, a function of ``w``.
+    n_constraints : int
+        Number of constraints (size of the ``lam_g`` input).
+
+    Returns
+    -------
+    casadi.Function
+        ``(x, p, lam_f, lam_g) → hess_gamma_x_x`` (upper triangle), as ``nlpsol`` expects.
+    """
+    jac = ca.jacobian(r, w)
+    lam = ca.MX.sym("lam_f")
+    return ca.Function("nlp_hess_l", [w, ca.MX.sym("p", 0), lam, ca.MX.sym("lam_g", n_constraints)],
+                       [ca.triu(lam * (jac.T @ jac))],
+                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+
+
+def solve_multiple_shooting(problem, settings) -> FitSolution:
+    """Solve ``problem`` by multiple shooting with Ipopt (see module docstring).
 
     Parameters
     ----------
     problem : FitProblem
+        The problem.
     settings : FitSettings
         ``multiple_shooting`` is the segment length [s]; ``starts > 1`` is not
         supported here (use single shooting for multi-start).
-    started : float
-        ``time.perf_counter()`` at the start of the fit (for the wall time).
 
     Returns
     -------
-    FitResult
+    FitSolution
+        ``status == "failed"`` when Ipopt fails.
+
+    Raises
+    ------
+    FitInputError
+        ``starts > 1``, or a log whose sampling grid cannot be cut into segments.
     """
     if settings.starts > 1:
         raise FitInputError("--starts > 1 is only available with single shooting")
-    sigma = {c: float(settings.sigma.get(c, s)) for c, s in problem.data_noise().items()}
+    sigma = initial_sigma(problem, settings.sigma)
     u0 = problem.start_vector()
     total_iterations = 0
     status, message = "failed", "not run"
     u = u0
     for round_ in range(2 if len(settings.sigma) < len(problem.channels) else 1):
         w, r, g, node_guess, _ = _build(problem, settings.multiple_shooting, sigma)
-        jac = ca.jacobian(r, w)
-        lam = ca.MX.sym("lam_f")
-        hess = ca.Function("nlp_hess_l", [w, ca.MX.sym("p", 0), lam, ca.MX.sym("lam_g", g.numel())],
-                           [ca.triu(lam * (jac.T @ jac))],
-                           ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
-        opts = {"hess_lag": hess, "print_time": False,
+        opts = {"hess_lag": gauss_newton_hess_lag(w, r, g.numel()), "print_time": False,
                 "ipopt": {"print_level": 5 if settings.verbose else 0,
                           "max_iter": settings.max_iterations, "tol": 1e-8,
                           "sb": "yes"}}
@@ -149,27 +168,13 @@ def fit_multiple_shooting(problem, settings, started: float) -> FitResult:
             status, message = "failed", f"Ipopt: {ret}"
             break
         if round_ == 0 and len(settings.sigma) < len(problem.channels):
-            from .fit import _estimated_sigma
-
-            sigma = _estimated_sigma(problem, u, settings.sigma)
+            sigma = estimated_sigma(problem, u, settings.sigma)
     if status == "failed":
-        return FitResult.failed(problem, message, 1, _time.perf_counter() - started)
-    weights = problem.weights(sigma)
-    r_raw, jac_raw = problem.raw_residuals(u, jacobian=True)
-    r_w, jac_w = r_raw * weights, jac_raw * weights[:, None]
-    result = SolverResult(u, 0.5 * float(r_w @ r_w), total_iterations, status, message, r_w,
-                          jac_w)
-    n_z = problem.n_z
-    values = problem.scale * u[:n_z]
-    width = problem.upper[:n_z] - problem.lower[:n_z]
-    at_bound = [bool(u[j] - problem.lower[j] <= 1e-7 * width[j]
-                     or problem.upper[j] - u[j] <= 1e-7 * width[j]) for j in range(n_z)]
-    unc = fisher_uncertainty(jac_w, problem.estimate, problem.scale, values, at_bound,
-                             problem.channels,
-                             correlation_threshold=settings.correlation_threshold,
-                             condition_threshold=settings.condition_threshold)
-    cost = result.cost if math.isfinite(result.cost) else math.nan
-    return FitResult(problem=problem, u=u, status=status, message=message, cost=cost,
-                     iterations=total_iterations, sigma=sigma, uncertainty=unc,
-                     at_bound=at_bound, starts={"n": 1, "reached_best": 1, "costs": [cost]},
-                     wall_time=_time.perf_counter() - started)
+        return FitSolution("failed", message, None, math.nan, 0, {}, None, starts=1,
+                           reached_best=0, start_costs=[None])
+    # the weighted Jacobian of the continuous trajectory: the single-shooting one
+    r_w, jac_w = weighted_residuals(problem, sigma)(u, True)
+    cost = 0.5 * float(r_w @ r_w)
+    cost = cost if math.isfinite(cost) else math.nan
+    return FitSolution(status, message, u, cost, total_iterations, sigma, jac_w, starts=1,
+                       reached_best=1, start_costs=[cost])
