@@ -67,6 +67,7 @@ def staircase_profile(duration: float = 16.0, dt: float = 0.01,
         Voltage levels [V], each held ``hold`` seconds after a first 0.2 s at 0 V;
         the last level lasts to the end.
     hold : float
+        Time at each level [s].
 
     Returns
     -------
@@ -80,6 +81,17 @@ def staircase_profile(duration: float = 16.0, dt: float = 0.01,
 def prbs_profile(duration: float = 12.0, dt: float = 0.01, low: float = 0.0, high: float = 5.0,
                  min_hold: float = 0.25, seed: int = 0):
     """Pseudo-random binary voltage (holds of 1–4 × ``min_hold``), reproducible by ``seed``.
+
+    Parameters
+    ----------
+    duration, dt : float
+        Length and sample time [s].
+    low, high : float
+        The two voltage levels [V] (starting at ``high`` after 0.2 s at 0 V).
+    min_hold : float
+        Shortest hold [s]; each hold lasts 1 to 4 times it.
+    seed : int
+        Seed of the hold lengths.
 
     Returns
     -------

@@ -40,6 +40,25 @@ CHECKED_MODULES = [
     "mpc.nmpc",
     "mpc.rti",
     "mpc.oracle",
+    # identification (identification.cli moves to sma_casadi.cli.fit)
+    "identification",
+    "identification.settings",
+    "identification.inputs",
+    "identification.integration",
+    "identification.problem",
+    "identification.noise",
+    "identification.multistart",
+    "identification.lm",
+    "identification.solution",
+    "identification.single_shooting",
+    "identification.multiple_shooting",
+    "identification.uncertainty",
+    "identification.result",
+    "identification.fit",
+    "identification.profile",
+    "identification.validation",
+    "identification.plots",
+    "identification.synthetic",
 ]
 PACKAGES = ["sma_casadi", "identification", "mpc"]
 
