@@ -239,3 +239,44 @@ def test_input_errors(logs):
     with pytest.raises(FitInputError, match="--sigma"):
         fit(logs, ["h0"], settings=FitSettings(channels=["temperature_C"],
                                                sigma={"position_mm": 0.1}))
+
+
+def test_model_settings_or_overrides_give_the_same_fit(logs):
+    """FitSettings holds a ModelSettings; max_step/switch_smoothing override its fields."""
+    from sma_casadi.model import ModelSettings
+
+    model = ModelSettings(switch_smoothing=0.02, max_step=2e-3)
+    held = FitSettings(model=model, sigma={"temperature_C": 0.3, "position_mm": 0.02})
+    overrides = FitSettings(switch_smoothing=0.02, max_step=2e-3,
+                            sigma={"temperature_C": 0.3, "position_mm": 0.02})
+    assert held.model_settings() == overrides.model_settings() == model
+    assert FitSettings().model_settings() == ModelSettings()
+    a = fit(logs[:1], ["h0"], base=START, settings=held)
+    b = fit(logs[:1], ["h0"], base=START, settings=overrides)
+    assert a.values == b.values and a.cost == b.cost
+
+
+def test_failed_solution_gives_a_failed_result(logs):
+    """A solver's failed FitSolution becomes a failed FitResult (values at their start)."""
+    from identification import FitResult
+    from identification.solution import FitSolution
+
+    problem = FitProblem([read_log(p) for p in logs], ["h0"], START, FitSettings())
+    solution = FitSolution("failed", "boom", None, float("nan"), 0, {}, None, starts=2,
+                           start_costs=[None, None])
+    result = FitResult.from_solution(problem, solution, wall_time=0.0)
+    assert not result.ok and result.message == "boom"
+    assert result.values == {"h0": START.h0}
+    assert result.to_json()["starts"] == {"n": 2, "reached_best": 0, "costs": [None, None]}
+
+
+def test_load_logs_lives_next_to_the_csv_reader(logs):
+    import identification
+    from sma_casadi.data import load_logs
+
+    assert identification.load_logs is load_logs
+    read = load_logs(logs)
+    assert [lg.name for lg in read] == [Path(p).stem for p in logs]
+    assert load_logs(read[0]) == [read[0]]
+    with pytest.raises(FitInputError, match="starts"):
+        start_points(FitProblem(read, ["h0"], START, FitSettings()), 0)
