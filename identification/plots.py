@@ -34,6 +34,7 @@ def plot_measured_vs_model(predictions, channels, path=None, title=None):
     path : str or Path, optional
         Save as PNG there.
     title : str, optional
+        Figure title.
 
     Returns
     -------
@@ -84,7 +85,9 @@ def plot_profile(profile, path=None):
     Parameters
     ----------
     profile : ProfileResult
+        The profile to draw.
     path : str or Path, optional
+        Save as PNG there (atomically).
 
     Returns
     -------

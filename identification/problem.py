@@ -50,6 +50,7 @@ class FitProblem:
     base : Parameters
         Values of the fixed parameters and start of the estimated ones.
     settings : FitSettings
+        Channels, noise, offsets, bounds, model settings (see :class:`FitSettings`).
 
     Attributes
     ----------

@@ -51,6 +51,7 @@ class FitResult:
     std : dict of str to float
         Standard deviations (NaN when not identifiable).
     at_bound : dict of str to bool
+        Whether each estimate sits on a bound.
     sigma : dict of str to float
         Noise per channel used for the weights (given or estimated).
     rmse : dict of str to float

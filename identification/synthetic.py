@@ -167,10 +167,13 @@ def write_synthetic_logs(params: Parameters, out_dir, kinds=("steps", "staircase
     Parameters
     ----------
     params : Parameters
+        The "true" parameters.
     out_dir : str or Path
+        Directory of the CSV files (created).
     kinds : sequence of str
         Keys of :data:`PROFILES`.
-    noise, channels, supply : see :func:`synthetic_log`.
+    noise, channels, supply
+        See :func:`synthetic_log`.
     seed : int
         Noise seed of the first log (the next ones use ``seed + k``).
     duration, dt : float
