@@ -19,6 +19,7 @@ import casadi as ca
 import numpy as np
 
 from sma_casadi.model import OUTPUT_NAMES
+from sma_casadi.optim import gauss_newton_hessian
 
 from .inputs import FitInputError
 from .noise import estimated_sigma, initial_sigma, weighted_residuals
@@ -103,11 +104,7 @@ def gauss_newton_hess_lag(w, r, n_constraints: int) -> ca.Function:
     casadi.Function
         ``(x, p, lam_f, lam_g) → hess_gamma_x_x`` (upper triangle), as ``nlpsol`` expects.
     """
-    jac = ca.jacobian(r, w)
-    lam = ca.MX.sym("lam_f")
-    return ca.Function("nlp_hess_l", [w, ca.MX.sym("p", 0), lam, ca.MX.sym("lam_g", n_constraints)],
-                       [ca.triu(lam * (jac.T @ jac))],
-                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+    return gauss_newton_hessian(w, ca.jacobian(r, w), n_constraints=n_constraints, weight=0.5)
 
 
 def solve_multiple_shooting(problem, settings) -> FitSolution:
