@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import os
 import tempfile
@@ -19,7 +20,8 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["DataError", "ExperimentLog", "read_log", "write_csv", "atomic_write_text",
-           "new_file_mode", "write_error", "MEASUREMENT_COLUMNS", "KNOWN_COLUMNS"]
+           "new_file_mode", "write_error", "write_json", "non_finite_key",
+           "MEASUREMENT_COLUMNS", "KNOWN_COLUMNS"]
 
 #: Measured channels a log may carry, in the order the fit uses them.
 MEASUREMENT_COLUMNS = ("temperature_C", "resistance_ohm", "position_mm", "current_A")
@@ -234,7 +236,8 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    # A short prefix: a legal 255-character name must still leave room for the suffixes.
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name[:64]}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w") as handle:
             handle.write(text)
@@ -295,7 +298,8 @@ def write_csv(path: str | Path, columns: dict[str, np.ndarray], comments: dict |
     ----------
     path : str or Path
     columns : dict of str to array
-        Equal-length columns, written in the given order; NaN becomes an empty cell.
+        Equal-length columns, written in the given order; NaN becomes an empty cell,
+        ±infinity is refused (:class:`InputError`).
     comments : dict, optional
         Written first as ``# key: value`` lines.
 
@@ -308,6 +312,11 @@ def write_csv(path: str | Path, columns: dict[str, np.ndarray], comments: dict |
     lengths = {len(a) for a in arrays}
     if len(lengths) > 1:
         raise ValueError(f"columns have different lengths: {sorted(lengths)}")
+    for name, array in zip(names, arrays, strict=True):
+        if np.isinf(array).any():
+            row = int(np.argmax(np.isinf(array)))
+            raise InputError(f"cannot write {path}: column {name}, data row {row + 1}: "
+                             f"non-finite value {array[row]}")
     out = io.StringIO()
     for key, value in (comments or {}).items():
         out.write(f"# {key}: {value}\n")
@@ -315,3 +324,51 @@ def write_csv(path: str | Path, columns: dict[str, np.ndarray], comments: dict |
     for row in zip(*arrays, strict=True):
         out.write(",".join("" if math.isnan(v) else repr(float(v)) for v in row) + "\n")
     return atomic_write_text(path, out.getvalue())
+
+
+def write_json(path: str | Path, document) -> Path:
+    """Write a JSON document atomically, refusing NaN and infinity (JSON has neither).
+
+    Parameters
+    ----------
+    path : str or Path
+    document : object
+        Dicts, lists, strings, finite numbers, booleans and None.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    InputError
+        One line naming the file, if ``document`` holds a non-finite number.
+    """
+    where = non_finite_key(document)
+    if where is not None:
+        raise InputError(f"cannot write {path}: non-finite value at {where}")
+    return atomic_write_text(path, json.dumps(document, indent=2, allow_nan=False) + "\n")
+
+
+def non_finite_key(document) -> str | None:
+    """Where a JSON-like document holds NaN or ±infinity (``"rows[0].rmse_mm"``), or None.
+
+    Parameters
+    ----------
+    document : object
+        Dicts, lists and scalars.
+
+    Returns
+    -------
+    str or None
+    """
+    stack = [(document, "")]
+    while stack:
+        item, key = stack.pop()
+        if isinstance(item, float) and not math.isfinite(item):
+            return f"{key or 'top level'} ({item})"
+        if isinstance(item, dict):
+            stack.extend((v, f"{key}.{k}" if key else str(k)) for k, v in item.items())
+        elif isinstance(item, (list, tuple)):
+            stack.extend((v, f"{key}[{i}]") for i, v in enumerate(item))
+    return None

@@ -37,7 +37,7 @@ def test_tune_writes_gains_and_bench_uses_them(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--controller", "lqr"], "--controller 'lqr'"),
+    (["--controller", "lqr"], "invalid choice: 'lqr'"),
     (["--controller", "pid", "--reference", "sine:-1"], "--reference 'sine:-1'"),
     (["--controller", "pid", "--reference", "ramp:3"], "--reference 'ramp:3'"),
     (["--controller", "pid", "--tmax", "20"], "infeasible"),

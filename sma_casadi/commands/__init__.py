@@ -1,1 +1,1 @@
-"""Thin CLI subcommands of the core package (each: ``configure(parser)``, ``run(args)``)."""
+"""Former home of the core subcommands; they now live in :mod:`sma_casadi.cli`."""

@@ -1,0 +1,140 @@
+"""The ``sma-casadi`` command line: parse, call the library, print a summary, write files.
+
+One module per subcommand (:data:`COMMANDS`), each with ``configure(parser)``,
+``run(args) -> int`` and ``EXAMPLES`` (the ``--help`` epilog); the shared options
+live in :mod:`.options`, the output transaction in :mod:`.outputs`, the
+interruption handling in :mod:`.signals`. Only the subcommand that runs is
+configured and imported, so ``sma-casadi simulate`` never loads ``identification``
+or ``mpc``.
+
+Exit status: 0 success, 1 a solver failed, 2 bad input (one line on stderr),
+130 interrupted (Ctrl-C), 143 terminated (SIGTERM); in every case but 0 no output
+file is changed.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import warnings
+
+from ..errors import InputError
+from . import signals
+from .options import Parser, add_parameter_options, parameters_from_args
+
+__all__ = ["main", "build_parser", "COMMANDS", "add_parameter_options", "parameters_from_args"]
+
+#: subcommand -> (module, one-line help)
+COMMANDS = {
+    "simulate": ("sma_casadi.cli.simulate", "simulate an open-loop voltage profile"),
+    "bench": ("sma_casadi.cli.bench", "benchmark controllers on sinusoid tracking"),
+    "fit": ("sma_casadi.cli.fit", "fit parameters to CSV logs"),
+    "tune": ("sma_casadi.cli.tune", "autotune PID or cascade gains by trajectory optimisation"),
+    "estimate": ("sma_casadi.cli.estimate", "self-sensing: estimate T, ξ, position from v, i"),
+    "codegen": ("sma_casadi.cli.codegen", "generate C code of a controller"),
+}
+
+_EPILOG = """\
+exit status: 0 ok, 1 solver failure, 2 bad input, 130 interrupted; on any failure no
+output file changes. Runs are limited to 10^7 samples (SMA_CASADI_MAX_SAMPLES).
+"""
+
+
+def _selected(argv) -> str | None:
+    """The subcommand named in ``argv`` (the first word that is one), if any."""
+    for word in argv:
+        if word in COMMANDS:
+            return word
+        if not word.startswith("-"):
+            return None
+    return None
+
+
+def build_parser(command: str | None = None) -> Parser:
+    """The argument parser.
+
+    Parameters
+    ----------
+    command : str, optional
+        Configure only this subcommand (the others are listed but not imported);
+        default: every subcommand.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
+    from .. import __version__
+
+    parser = Parser(prog="sma-casadi", epilog=_EPILOG, description="SMA wire actuators on "
+                    "CasADi: simulate, fit, tune, bench, estimate, codegen. "
+                    "`sma-casadi COMMAND --help` for each.")
+    parser.add_argument("--version", action="version", version=f"sma-casadi {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    sub.required = True
+    for name, (module, help_) in COMMANDS.items():
+        if command is not None and name != command:
+            sub.add_parser(name, help=help_, add_help=False)
+            continue
+        try:
+            mod = importlib.import_module(module)
+            cmd = sub.add_parser(name, help=help_, description=help_,
+                                 epilog=getattr(mod, "EXAMPLES", None))
+            add_parameter_options(cmd)
+            mod.configure(cmd)
+        except ModuleNotFoundError as err:
+            # A subcommand whose package is not installed is left out, a broken one is not.
+            if err.name is None or err.name.split(".")[0] not in ("identification", "mpc"):
+                raise
+            sub._name_parser_map.pop(name, None)
+            continue
+        cmd.set_defaults(_run=mod.run)
+    return parser
+
+
+def _run(argv) -> int:
+    args = build_parser(_selected(argv)).parse_args(argv)
+    if not hasattr(args, "_run"):
+        raise InputError(f"sma-casadi {args.command}: not available (its package is missing)")
+    return int(args._run(args) or 0)
+
+
+def main(argv=None) -> int:
+    """Entry point of the console script.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0 success, 1 solver failure, 2 bad input, 130 interrupted,
+        143 terminated.
+    """
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    original_format = warnings.formatwarning
+    warnings.formatwarning = lambda msg, cat, *a, **k: f"warning: {msg}\n"
+    try:
+        with signals.handling(), warnings.catch_warnings():
+            warnings.simplefilter("default")
+            return _run(argv)
+    except InputError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"error: {where}{err.strerror or err}", file=sys.stderr)
+        return 2
+    except signals.Terminated:
+        print("terminated", file=sys.stderr)
+        return 143
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    finally:
+        warnings.formatwarning = original_format
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,110 @@
+"""``sma-casadi estimate``: self-sensing offline — T, ξ and position from a log's v and i."""
+
+from __future__ import annotations
+
+import math
+import sys
+
+from ..errors import InputError
+from .options import MAX_VOLTAGE, check_log, number, parameters_from_args
+from .outputs import Outputs
+
+EXAMPLES = """\
+examples:
+  sma-casadi estimate rig.csv --out est.csv --plot
+  sma-casadi estimate rig_pwm.csv --supply 24 --resistance-noise 0.3 --out est.csv
+"""
+
+
+def configure(parser):
+    """Add the options of ``estimate``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The subcommand's parser.
+    """
+    from ..estimator import EstimatorSettings
+
+    parser.add_argument("log", metavar="LOG.csv", help="log with time_s, voltage_V (or duty) "
+                        "and current_A; temperature_C / position_mm, if present, are compared")
+    parser.add_argument("--out", required=True, metavar="EST.csv", help="estimates CSV")
+    parser.add_argument("--plot", nargs="?", const=True, default=None, metavar="EST.png",
+                        help="also save a figure (without a name: EST.csv with .png)")
+    parser.add_argument("--supply", type=number(0, MAX_VOLTAGE, lo_open=True, unit="V"),
+                        help="PWM supply [V] for logs with duty")
+    noise = parser.add_argument_group("estimator")
+    defaults = EstimatorSettings()
+    noise.add_argument("--resistance-noise", type=number(0, 1e6, lo_open=True),
+                       default=defaults.resistance_noise, help="std of a v/i reading [Ω]")
+    noise.add_argument("--current-noise", type=number(0, 1e6), default=defaults.current_noise,
+                       help="std of the current reading [A]")
+    noise.add_argument("--temperature-process-noise", type=number(0, 1e6),
+                       default=defaults.temperature_process_noise,
+                       help="thermal model error q_T [°C/√s]")
+    noise.add_argument("--martensite-process-noise", type=number(0, 1e6),
+                       default=defaults.martensite_process_noise,
+                       help="hysteresis model error q_ξ [1/√s]")
+    noise.add_argument("--initial-temperature", type=number(-273.15, 1000.0, lo_open=True,
+                                                            unit="°C"),
+                       help="prior mean of T [°C] (default: ambient)")
+
+
+def _plot_path(args):
+    if args.plot is True:
+        out = str(args.out)
+        return (out[:-4] if out.lower().endswith(".csv") else out) + ".png"
+    return args.plot
+
+
+def run(args) -> int:
+    """Run ``estimate``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options.
+
+    Returns
+    -------
+    int
+        Exit status (0).
+    """
+    from ..data import read_log
+    from ..estimator import EstimatorSettings, estimate_log
+    from ..model import ModelSettings
+
+    params = parameters_from_args(args)
+    settings = EstimatorSettings(resistance_noise=args.resistance_noise,
+                                 current_noise=args.current_noise,
+                                 temperature_process_noise=args.temperature_process_noise,
+                                 martensite_process_noise=args.martensite_process_noise,
+                                 initial_temperature=args.initial_temperature)
+    plot_path = _plot_path(args)
+    with Outputs({"LOG.csv": args.log, "--params": args.params}) as outputs:
+        out = outputs.file(args.out, "--out")
+        plot = outputs.file(plot_path, "--plot") if plot_path else None
+        log = read_log(args.log, supply=args.supply)
+        if log.ignored_columns:
+            print(f"note: ignoring column(s) {', '.join(log.ignored_columns)}")
+        check_log(log, ModelSettings().max_step)
+        result = estimate_log(log, params, settings)
+        readings = int(sum(math.isfinite(r) for r in result.resistance))
+        if readings == 0:
+            raise InputError(f"{args.log}: no usable reading (voltage and current both non-zero)")
+        result.to_csv(out)
+        if plot is not None:
+            from ..graphics import save_figure
+
+            save_figure(result.plot(title=f"self-sensing estimate: {log.name}"), plot)
+        outputs.commit()
+    print(f"estimated {len(result.time)} samples ({readings} resistance readings, "
+          f"{len(result.time) - readings} prediction-only)")
+    for channel, err in result.errors().items():
+        unit = {"temperature_C": "°C", "position_mm": "mm"}.get(channel, "")
+        print(f"  {channel}: RMSE {err['rmse']:.3g} {unit}, max |error| {err['max_abs']:.3g} "
+              f"{unit}, mean σ {err['mean_std']:.3g} {unit}, within 2σ "
+              f"{100 * err['within_2std']:.0f} %")
+    print(f"-> {args.out}" + (f", {plot_path}" if plot_path else ""))
+    sys.stdout.flush()
+    return 0

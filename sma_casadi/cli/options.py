@@ -1,0 +1,399 @@
+"""Options shared by the subcommands, and the one validation layer for numeric options.
+
+- model parameters: ``--preset`` (choices: the presets), ``--params``, ``--set``;
+- controller limits: ``--vmax``, ``--tmax``, ``--sample-time`` → one
+  :class:`~sma_casadi.controllers.ControllerLimits` (:func:`limits_from_args`);
+- the iteration limit, ``--max-iter`` in every subcommand (:func:`add_iteration_option`);
+- numbers: :func:`number` is the ``type=`` of every numeric option: finite, in its
+  range, or a one-line usage error naming the option and the range;
+- bounded work: :func:`check_work` refuses a run of more than :data:`MAX_SAMPLES`
+  samples (or integration steps) up front, naming the options that set it.
+  The bound can be raised with the environment variable ``SMA_CASADI_MAX_SAMPLES``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+
+import numpy as np
+
+from ..errors import InputError
+
+__all__ = ["Parser", "HelpFormatter", "add_parameter_options", "parameters_from_args",
+           "add_limit_options", "limits_from_args", "add_iteration_option", "number",
+           "integer", "MAX_SAMPLES", "MAX_VOLTAGE", "max_samples", "check_work",
+           "integration_steps", "check_log", "parse_assignments", "parse_bounds",
+           "parse_list"]
+
+#: Default bound on the samples (or RK4 steps) of one run; ``SMA_CASADI_MAX_SAMPLES``
+#: overrides it.
+MAX_SAMPLES = 10**7
+#: Largest voltage any option or log may ask for [V] (100× the paper's 10 V supply).
+MAX_VOLTAGE = 1000.0
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Defaults shown after each option's help; the epilog (examples) kept as written."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are :class:`InputError` (one line, exit 2).
+
+    Parameters
+    ----------
+    *args, **kwargs
+        As :class:`argparse.ArgumentParser`.
+    """
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message):
+        """Raise the usage error as an :class:`InputError`.
+
+        Parameters
+        ----------
+        message : str
+        """
+        raise InputError(f"{self.prog}: {message}")
+
+
+# ---------------------------------------------------------------------- numbers
+
+
+def _range_text(lo, hi, lo_open, hi_open, unit):
+    unit = f" {unit}" if unit else ""
+    if lo is not None and hi is not None:
+        return f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}{unit}"
+    if lo is not None:
+        return f"{'>' if lo_open else '≥'} {lo:g}{unit}"
+    if hi is not None:
+        return f"{'<' if hi_open else '≤'} {hi:g}{unit}"
+    return ""
+
+
+def number(lo=None, hi=None, *, lo_open=False, hi_open=False, unit=""):
+    """An argparse ``type=``: a finite float in a range, else a one-line usage error.
+
+    Parameters
+    ----------
+    lo, hi : float, optional
+        Bounds (None: unbounded on that side).
+    lo_open, hi_open : bool
+        Exclude the bound itself.
+    unit : str
+        For the message.
+
+    Returns
+    -------
+    callable
+        ``str -> float``; raises :class:`argparse.ArgumentTypeError` (argparse adds
+        the option's name).
+    """
+    if lo == 0 and lo_open:
+        expected = " ".join(filter(None, ["a positive finite number",
+                                          _range_text(None, hi, False, hi_open, unit)]))
+    else:
+        expected = " ".join(filter(None, ["a finite number",
+                                          _range_text(lo, hi, lo_open, hi_open, unit)]))
+
+    def convert(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected {expected}") from None
+        bad = (not math.isfinite(value)
+               or (lo is not None and (value <= lo if lo_open else value < lo))
+               or (hi is not None and (value >= hi if hi_open else value > hi)))
+        if bad:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected {expected}")
+        return value
+
+    convert.__name__ = "number"
+    return convert
+
+
+def integer(lo=None, hi=None):
+    """An argparse ``type=``: an integer in ``[lo, hi]``, else a one-line usage error.
+
+    Parameters
+    ----------
+    lo, hi : int, optional
+
+    Returns
+    -------
+    callable
+    """
+    expected = " ".join(filter(None, ["an integer", _range_text(lo, hi, False, False, "")]))
+
+    def convert(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected {expected}") from None
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            raise argparse.ArgumentTypeError(f"{text!r}: expected {expected}")
+        return value
+
+    convert.__name__ = "integer"
+    return convert
+
+
+def max_samples() -> int:
+    """The bound on samples per run: ``SMA_CASADI_MAX_SAMPLES`` or :data:`MAX_SAMPLES`."""
+    text = os.environ.get("SMA_CASADI_MAX_SAMPLES")
+    if not text:
+        return MAX_SAMPLES
+    try:
+        value = int(float(text))
+    except ValueError:
+        raise InputError(f"SMA_CASADI_MAX_SAMPLES {text!r}: expected an integer") from None
+    return max(1, value)
+
+
+def check_work(samples: float, what: str, change: str, limit: int | None = None) -> None:
+    """Refuse a run of more than the sample bound, up front.
+
+    Parameters
+    ----------
+    samples : float
+        Samples (or integration steps) the run would take.
+    what : str
+        Which options give it, e.g. ``"--duration 1e9 s at --dt 0.01 s"``.
+    change : str
+        How to reduce it, e.g. ``"lower --duration or raise --dt"``.
+    limit : int, optional
+        A command's own bound (default :func:`max_samples`).
+
+    Raises
+    ------
+    InputError
+    """
+    bound = max_samples() if limit is None else limit
+    if not samples <= bound:
+        raise InputError(f"{what} is {samples:.3g} samples, above the limit of {bound:.3g} "
+                         f"({change}; the limit is SMA_CASADI_MAX_SAMPLES)")
+
+
+def integration_steps(time, max_step: float) -> float:
+    """RK4 steps a simulation on the grid ``time`` takes with steps ≤ ``max_step``.
+
+    Parameters
+    ----------
+    time : array_like
+    max_step : float
+
+    Returns
+    -------
+    float
+    """
+    dt = np.diff(np.asarray(time, dtype=float))
+    return float(np.maximum(1.0, np.ceil(dt / max_step - 1e-9)).sum())
+
+
+def check_log(log, max_step: float) -> None:
+    """Bounded work and a bounded input for a log: its RK4 steps and its voltage.
+
+    Parameters
+    ----------
+    log : ExperimentLog
+    max_step : float
+        The integrator's longest step [s].
+
+    Raises
+    ------
+    InputError
+    """
+    voltage = np.abs(np.asarray(log.voltage, dtype=float))
+    if len(voltage) and not voltage.max() <= MAX_VOLTAGE:
+        k = int(np.argmax(~(voltage <= MAX_VOLTAGE)))
+        raise InputError(f"{log.path}: voltage {log.voltage[k]:g} V at time {log.time[k]:g} s"
+                         f" outside ±{MAX_VOLTAGE:g} V")
+    steps = integration_steps(log.time, max_step)
+    check_work(steps, f"{log.path}: {log.time[-1] - log.time[0]:.3g} s at RK4 steps ≤ "
+               f"{max_step:g} s", "split the log or remove its long gaps")
+
+
+# ---------------------------------------------------------------------- shared groups
+
+
+def add_parameter_options(parser: argparse.ArgumentParser) -> None:
+    """Add ``--preset`` (a choice of the presets), ``--params`` and repeatable ``--set``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+    """
+    from ..parameters import PRESETS
+
+    group = parser.add_argument_group("model parameters")
+    group.add_argument("--preset", default="paper", choices=sorted(PRESETS),
+                       help="built-in preset")
+    group.add_argument("--params", metavar="FILE", help="TOML/JSON file of canonical names")
+    group.add_argument("--set", dest="overrides", action="append", default=[],
+                       metavar="NAME=VALUE", help="override one parameter (repeatable)")
+
+
+def parameters_from_args(args):
+    """The validated :class:`Parameters` the ``--preset/--params/--set`` options describe.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+
+    Returns
+    -------
+    Parameters
+    """
+    from ..parameters import resolve_parameters
+
+    return resolve_parameters(args.preset, args.params, args.overrides)
+
+
+def add_limit_options(parser: argparse.ArgumentParser, sample_time: bool = True) -> None:
+    """Add ``--vmax``, ``--tmax`` and (optionally) ``--sample-time``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+    sample_time : bool
+        Also ``--sample-time`` (the controller period).
+    """
+    group = parser.add_argument_group("controller limits")
+    group.add_argument("--vmax", type=number(0, MAX_VOLTAGE, lo_open=True, unit="V"),
+                       default=10.0, help="supply voltage [V]")
+    group.add_argument("--tmax", type=number(-273.15, 1000.0, lo_open=True, unit="°C"),
+                       default=90.0, help="temperature limit [°C] (above the ambient)")
+    if sample_time:
+        group.add_argument("--sample-time", type=number(1e-5, 1.0, unit="s"), default=0.01,
+                           help="controller period [s]")
+
+
+def limits_from_args(args, params):
+    """The :class:`ControllerLimits` of ``--vmax/--tmax/--sample-time`` and the model.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        With ``vmax``, ``tmax`` and optionally ``sample_time``.
+    params : Parameters
+        Gives the ambient temperature (``--tmax`` must exceed it).
+
+    Returns
+    -------
+    ControllerLimits
+    """
+    from ..controllers import ControllerLimits
+
+    if not args.tmax > params.ambient_temperature:
+        raise InputError(f"--tmax {args.tmax}: must exceed the ambient temperature "
+                         f"({params.ambient_temperature} °C)")
+    extra = {"sample_time": args.sample_time} if hasattr(args, "sample_time") else {}
+    return ControllerLimits(vmax=args.vmax, tmax=args.tmax,
+                            ambient_temperature=params.ambient_temperature, **extra)
+
+
+def add_iteration_option(parser, default, help: str, hidden_alias: str | None = None,
+                         lo: int = 1) -> None:
+    """Add the iteration limit, ``--max-iter`` (one name in every subcommand).
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser or argument group
+    default : int or None
+    help : str
+    hidden_alias : str, optional
+        An older spelling still accepted (not shown in ``--help``).
+    lo : int
+        Smallest value accepted.
+    """
+    kind = integer(lo, 10**6)
+    parser.add_argument("--max-iter", dest="max_iter", type=kind, default=default, help=help)
+    if hidden_alias:
+        parser.add_argument(hidden_alias, dest="max_iter", type=kind, default=argparse.SUPPRESS,
+                            help=argparse.SUPPRESS)
+
+
+# ---------------------------------------------------------------------- small parsers
+
+
+def parse_assignments(items, option: str) -> dict:
+    """Parse ``["a=1,b=2", "c=3"]`` into ``{"a": 1.0, "b": 2.0, "c": 3.0}``.
+
+    Parameters
+    ----------
+    items : iterable of str
+    option : str
+        Option name for error messages.
+
+    Returns
+    -------
+    dict of str to float
+    """
+    out = {}
+    for item in items or []:
+        for part in item.split(","):
+            if not part.strip():
+                continue
+            name, sep, value = part.partition("=")
+            try:
+                if not sep or not name.strip():
+                    raise ValueError
+                out[name.strip()] = float(value)
+            except ValueError:
+                raise InputError(f"{option} {part!r}: expected NAME=NUMBER") from None
+            if not math.isfinite(out[name.strip()]):
+                raise InputError(f"{option} {part!r}: the value must be finite")
+    return out
+
+
+def parse_bounds(items) -> dict:
+    """Parse ``["h0=10:100", "mu_plus=60:90"]`` into ``{"h0": (10.0, 100.0), ...}``.
+
+    Parameters
+    ----------
+    items : iterable of str
+
+    Returns
+    -------
+    dict of str to (float, float)
+    """
+    out = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        lo, sep2, hi = value.partition(":")
+        try:
+            if not (sep and sep2 and name.strip()):
+                raise ValueError
+            out[name.strip()] = (float(lo), float(hi))
+        except ValueError:
+            raise InputError(f"--bounds {item!r}: expected NAME=LO:HI") from None
+    return out
+
+
+def parse_list(text: str, convert, option: str) -> list:
+    """Parse a comma-separated list (``"a,b"``), converting each item.
+
+    Parameters
+    ----------
+    text : str
+    convert : callable
+        ``str -> value``; a ValueError (or ArgumentTypeError) names the option.
+    option : str
+
+    Returns
+    -------
+    list
+    """
+    try:
+        values = [convert(v.strip()) for v in text.split(",") if v.strip()]
+    except (ValueError, argparse.ArgumentTypeError) as err:
+        detail = f": {err}" if isinstance(err, argparse.ArgumentTypeError) else \
+            ": expected a comma-separated list"
+        raise InputError(f"{option} {text!r}{detail}") from None
+    if not values:
+        raise InputError(f"{option} {text!r}: empty list")
+    return values
