@@ -175,7 +175,7 @@ def check_work(samples: float, what: str, change: str, limit: int | None = None)
     bound = max_samples() if limit is None else limit
     if not samples <= bound:
         raise InputError(f"{what} is {samples:.3g} samples, above the limit of {bound:.3g} "
-                         f"({change}; the limit is SMA_CASADI_MAX_SAMPLES)")
+                         f"({change}, or set SMA_CASADI_MAX_SAMPLES)")
 
 
 def integration_steps(time, max_step: float) -> float:
