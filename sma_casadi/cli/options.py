@@ -30,8 +30,10 @@ __all__ = ["Parser", "HelpFormatter", "add_parameter_options", "parameters_from_
 #: Default bound on the samples (or RK4 steps) of one run; ``SMA_CASADI_MAX_SAMPLES``
 #: overrides it.
 MAX_SAMPLES = 10**7
-#: Largest voltage any option or log may ask for [V] (100× the paper's 10 V supply).
-MAX_VOLTAGE = 1000.0
+#: Largest voltage any option or log may ask for [V]: 25× the paper's 10 V supply, and
+#: within the range where the fixed-step integrator is stable for the presets
+#: (it diverges near 800 V on the paper wire).
+MAX_VOLTAGE = 250.0
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):

@@ -22,7 +22,7 @@ import re
 import secrets
 import shutil
 import stat
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from ..data import non_finite_key, write_error
@@ -112,7 +112,6 @@ class _Output:
     is_directory: bool
 
 
-@dataclass
 class Outputs:
     """The outputs of one command, staged and committed together.
 
@@ -123,8 +122,9 @@ class Outputs:
     Parameters
     ----------
     inputs : dict of str to path-like, optional
-        Files the command reads, by option (``{"--input": "log.csv"}``); an output
-        aliasing one of them is refused. More with :meth:`add_input`.
+        Files the command reads, by option (``{"--input": "log.csv"}``; a value may
+        be a list or None); an output aliasing one of them is refused. More with
+        :meth:`add_input`.
 
     Attributes
     ----------
@@ -132,15 +132,12 @@ class Outputs:
         True once :meth:`commit` succeeded.
     """
 
-    inputs: dict = field(default_factory=dict)
-    committed: bool = False
-    _outputs: list = field(default_factory=list, repr=False)
-    _created_dirs: list = field(default_factory=list, repr=False)
-    _input_ids: list = field(default_factory=list, repr=False)
-
-    def __post_init__(self):
-        given, self.inputs = dict(self.inputs), {}
-        for option, paths in given.items():
+    def __init__(self, inputs: dict | None = None):
+        self.committed = False
+        self._outputs: list[_Output] = []
+        self._created_dirs: list[Path] = []
+        self._input_ids: list = []
+        for option, paths in (inputs or {}).items():
             self.add_input(option, paths)
 
     def add_input(self, option: str, paths) -> None:

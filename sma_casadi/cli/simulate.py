@@ -93,9 +93,12 @@ def run(args) -> int:
         columns = result.columns()
         for name in ("temperature_C", "position_mm", "martensite_fraction"):
             bad = ~np.isfinite(columns[name])
+            if name == "temperature_C":
+                bad |= columns[name] < -273.15   # below absolute zero: an unstable step
             if bad.any():
-                raise InputError(f"simulate: the model diverged ({name} not finite from t = "
-                                 f"{columns['time_s'][np.argmax(bad)]:g} s); nothing written")
+                raise InputError(f"simulate: the model diverged ({name} not finite or not "
+                                 f"physical from t = {columns['time_s'][np.argmax(bad)]:g} s);"
+                                 " nothing written")
         result.to_csv(out)
         if plot is not None:
             from ..graphics import save_figure
