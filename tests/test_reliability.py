@@ -252,6 +252,11 @@ def test_help_shows_defaults_choices_examples(capsys):
         main(["fit", "--help"])
     text = capsys.readouterr().out
     assert "--max-iter" in text and "--max-iterations" not in text
+    from sma_casadi.cli import build_parser
+
+    args = build_parser("fit").parse_args(["fit", "x.csv", "--estimate", "h0", "--out", "o",
+                                           "--max-iterations", "5"])   # the old spelling
+    assert args.max_iter == 5
 
 
 def test_simulate_does_not_load_the_optimal_control_packages(tmp_path):

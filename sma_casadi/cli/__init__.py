@@ -8,7 +8,7 @@ configured and imported, so ``sma-casadi simulate`` never loads ``identification
 or ``mpc``.
 
 Exit status: 0 success, 1 a solver failed, 2 bad input (one line on stderr),
-130 interrupted (Ctrl-C), 143 terminated (SIGTERM); in every case but 0 no output
+130 interrupted (Ctrl-C), 143 terminated (SIGTERM, 129 SIGHUP); in every case but 0 no output
 file is changed.
 """
 
@@ -126,9 +126,9 @@ def main(argv=None) -> int:
         where = f"{err.filename}: " if err.filename else ""
         print(f"error: {where}{err.strerror or err}", file=sys.stderr)
         return 2
-    except signals.Terminated:
+    except signals.Terminated as err:
         print("terminated", file=sys.stderr)
-        return 143
+        return 128 + err.signum
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

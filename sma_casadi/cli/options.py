@@ -36,8 +36,21 @@ MAX_SAMPLES = 10**7
 MAX_VOLTAGE = 250.0
 
 
-class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    """Defaults shown after each option's help; the epilog (examples) kept as written."""
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Each option's default and accepted range after its help; the epilog kept as written."""
+
+    def _get_help_string(self, action):
+        help_ = action.help or ""
+        notes = []
+        default = action.default
+        if ("(default" not in help_ and default not in (None, False, [], argparse.SUPPRESS)
+                and action.option_strings and action.nargs != 0):
+            notes.append(f"default: {default}")
+        expected = getattr(action.type, "expected", None)
+        if expected:
+            notes.append(expected.removeprefix("a ").removeprefix("an "))
+        notes = "; ".join(notes).replace("%", "%%")   # the help is a %-format string
+        return f"{help_} ({notes})" if notes else help_
 
 
 class Parser(argparse.ArgumentParser):
@@ -115,6 +128,7 @@ def number(lo=None, hi=None, *, lo_open=False, hi_open=False, unit=""):
         return value
 
     convert.__name__ = "number"
+    convert.expected = expected
     return convert
 
 
@@ -141,6 +155,7 @@ def integer(lo=None, hi=None):
         return value
 
     convert.__name__ = "integer"
+    convert.expected = expected
     return convert
 
 

@@ -1,8 +1,8 @@
 """Interruption: Ctrl-C and SIGTERM become exceptions at any moment, even during a compile.
 
 :func:`handling` installs handlers for SIGINT (raises :class:`KeyboardInterrupt`)
-and SIGTERM (raises :class:`Terminated`), so that the output transaction rolls
-back and the CLI exits 130 / 143. :func:`deferred` holds both back while the
+and SIGTERM/SIGHUP (raise :class:`Terminated`), so that the output transaction
+rolls back and the CLI exits 130 / 143 / 129. :func:`deferred` holds both back while the
 transaction commits (the commit is then undone before the exception is raised).
 
 CasADi compiles generated C through ``system()``, which ignores SIGINT in the
@@ -23,11 +23,25 @@ import signal
 import subprocess
 import threading
 
-__all__ = ["Terminated", "handling", "deferred", "check"]
+__all__ = ["Terminated", "HANDLED", "handling", "deferred", "check"]
 
 
 class Terminated(KeyboardInterrupt):
-    """SIGTERM received (the CLI exits 143, after rolling back its outputs)."""
+    """SIGTERM or SIGHUP received (the CLI exits 128 + signal, after rolling back).
+
+    Parameters
+    ----------
+    signum : int
+        The signal.
+    """
+
+    def __init__(self, signum: int = signal.SIGTERM):
+        super().__init__(signum)
+        self.signum = int(signum)
+
+
+#: Signals turned into exceptions: SIGINT → KeyboardInterrupt, the others → Terminated.
+HANDLED = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 class _State:
@@ -37,7 +51,7 @@ class _State:
 
 
 def _exception(signum):
-    return Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+    return KeyboardInterrupt() if signum == signal.SIGINT else Terminated(signum)
 
 
 def _handler(signum, frame):
@@ -75,7 +89,7 @@ def deferred():
 
 def _watch(canary: subprocess.Popen, stopping: threading.Event) -> None:
     status = canary.wait()
-    if not stopping.is_set() and status in (-signal.SIGINT, -signal.SIGTERM):
+    if not stopping.is_set() and -status in HANDLED:
         _thread.interrupt_main(-status)
 
 
@@ -97,7 +111,7 @@ def handling():
         yield
         return
     _State.depth, _State.pending, _State.raised = 0, None, False
-    previous = {s: signal.signal(s, _handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, _handler) for s in HANDLED}
     canary, stopping = _start_canary(), threading.Event()
     if canary is not None:
         threading.Thread(target=_watch, args=(canary, stopping), daemon=True).start()
