@@ -1,7 +1,8 @@
 """The ``sma-casadi`` command line: parse, call the library, print a summary, write files.
 
 One module per subcommand (:data:`COMMANDS`), each with ``configure(parser)``,
-``run(args) -> int`` and ``EXAMPLES`` (the ``--help`` epilog); the shared options
+``run(args) -> int``, ``EXAMPLES`` (the ``--help`` epilog) and ``REQUIRES`` (the
+packages it imports when configured or run); the shared options
 live in :mod:`.options`, the output transaction in :mod:`.outputs`, the
 interruption handling in :mod:`.signals`. Only the subcommand that runs is
 configured and imported, so ``sma-casadi simulate`` never loads ``identification``
@@ -75,18 +76,19 @@ def build_parser(command: str | None = None) -> Parser:
         if command is not None and name != command:
             sub.add_parser(name, help=help_, add_help=False)
             continue
+        mod = importlib.import_module(module)
         try:
-            mod = importlib.import_module(module)
-            cmd = sub.add_parser(name, help=help_, description=help_,
-                                 epilog=getattr(mod, "EXAMPLES", None))
-            add_parameter_options(cmd)
-            mod.configure(cmd)
+            for package in getattr(mod, "REQUIRES", ()):
+                importlib.import_module(package)
         except ModuleNotFoundError as err:
             # A subcommand whose package is not installed is left out, a broken one is not.
             if err.name is None or err.name.split(".")[0] not in ("identification", "mpc"):
                 raise
-            sub._name_parser_map.pop(name, None)
             continue
+        cmd = sub.add_parser(name, help=help_, description=help_,
+                             epilog=getattr(mod, "EXAMPLES", None))
+        add_parameter_options(cmd)
+        mod.configure(cmd)
         cmd.set_defaults(_run=mod.run)
     return parser
 

@@ -15,6 +15,9 @@ from .options import (
 )
 from .outputs import Outputs
 
+#: Packages imported when this subcommand is configured or run.
+REQUIRES = ()
+
 EXAMPLES = """\
 examples:
   sma-casadi bench --controllers pid,cascade,nmpc --freqs 0.05,0.5 --out bench.json \\

@@ -17,6 +17,9 @@ from .options import (
 )
 from .outputs import Outputs
 
+#: Packages imported when this subcommand is configured or run.
+REQUIRES = ("mpc.codegen",)
+
 EXAMPLES = """\
 examples:
   sma-casadi codegen --controller cascade --gains gains_cascade.json --out firmware/ --build

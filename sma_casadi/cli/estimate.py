@@ -9,6 +9,9 @@ from ..errors import InputError
 from .options import MAX_VOLTAGE, check_log, number, parameters_from_args
 from .outputs import Outputs
 
+#: Packages imported when this subcommand is configured or run.
+REQUIRES = ()
+
 EXAMPLES = """\
 examples:
   sma-casadi estimate rig.csv --out est.csv --plot

@@ -17,6 +17,9 @@ from .options import (
 )
 from .outputs import Outputs
 
+#: Packages imported when this subcommand is configured or run.
+REQUIRES = ("identification",)
+
 EXAMPLES = """\
 examples:
   sma-casadi fit steps.csv prbs.csv --estimate h0,h2,mu_plus --out fit.json --plot fit.png \\

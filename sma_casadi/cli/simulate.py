@@ -10,6 +10,9 @@ from ..errors import InputError
 from .options import MAX_VOLTAGE, check_log, check_work, number, parameters_from_args
 from .outputs import Outputs
 
+#: Packages imported when this subcommand is configured or run.
+REQUIRES = ()
+
 EXAMPLES = """\
 examples:
   sma-casadi simulate --steps 0:0,1:5,6:0 --duration 8 --out sim.csv --plot sim.png

@@ -25,6 +25,9 @@ DEFAULT_REFERENCE = "sine:0.2"
 #: The tuning problem is a symbolic trajectory: a tenth of the simulation bound.
 TUNING_SAMPLES_FRACTION = 0.1
 
+#: Packages imported when this subcommand is configured or run.
+REQUIRES = ("mpc.tuning",)
+
 EXAMPLES = """\
 examples:
   sma-casadi tune --controller pid --reference sine:0.2 --out gains_pid.json --plot tune.png
