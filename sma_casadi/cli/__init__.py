@@ -120,7 +120,14 @@ def main(argv=None) -> int:
     try:
         with signals.handling(), warnings.catch_warnings():
             warnings.simplefilter("default")
-            return _run(argv)
+            try:
+                return _run(argv)
+            except Exception as err:
+                # A compiler killed by Ctrl-C fails before the interrupt reaches Python.
+                signum = signals.interrupt_received()
+                if signum is not None:
+                    raise signals.interruption(signum) from err
+                raise
     except InputError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -22,8 +22,10 @@ import shutil
 import signal
 import subprocess
 import threading
+import time
 
-__all__ = ["Terminated", "HANDLED", "handling", "deferred", "check"]
+__all__ = ["Terminated", "HANDLED", "handling", "deferred", "check", "interrupt_received",
+           "interruption"]
 
 
 class Terminated(KeyboardInterrupt):
@@ -48,10 +50,25 @@ class _State:
     depth = 0            # > 0: inside deferred()
     pending = None       # signal number held back by deferred()
     raised = False       # one exception per run: later signals are ignored
+    canary = None        # the canary process (see handling)
+    canary_signal = None  # the signal that killed it
 
 
-def _exception(signum):
+def interruption(signum: int) -> KeyboardInterrupt:
+    """The exception a signal becomes: KeyboardInterrupt for SIGINT, else Terminated.
+
+    Parameters
+    ----------
+    signum : int
+
+    Returns
+    -------
+    KeyboardInterrupt
+    """
     return KeyboardInterrupt() if signum == signal.SIGINT else Terminated(signum)
+
+
+_exception = interruption
 
 
 def _handler(signum, frame):
@@ -90,7 +107,57 @@ def deferred():
 def _watch(canary: subprocess.Popen, stopping: threading.Event) -> None:
     status = canary.wait()
     if not stopping.is_set() and -status in HANDLED:
+        _State.canary_signal = -status
         _thread.interrupt_main(-status)
+
+
+def _pending_signal(pid: int):
+    """A handled signal pending on (or killing) process ``pid``, read from /proc (Linux)."""
+    try:
+        with open(f"/proc/{pid}/status") as handle:
+            fields = dict(line.split(":", 1) for line in handle if ":" in line)
+    except OSError:
+        return None
+    pending = 0
+    for key in ("SigPnd", "ShdPnd"):
+        with contextlib.suppress(KeyError, ValueError):
+            pending |= int(fields[key].strip(), 16)
+    for signum in HANDLED:
+        if pending & (1 << (signum - 1)):
+            return signum
+    return None
+
+
+def interrupt_received():
+    """The signal that hit the process group during the run, if any (else None).
+
+    An error raised by a C library whose child was killed by Ctrl-C (a failed
+    compile) reaches the caller before the re-delivered interrupt: the CLI asks
+    this on every error, so that it reports the interruption, not the error.
+
+    Returns
+    -------
+    int or None
+        The signal number.
+    """
+    if _State.canary_signal is not None:
+        return _State.canary_signal
+    canary = _State.canary
+    if canary is None:
+        return None
+    signum = _pending_signal(canary.pid)
+    if signum is not None:
+        return signum
+    if canary.returncode is None:
+        with contextlib.suppress(OSError):
+            with open(f"/proc/{canary.pid}/stat") as handle:
+                if handle.read().rsplit(")", 1)[-1].split()[0] not in "ZX":
+                    return None   # alive, nothing pending: no signal
+    for _ in range(100):          # exiting: the watcher records how, within milliseconds
+        if _State.canary_signal is not None or canary.returncode is not None:
+            break
+        time.sleep(0.005)
+    return _State.canary_signal
 
 
 def _start_canary():
@@ -111,8 +178,10 @@ def handling():
         yield
         return
     _State.depth, _State.pending, _State.raised = 0, None, False
+    _State.canary, _State.canary_signal = None, None
     previous = {s: signal.signal(s, _handler) for s in HANDLED}
     canary, stopping = _start_canary(), threading.Event()
+    _State.canary = canary
     if canary is not None:
         threading.Thread(target=_watch, args=(canary, stopping), daemon=True).start()
     try:
@@ -126,3 +195,4 @@ def handling():
                 canary.wait(timeout=1.0)
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+        _State.canary = None
