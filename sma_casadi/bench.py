@@ -3,7 +3,8 @@
 Controllers are named; :data:`CONTROLLERS` maps each name to the factory that
 builds it, imported only when used, so optional packages (``mpc``) plug in
 without the core depending on them. A factory is called as
-``factory(name, model_params, limits, gains)`` and returns a controller for
+``factory(name, model_params, limits, gains)`` and returns a
+:class:`~sma_casadi.protocols.SteppedController` for
 :func:`~sma_casadi.closedloop.run_closed_loop`.
 """
 
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .closedloop import ClosedLoopResult, ClosedLoopSettings, run_closed_loop
-from .controllers import CascadePIDController, ControllerLimits, PIDController, SymbolicController
+from .controllers import ControllerLimits, SymbolicController, make_pid_controller
 from .data import atomic_write_text
 from .errors import InputError
 from .parameters import Parameters
@@ -35,17 +36,28 @@ CONTROLLERS = {
     "cascade": "sma_casadi.bench:pid_factory",
     "nmpc": "mpc.nmpc:bench_factory",
     "oracle": "mpc.oracle:bench_factory",
-    "cascade_selfsensing": "sma_casadi.estimator:bench_factory",
+    "cascade_selfsensing": "sma_casadi.estimation.selfsensing:bench_factory",
     "nmpc_selfsensing": "mpc.selfsensing:bench_factory",
 }
 
 
 def pid_factory(name: str, model_params: Parameters, limits: ControllerLimits, gains=None):
-    """PID or cascade with the given gains, else the SIMC rule of :mod:`.tuning_rules`."""
+    """PID or cascade with the given gains, else the SIMC rule of :mod:`.tuning_rules`.
+
+    Parameters
+    ----------
+    name : {"pid", "cascade"}
+        The controller kind (:func:`~sma_casadi.controllers.make_pid_controller`).
+    model_params : Parameters
+        The model the default gains are computed on.
+    limits : ControllerLimits
+    gains : PIDGains or CascadeGains, optional
+        Default :func:`~sma_casadi.tuning_rules.default_gains`.
+    """
     from .tuning_rules import default_gains
 
     gains = gains if gains is not None else default_gains(name, model_params, limits)
-    return (PIDController if name == "pid" else CascadePIDController)(gains, limits)
+    return make_pid_controller(name, gains, limits)
 
 
 def make_controller(name: str, model_params: Parameters, limits: ControllerLimits, gains=None):
@@ -313,9 +325,8 @@ def run_benchmark(settings: BenchSettings, plant_params: Parameters,
     BenchResult
     """
     model_params = model_params or plant_params
-    limits = ControllerLimits(sample_time=settings.sample_time, vmax=settings.vmax,
-                              tmax=settings.tmax,
-                              ambient_temperature=model_params.ambient_temperature)
+    limits = ControllerLimits.for_parameters(model_params, sample_time=settings.sample_time,
+                                             vmax=settings.vmax, tmax=settings.tmax)
     loop = ClosedLoopSettings(sample_time=settings.sample_time, duration=settings.duration,
                               noise=dict(settings.noise), jit=settings.jit)
     rows, runs = [], {}

@@ -3,8 +3,9 @@
 Row k of a run holds the plant state at ``time[k]`` and the voltage held from
 ``time[k]`` to ``time[k+1]``. A :class:`~sma_casadi.controllers.SymbolicController`
 runs as one CasADi ``mapaccum`` over the whole run (plant and controller in a
-single compiled graph); any other controller (NMPC, estimators) is stepped from
-Python through the same plant step function.
+single compiled graph); any other controller (NMPC, estimators) is a
+:class:`~sma_casadi.protocols.SteppedController`, stepped from Python through the
+same plant step function.
 """
 
 from __future__ import annotations
@@ -16,10 +17,12 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from .compile import jit_options
 from .controllers import SymbolicController
 from .data import write_csv
 from .model import ModelSettings, SMAModel
 from .parameters import Parameters
+from .protocols import SteppedController, as_stepped_controller
 
 __all__ = ["ClosedLoopSettings", "ClosedLoopResult", "Metrics", "run_closed_loop",
            "closed_loop_function", "TRAJECTORY_COLUMNS"]
@@ -201,7 +204,7 @@ def closed_loop_function(step_function: ca.Function, sample_time: float, substep
         Plant RK4 steps per sample (None: from the model's ``max_step``).
     model_settings : ModelSettings, optional
     jit : bool
-        Compile with the system C compiler.
+        Compile with the system C compiler (:func:`sma_casadi.compile.jit_options`).
     """
     # Gains are inputs, so every controller of one kind and limits has the same
     # graph: key the cache on the graph, and a JIT build happens once per process.
@@ -229,7 +232,9 @@ def _closed_loop_function(serialized_step: str, sample_time: float, substeps: in
     x_next = plant(x, voltage, theta)
     options = {"cse": True}
     if jit:
-        options.update(jit=True, compiler="shell", jit_options={"flags": ["-O2"]})
+        # compile.py's policy: the same -O2 flags, objects in its private directory;
+        # without a C compiler the step stays interpreted (same numbers, slower).
+        options.update(jit_options(("-O2",)) or {})
     return ca.Function("closed_loop_step", [z, reference, noise, gains, theta],
                        [ca.vertcat(x_next, memory_next), voltage, inner, power],
                        ["z", "reference", "noise", "gains", "theta"],
@@ -279,14 +284,15 @@ def run_closed_loop(controller, params: Parameters, reference,
 
     Parameters
     ----------
-    controller : SymbolicController or object with ``reset(sample, time)`` and
-        ``step(time, sample, reference_preview) -> voltage``
-        A Python controller receives ``sample``, a dict of the measured
-        ``position_mm``, ``temperature_C``, ``current_A`` (flowing under the
-        previous voltage) and ``voltage_V`` (that previous voltage), and the
-        reference over its ``preview_length`` samples (attribute, default 1).
-        A controller with a ``prepare(time, reference)`` method (an offline
-        optimal control, say) is first given the whole sample grid and reference.
+    controller : SymbolicController or SteppedController
+        A symbolic controller runs as one CasADi graph. Any other
+        :class:`~sma_casadi.protocols.SteppedController` is first given the whole
+        sample grid and reference (``prepare``), then stepped from Python with
+        ``sample``, a dict of the measured ``position_mm``, ``temperature_C``,
+        ``current_A`` (flowing under the previous voltage) and ``voltage_V`` (that
+        previous voltage), and the reference over its ``preview_length`` samples.
+        An object with ``reset`` and ``step`` only gets the protocol's defaults
+        (:func:`~sma_casadi.protocols.as_stepped_controller`).
     params : Parameters
         The true plant.
     reference : callable
@@ -310,6 +316,7 @@ def run_closed_loop(controller, params: Parameters, reference,
     theta = params.to_vector()
     x0 = list(settings.initial_state or model.initial_state(params))
     window = min(reference.period, duration)
+    controller = as_stepped_controller(controller)
     if isinstance(controller, SymbolicController):
         step = closed_loop_function(controller.step_function, ts, settings.substeps,
                                     model.settings, settings.jit)
@@ -327,7 +334,7 @@ def run_closed_loop(controller, params: Parameters, reference,
     outputs = np.asarray(model.outputs.map(n)(states, voltage[None, :], theta))
     if inner is None or np.all(inner == ref):
         inner = np.full(n, np.nan)
-    return ClosedLoopResult(controller=getattr(controller, "name", type(controller).__name__),
+    return ClosedLoopResult(controller=controller.name,
                             time=time, reference=ref, position=outputs[_POSITION],
                             temperature=outputs[_TEMPERATURE], voltage=voltage,
                             martensite_fraction=outputs[1], current=outputs[3],
@@ -335,19 +342,19 @@ def run_closed_loop(controller, params: Parameters, reference,
                             metrics_window=window, failures=failures)
 
 
-def _step_from_python(controller, model, params, reference, time, ref, noise, x0, settings):
+def _step_from_python(controller: SteppedController, model, params, reference, time, ref, noise,
+                      x0, settings):
     ts = settings.sample_time
     theta = params.to_vector()
     plant = model.discrete_step(ts, settings.substeps)
-    preview = int(getattr(controller, "preview_length", 1))
+    preview = int(controller.preview_length)
     n = len(time)
     states = np.empty((2, n))
     voltage = np.empty(n)
     solve_times = np.empty(n)
     x = np.asarray(x0, dtype=float)
     previous_voltage = 0.0
-    if hasattr(controller, "prepare"):
-        controller.prepare(time, ref)
+    controller.prepare(time, ref)
     for k in range(n):
         states[:, k] = x
         y = np.asarray(model.outputs(x, previous_voltage, theta)).ravel()
@@ -365,5 +372,5 @@ def _step_from_python(controller, model, params, reference, time, ref, noise, x0
         voltage[k] = v
         previous_voltage = v
         x = np.asarray(plant(x, v, theta)).ravel()
-    inner = getattr(controller, "inner_references", None)
-    return states, voltage, inner, solve_times, int(getattr(controller, "failures", 0))
+    inner = controller.inner_references
+    return states, voltage, inner, solve_times, int(controller.failures)

@@ -14,9 +14,11 @@ from dataclasses import asdict, dataclass
 import casadi as ca
 import numpy as np
 
+from .protocols import ControllerBase
+
 __all__ = ["PIDGains", "CascadeGains", "ControllerLimits", "pid_update", "SymbolicController",
-           "PIDController", "CascadePIDController", "MEASUREMENT_NAMES", "gains_from_dict",
-           "load_gains", "save_gains"]
+           "PIDController", "CascadePIDController", "MEASUREMENT_NAMES", "PID_KINDS",
+           "make_pid_controller", "gains_from_dict", "load_gains", "save_gains"]
 
 MEASUREMENT_NAMES = ("position_mm", "temperature_C")
 
@@ -100,6 +102,24 @@ class ControllerLimits:
     derivative_filter: float = 0.05
     smoothing: float = 0.0
 
+    @classmethod
+    def for_parameters(cls, params, **overrides) -> ControllerLimits:
+        """Default limits for a wire: the cascade's lower limit at its ambient temperature.
+
+        Parameters
+        ----------
+        params : Parameters
+            The wire (its ``ambient_temperature`` is used).
+        **overrides
+            Any other field (``sample_time``, ``vmax``, ``tmax``, …); an explicit
+            ``ambient_temperature`` wins over the wire's.
+
+        Returns
+        -------
+        ControllerLimits
+        """
+        return cls(**{"ambient_temperature": params.ambient_temperature, **overrides})
+
 
 def _as_vector(measurement):
     if isinstance(measurement, dict):
@@ -164,8 +184,11 @@ def pid_update(memory, measurement, reference, gains, lower, upper, sample_time,
     return output, ca.vertcat(integral, derivative, measurement)
 
 
-class SymbolicController:
+class SymbolicController(ControllerBase):
     """A controller defined by a CasADi step function (see module docstring).
+
+    It is a :class:`~sma_casadi.protocols.SteppedController` (one sample at a time
+    from Python), and the closed loop also runs its ``step_function`` as one graph.
 
     Attributes
     ----------
@@ -314,6 +337,38 @@ class CascadePIDController(SymbolicController):
         """
         return np.array([self.limits.ambient_temperature, 0.0, float(measurement[0]),
                          0.0, 0.0, float(measurement[1])])
+
+
+#: Controller kinds :func:`make_pid_controller` builds, with their classes.
+PID_KINDS = {"pid": PIDController, "cascade": CascadePIDController}
+
+
+def make_pid_controller(kind: str, gains, limits: ControllerLimits | None = None):
+    """The one factory of PID and cascade controllers from a kind string.
+
+    Parameters
+    ----------
+    kind : {"pid", "cascade"}
+        Which controller (see :data:`PID_KINDS`).
+    gains : PIDGains or CascadeGains
+        Its gains (``PIDGains`` for ``pid``, ``CascadeGains`` for ``cascade``).
+    limits : ControllerLimits, optional
+        Default ``ControllerLimits()``.
+
+    Returns
+    -------
+    PIDController or CascadePIDController
+
+    Raises
+    ------
+    InputError
+        For another kind.
+    """
+    from .errors import InputError
+
+    if kind not in PID_KINDS:
+        raise InputError(f"unknown controller {kind!r}: expected pid or cascade")
+    return PID_KINDS[kind](gains, limits)
 
 
 def gains_from_dict(kind: str, gains: dict, source: str = "gains"):

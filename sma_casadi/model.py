@@ -146,6 +146,32 @@ class SMAModel:
         length = self.wire_length(p) - p["stroke"] * (1 - xi)
         return resistivity * length**2 / p["volume"]
 
+    def holding_voltage_squared(self, temperature, xi, params: Parameters):
+        """Squared voltage that holds the wire at a temperature in steady state, v² = loss·R.
+
+        The electrical power v²/R then balances the convective loss
+        h(T) A_s (T − T_e) (:func:`~sma_casadi.thermal.heat_loss`) at the state
+        (T, ξ); for a point on a major curve take ξ = ξ_H(T) or T =
+        :func:`~sma_casadi.hysteresis.curve_temperature` of ξ. The one home of this
+        formula: the SIMC operating point and the NMPC's feedforward use it.
+
+        Parameters
+        ----------
+        temperature : float or casadi.SX
+            T [°C].
+        xi : float or casadi.SX
+            Martensite fraction ξ (sets the resistance).
+        params : Parameters
+            The wire.
+
+        Returns
+        -------
+        casadi.DM or casadi.SX
+            v² [V²] (1×1; ``float()`` of it for numbers).
+        """
+        resistance = self.resistance(ca.vertcat(temperature, xi), ca.DM(params.to_vector()))
+        return params.heat_loss(temperature) * resistance
+
     def rate(self, x, v, theta, heating_weight=None):
         """Right-hand side f(x, v, θ) of the thermal balance and the Duhem model.
 

@@ -27,8 +27,8 @@ from .controllers import (
     CascadeGains,
     CascadePIDController,
     ControllerLimits,
-    PIDController,
     PIDGains,
+    make_pid_controller,
 )
 from .hysteresis import major_curves
 from .model import SMAModel
@@ -111,9 +111,8 @@ def operating_point(params: Parameters, model: SMAModel | None = None):
     temperature = params.mu_plus
     xi = float(major_curves(temperature, params.mu_plus, params.sigma_plus, params.mu_minus,
                             params.sigma_minus)[0])
-    resistance = float(model.outputs([temperature, xi], 0, params.to_vector())[2])
-    loss = params.heat_loss(temperature)
-    return [temperature, xi], math.sqrt(loss * resistance)
+    return [temperature, xi], math.sqrt(float(model.holding_voltage_squared(temperature, xi,
+                                                                             params)))
 
 
 def _test_length(params: Parameters) -> float:
@@ -159,7 +158,7 @@ def default_gains(kind: str, params: Parameters, limits: ControllerLimits | None
     -------
     PIDGains or CascadeGains
     """
-    limits = limits or ControllerLimits(ambient_temperature=params.ambient_temperature)
+    limits = limits or ControllerLimits.for_parameters(params)
     model = SMAModel()
     ts = limits.sample_time
     test, dv = _open_loop_test(params, ts, model)
@@ -189,6 +188,6 @@ def default_controller(kind: str, params: Parameters, limits: ControllerLimits |
     params : Parameters
     limits : ControllerLimits, optional
     """
-    limits = limits or ControllerLimits(ambient_temperature=params.ambient_temperature)
+    limits = limits or ControllerLimits.for_parameters(params)
     gains = default_gains(kind, params, limits)
-    return (PIDController if kind == "pid" else CascadePIDController)(gains, limits)
+    return make_pid_controller(kind, gains, limits)

@@ -1,0 +1,241 @@
+"""Offline estimation: the EKF run over logged voltage and current, and its result.
+
+Rows with (near) zero voltage or a missing current are prediction-only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..data import ExperimentLog, write_csv
+from ..errors import InputError
+from ..model import SMAModel
+from ..parameters import Parameters
+from .ekf import EstimatorSettings, ExtendedKalmanFilter
+
+__all__ = ["EstimationResult", "EstimateRecorder", "estimate_signals", "estimate_log",
+           "ESTIMATE_COLUMNS"]
+
+#: Columns of an estimate CSV (``sma-casadi estimate --out``).
+ESTIMATE_COLUMNS = ("time_s", "voltage_V", "current_A", "resistance_ohm", "temperature_C",
+                    "temperature_std_C", "martensite_fraction", "martensite_fraction_std",
+                    "position_mm", "position_std_mm")
+
+
+@dataclass
+class EstimationResult:
+    """Estimates of a run, one row per sample, with their standard deviations.
+
+    Attributes
+    ----------
+    time, voltage, current : ndarray
+        [s], [V] applied from ``time[k]``, [A] read at ``time[k]`` (NaN if none).
+    resistance : ndarray
+        The reading v/i [Ω] (NaN where none was used).
+    temperature, martensite_fraction, position : ndarray
+        Estimates at ``time[k]`` after that row's reading [°C], [-], [mm].
+    temperature_std, martensite_fraction_std, position_std : ndarray
+        Their standard deviations.
+    truth : dict of str to ndarray
+        Measured or true ``temperature_C`` / ``position_mm`` / ``martensite_fraction``
+        when known, for :meth:`errors` and :meth:`plot`.
+    """
+
+    time: np.ndarray
+    voltage: np.ndarray
+    current: np.ndarray
+    resistance: np.ndarray
+    temperature: np.ndarray
+    temperature_std: np.ndarray
+    martensite_fraction: np.ndarray
+    martensite_fraction_std: np.ndarray
+    position: np.ndarray
+    position_std: np.ndarray
+    truth: dict = field(default_factory=dict)
+
+    _ESTIMATES = {"temperature_C": ("temperature", "temperature_std"),
+                  "martensite_fraction": ("martensite_fraction", "martensite_fraction_std"),
+                  "position_mm": ("position", "position_std")}
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Signals under :data:`ESTIMATE_COLUMNS`."""
+        values = (self.time, self.voltage, self.current, self.resistance, self.temperature,
+                  self.temperature_std, self.martensite_fraction, self.martensite_fraction_std,
+                  self.position, self.position_std)
+        return dict(zip(ESTIMATE_COLUMNS, values, strict=True))
+
+    def to_csv(self, path):
+        """Write the estimates (atomically); returns the path."""
+        return write_csv(path, self.columns())
+
+    def errors(self, skip: float = 0.0) -> dict[str, dict[str, float]]:
+        """Estimation error against :attr:`truth`, per channel.
+
+        Parameters
+        ----------
+        skip : float
+            Ignore the first ``skip`` seconds (start-up transient).
+
+        Returns
+        -------
+        dict
+            ``{channel: {"rmse", "max_abs", "mean_std", "within_2std"}}`` where
+            ``within_2std`` is the fraction of samples with |error| ≤ 2σ.
+        """
+        out = {}
+        keep = self.time >= self.time[0] + skip
+        for channel, (mean_name, std_name) in self._ESTIMATES.items():
+            if channel not in self.truth:
+                continue
+            truth = np.asarray(self.truth[channel], dtype=float)
+            ok = keep & np.isfinite(truth)
+            if not ok.any():
+                continue
+            err = getattr(self, mean_name)[ok] - truth[ok]
+            std = getattr(self, std_name)[ok]
+            out[channel] = {"rmse": float(np.sqrt(np.mean(err**2))),
+                            "max_abs": float(np.max(np.abs(err))),
+                            "mean_std": float(np.mean(std)),
+                            "within_2std": float(np.mean(np.abs(err) <= 2 * std))}
+        return out
+
+    def plot(self, path=None, title=None):
+        """Estimates with ±2σ bands, the truth where known, and the voltage.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from ..graphics import _pyplot, save_figure
+
+        plt = _pyplot()
+        fig, axes = plt.subplots(4, 1, sharex=True, figsize=(8, 8.2))
+        panels = [("temperature_C", "temperature [°C]"),
+                  ("martensite_fraction", "martensite fraction"), ("position_mm", "position [mm]")]
+        for ax, (channel, label) in zip(axes, panels, strict=False):
+            mean_name, std_name = self._ESTIMATES[channel]
+            mean, std = getattr(self, mean_name), getattr(self, std_name)
+            ax.fill_between(self.time, mean - 2 * std, mean + 2 * std, alpha=0.25,
+                            label="estimate ±2σ")
+            ax.plot(self.time, mean, label="estimate")
+            if channel in self.truth:
+                ax.plot(self.time, self.truth[channel], "k--", lw=1, label="measured / true")
+            ax.set_ylabel(label)
+            ax.grid(True, alpha=0.3)
+            ax.legend(loc="best", fontsize=8)
+        axes[3].step(self.time, self.voltage, where="post")
+        axes[3].set_ylabel("voltage [V]")
+        axes[3].set_xlabel("time [s]")
+        axes[3].grid(True, alpha=0.3)
+        if title:
+            fig.suptitle(title)
+        fig.tight_layout()
+        if path is not None:
+            save_figure(fig, path)
+        return fig
+
+
+class EstimateRecorder:
+    """Collects per-sample estimates of a filter into an :class:`EstimationResult`.
+
+    Attributes
+    ----------
+    rows : list of tuple
+        One row of :data:`ESTIMATE_COLUMNS` per :meth:`add`.
+    """
+
+    def __init__(self):
+        self.rows = []
+
+    def add(self, time, voltage, current, used, ekf: ExtendedKalmanFilter):
+        """Record the filter's estimate at one sample.
+
+        Parameters
+        ----------
+        time : float
+            [s].
+        voltage, current : float
+            Voltage applied from ``time`` [V] and the current read [A].
+        used : bool
+            Whether the reading v/i was incorporated (else its resistance is NaN).
+        ekf : ExtendedKalmanFilter
+            The filter, after that sample's update.
+        """
+        std = ekf.std
+        resistance = voltage / current if used else math.nan
+        self.rows.append((time, voltage, current, resistance, ekf.temperature,
+                          std["temperature_C"], ekf.martensite_fraction,
+                          std["martensite_fraction"], ekf.position_mm, std["position_mm"]))
+
+    def result(self, truth=None) -> EstimationResult:
+        """The rows so far as an :class:`EstimationResult`.
+
+        Parameters
+        ----------
+        truth : dict, optional
+            Known signals (see :attr:`EstimationResult.truth`).
+        """
+        data = np.array(self.rows, dtype=float).reshape(-1, len(ESTIMATE_COLUMNS))
+        return EstimationResult(*data.T, truth=dict(truth or {}))
+
+
+def estimate_signals(params: Parameters, time, voltage, current,
+                     settings: EstimatorSettings | None = None, truth: dict | None = None,
+                     model: SMAModel | None = None) -> EstimationResult:
+    """Run the EKF offline over logged signals.
+
+    Row k holds the voltage applied from ``time[k]`` to ``time[k+1]`` and the
+    current read at ``time[k]`` under that voltage (the CSV contract and
+    ``sma-casadi simulate``): its reading v/i measures the state at ``time[k]``.
+
+    Parameters
+    ----------
+    params : Parameters
+        The model.
+    time, voltage, current : array_like
+        [s], [V], [A]; NaN current = no reading. Time may be non-uniform.
+    settings : EstimatorSettings, optional
+    truth : dict, optional
+        Known ``temperature_C`` / ``position_mm`` / ``martensite_fraction`` for errors and plots.
+    model : SMAModel, optional
+
+    Returns
+    -------
+    EstimationResult
+    """
+    time = np.asarray(time, dtype=float)
+    voltage = np.asarray(voltage, dtype=float)
+    current = np.asarray(current, dtype=float)
+    ekf = ExtendedKalmanFilter(params, settings, model)
+    recorder = EstimateRecorder()
+    for k in range(len(time)):
+        if k:
+            ekf.predict(voltage[k - 1], time[k] - time[k - 1])
+        used = ekf.update(voltage[k], current[k])
+        recorder.add(time[k], voltage[k], current[k], used, ekf)
+    return recorder.result(truth)
+
+
+def estimate_log(log: ExperimentLog, params: Parameters,
+                 settings: EstimatorSettings | None = None) -> EstimationResult:
+    """Run the EKF over an experiment log that has ``voltage_V`` (or duty) and ``current_A``.
+
+    Measured ``temperature_C`` and ``position_mm`` columns, if present, become the
+    result's :attr:`~EstimationResult.truth` (they are never given to the filter).
+
+    Raises
+    ------
+    InputError
+        If the log has no (non-empty) ``current_A`` column.
+    """
+    current = log.channels.get("current_A")
+    if current is None:
+        raise InputError(f"{log.path}: column current_A missing: self-sensing needs the "
+                         "measured current (and voltage_V or duty)")
+    if not np.isfinite(current).any():
+        raise InputError(f"{log.path}, column current_A: no current values")
+    truth = {c: log.channels[c] for c in ("temperature_C", "position_mm") if c in log.channels}
+    return estimate_signals(params, log.time, log.voltage, current, settings, truth)
