@@ -212,7 +212,7 @@ def main(argv=None):
     rows = []
     for preset_name in presets:
         nominal = preset(preset_name)
-        limits = ControllerLimits(ambient_temperature=nominal.ambient_temperature)
+        limits = ControllerLimits.for_parameters(nominal)
         gains = tuned_gains(args.gains_dir, preset_name)
         names = args.controllers.split(",")
         names += [g for g in gains if g.removesuffix("_tuned") in names]

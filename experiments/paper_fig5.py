@@ -21,7 +21,13 @@ from pathlib import Path
 
 from sma_casadi.bench import BenchSettings, machine_info, run_benchmark
 from sma_casadi.data import atomic_write_text
-from sma_casadi.graphics import _pyplot, save_figure
+from sma_casadi.graphics import (
+    REFERENCE_STYLE,
+    limit_line,
+    new_figure,
+    save_figure,
+    series_styles,
+)
 from sma_casadi.parameters import preset
 
 PAPER_FREQS = (0.005, 0.01, 0.02)
@@ -29,19 +35,25 @@ SWEEP_FREQS = (0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
 
 
 def fig5(result, path, title):
-    """Position (left) and temperature (right) per frequency, PID vs cascade."""
-    plt = _pyplot()
+    """Position (left) and temperature (right) per frequency, PID vs cascade.
+
+    Each controller keeps one colour in both panels; the reference is black dashed,
+    drawn on top of the lines.
+    """
     freqs = PAPER_FREQS
-    fig, axes = plt.subplots(len(freqs), 2, figsize=(11, 2.6 * len(freqs)), squeeze=False)
+    controllers = ("pid", "cascade")
+    styles = series_styles(controllers)
+    fig, axes = new_figure(len(freqs), 2, for_file=True, figsize=(11, 2.6 * len(freqs)),
+                           squeeze=False)
     for row, freq in enumerate(freqs):
         ax_x, ax_t = axes[row]
-        first = result.runs[("pid", freq)]
-        ax_x.plot(first.time, first.reference, "k--", lw=1, label="reference")
-        for name in ("pid", "cascade"):
+        for name in controllers:
             run = result.runs[(name, freq)]
-            ax_x.plot(run.time, run.position, lw=1.2, label=name)
-            ax_t.plot(run.time, run.temperature, lw=1.2, label=name)
-        ax_t.axhline(result.settings.tmax, color="r", ls=":", lw=1, label="tmax")
+            ax_x.plot(run.time, run.position, lw=1.2, label=name, **styles[name])
+            ax_t.plot(run.time, run.temperature, lw=1.2, label=name, **styles[name])
+        first = result.runs[(controllers[0], freq)]
+        ax_x.plot(first.time, first.reference, label="reference", **REFERENCE_STYLE)
+        limit_line(ax_t, result.settings.tmax)
         ax_x.set(ylabel="position [mm]", title=f"sinusoid tracking at {freq:g} Hz")
         ax_t.set(ylabel="temperature [°C]", title=f"temperature at {freq:g} Hz")
         for ax in (ax_x, ax_t):
@@ -52,23 +64,27 @@ def fig5(result, path, title):
     fig.suptitle(title)
     fig.tight_layout()
     save_figure(fig, path)
-    plt.close(fig)
 
 
 def sweep_figure(results, path):
-    """RMSE and max temperature against frequency, both presets."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    styles = {"paper": "-", "flexinol_381um": "--"}
+    """RMSE and max temperature against frequency, both presets.
+
+    One colour per controller, one line style per preset.
+    """
+    fig, axes = new_figure(1, 2, for_file=True, figsize=(11, 4))
+    line_styles = {"paper": "-", "flexinol_381um": "--"}
+    colours = series_styles(c for result in results.values() for c in result.settings.controllers)
     for name, result in results.items():
         for controller in result.settings.controllers:
             rows = [r for r in result.rows if r.controller == controller]
             label = f"{controller} ({name})"
+            look = {**colours[controller], "ls": line_styles.get(name, "-")}
             axes[0].loglog([r.freq_hz for r in rows], [r.rmse_mm for r in rows], "o",
-                           ls=styles[name], label=label)
+                           label=label, **look)
             axes[1].semilogx([r.freq_hz for r in rows], [r.max_temperature_C for r in rows], "o",
-                             ls=styles[name], label=label)
-    axes[1].axhline(90, color="r", ls=":", lw=1)
+                             label=label, **look)
+    tmax = next(iter(results.values())).settings.tmax
+    limit_line(axes[1], tmax)
     axes[0].set(xlabel="frequency [Hz]", ylabel="RMSE over last period [mm]")
     axes[1].set(xlabel="frequency [Hz]", ylabel="max temperature [°C]")
     for ax in axes:
@@ -76,7 +92,6 @@ def sweep_figure(results, path):
         ax.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, path)
-    plt.close(fig)
 
 
 def main(argv=None):

@@ -23,10 +23,10 @@ from pathlib import Path
 
 from sma_casadi.bench import machine_info
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
-from sma_casadi.controllers import CascadePIDController, ControllerLimits
+from sma_casadi.controllers import ControllerLimits, make_pid_controller
 from sma_casadi.data import atomic_write_text
 from sma_casadi.estimator import EstimatorSettings, SensingSettings, bench_factory
-from sma_casadi.graphics import _pyplot, save_figure
+from sma_casadi.graphics import new_figure, save_figure
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
 from sma_casadi.tuning_rules import default_gains
@@ -53,7 +53,7 @@ def run_sweep(freqs, preset_name="paper", sensing=None, estimator=None, out_dir=
     progress : callable or None
     """
     params = preset(preset_name)
-    limits = ControllerLimits(ambient_temperature=params.ambient_temperature)
+    limits = ControllerLimits.for_parameters(params)
     sensing = sensing or SensingSettings()
     estimator = estimator or EstimatorSettings()
     gains = default_gains("cascade", params, limits)
@@ -62,7 +62,8 @@ def run_sweep(freqs, preset_name="paper", sensing=None, estimator=None, out_dir=
         reference = Sine(freq)
         loop = ClosedLoopSettings(sample_time=limits.sample_time)
         start = _time.perf_counter()
-        sensors = run_closed_loop(CascadePIDController(gains, limits), params, reference, loop)
+        sensors = run_closed_loop(make_pid_controller("cascade", gains, limits), params,
+                                  reference, loop)
         controller = bench_factory("cascade_selfsensing", params, limits, gains, estimator,
                                    sensing)
         selfsensing = run_closed_loop(controller, params, reference, loop)
@@ -81,9 +82,8 @@ def run_sweep(freqs, preset_name="paper", sensing=None, estimator=None, out_dir=
                "wall_time_s": _time.perf_counter() - start}
         rows.append(row)
         if out_dir is not None:
-            fig = estimates.plot(title=f"self-sensing cascade at {freq:g} Hz")
-            save_figure(fig, Path(out_dir) / f"estimate_{float(freq)}.png")
-            _pyplot().close(fig)
+            estimates.plot(Path(out_dir) / f"estimate_{float(freq)}.png",
+                           title=f"self-sensing cascade at {freq:g} Hz")
         if progress:
             progress(f"  {freq:>6g} Hz  RMSE sensors {a.rmse_mm:6.3f}  self-sensing "
                      f"{b.rmse_mm:6.3f} mm  ratio {row['rmse_ratio']:5.2f}  true max T "
@@ -129,10 +129,9 @@ def markdown(record: dict) -> str:
 
 def plot(record: dict, path) -> Path:
     """RMSE of both controllers and their ratio, and the true max temperature, vs frequency."""
-    plt = _pyplot()
     rows = record["rows"]
     f = [r["freq_hz"] for r in rows]
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    fig, axes = new_figure(1, 3, for_file=True, figsize=(13, 3.8))
     axes[0].loglog(f, [r["rmse_sensors_mm"] for r in rows], "o-", label="cascade (sensors)")
     axes[0].loglog(f, [r["rmse_selfsensing_mm"] for r in rows], "s-",
                    label="cascade_selfsensing")
@@ -150,9 +149,7 @@ def plot(record: dict, path) -> Path:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    out = save_figure(fig, path)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)
 
 
 def main(argv=None) -> int:

@@ -39,10 +39,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc.tuning import TuningFailed, TuningSettings, make_controller, tune_gains
+from mpc.tuning import TuningFailed, TuningSettings, tune_gains
 from sma_casadi.bench import machine_info
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
-from sma_casadi.controllers import gains_from_dict
+from sma_casadi.controllers import gains_from_dict, make_pid_controller
 from sma_casadi.data import atomic_write_text
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
@@ -60,7 +60,7 @@ METHODS = {"lm": {"solver": "levenberg-marquardt"},
 
 def evaluate(kind, gains, params, settings, freq):
     """Benchmark metrics of these gains at this frequency (exact controller)."""
-    run = run_closed_loop(make_controller(kind, gains, settings.limits(params)), params,
+    run = run_closed_loop(make_pid_controller(kind, gains, settings.limits(params)), params,
                           Sine(freq), ClosedLoopSettings(sample_time=settings.sample_time))
     return run.metrics.to_dict()
 

@@ -216,22 +216,25 @@ class BenchResult:
         directory : str or Path
             Receives ``tracking_<freq>.png`` and ``rmse_vs_frequency.png``.
         """
-        from .graphics import _pyplot, save_figure
+        from .graphics import limit_line, new_figure, save_figure, series_styles
 
         directory = Path(directory)
         paths = []
         for freq in self.settings.freqs:
             runs = [self.runs[(c, freq)] for c in self.settings.controllers]
-            fig = runs[0].plot(others=runs[1:], title=f"sinusoid tracking at {freq:g} Hz")
-            paths.append(save_figure(fig, directory / f"tracking_{freq}.png"))
-        plt = _pyplot()
-        fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+            path = directory / f"tracking_{freq}.png"
+            runs[0].plot(path, others=runs[1:], title=f"sinusoid tracking at {freq:g} Hz",
+                         tmax=self.settings.tmax)
+            paths.append(path)
+        styles = series_styles(self.settings.controllers)
+        fig, axes = new_figure(1, 2, for_file=True, figsize=(10, 3.8))
         for c in self.settings.controllers:
             rows = [r for r in self.rows if r.controller == c]
-            axes[0].loglog([r.freq_hz for r in rows], [r.rmse_mm for r in rows], "o-", label=c)
+            axes[0].loglog([r.freq_hz for r in rows], [r.rmse_mm for r in rows], "o-", label=c,
+                           **styles[c])
             axes[1].semilogx([r.freq_hz for r in rows], [r.max_temperature_C for r in rows],
-                             "o-", label=c)
-        axes[1].axhline(self.settings.tmax, color="k", linestyle=":", label="tmax")
+                             "o-", label=c, **styles[c])
+        limit_line(axes[1], self.settings.tmax)
         axes[0].set(xlabel="frequency [Hz]", ylabel="RMSE, last period [mm]")
         axes[1].set(xlabel="frequency [Hz]", ylabel="max temperature [°C]")
         for ax in axes:
@@ -239,7 +242,6 @@ class BenchResult:
             ax.legend(fontsize=8)
         fig.tight_layout()
         paths.append(save_figure(fig, directory / "rmse_vs_frequency.png"))
-        plt.close("all")
         return paths
 
 

@@ -152,32 +152,40 @@ class ClosedLoopResult:
         """
         return write_csv(path, self.columns())
 
-    def plot(self, path=None, title=None, others=()):
+    def plot(self, path=None, title=None, others=(), tmax=None):
         """Position vs reference, temperature and voltage.
+
+        Each controller keeps one colour in every panel; the reference is black
+        dashed, on top (:func:`~sma_casadi.graphics.series_styles`).
 
         Parameters
         ----------
         path : str or Path, optional
-            Save as PNG there.
+            Save as PNG there (drawn off-screen, pyplot untouched); without a path
+            the figure is a pyplot one, for the user's backend to show.
         title : str, optional
+            Figure title.
         others : sequence of ClosedLoopResult
             Runs overlaid on the same axes (e.g. other controllers).
+        tmax : float, optional
+            Temperature limit [°C], drawn in the temperature panel with a legend entry.
 
         Returns
         -------
         matplotlib.figure.Figure
         """
-        from .graphics import plot_signals
+        from .graphics import REFERENCE_LABEL, plot_signals
 
         runs = [self, *others]
-        position = {"reference": self.reference}
-        position.update({r.controller: (r.time, r.position) for r in runs})
+        position = {r.controller: (r.time, r.position) for r in runs}
+        position[REFERENCE_LABEL] = self.reference
         temperature = {r.controller: (r.time, r.temperature) for r in runs}
         voltage = {r.controller: (r.time, r.voltage) for r in runs}
         return plot_signals(self.time, [("position [mm]", position, None),
                                         ("temperature [°C]", temperature, None),
                                         ("voltage [V]", voltage, "steps")],
-                            path=path, title=title)
+                            path=path, title=title,
+                            limits=None if tmax is None else {1: (tmax, "tmax")})
 
 
 @lru_cache(maxsize=1)

@@ -105,14 +105,20 @@ class EstimationResult:
     def plot(self, path=None, title=None):
         """Estimates with ±2σ bands, the truth where known, and the voltage.
 
+        Parameters
+        ----------
+        path : str or Path, optional
+            Save as PNG there (drawn off-screen, pyplot untouched).
+        title : str, optional
+            Figure title.
+
         Returns
         -------
         matplotlib.figure.Figure
         """
-        from ..graphics import _pyplot, save_figure
+        from ..graphics import REFERENCE_STYLE, new_figure, save_figure
 
-        plt = _pyplot()
-        fig, axes = plt.subplots(4, 1, sharex=True, figsize=(8, 8.2))
+        fig, axes = new_figure(4, 1, for_file=path is not None, sharex=True, figsize=(8, 8.2))
         panels = [("temperature_C", "temperature [°C]"),
                   ("martensite_fraction", "martensite fraction"), ("position_mm", "position [mm]")]
         for ax, (channel, label) in zip(axes, panels, strict=False):
@@ -122,7 +128,8 @@ class EstimationResult:
                             label="estimate ±2σ")
             ax.plot(self.time, mean, label="estimate")
             if channel in self.truth:
-                ax.plot(self.time, self.truth[channel], "k--", lw=1, label="measured / true")
+                ax.plot(self.time, self.truth[channel], label="measured / true",
+                        **REFERENCE_STYLE)
             ax.set_ylabel(label)
             ax.grid(True, alpha=0.3)
             ax.legend(loc="best", fontsize=8)
