@@ -6,8 +6,10 @@ defined in the class, every argument other than ``self``/``cls`` must appear in
 the docstring's ``Parameters`` section (for classes, ``Attributes`` also counts:
 that is where result dataclasses document their fields).
 
-The test covers the core modules below. ``python tests/test_docs.py`` prints the
-gaps in every existing module of ``sma_casadi``, ``identification`` and ``mpc``.
+The test covers every public module of ``sma_casadi``, ``identification`` and
+``mpc``, found with :func:`pkgutil.walk_packages` (a module is public when no part
+of its dotted name starts with ``_``); a module that fails to import is a gap too.
+``python tests/test_docs.py`` prints all the gaps.
 """
 
 from __future__ import annotations
@@ -20,28 +22,27 @@ import sys
 
 import pytest
 
-CHECKED_MODULES = [
-    "sma_casadi.parameters",
-    "sma_casadi.hysteresis",
-    "sma_casadi.model",
-    "sma_casadi.data",
-    "sma_casadi.simulator",
-    "sma_casadi.graphics",
-    "sma_casadi.errors",
-    "sma_casadi.commands.simulate",
-    "sma_casadi.commands.bench",
-    "sma_casadi.controllers",
-    "sma_casadi.closedloop",
-    "sma_casadi.bench",
-    "sma_casadi.cli",
-    "sma_casadi.tuning_rules",
-    "sma_casadi.reference",
-    "sma_casadi.compile",
-    "mpc.nmpc",
-    "mpc.rti",
-    "mpc.oracle",
-]
 PACKAGES = ["sma_casadi", "identification", "mpc"]
+
+
+def existing_modules() -> list[str]:
+    """Every public module of :data:`PACKAGES` (the packages themselves included)."""
+    found = []
+
+    def skip(name):   # a subpackage that fails to import is reported by its test
+        found.append(name)
+
+    for package in PACKAGES:
+        try:
+            root = importlib.import_module(package)
+        except ImportError:
+            continue
+        found.append(package)
+        for info in pkgutil.walk_packages(root.__path__, f"{package}.", onerror=skip):
+            if not any(part.startswith("_") for part in info.name.split(".")):
+                found.append(info.name)
+    return sorted(set(found))
+
 
 _SECTION = re.compile(r"^(\s*)(Parameters|Attributes|Other Parameters)\s*\n\1-{3,}\s*$", re.M)
 _ANY_SECTION = re.compile(r"^\s*[A-Z][A-Za-z ]+\s*\n\s*-{3,}\s*$", re.M)
@@ -112,7 +113,8 @@ def gaps(module_name: str) -> list[str]:
         if inspect.isfunction(obj):
             check(label, obj, obj.__doc__)
             continue
-        init = obj.__dict__.get("__init__")
+        # a Protocol's __init__ is typing's placeholder: it is never instantiated
+        init = None if obj.__dict__.get("_is_protocol") else obj.__dict__.get("__init__")
         fields = getattr(obj, "__dataclass_fields__", None)
         if init is not None or fields:
             check(label, obj, obj.__doc__, ("Parameters", "Other Parameters", "Attributes"))
@@ -125,19 +127,6 @@ def gaps(module_name: str) -> list[str]:
             if inspect.isfunction(func):
                 check(f"{label}.{attr}", func, func.__doc__)
     return problems
-
-
-def existing_modules() -> list[str]:
-    found = []
-    for package in PACKAGES:
-        try:
-            root = importlib.import_module(package)
-        except ImportError:
-            continue
-        found.append(package)
-        for info in pkgutil.walk_packages(root.__path__, f"{package}."):
-            found.append(info.name)
-    return found
 
 
 def test_checker_finds_gaps():
@@ -177,7 +166,7 @@ def test_checker_finds_gaps():
     assert documented_names(undocumented.__doc__) == {"a"}
 
 
-@pytest.mark.parametrize("module_name", CHECKED_MODULES)
+@pytest.mark.parametrize("module_name", existing_modules())
 def test_public_api_is_documented(module_name):
     problems = gaps(module_name)
     assert not problems, "\n".join(problems)

@@ -180,7 +180,15 @@ class ExtendedKalmanFilter:
 
     def reset(self, temperature: float | None = None,
               martensite_fraction: float | None = None) -> None:
-        """Return to the prior (settings' values unless given here)."""
+        """Return to the prior (settings' values unless given here).
+
+        Parameters
+        ----------
+        temperature : float, optional
+            Prior mean of T [°C]; default the settings' (or ambient).
+        martensite_fraction : float, optional
+            Prior mean of ξ; default the settings'.
+        """
         s = self.settings
         t0 = temperature if temperature is not None else s.initial_temperature
         t0 = self.params.ambient_temperature if t0 is None else t0
@@ -191,7 +199,15 @@ class ExtendedKalmanFilter:
         self.last_innovation = (math.nan, math.nan)
 
     def predict(self, voltage: float, dt: float) -> None:
-        """Propagate the estimate over ``dt`` [s] with ``voltage`` held (heating included)."""
+        """Propagate the estimate over ``dt`` with ``voltage`` held (heating included).
+
+        Parameters
+        ----------
+        voltage : float
+            Voltage held over the interval [V].
+        dt : float
+            Interval [s]; nothing happens for dt ≤ 0.
+        """
         if dt <= 0:
             return
         chunks = max(1, math.ceil(dt / (_PREDICTION_SUBSTEPS * self.model.settings.max_step)
@@ -204,12 +220,27 @@ class ExtendedKalmanFilter:
         self._constrain()
 
     def reading_variance(self, voltage: float, resistance: float) -> float:
-        """Variance of the reading v / i [Ω²]: resistance noise plus mapped current noise."""
+        """Variance of the reading v / i [Ω²]: resistance noise plus mapped current noise.
+
+        Parameters
+        ----------
+        voltage : float
+            Voltage of the reading [V] (nonzero).
+        resistance : float
+            The reading v / i [Ω].
+        """
         s = self.settings
         return s.resistance_noise**2 + (resistance**2 * s.current_noise / abs(voltage))**2
 
     def update(self, voltage: float, current: float) -> bool:
         """Incorporate the current that flowed under ``voltage`` at the present state.
+
+        Parameters
+        ----------
+        voltage : float
+            Applied voltage [V].
+        current : float
+            Current read under it [A] (NaN: no reading).
 
         Returns
         -------

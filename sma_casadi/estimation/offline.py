@@ -68,7 +68,13 @@ class EstimationResult:
         return dict(zip(ESTIMATE_COLUMNS, values, strict=True))
 
     def to_csv(self, path):
-        """Write the estimates (atomically); returns the path."""
+        """Write the estimates (atomically); returns the path.
+
+        Parameters
+        ----------
+        path : str or Path
+            Destination CSV (columns :data:`ESTIMATE_COLUMNS`).
+        """
         return write_csv(path, self.columns())
 
     def errors(self, skip: float = 0.0) -> dict[str, dict[str, float]]:
@@ -232,6 +238,18 @@ def estimate_log(log: ExperimentLog, params: Parameters,
 
     Measured ``temperature_C`` and ``position_mm`` columns, if present, become the
     result's :attr:`~EstimationResult.truth` (they are never given to the filter).
+
+    Parameters
+    ----------
+    log : ExperimentLog
+        The log (see :func:`sma_casadi.data.read_log`).
+    params : Parameters
+        The model.
+    settings : EstimatorSettings, optional
+
+    Returns
+    -------
+    EstimationResult
 
     Raises
     ------

@@ -108,12 +108,24 @@ class SelfSensingController(ControllerBase):
         return np.asarray(self._inner_refs) if self._inner_refs else None
 
     def estimated_sample(self, sample: dict) -> dict:
-        """``sample`` with position and temperature replaced by the current estimates."""
+        """``sample`` with position and temperature replaced by the current estimates.
+
+        Parameters
+        ----------
+        sample : dict
+            A measurement sample (see :mod:`sma_casadi.protocols`).
+        """
         return {**sample, "position_mm": self.filter.position_mm,
                 "temperature_C": self.filter.temperature}
 
     def estimates(self, truth: dict | None = None) -> EstimationResult:
-        """Estimates of the run so far (one row per step)."""
+        """Estimates of the run so far (one row per step).
+
+        Parameters
+        ----------
+        truth : dict, optional
+            Known signals (see :attr:`EstimationResult.truth`).
+        """
         return self._recorder.result(truth)
 
     def prepare(self, time, reference) -> None:
@@ -129,7 +141,15 @@ class SelfSensingController(ControllerBase):
         self._stepped.prepare(time, reference)
 
     def reset(self, sample: dict, time: float = 0.0) -> None:
-        """Start a run: the filter returns to its prior; nothing but v and i is read."""
+        """Start a run: the filter returns to its prior; nothing but v and i is read.
+
+        Parameters
+        ----------
+        sample : dict
+            The first sample (only ``voltage_V`` and ``current_A`` are read).
+        time : float
+            Start time [s].
+        """
         self.filter.reset()
         self._recorder = EstimateRecorder()
         self._inner_refs = []
@@ -152,7 +172,22 @@ class SelfSensingController(ControllerBase):
         return self.filter.update(voltage, current)
 
     def step(self, time: float, sample: dict, reference_preview) -> float:
-        """Voltage for this sample from the estimate; see the class docstring."""
+        """Voltage for this sample from the estimate; see the class docstring.
+
+        Parameters
+        ----------
+        time : float
+            Sample time [s].
+        sample : dict
+            This sample (only ``voltage_V`` and ``current_A`` are read).
+        reference_preview : array_like
+            Reference [mm], passed on to the wrapped controller.
+
+        Returns
+        -------
+        float
+            Voltage [V], at least the sensing voltage and at most ``vmax``.
+        """
         if self._last_time is not None:
             self.filter.predict(float(sample["voltage_V"]), time - self._last_time)
             used = self._read(sample)
