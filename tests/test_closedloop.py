@@ -10,15 +10,17 @@ from sma_casadi.controllers import (
     ControllerLimits,
     PIDController,
     PIDGains,
+    make_pid_controller,
 )
 from sma_casadi.data import read_log
 from sma_casadi.model import SMAModel
 from sma_casadi.parameters import preset
+from sma_casadi.protocols import ControllerBase, SteppedController, as_stepped_controller
 from sma_casadi.reference import Sine, Step
 from sma_casadi.tuning_rules import default_gains
 
 PAPER = preset("paper")
-LIMITS = ControllerLimits(ambient_temperature=PAPER.ambient_temperature)
+LIMITS = ControllerLimits.for_parameters(PAPER)
 NOISY = ClosedLoopSettings(duration=3.0, noise={"position_mm": 0.02, "temperature_C": 0.5},
                            seed=11)
 
@@ -142,8 +144,7 @@ def test_trajectory_csv(tmp_path):
 def test_default_gains_track_slow_sine(kind):
     """SIMC default gains: stable, RMSE 0.14 (pid) / 0.16 (cascade) mm measured at 0.05 Hz."""
     gains = default_gains(kind, PAPER, LIMITS)
-    build = PIDController if kind == "pid" else CascadePIDController
-    run = run_closed_loop(build(gains, LIMITS), PAPER, Sine(0.05))
+    run = run_closed_loop(make_pid_controller(kind, gains, LIMITS), PAPER, Sine(0.05))
     assert run.time[-1] == pytest.approx(40.0 - 0.01)   # two periods
     m = run.metrics
     assert m.rmse_mm < 0.5
@@ -160,3 +161,82 @@ def test_step_reference_holds_setpoint():
                                                                           duration=10.0))
     assert abs(run.position[-1] - 5.0) < 0.05
     assert np.all(np.isfinite(run.voltage))
+
+
+def test_controllers_are_stepped_controllers():
+    """PID, cascade and the self-sensing wrapper conform to the protocol the loop drives."""
+    from sma_casadi.estimation import SelfSensingController
+
+    for controller in controllers().values():
+        assert isinstance(controller, SteppedController)
+        assert as_stepped_controller(controller) is controller
+        assert (controller.preview_length, controller.failures) == (1, 0)
+        assert controller.inner_references is None
+    wrapped = SelfSensingController(controllers()["cascade"], PAPER, LIMITS)
+    assert isinstance(wrapped, SteppedController) and wrapped.name == "cascade_selfsensing"
+
+
+def test_reset_and_step_only_get_the_protocol_defaults():
+    view = as_stepped_controller(Stepped(controllers()["pid"]))
+    assert isinstance(view, SteppedController)
+    assert (view.name, view.preview_length, view.failures, view.inner_references) == (
+        "stepped", 1, 0, None)
+    with pytest.raises(TypeError, match="not a controller"):
+        as_stepped_controller(object())
+
+
+def test_closed_loop_calls_prepare_and_reads_failures():
+    class Counting(ControllerBase):
+        name = "counting"
+        preview_length = 3
+
+        def prepare(self, time, reference):
+            self.grid = (len(time), len(reference))
+
+        def reset(self, measurement, time=0.0):
+            self.failures = 0
+
+        def step(self, time, measurement, reference_preview):
+            assert len(reference_preview) == 3
+            self.failures += 1
+            return 1.0
+
+    controller = Counting()
+    run = run_closed_loop(controller, PAPER, Sine(0.2), ClosedLoopSettings(duration=0.5))
+    assert controller.grid == (50, 50)
+    assert run.failures == 50 and run.controller == "counting"
+
+
+def test_plot_leaves_the_backend_and_keeps_one_colour_per_controller(tmp_path):
+    """Saving draws off-screen (pyplot untouched); each controller one colour in every
+    panel, the reference black dashed on top, tmax with a legend entry."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    before = matplotlib.get_backend()
+    plt.switch_backend("svg")
+    try:
+        runs = [run_closed_loop(c, PAPER, Sine(0.2), ClosedLoopSettings(duration=1.0))
+                for c in controllers().values()]
+        figures = plt.get_fignums()
+        fig = runs[0].plot(tmp_path / "runs.png", others=runs[1:], tmax=LIMITS.tmax)
+        assert (tmp_path / "runs.png").read_bytes()[:4] == b"\x89PNG"
+        assert matplotlib.get_backend() == "svg" and plt.get_fignums() == figures
+        colours = {}
+        for ax in fig.axes:
+            for line in ax.get_lines():
+                colours.setdefault(line.get_label(), set()).add(line.get_color())
+        assert colours["pid"] != colours["cascade"]
+        assert all(len(c) == 1 for c in colours.values()), colours
+        position = fig.axes[0]
+        reference = next(x for x in position.get_lines() if x.get_label() == "reference")
+        assert reference.get_color() == "k" and reference.get_linestyle() == "--"
+        assert reference.get_zorder() > max(x.get_zorder() for x in position.get_lines()
+                                            if x is not reference)
+        labels = fig.axes[1].get_legend_handles_labels()[1]
+        assert "tmax" in labels
+        shown = runs[0].plot(others=runs[1:])
+        assert matplotlib.get_backend() == "svg" and plt.get_fignums() != figures
+        plt.close(shown)
+    finally:
+        plt.switch_backend(before)

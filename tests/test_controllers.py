@@ -13,6 +13,7 @@ from sma_casadi.controllers import (
     PIDGains,
     gains_from_dict,
     load_gains,
+    make_pid_controller,
     save_gains,
 )
 from sma_casadi.errors import InputError
@@ -203,3 +204,24 @@ def test_limits_and_gains_are_frozen():
         LIMITS.vmax = 5.0
     with pytest.raises(AttributeError):
         PIDGains(1.0).kp = 2.0
+
+
+def test_one_factory_builds_both_kinds():
+    limits = ControllerLimits(vmax=8.0)
+    pid = make_pid_controller("pid", PIDGains(1.0, 2.0), limits)
+    cascade = make_pid_controller("cascade", CascadeGains(PIDGains(5.0), PIDGains(0.8)))
+    assert isinstance(pid, PIDController) and pid.limits is limits
+    assert isinstance(cascade, CascadePIDController) and cascade.limits == ControllerLimits()
+    with pytest.raises(InputError, match="expected pid or cascade"):
+        make_pid_controller("nmpc", PIDGains(1.0), limits)
+
+
+def test_limits_for_a_wire():
+    from sma_casadi.parameters import preset
+
+    wire = preset("paper").replace(ambient_temperature=31.0)
+    assert ControllerLimits.for_parameters(wire) == ControllerLimits(ambient_temperature=31.0)
+    assert ControllerLimits.for_parameters(wire, tmax=80.0, sample_time=0.02) == \
+        ControllerLimits(ambient_temperature=31.0, tmax=80.0, sample_time=0.02)
+    assert ControllerLimits.for_parameters(wire, ambient_temperature=20.0).ambient_temperature \
+        == 20.0

@@ -179,3 +179,16 @@ def test_model_is_symbolic_in_parameters(model):
 def test_settings_are_frozen():
     with pytest.raises(AttributeError):
         ModelSettings().switch_smoothing = 1.0
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_holding_voltage_balances_the_loss(model, name):
+    """v² = loss·R holds the wire: Ṫ = 0 there; the same number from floats and SX."""
+    p = preset(name)
+    temperature, xi = p.mu_plus, 0.5
+    v2 = float(model.holding_voltage_squared(temperature, xi, p))
+    rate = model.dynamics([temperature, xi], math.sqrt(v2), p.to_vector())
+    assert abs(float(rate[0])) < 1e-9
+    t, x = ca.SX.sym("t"), ca.SX.sym("x")
+    symbolic = ca.Function("v2", [t, x], [model.holding_voltage_squared(t, x, p)])
+    assert float(symbolic(temperature, xi)) == pytest.approx(v2, rel=1e-14)
