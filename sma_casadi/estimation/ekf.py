@@ -8,7 +8,7 @@ as CasADi functions. What it can and cannot observe is stated in
 
 from __future__ import annotations
 
-import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 
@@ -132,15 +132,12 @@ def filter_model() -> SMAModel:
     whereas the band should correct the poorly known T̂. The filter therefore
     predicts without the clip and projects along T instead (``band_projection``).
     """
-    global _FILTER_MODEL
-    if _FILTER_MODEL is None:
-        names = {f.name for f in dataclasses.fields(ModelSettings)}
-        settings = ModelSettings(project_to_band=False) if "project_to_band" in names else None
-        _FILTER_MODEL = SMAModel(settings)
-    return _FILTER_MODEL
+    return _filter_model()
 
 
-_FILTER_MODEL: SMAModel | None = None
+@functools.lru_cache(maxsize=1)
+def _filter_model() -> SMAModel:
+    return SMAModel(ModelSettings(project_to_band=False))
 
 
 class ExtendedKalmanFilter:
