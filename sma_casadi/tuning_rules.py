@@ -30,6 +30,7 @@ from .controllers import (
     PIDGains,
     make_pid_controller,
 )
+from .errors import InputError
 from .hysteresis import major_curves
 from .model import SMAModel
 from .parameters import Parameters
@@ -165,7 +166,7 @@ def default_gains(kind: str, params: Parameters, limits: ControllerLimits | None
     if kind == "pid":
         return simc_pi(fit_first_order(test.time, test.position, dv), ts)
     if kind != "cascade":
-        raise ValueError(f"unknown controller {kind!r}: expected pid or cascade")
+        raise InputError(f"unknown controller {kind!r}: expected pid or cascade")
     inner = simc_pi(fit_first_order(test.time, test.temperature, dv), ts)
     x0, v0 = operating_point(params, model)
     d_temperature = STEP_FRACTION * (x0[0] - params.ambient_temperature)
