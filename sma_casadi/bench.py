@@ -3,7 +3,8 @@
 Controllers are named; :data:`CONTROLLERS` maps each name to the factory that
 builds it, imported only when used, so optional packages (``mpc``) plug in
 without the core depending on them. A factory is called as
-``factory(name, model_params, limits, gains)`` and returns a controller for
+``factory(name, model_params, limits, gains)`` and returns a
+:class:`~sma_casadi.protocols.SteppedController` for
 :func:`~sma_casadi.closedloop.run_closed_loop`.
 """
 
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .closedloop import ClosedLoopResult, ClosedLoopSettings, run_closed_loop
-from .controllers import CascadePIDController, ControllerLimits, PIDController, SymbolicController
+from .controllers import ControllerLimits, SymbolicController, make_pid_controller
 from .data import atomic_write_text
 from .errors import InputError
 from .parameters import Parameters
@@ -35,17 +36,28 @@ CONTROLLERS = {
     "cascade": "sma_casadi.bench:pid_factory",
     "nmpc": "mpc.nmpc:bench_factory",
     "oracle": "mpc.oracle:bench_factory",
-    "cascade_selfsensing": "sma_casadi.estimator:bench_factory",
+    "cascade_selfsensing": "sma_casadi.estimation.selfsensing:bench_factory",
     "nmpc_selfsensing": "mpc.selfsensing:bench_factory",
 }
 
 
 def pid_factory(name: str, model_params: Parameters, limits: ControllerLimits, gains=None):
-    """PID or cascade with the given gains, else the SIMC rule of :mod:`.tuning_rules`."""
+    """PID or cascade with the given gains, else the SIMC rule of :mod:`.tuning_rules`.
+
+    Parameters
+    ----------
+    name : {"pid", "cascade"}
+        The controller kind (:func:`~sma_casadi.controllers.make_pid_controller`).
+    model_params : Parameters
+        The model the default gains are computed on.
+    limits : ControllerLimits
+    gains : PIDGains or CascadeGains, optional
+        Default :func:`~sma_casadi.tuning_rules.default_gains`.
+    """
     from .tuning_rules import default_gains
 
     gains = gains if gains is not None else default_gains(name, model_params, limits)
-    return (PIDController if name == "pid" else CascadePIDController)(gains, limits)
+    return make_pid_controller(name, gains, limits)
 
 
 def make_controller(name: str, model_params: Parameters, limits: ControllerLimits, gains=None):
@@ -204,22 +216,25 @@ class BenchResult:
         directory : str or Path
             Receives ``tracking_<freq>.png`` and ``rmse_vs_frequency.png``.
         """
-        from .graphics import _pyplot, save_figure
+        from .graphics import limit_line, new_figure, save_figure, series_styles
 
         directory = Path(directory)
         paths = []
         for freq in self.settings.freqs:
             runs = [self.runs[(c, freq)] for c in self.settings.controllers]
-            fig = runs[0].plot(others=runs[1:], title=f"sinusoid tracking at {freq:g} Hz")
-            paths.append(save_figure(fig, directory / f"tracking_{freq}.png"))
-        plt = _pyplot()
-        fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+            path = directory / f"tracking_{freq}.png"
+            runs[0].plot(path, others=runs[1:], title=f"sinusoid tracking at {freq:g} Hz",
+                         tmax=self.settings.tmax)
+            paths.append(path)
+        styles = series_styles(self.settings.controllers)
+        fig, axes = new_figure(1, 2, for_file=True, figsize=(10, 3.8))
         for c in self.settings.controllers:
             rows = [r for r in self.rows if r.controller == c]
-            axes[0].loglog([r.freq_hz for r in rows], [r.rmse_mm for r in rows], "o-", label=c)
+            axes[0].loglog([r.freq_hz for r in rows], [r.rmse_mm for r in rows], "o-", label=c,
+                           **styles[c])
             axes[1].semilogx([r.freq_hz for r in rows], [r.max_temperature_C for r in rows],
-                             "o-", label=c)
-        axes[1].axhline(self.settings.tmax, color="k", linestyle=":", label="tmax")
+                             "o-", label=c, **styles[c])
+        limit_line(axes[1], self.settings.tmax)
         axes[0].set(xlabel="frequency [Hz]", ylabel="RMSE, last period [mm]")
         axes[1].set(xlabel="frequency [Hz]", ylabel="max temperature [°C]")
         for ax in axes:
@@ -227,7 +242,6 @@ class BenchResult:
             ax.legend(fontsize=8)
         fig.tight_layout()
         paths.append(save_figure(fig, directory / "rmse_vs_frequency.png"))
-        plt.close("all")
         return paths
 
 
@@ -313,9 +327,8 @@ def run_benchmark(settings: BenchSettings, plant_params: Parameters,
     BenchResult
     """
     model_params = model_params or plant_params
-    limits = ControllerLimits(sample_time=settings.sample_time, vmax=settings.vmax,
-                              tmax=settings.tmax,
-                              ambient_temperature=model_params.ambient_temperature)
+    limits = ControllerLimits.for_parameters(model_params, sample_time=settings.sample_time,
+                                             vmax=settings.vmax, tmax=settings.tmax)
     loop = ClosedLoopSettings(sample_time=settings.sample_time, duration=settings.duration,
                               noise=dict(settings.noise), jit=settings.jit)
     rows, runs = [], {}
