@@ -184,7 +184,7 @@ def main(argv=None) -> int:
         return 1
     flags = tuple(args.flags.split())
     params = preset("paper")
-    limits = ControllerLimits(ambient_temperature=params.ambient_temperature)
+    limits = ControllerLimits.for_parameters(params)
     rows = []
     with tempfile.TemporaryDirectory() as scratch:
         scratch = Path(scratch)

@@ -46,7 +46,7 @@ CONFIGS = {
 
 def run_config(name, overrides, params, freq, duration):
     """One closed-loop run; returns the record of this configuration at this frequency."""
-    limits = ControllerLimits(ambient_temperature=params.ambient_temperature)
+    limits = ControllerLimits.for_parameters(params)
     settings = NMPCSettings(**overrides)
     start = time.perf_counter()
     controller = NMPCController(params, limits, settings)

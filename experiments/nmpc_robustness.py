@@ -65,7 +65,7 @@ def main(argv=None):
             name, value = "transcription", MultipleShooting(max_substeps=value)
         overrides[name] = value
     params = preset(args.preset)
-    limits = ControllerLimits(ambient_temperature=params.ambient_temperature)
+    limits = ControllerLimits.for_parameters(params)
     default = NMPCSettings(**overrides)
     runs = []
     for freq in (float(f) for f in args.freqs.split(",")):

@@ -103,7 +103,12 @@ def model_functions(est_index: tuple[int, ...], model: ModelSettings, jit: bool 
         if options is not None:
             try:
                 built = ca.Function(f"fit_{name}", inputs, outputs, options)
-            except RuntimeError:
+            except RuntimeError as err:
+                # A compiler is there but failed (or was killed by a signal: the CLI's
+                # interrupt watcher raises KeyboardInterrupt right after). Say so.
+                reason = str(err).strip().splitlines()[-1] if str(err).strip() else "unknown"
+                warnings.warn(f"C compilation of the fit failed ({reason[:120]}): running "
+                              "interpreted", stacklevel=3)
                 options = None
         functions[name] = built or ca.Function(f"fit_{name}", inputs, outputs)
     _FUNCTION_CACHE[key] = functions

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
-from sma_casadi.data import atomic_write_text
+from sma_casadi.data import write_json
 from sma_casadi.model import OUTPUT_NAMES
 from sma_casadi.parameters import Parameters, save_parameters
 
@@ -282,7 +281,7 @@ class FitResult:
         -------
         Path
         """
-        return atomic_write_text(path, json.dumps(self.to_json(), indent=2) + "\n")
+        return write_json(path, self.to_json())
 
     def save_parameters(self, path) -> Path:
         """Write the full parameter set as TOML/JSON that ``--params`` accepts.

@@ -11,7 +11,6 @@ without the core depending on them. A factory is called as
 from __future__ import annotations
 
 import importlib
-import json
 import platform
 import sys
 import time as _time
@@ -22,7 +21,7 @@ import numpy as np
 
 from .closedloop import ClosedLoopResult, ClosedLoopSettings, run_closed_loop
 from .controllers import ControllerLimits, SymbolicController, make_pid_controller
-from .data import atomic_write_text
+from .data import write_json
 from .errors import InputError
 from .parameters import Parameters
 from .reference import Sine
@@ -185,7 +184,7 @@ class BenchResult:
         ----------
         path : str or Path
         """
-        return atomic_write_text(path, json.dumps(self.to_json(), indent=2) + "\n")
+        return write_json(path, self.to_json())
 
     def table(self) -> str:
         """A Markdown table of the rows."""

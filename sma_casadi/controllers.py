@@ -446,9 +446,8 @@ def save_gains(path, kind: str, gains, **extra):
         Further fields (``objective``, ``initial_objective``, ``max_temperature_C``,
         ``wall_time_s``, …).
     """
-    import json
 
-    from .data import atomic_write_text
+    from .data import write_json
 
     record = {"controller": kind, "gains": gains.to_dict(), **extra}
-    return atomic_write_text(path, json.dumps(record, indent=2) + "\n")
+    return write_json(path, record)

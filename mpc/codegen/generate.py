@@ -7,7 +7,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from sma_casadi.controllers import CascadePIDController, ControllerLimits, PIDController
+from sma_casadi.controllers import ControllerLimits, make_pid_controller
 from sma_casadi.data import atomic_write_text
 from sma_casadi.errors import InputError
 
@@ -217,19 +217,13 @@ def generate_controller_code(kind: str, directory, model_params=None,
 
         limits = _limits_or_default(limits, model_params)
         gains = default_gains(kind, model_params, limits)
-    return generate_c_code(controller_spec(_pid_controller(kind, gains, limits)), directory,
+    return generate_c_code(controller_spec(make_pid_controller(kind, gains, limits)), directory,
                            settings)
 
 
 def _limits_or_default(limits, model_params) -> ControllerLimits:
     """``limits``, or the default limits at the model's ambient temperature."""
-    return limits or ControllerLimits(ambient_temperature=model_params.ambient_temperature)
-
-
-def _pid_controller(kind: str, gains, limits):
-    """The PID (``kind="pid"``) or cascade controller of ``gains`` and ``limits``."""
-    # TODO(merge): the one PID/cascade factory of sma_casadi.controllers replaces this.
-    return (PIDController if kind == "pid" else CascadePIDController)(gains, limits)
+    return limits or ControllerLimits.for_parameters(model_params)
 
 
 def _build_nmpc(model_params, limits, nmpc_settings):

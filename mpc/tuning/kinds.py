@@ -1,49 +1,16 @@
-"""The controllers the autotuner handles: build one from a kind string, gains from a vector.
-
-:func:`make_controller` is the tuner's single "controller from a kind" helper (to be
-swapped for the shared factory of :mod:`sma_casadi.controllers` when it lands).
+"""The controllers the autotuner handles: gains from a vector; ``make_controller`` is the
+shared factory :func:`sma_casadi.controllers.make_pid_controller` under the tuner's old name.
 """
 
 from __future__ import annotations
 
-from sma_casadi.controllers import (
-    CascadeGains,
-    CascadePIDController,
-    ControllerLimits,
-    PIDController,
-    PIDGains,
-)
-from sma_casadi.errors import InputError
+from sma_casadi.controllers import CascadeGains, PIDGains
+from sma_casadi.controllers import make_pid_controller as make_controller
 
 __all__ = ["CONTROLLER_KINDS", "gains_from_vector", "make_controller"]
 
 #: controllers :func:`mpc.tuning.tune_gains` tunes
 CONTROLLER_KINDS = ("pid", "cascade")
-
-
-def make_controller(kind: str, gains, limits: ControllerLimits):
-    """A :class:`PIDController` or :class:`CascadePIDController`.
-
-    Parameters
-    ----------
-    kind : {"pid", "cascade"}
-    gains : PIDGains or CascadeGains
-    limits : ControllerLimits
-
-    Returns
-    -------
-    PIDController or CascadePIDController
-
-    Raises
-    ------
-    InputError
-        Unknown ``kind``.
-    """
-    if kind == "pid":
-        return PIDController(gains, limits)
-    if kind == "cascade":
-        return CascadePIDController(gains, limits)
-    raise InputError(f"unknown controller {kind!r}: expected pid or cascade")
 
 
 def gains_from_vector(kind: str, vector):
