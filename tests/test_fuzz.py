@@ -70,7 +70,8 @@ def assert_contract(status, stdout, stderr, before, after):
             continue
         text = data.decode()
         if path.suffix == ".json":
-            json.loads(text, parse_constant=lambda c: pytest.fail(f"{path}: {c} in JSON"))
+            assert not any(c in text for c in ("NaN", "Infinity")), f"{path}: non-finite"
+            json.loads(text)
         else:
             for line in text.splitlines():
                 if line.startswith("#"):
