@@ -22,6 +22,7 @@ import numpy as np
 from sma_casadi.data import ExperimentLog
 from sma_casadi.model import OUTPUT_NAMES
 from sma_casadi.parameters import ParameterError, Parameters
+from sma_casadi.stepsize import check_voltage
 
 from .inputs import (
     ExperimentData,
@@ -128,6 +129,10 @@ class FitProblem:
     def _setup_channels(self, logs):
         self.channels = fitted_channels(logs, self.settings)
         self.experiments = prepare_experiments(logs, self.channels)
+        for log in logs:   # the fixed RK4 step is stable only below the melting bound
+            if len(log.voltage):
+                check_voltage(self.base, float(np.max(np.abs(log.voltage))),
+                              f"{log.path}: column voltage_V")
         channels = self.channels
         self.offset_keys = [(e.name, c) for e in self.experiments for c in self.settings.offsets
                             if c in e.measured]

@@ -11,6 +11,7 @@ without the core depending on them. A factory is called as
 from __future__ import annotations
 
 import importlib
+import math
 import platform
 import sys
 import time as _time
@@ -23,8 +24,10 @@ from .closedloop import ClosedLoopResult, ClosedLoopSettings, run_closed_loop
 from .controllers import ControllerLimits, SymbolicController, make_pid_controller
 from .data import write_json
 from .errors import InputError
+from .model import ModelSettings
 from .parameters import Parameters
 from .reference import Sine
+from .stepsize import check_voltage, substeps_for
 
 __all__ = ["BenchSettings", "BenchRow", "BenchResult", "run_benchmark", "CONTROLLERS",
            "make_controller", "trajectory_filename", "machine_info", "step_time_stats"]
@@ -303,6 +306,15 @@ def _gains_for(name: str, gains: dict | None):
     return gains.get(name, gains.get(name.removesuffix("_selfsensing")))
 
 
+def _plant_substeps(plant_params: Parameters, settings: BenchSettings) -> int | None:
+    """RK4 steps per sample of the plant: None (the model's ``max_step`` rule) unless vmax
+    needs shorter steps (:func:`sma_casadi.stepsize.substeps_for`)."""
+    max_step = ModelSettings().max_step
+    needed = substeps_for(plant_params, settings.sample_time, max_step, settings.vmax)
+    default = max(1, math.ceil(settings.sample_time / max_step - 1e-9))
+    return None if needed <= default else needed
+
+
 def run_benchmark(settings: BenchSettings, plant_params: Parameters,
                   model_params: Parameters | None = None, gains: dict | None = None,
                   progress=print) -> BenchResult:
@@ -328,8 +340,10 @@ def run_benchmark(settings: BenchSettings, plant_params: Parameters,
     model_params = model_params or plant_params
     limits = ControllerLimits.for_parameters(model_params, sample_time=settings.sample_time,
                                              vmax=settings.vmax, tmax=settings.tmax)
+    check_voltage(plant_params, settings.vmax, "vmax")
     loop = ClosedLoopSettings(sample_time=settings.sample_time, duration=settings.duration,
-                              noise=dict(settings.noise), jit=settings.jit)
+                              noise=dict(settings.noise), jit=settings.jit,
+                              substeps=_plant_substeps(plant_params, settings))
     rows, runs = [], {}
     for name in settings.controllers:
         for freq in settings.freqs:

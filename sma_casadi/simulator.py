@@ -10,6 +10,7 @@ import numpy as np
 from .data import write_csv
 from .model import OUTPUT_NAMES, SMAModel
 from .parameters import Parameters
+from .stepsize import check_voltage, interval_steps
 
 __all__ = ["SimulationResult", "simulate", "step_profile", "parse_steps", "refine_grid"]
 
@@ -89,8 +90,8 @@ def refine_grid(time: np.ndarray, max_step: float):
     ----------
     time : ndarray
         Sample times [s], strictly increasing.
-    max_step : float
-        Longest RK4 step [s].
+    max_step : float or ndarray
+        Longest RK4 step [s], or one per interval.
 
     Returns
     -------
@@ -153,14 +154,20 @@ def simulate(params: Parameters, time, voltage, x0=None, model: SMAModel | None 
     voltage = np.asarray(voltage, dtype=float).ravel()
     if time.shape != voltage.shape:
         raise ValueError("time and voltage must have the same length")
+    if not (np.all(np.isfinite(time)) and np.all(np.isfinite(voltage))):
+        raise ValueError("time and voltage must be finite (no NaN or inf)")
     if len(time) < 1 or np.any(np.diff(time) <= 0):
         raise ValueError("time must be non-empty and strictly increasing")
     theta = params.to_vector()
     x0 = model.initial_state(params) if x0 is None else [float(v) for v in x0]
+    if not all(math.isfinite(v) for v in x0):
+        raise ValueError(f"the initial state {x0} must be finite")
+    check_voltage(params, float(np.max(np.abs(voltage))), "voltage")
     states = np.empty((2, len(time)))
     states[:, 0] = x0
     if len(time) > 1:
-        interval, lengths, end = refine_grid(time, model.settings.max_step)
+        steps = interval_steps(params, voltage[:-1], model.settings.max_step, x0[0])
+        interval, lengths, end = refine_grid(time, steps)
         states[:, 1:] = _integrate(model, x0, voltage[interval], theta, lengths)[:, end]
     outputs = np.asarray(model.outputs.map(len(time))(states, voltage[None, :], theta))
     signals = dict(zip(OUTPUT_NAMES, outputs, strict=True))

@@ -23,11 +23,13 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from .errors import InputError
 from .parameters import Parameters
 
 __all__ = ["MAX_TEMPERATURE", "steady_temperature", "max_voltage", "check_voltage",
-           "step_bound", "substeps_for"]
+           "step_bound", "substeps_for", "interval_steps"]
 
 #: Hottest temperature the model is integrated to [°C]; NiTi melts at about 1310 °C.
 MAX_TEMPERATURE = 1300.0
@@ -206,3 +208,46 @@ def substeps_for(params: Parameters, sample_time: float, max_step: float, voltag
     """
     step = min(max_step, step_bound(params, voltage, start_temperature))
     return max(1, math.ceil(sample_time / step - 1e-9))
+
+
+def interval_steps(params: Parameters, voltage, max_step: float,
+                   start_temperature: float | None = None):
+    """The longest RK4 step of each interval of a voltage profile [s].
+
+    ``max_step`` wherever the interval's voltage allows it (the plain fixed-step rule,
+    so ordinary profiles integrate exactly as before); on the intervals whose voltage
+    needs shorter steps, the bound of the profile's largest voltage.
+
+    Parameters
+    ----------
+    params : Parameters
+    voltage : array_like
+        Voltage held over each interval [V], finite (see :func:`check_voltage`).
+    max_step : float
+        The model's longest RK4 step [s].
+    start_temperature : float, optional
+        Initial temperature [°C].
+
+    Returns
+    -------
+    float or ndarray
+        ``max_step`` when no interval needs less, else one step per interval.
+    """
+    magnitude = np.abs(np.asarray(voltage, dtype=float))
+    if magnitude.size == 0:
+        return max_step
+    peak = float(magnitude.max())
+    bound = step_bound(params, peak, start_temperature)
+    if bound >= max_step:
+        return max_step
+    # The largest voltage that still allows max_step (step_bound decreases with voltage).
+    low, high = 0.0, peak
+    if step_bound(params, 0.0, start_temperature) < max_step:
+        high = 0.0
+    for _ in range(60):
+        mid = 0.5 * (low + high)
+        if step_bound(params, mid, start_temperature) >= max_step:
+            low = mid
+        else:
+            high = mid
+    return np.where(magnitude > low, bound, max_step)

@@ -30,9 +30,10 @@ __all__ = ["Parser", "HelpFormatter", "add_parameter_options", "parameters_from_
 #: Default bound on the samples (or RK4 steps) of one run; ``SMA_CASADI_MAX_SAMPLES``
 #: overrides it.
 MAX_SAMPLES = 10**7
-#: Largest voltage any option or log may ask for [V]: 25× the paper's 10 V supply, and
-#: within the range where the fixed-step integrator is stable for the presets
-#: (it diverges near 800 V on the paper wire).
+#: Largest voltage any option or log may ask for [V], whatever the wire: 25× the paper's
+#: 10 V supply. The wire's own bound is tighter: :func:`sma_casadi.stepsize.check_voltage`
+#: refuses a voltage whose steady state would pass 1300 °C (198.6 V on ``paper``,
+#: 62.8 V on ``flexinol_381um``), and the RK4 step shortens where the power needs it.
 MAX_VOLTAGE = 250.0
 
 
@@ -308,9 +309,11 @@ def limits_from_args(args, params):
     if not args.tmax > params.ambient_temperature:
         raise InputError(f"--tmax {args.tmax}: must exceed the ambient temperature "
                          f"({params.ambient_temperature} °C)")
+    from ..stepsize import check_voltage
+
+    check_voltage(params, args.vmax, "--vmax")
     extra = {"sample_time": args.sample_time} if hasattr(args, "sample_time") else {}
-    return ControllerLimits(vmax=args.vmax, tmax=args.tmax,
-                            ambient_temperature=params.ambient_temperature, **extra)
+    return ControllerLimits.for_parameters(params, vmax=args.vmax, tmax=args.tmax, **extra)
 
 
 def add_iteration_option(parser, default, help: str, hidden_alias: str | None = None,
