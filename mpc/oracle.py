@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 import time as _time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import casadi as ca
@@ -39,14 +39,15 @@ import numpy as np
 
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits
+from sma_casadi.errors import InputError
 from sma_casadi.model import ModelSettings, SMAModel
 from sma_casadi.parameters import Parameters
 from sma_casadi.reference import Sine
 
-from .nmpc import cooling_time_constant, voltage_of_power
+from .nmpc.guides import cooling_time_constant, voltage_of_power
 
 __all__ = ["OracleSettings", "OracleSolution", "solve_oracle", "OracleController",
-           "bench_factory", "settings_for_period"]
+           "bench_factory", "settings_for_period", "sine_from_preview"]
 
 _POWER_FLOOR = 1e-9
 
@@ -68,10 +69,10 @@ class OracleSettings:
     max_preview : int
         Unused (the harness now gives the whole run to ``prepare``); kept for
         compatibility.
-    switch_smoothing : float
-        Heating/cooling switch width ε [°C/s] of the model *optimised*; the
-        plant's own switch (0.01 °C/s) makes Ipopt crawl. The solution is played
-        back, and its RMSE reported, on the exact plant.
+    model : ModelSettings
+        Numerical settings of the model *optimised*: its heating/cooling switch
+        width ε is 0.5 °C/s here; the plant's own switch (0.01 °C/s) makes Ipopt
+        crawl. The solution is played back, and its RMSE reported, on the exact plant.
     substeps : int or None
         RK4 steps per sample of the model *optimised* (None: the plant's, 10 at
         10 ms); fewer keep long runs tractable, the playback is on the exact plant.
@@ -112,7 +113,7 @@ class OracleSettings:
     max_iter: int = 150
     tolerance: float = 1e-8
     max_preview: int = 40001
-    switch_smoothing: float = 0.5
+    model: ModelSettings = field(default_factory=lambda: ModelSettings(switch_smoothing=0.5))
     substeps: int | None = None
     hessian: str = "exact"
     lead_time: float | None = None
@@ -191,10 +192,10 @@ class OracleSolution:
 
 
 @lru_cache(maxsize=8)
-def _block_function(samples: int, sample_time: float, vmax: float, switch_smoothing: float,
-                    substeps: int | None = None):
+def _block_function(samples: int, sample_time: float, vmax: float,
+                    model_settings: ModelSettings, substeps: int | None = None):
     """``(x, u, r[samples], theta) -> (x_next, sse)`` for one held input."""
-    model = SMAModel(ModelSettings(switch_smoothing=switch_smoothing))
+    model = SMAModel(model_settings)
     step = model.discrete_step(sample_time, substeps)
     x = ca.SX.sym("x", 2)
     u = ca.SX.sym("u")
@@ -287,7 +288,7 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
     opti.subject_to(X[:, 0] == x_start)
     for length in sorted(set(lengths.tolist())):
         idx = [b for b in range(nb) if lengths[b] == length]
-        block = _block_function(int(length), ts, vmax, settings.switch_smoothing,
+        block = _block_function(int(length), ts, vmax, settings.model,
                                 settings.substeps).map(len(idx))
         refs = np.stack([reference[edges[b]:edges[b] + length] for b in idx], axis=1)
         x_next, sse = block(X[:, idx], U[:, idx], refs, np.tile(np.asarray(theta)[:, None],
@@ -308,7 +309,7 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
     x_guess = np.empty((2, nb + 1))
     x_guess[:, 0] = x_start
     for b in range(nb):
-        out = _block_function(int(lengths[b]), ts, vmax, settings.switch_smoothing,
+        out = _block_function(int(lengths[b]), ts, vmax, settings.model,
                               settings.substeps)(x_guess[:, b], u_guess[b],
                                                          reference[edges[b]:edges[b + 1]], theta)
         x_guess[:, b + 1] = np.asarray(out[0]).ravel()
@@ -351,15 +352,32 @@ def solve_oracle(model_params: Parameters, limits: ControllerLimits, reference,
                           guess_rmse_mm=guess_rmse)
 
 
-def _sine_from_preview(preview, sample_time):
-    """Frequency, offset and amplitude of a sinusoid sampled in ``preview``."""
+def sine_from_preview(preview, sample_time: float) -> Sine:
+    """Frequency, offset and amplitude of a sinusoid sampled in ``preview``.
+
+    Parameters
+    ----------
+    preview : array_like
+        At least one period of the reference, one value per sample [mm].
+    sample_time : float
+        [s].
+
+    Returns
+    -------
+    Sine
+
+    Raises
+    ------
+    InputError
+        When the preview holds less than one period.
+    """
     preview = np.asarray(preview, dtype=float)
     offset = 0.5 * (preview.max() + preview.min())
     amplitude = 0.5 * (preview.max() - preview.min())
     sign = np.signbit(preview - offset)
     crossings = np.flatnonzero(sign[1:] != sign[:-1])
     if crossings.size < 2:
-        raise ValueError("oracle: the reference preview holds less than one period")
+        raise InputError("oracle: the reference preview holds less than one period")
     half_period = np.mean(np.diff(crossings)) * sample_time
     return Sine(1.0 / (2.0 * half_period), offset, amplitude)
 
@@ -429,7 +447,7 @@ class OracleController:
         ts = self.limits.sample_time
         reference = np.asarray(reference, dtype=float)
         period = (self.reference.period if self.reference is not None
-                  else _sine_from_preview(reference, ts).period)
+                  else sine_from_preview(reference, ts).period)
         window = int(round(min(period, reference.size * ts) / ts))
         guess = self.guess_voltage
         if guess is not None and len(guess) != reference.size:

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from mpc.nmpc import NMPC, NMPCController, NMPCSettings
+from mpc.nmpc import NMPC, NMPCController, NMPCError, NMPCSettings
 from mpc.transcription import DirectCollocation, MultipleShooting
 from sma_casadi.bench import BenchSettings, run_benchmark
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
@@ -67,36 +67,36 @@ def test_gradient_dead_zone_is_real():
     assert abs(float(slope(0.0))) < 1e-12
 
 
-def test_failed_solve_falls_back_to_shifted_plan():
+def test_failed_solve_falls_back_to_shifted_plan(monkeypatch):
     controller = NMPCController(PARAMS, LIMITS, FAST)
     sample = {"position_mm": 0.0, "temperature_C": 26.0, "current_A": 0.0, "voltage_V": 0.0}
     preview = np.full(controller.preview_length, 4.0)
     controller.reset(sample)
     first = controller.step(0.0, sample, preview)
-    expected_warm = controller._warm.copy()
+    expected_warm = controller.warm.copy()
     problem = controller.problem
-    expected = LIMITS.vmax * np.sqrt(np.clip(expected_warm[problem._iu[0]], 0, 1))
+    expected = LIMITS.vmax * np.sqrt(np.clip(expected_warm[problem.layout.power[0]], 0, 1))
 
     def broken(state, reference, warm):  # a QP that returned garbage
         nan = np.full(problem.n_warm, np.nan)
         return np.nan, nan, nan, np.nan, np.nan
 
-    problem.__dict__["solver"] = problem.__dict__["step_function"] = broken
+    monkeypatch.setattr(problem, "solver", broken)
     voltage = controller.step(0.01, sample, preview)
     assert controller.failures == 1
     assert voltage == pytest.approx(expected)
     assert first > 0 and np.isfinite(voltage)
-    np.testing.assert_allclose(controller._warm[:problem.n_w],
+    np.testing.assert_allclose(controller.warm[:problem.n_w],
                                problem.shift(expected_warm)[:problem.n_w])
 
 
 def _merit_and_defects(problem):
     import casadi as ca
 
-    nlp = problem._nlp
-    merit = ca.Function("merit", [nlp["x"], nlp["p"]],
-                        [ca.sumsqr(problem._residuals) + problem._linear_cost])
-    defects = ca.Function("g", [nlp["x"], nlp["p"]], [nlp["g"]])
+    symbols = problem.symbols
+    merit = ca.Function("merit", [symbols.w, symbols.p],
+                        [ca.sumsqr(symbols.residuals) + symbols.linear_cost])
+    defects = ca.Function("g", [symbols.w, symbols.p], [symbols.g])
     return merit, defects
 
 
@@ -105,15 +105,15 @@ def test_rti_linearises_at_a_simulation_and_never_raises_the_cost():
     never worse (nonlinear cost) than that point, whatever the warm start."""
     problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=8))
     merit, defects = _merit_and_defects(problem)
-    problem.step_function  # noqa: B018  (builds problem._rti_parts)
-    equality = problem._lbg == problem._ubg
+    direction = problem.rti.direction
+    equality = problem.layout.lbg == problem.layout.ubg
     rng = np.random.default_rng(3)
     for state in ([26.0, 1.0], [60.0, 0.7], [75.8, 0.14], [44.0, 0.86]):
         reference = np.linspace(1.0, 7.0, 9)[::rng.choice([-1, 1])]
         warm = problem.initial_warm_start(state)
-        warm[problem._iu] = rng.uniform(0, 1, problem.settings.horizon)
+        warm[problem.layout.power] = rng.uniform(0, 1, problem.settings.horizon)
         parameters = problem.parameters(state, reference, warm[-1])
-        w_bar, _ = problem._rti_parts(state, reference, warm)
+        w_bar, _ = direction(state, reference, warm)
         g = np.asarray(defects(w_bar, parameters)).ravel()
         np.testing.assert_allclose(g[equality], 0.0, atol=1e-9)
         np.testing.assert_allclose(np.asarray(w_bar).ravel()[:2], state)
@@ -134,7 +134,7 @@ def test_plan_holding_at_the_top_of_a_reversal_cools():
     hold = 0.21  # the power that holds 75.8 °C
     reference = 4 + 3 * np.cos(2 * np.pi * 0.2 * (1.0 + problem.node_times))
     warm = problem.initial_warm_start(state)
-    warm[problem._iu] = hold
+    warm[problem.layout.power] = hold
     warm[-1] = hold
     plan, _ = problem.solve(state, reference, warm)
     assert plan.success and plan.power_fraction[0] < 0.5 * hold
@@ -165,7 +165,7 @@ def test_guides_follow_the_direction_of_the_reference_across_a_reversal():
     assert heat[1] == 1
     heat, cool = (np.ravel(ca.DM(v)) for v in guide_switches(reference, 4.42, 0.05))
     assert heat[1] == cool[1] == 0
-    with pytest.raises(ValueError, match="guide_rule"):
+    with pytest.raises(NMPCError, match="guide_rule"):
         guide_switches(reference, 4.5, 0.05, "nearest")
     # A held reference after a step keeps the step's guide at every node.
     heat, cool = (np.ravel(ca.DM(v)) for v in guide_switches(ca.DM([6.0, 2, 2, 2]), 6.0, 0.05))
@@ -213,7 +213,7 @@ def test_shift_moves_uniform_blocks():
     problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=5, interval=0.01))
     warm = np.arange(problem.n_warm, dtype=float)
     shifted = problem.shift(warm)
-    stage = problem._stage_w
+    stage = problem.layout.stage_w
     np.testing.assert_allclose(shifted[:stage], warm[stage:2 * stage])
     assert problem.preview_length == 6
 
@@ -221,8 +221,8 @@ def test_shift_moves_uniform_blocks():
 def test_rti_refuses_collocation_with_a_clear_error():
     problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=4, interval=0.05,
                                                 transcription=DirectCollocation(2)))
-    with pytest.raises(ValueError, match="shooting"):
-        problem.step_function  # noqa: B018
+    with pytest.raises(NMPCError, match="shooting"):
+        problem.rti  # noqa: B018
 
 
 def test_collocation_is_pluggable():
@@ -233,9 +233,9 @@ def test_collocation_is_pluggable():
     plan, _ = problem.solve(state, np.full(7, 4.0), problem.initial_warm_start(state))
     assert plan.success and plan.voltage > 0
     # The collocation polynomial agrees with a fine RK4 simulation of the planned inputs.
-    from sma_casadi.model import ModelSettings, SMAModel
+    from sma_casadi.model import SMAModel
 
-    model = SMAModel(ModelSettings(switch_smoothing=settings.switch_smoothing))
+    model = SMAModel(settings.model)
     x = np.array(state)
     for k, length in enumerate(problem.intervals):
         voltage = LIMITS.vmax * np.sqrt(plan.power_fraction[k])
@@ -275,13 +275,15 @@ def test_bench_rows_and_trajectories(tmp_path):
 def test_feedforward_start_holds_the_wire_at_the_reference():
     """The feedforward start is the steady-state power at the heating-curve temperature
     of the reference: applied to a wire on that curve it keeps it there."""
-    from mpc.rti import _feedforward
+    from mpc.nmpc import feedforward_function
     from sma_casadi.hysteresis import major_curves
     from sma_casadi.model import SMAModel
 
     problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=4, interval=0.05))
     reference = np.full(4, 4.0)
-    u = float(np.asarray(_feedforward(problem)(reference, reference)).ravel()[0])
+    feedforward = feedforward_function(problem.model, PARAMS, LIMITS.vmax,
+                                       problem.formulation.temperature_limit, 4)
+    u = float(np.asarray(feedforward(reference, reference)).ravel()[0])
     assert 0 < u < 1
     logit = np.log(0.5 / 0.5)  # 4 mm is half the stroke: T = μ+
     temperature = PARAMS.mu_plus + PARAMS.sigma_plus * logit
@@ -296,7 +298,40 @@ def test_feedforward_start_holds_the_wire_at_the_reference():
 
 
 def test_empty_step_lengths_are_refused():
-    with pytest.raises(ValueError, match="step_lengths"):
+    with pytest.raises(NMPCError, match="step_lengths"):
         NMPC(PARAMS, LIMITS, NMPCSettings(step_lengths=()))
-    with pytest.raises(ValueError, match="step_lengths"):
+    with pytest.raises(NMPCError, match="step_lengths"):
         NMPC(PARAMS, LIMITS, NMPCSettings(step_lengths=(1.0, 1.5)))
+
+
+def test_layout_and_symbols_are_frozen_and_consistent():
+    """The formulation's contract: frozen objects, read-only arrays, sizes that add up."""
+    import dataclasses
+
+    from sma_casadi.errors import InputError
+
+    problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=5, compile_stages=False))
+    layout, symbols = problem.layout, problem.symbols
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        layout.n_w = 0
+    with pytest.raises(ValueError, match="read-only"):
+        layout.lbx[0] = 0.0
+    assert symbols.w.numel() == layout.n_w and symbols.g.numel() == layout.n_g
+    assert layout.n_warm == problem.n_warm == 2 * layout.n_w + layout.n_g + 1
+    assert layout.power.size == 5 and layout.slack.size == layout.temperature.size == 6
+    np.testing.assert_array_equal(layout.ubx[layout.power], 1.0)
+    assert problem.settings.model.switch_smoothing == 0.2
+    assert issubclass(NMPCError, InputError)
+
+
+def test_fallback_step_is_the_shifted_plan():
+    """The one fallback Function: first input of the previous plan, the plan shifted."""
+    problem = NMPC(PARAMS, LIMITS, NMPCSettings(horizon=5, compile_stages=False))
+    rng = np.random.default_rng(1)
+    warm = rng.uniform(-0.5, 1.5, problem.n_warm)
+    voltage, warm_next = problem.fallback_step(warm)
+    u0 = np.clip(warm[problem.layout.power[0]], 0, 1)
+    assert float(voltage) == pytest.approx(LIMITS.vmax * np.sqrt(u0), rel=1e-15)
+    expected = problem.shift(warm)
+    expected[-1] = u0
+    np.testing.assert_allclose(np.asarray(warm_next).ravel(), expected, rtol=1e-14, atol=1e-15)

@@ -1,9 +1,10 @@
 """Oracle: whole-run optimal control is at least as good as the NMPC and the cascade."""
 
 import numpy as np
+import pytest
 
 from mpc.nmpc import NMPCController
-from mpc.oracle import OracleController, OracleSettings, _sine_from_preview
+from mpc.oracle import OracleController, OracleSettings, sine_from_preview
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits
 from sma_casadi.parameters import preset
@@ -27,6 +28,7 @@ def _window_rmse(run):
     return float(np.sqrt(np.mean(error**2)))
 
 
+@pytest.mark.slow
 def test_oracle_beats_cascade_and_nmpc_and_plays_back():
     loop = ClosedLoopSettings(duration=N * TS)
     cascade = run_closed_loop(default_controller("cascade", PARAMS, LIMITS), PARAMS,
@@ -50,7 +52,7 @@ def test_oracle_beats_cascade_and_nmpc_and_plays_back():
 
 def test_sine_recognised_from_preview():
     preview = Sine(0.05)(np.arange(4001) * 0.01)
-    sine = _sine_from_preview(preview, 0.01)
+    sine = sine_from_preview(preview, 0.01)
     assert abs(sine.freq_hz - 0.05) < 0.002
     assert abs(sine.offset - 4.0) < 1e-3 and abs(sine.amplitude - 3.0) < 1e-3
 

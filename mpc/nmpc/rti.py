@@ -1,0 +1,365 @@
+"""Real-time iteration (RTI) of the NMPC: one Gauss–Newton step per sample, one CasADi call.
+
+The NLP of :mod:`mpc.nmpc.formulation` is ``min φ(w) = ‖r(w, p)‖² + cᵀw`` subject to
+the shooting defects, ``T_j − s_j ≤ tmax − margin`` and the bounds on the power u and
+the slacks s. Every sample:
+
+0. **Start** from the shifted previous inputs ū, from a copy of them with the
+   power off over the first part of the horizon (``coast_fractions``), or from
+   the quasi-static feedforward along the reference
+   (:func:`~mpc.nmpc.guides.feedforward_function`, also coasted), whichever has the
+   lowest nonlinear cost: holding at the top of a reversal is a local minimum of
+   the plan that no small step leaves.
+1. **Simulate** the start from the measured state through the shooting
+   integrators: the linearisation point ``w̄`` satisfies the dynamics exactly
+   (slacks ``s̄ = max(T̄ − tlimit, 0)``). A linearisation at the shifted
+   multiple-shooting nodes is inconsistent after a poor step, and on this wire
+   such steps feed on each other (docs/nmpc.md).
+2. **Linearise and condense**: the stage Jacobians ``A_k = ∂Φ/∂x``, ``B_k = ∂Φ/∂u``
+   (one-sided: of the hysteresis branch each interval moves along, see
+   :func:`stage_functions`) give the state sensitivities ``G`` by the forward
+   recursion ``G_{k+1} = A_k G_k + B_k e_kᵀ``, so the QP is dense in (u, s) only
+   (2N + 1 variables): ``min ½ dᵀ(2(JZ)ᵀ(JZ) + δI)d + (2(JZ)ᵀr + Zᵀc)ᵀd`` under the
+   linearised temperature limit and the bounds, solved by ``daqp``.
+3. **Line search** on the nonlinear merit φ along the QP direction: the steps
+   ``settings.step_lengths`` are simulated together (each integrator mapped over
+   them) and the one with the lowest φ is taken if it is below the start's, else
+   the start is kept. The applied plan's predicted cost never rises. (Backtracking
+   one step at a time through short-circuiting ``if_else`` costs more than
+   simulating all of them: CasADi evaluates the branches as nested Function calls.)
+4. **Shift** the accepted solution (primal and dual) by one sample.
+
+The stage integrators and their Jacobians (one interval, a few hundred operations)
+are compiled with the system C compiler when there is one (a few seconds, cached
+per process); everything else is a small MX graph. The whole step is one CasADi
+``Function``: one Python call per sample, and it can be code-generated.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from sma_casadi.compile import compiled
+
+from .errors import NMPCError
+from .formulation import Formulation
+from .guides import feedforward_function
+
+__all__ = ["RTISolver", "build_rti", "rti_step_function", "stage_functions",
+           "QP_RESIDUAL_TOLERANCE", "QP_OPTIONS"]
+
+#: A step whose QP optimality residual (relative to the gradient) exceeds this is a
+#: failed solve (the QP solver hit its iteration limit or a singular KKT system).
+QP_RESIDUAL_TOLERANCE = 1e-5
+
+#: Options per QP plugin (silent, no exceptions: failures are detected by the residual).
+QP_OPTIONS = {
+    "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
+    "qpoases": {"printLevel": "none", "sparse": False},
+    "daqp": {},
+    "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-8, "eps_rel": 1e-8, "max_iter": 20000,
+                      "polish": True}, "warm_start_primal": True, "warm_start_dual": True},
+    "hpipm": {},
+    "proxqp": {},
+}
+
+
+@dataclass(frozen=True)
+class RTISolver:
+    """What :func:`build_rti` builds.
+
+    Attributes
+    ----------
+    step : casadi.Function
+        ``rti_step(state, reference, warm) -> (voltage, warm_next, solution,
+        qp_residual, step_length)``: ``solution`` is the unshifted
+        ``[w, λ_x, λ_g, u_0]`` (for plans and the fallback); ``qp_residual`` the
+        relative KKT residual of the QP solution (NaN or large: failed, compare with
+        :data:`QP_RESIDUAL_TOLERANCE`); ``step_length`` the accepted step (0: the
+        start was kept); ``warm_next`` the accepted solution shifted by one sample.
+    direction : casadi.Function
+        ``rti_direction(state, reference, warm) -> (w_bar, dw)``: the linearisation
+        point (a simulation of the chosen start) and the full QP step in w.
+    """
+
+    step: ca.Function
+    direction: ca.Function
+
+
+def _selection(rows: int, placement) -> ca.DM:
+    """A 0/1 matrix (rows × len(placement)) with a one at (placement[j], j)."""
+    placement = [int(i) for i in placement]
+    return ca.DM(ca.Sparsity.triplet(rows, len(placement), placement,
+                                     list(range(len(placement)))), 1.0)
+
+
+def stage_functions(formulation: Formulation):
+    """Per interval: ``(flow, h)`` and ``(stage, h)``, ``flow(x, u, h) -> x⁺`` and
+    ``stage(x, u, h, r⁺) -> (x⁺, A, B)``.
+
+    ``x⁺`` is the smoothed model's; ``A``, ``B`` are the one-sided Jacobians of the
+    branch the wire moves along over the interval: the sign of its temperature
+    change where that is clear (|ΔT| > 2εh, ε the prediction model's switch width),
+    else the branch that brings the position towards the reference r⁺ at the
+    interval's end. At a hold the smoothed switch averages the branches, and its
+    Jacobian promises motion either way, which the hysteresis does not deliver.
+
+    Parameters
+    ----------
+    formulation : Formulation
+        Provides the shooting flows, the branch flows, the stroke and the settings
+        (``branch_jacobians``, ``compile_stages``, ``model.switch_smoothing``).
+
+    Returns
+    -------
+    plain, with_jacobian : list of (casadi.Function, float)
+        Per interval, the flow and the stage Function with the interval length.
+    """
+    s = formulation.settings
+    flows = formulation.symbols.discretisation.flows
+    branch = formulation.symbols.branch_flows
+    switch_width = 2 * formulation.model.settings.switch_smoothing
+    stroke_mm = 1e3 * formulation.params.stroke
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u")
+    h = ca.SX.sym("h")
+    r_next = ca.SX.sym("r_next")
+    made = {}
+    for k, (integrator, _) in enumerate(flows):
+        if integrator.name() in made:
+            continue
+        x_next = integrator(x, u, h)
+        warming = x_next[0] - x[0]
+        towards = ca.if_else(r_next > stroke_mm * (1 - x[1]), 1.0, 0.0)
+        heating = ca.if_else(ca.fabs(warming) > switch_width * h,
+                             ca.if_else(warming > 0, 1.0, 0.0), towards)
+        if s.branch_jacobians:
+            # One integration on the chosen branch (the weight a constant of it).
+            weight = ca.SX.sym("weight")
+            end = branch[k][0](x, ca.vertcat(u, weight), h)
+            jacobians = ca.Function("branch_jacobians", [x, u, h, weight],
+                                    [ca.jacobian(end, x), ca.jacobian(end, u)])
+            a_k, b_k = jacobians(x, u, h, heating)
+        else:  # the smoothed switch's own Jacobian (for comparison)
+            a_k, b_k = ca.jacobian(x_next, x), ca.jacobian(x_next, u)
+        value = ca.Function(f"rti_flow_{k}", [x, u, h], [x_next], {"cse": True})
+        stage = ca.Function(f"rti_stage_{k}", [x, u, h, r_next], [x_next, a_k, b_k],
+                            {"cse": True})
+        if s.compile_stages:
+            value, stage = compiled(value), compiled(stage)
+        made[integrator.name()] = (value, stage)
+    plain = [(made[integrator.name()][0], length) for integrator, length in flows]
+    with_jacobian = [(made[integrator.name()][1], length) for integrator, length in flows]
+    return plain, with_jacobian
+
+
+def rti_step_function(formulation: Formulation, shift) -> ca.Function:
+    """The RTI step alone: ``build_rti(formulation, shift).step``.
+
+    Parameters
+    ----------
+    formulation : Formulation
+        The problem.
+    shift : (ndarray, ndarray)
+        The shift matrices (:func:`mpc.nmpc.warmstart.shift_matrices`).
+
+    Returns
+    -------
+    casadi.Function
+        See :attr:`RTISolver.step`.
+    """
+    return build_rti(formulation, shift).step
+
+
+def build_rti(formulation: Formulation, shift) -> RTISolver:
+    """Build the real-time-iteration step of ``formulation`` (module docstring).
+
+    Parameters
+    ----------
+    formulation : Formulation
+        The NLP symbols, layout and bounds, the shooting integrators and the settings
+        (``compile_stages``, ``qp_solver``, ``line_search``, ``step_lengths``,
+        ``coast_fractions``, ``feedforward_start``, ``branch_jacobians``,
+        ``dual_warm_start``, ``regularisation``).
+    shift : (ndarray, ndarray)
+        The shift matrices (:func:`mpc.nmpc.warmstart.shift_matrices`) applied to the
+        accepted solution.
+
+    Returns
+    -------
+    RTISolver
+
+    Raises
+    ------
+    NMPCError
+        When the transcription has no explicit integrators (collocation: use a
+        ``sqp-*``, ``ipopt`` or ``fatrop`` solver with it) or has helper variables,
+        or when the temperature limit is not linear in w.
+    """
+    s, layout, symbols = formulation.settings, formulation.layout, formulation.symbols
+    flows = symbols.discretisation.flows
+    if flows is None:
+        raise NMPCError("the rti solver needs a shooting transcription (MultipleShooting); "
+                        "use solver='ipopt' (or sqp-*, fatrop) with collocation")
+    n, n_w, n_g = s.horizon, layout.n_w, layout.n_g
+    w_sym, p_sym, g_sym = symbols.w, symbols.p, symbols.g
+    r_sym = symbols.residuals
+    residuals = ca.Function("rti_residuals", [w_sym, p_sym],
+                            [r_sym, ca.jacobian(r_sym, w_sym)], {"cse": True})
+    merit = ca.Function("rti_merit", [w_sym, p_sym],
+                        [ca.sumsqr(r_sym) + symbols.linear_cost], {"cse": True})
+    linear_gradient = ca.Function("c", [w_sym], [ca.gradient(symbols.linear_cost, w_sym)])
+    c = ca.DM(linear_gradient(np.zeros(n_w)))
+    inequality = layout.inequality
+    path = ca.Function("rti_path", [w_sym, p_sym], [g_sym[inequality.tolist()]])
+    path_jacobian = ca.Function("rti_path_jac", [w_sym, p_sym],
+                                [ca.jacobian(g_sym[inequality.tolist()], w_sym)])
+    a_path = ca.DM(path_jacobian(np.zeros(n_w), np.zeros(p_sym.numel())))
+    if ca.norm_inf(path_jacobian(np.ones(n_w), np.ones(p_sym.numel())) - a_path) > 0:
+        raise NMPCError("rti: the temperature limit must be linear in the NLP variables")
+    if s.compile_stages:
+        residuals, merit = compiled(residuals), compiled(merit)
+    flow, flow_jac = stage_functions(formulation)
+
+    # Layout: w = P_x X + P_u u + P_s s, X the stacked node states (2(N + 1)).
+    node_rows = np.ravel(np.column_stack([layout.temperature, layout.martensite]))
+    if node_rows.size + layout.power.size + layout.slack.size != n_w:
+        raise NMPCError("rti: the transcription has helper variables; it needs pure shooting")
+    place_x = _selection(n_w, node_rows)
+    place_u = _selection(n_w, layout.power)
+    place_s = _selection(n_w, layout.slack)
+    # The QP's variables in the order of w (free = sorted indices of u and s), which
+    # is also the order of the multipliers in the warm start.
+    us_index = np.concatenate([layout.power, layout.slack])
+    free = np.sort(us_index)
+    to_free = _selection(free.size, np.searchsorted(free, us_index)).T  # [u; s] → free
+    n_f = free.size
+    tlimit = float(layout.ubg[inequality[0]])
+    qp = ca.conic("rti_qp", s.qp_solver, {"h": ca.Sparsity.dense(n_f, n_f),
+                                          "a": ca.Sparsity.dense(inequality.size, n_f)},
+                  {**QP_OPTIONS.get(s.qp_solver, {}), "error_on_fail": False})
+
+    state = ca.MX.sym("state", 2)
+    reference = ca.MX.sym("reference", n + 1)
+    warm = ca.MX.sym("warm", layout.n_warm)
+    x0 = ca.vertcat(state[0], ca.fmin(ca.fmax(state[1], 0), 1))
+    parameters = ca.vertcat(reference, warm[-1], 1e3 * formulation.params.stroke * (1 - x0[1]))
+
+    def nlp_vector(nodes, u):
+        """NLP vectors (n_w × m) of node states (N + 1 of 2 × m) and inputs u (N × m);
+        the slacks are the least that satisfy the temperature limit."""
+        temperatures = ca.vertcat(*[x[0, :] for x in nodes])
+        return (ca.mtimes(place_x, ca.vertcat(*nodes)) + ca.mtimes(place_u, u)
+                + ca.mtimes(place_s, ca.fmax(temperatures - tlimit, 0)))
+
+    def simulate(u, mapped=False):
+        """The NLP vectors of inputs u (N × m, m trials at once), simulated from x_0."""
+        trials = u.shape[1]
+        nodes = [ca.repmat(x0, 1, trials)]
+        for k in range(n):
+            stage, length = flow[k]
+            stage = stage.map(trials) if mapped else stage
+            nodes.append(stage(nodes[-1], u[k, :], length))
+        return nlp_vector(nodes, u)
+
+    def best_of(candidates, values, first, first_value, labels=None):
+        """The column of ``candidates`` with the lowest value if below ``first_value``
+        (else ``first``), and its label (0 for ``first``; None without labels)."""
+        chosen, best, label = first, first_value, ca.MX(0.0) if labels else None
+        for i in range(candidates.shape[1]):
+            better = values[i] < best
+            chosen = ca.if_else(better, candidates[:, i], chosen)
+            if labels:
+                label = ca.if_else(better, labels[i], label)
+            best = ca.fmin(best, values[i])
+        return chosen, label
+
+    # ---- start, simulate, linearise, condense.
+    u_bar = ca.fmin(ca.fmax(warm[layout.power.tolist()], 0), 1)
+    if s.line_search and (s.coast_fractions or s.feedforward_start):
+        # Also start with the power cut over the first part of the horizon: holding
+        # at the top of a reversal is a local minimum of the plan (the wire moves
+        # only after ~26 °C of cooling, which no small step shows). And from the
+        # quasi-static inverse of the model along the reference: it knows where the
+        # wire must be cooled or heated to, which the shifted plan, refined one step
+        # per sample, learns too late at fast reversals.
+        bases = [u_bar]
+        if s.feedforward_start:
+            feedforward = feedforward_function(formulation.model, formulation.params,
+                                               formulation.limits.vmax,
+                                               formulation.temperature_limit, n)
+            bases.append(feedforward(reference[:-1].T, reference[1:].T).T)
+        cut = [max(1, round(f * n)) for f in s.coast_fractions]
+        candidates = ([ca.vertcat(ca.DM.zeros(m), u_bar[m:]) for m in cut] + bases[1:]
+                      + [ca.vertcat(ca.DM.zeros(m), b[m:]) for b in bases[1:] for m in cut])
+        starts = ca.horzcat(u_bar, *candidates)
+        start_merit = merit.map(starts.shape[1])(simulate(starts, mapped=True), parameters)
+        u_bar, _ = best_of(starts[:, 1:], start_merit[1:], u_bar, start_merit[0])
+    nodes, sensitivity = [x0], ca.MX.zeros(2, n)
+    sensitivities = [sensitivity]
+    for k in range(n):
+        stage, length = flow_jac[k]
+        x_next, a_k, b_k = stage(nodes[-1], u_bar[k], length, reference[k + 1])
+        nodes.append(x_next)
+        unit = np.zeros((1, n))
+        unit[0, k] = 1.0
+        sensitivity = ca.mtimes(a_k, sensitivity) + ca.mtimes(b_k, ca.DM(unit))
+        sensitivities.append(sensitivity)
+    w_bar = nlp_vector(nodes, u_bar)
+    # dw = Z d, d in free order; the slacks' own sensitivity is the identity.
+    z = ca.mtimes(ca.horzcat(ca.mtimes(place_x, ca.vertcat(*sensitivities)) + place_u,
+                             place_s), to_free)
+    r_bar, jac_r = residuals(w_bar, parameters)
+    jz = ca.mtimes(jac_r, z)
+    g_in = path(w_bar, parameters)
+    w_bar_free = w_bar[free.tolist()]
+    warm_lam_x, warm_lam_g = warm[n_w:2 * n_w], warm[2 * n_w:2 * n_w + n_g]
+    hessian = 2 * ca.mtimes(jz.T, jz) + s.regularisation * ca.DM.eye(n_f)
+    gradient = 2 * ca.mtimes(jz.T, r_bar) + ca.mtimes(z.T, c)
+    a_in = ca.mtimes(a_path, z)
+    lb_in = ca.DM(layout.lbg[inequality]) - g_in
+    ub_in = ca.DM(layout.ubg[inequality]) - g_in
+    result = qp(h=hessian, g=gradient, a=a_in, lba=lb_in, uba=ub_in,
+                lbx=ca.DM(layout.lbx[free]) - w_bar_free,
+                ubx=ca.DM(layout.ubx[free]) - w_bar_free, x0=ca.DM.zeros(n_f),
+                lam_x0=warm_lam_x[free.tolist()] if s.dual_warm_start else ca.DM.zeros(n_f),
+                lam_a0=warm_lam_g[inequality.tolist()] if s.dual_warm_start
+                else ca.DM.zeros(inequality.size))
+    d_free, lam_free, lam_in = result["x"], result["lam_x"], result["lam_a"]
+
+    # ---- check the QP, line search, shift.
+    stationarity = ca.mmax(ca.fabs(ca.mtimes(hessian, d_free) + gradient
+                                   + ca.mtimes(a_in.T, lam_in) + lam_free))
+    ad = ca.mtimes(a_in, d_free)
+    violation = ca.mmax(ca.vertcat(ca.fmax(lb_in - ad, 0), ca.fmax(ad - ub_in, 0)))
+    qp_residual = (stationarity + violation) / (1 + ca.mmax(ca.fabs(gradient)))
+    du = ca.mtimes(place_u.T, ca.mtimes(z, d_free))
+    if s.line_search:
+        steps = tuple(s.step_lengths)
+        lengths = ca.DM(steps).T
+        trial_u = ca.fmin(ca.fmax(ca.repmat(u_bar, 1, lengths.numel())
+                                  + ca.mtimes(du, lengths), 0), 1)
+        trial_w = simulate(trial_u, mapped=True)
+        trial_merit = merit.map(lengths.numel())(trial_w, parameters)
+        w_new, step_length = best_of(trial_w, trial_merit, w_bar, merit(w_bar, parameters),
+                                     steps)
+    else:
+        w_new = simulate(ca.fmin(ca.fmax(u_bar + du, 0), 1))
+        step_length = ca.MX(1.0)
+    u0 = w_new[int(layout.power[0])]
+    lam_x = ca.mtimes(_selection(n_w, free), lam_free)
+    lam_g = ca.mtimes(_selection(n_g, inequality), lam_in)  # defect duals unused here
+    mw, mg = (ca.sparsify(ca.DM(mat)) for mat in shift)
+    direction = ca.Function(
+        "rti_direction", [state, reference, warm], [w_bar, ca.mtimes(z, d_free)],
+        ["state", "reference", "warm"], ["w_bar", "dw"])
+    step = ca.Function("rti_step", [state, reference, warm], [
+        formulation.limits.vmax * ca.sqrt(u0),
+        ca.vertcat(ca.mtimes(mw, w_new), ca.mtimes(mw, lam_x), ca.mtimes(mg, lam_g), u0),
+        ca.vertcat(w_new, lam_x, lam_g, u0), qp_residual, step_length],
+        ["state", "reference", "warm"],
+        ["voltage", "warm_next", "solution", "qp_residual", "step_length"])
+    return RTISolver(step=step, direction=direction)
