@@ -89,9 +89,8 @@ class OracleSettings:
         and the best played-back result is kept if it beats the initial guess
         (Ipopt's default is 0.1). The guess is a good feasible run, and a small
         value keeps the first iterates near it; which value finds the better local
-        optimum differs from run to run (in development runs on ``paper``, at 1 Hz
-        1e-5 did and 1e-3 and 0.1 did not, at 2 Hz 1e-3 did and 1e-5 did not), so
-        all are tried (the time adds up).
+        optimum differs from run to run (docs/nmpc.md, "Oracle"), so all are tried
+        (the time adds up).
     lead_weight : float
         Weight of the squared error over the optimised part before the window,
         relative to the window's (attempts are still kept, and compared with the
@@ -99,11 +98,9 @@ class OracleSettings:
         benchmark's metric). 1 (the default): the oracle tracks the whole
         optimised run, as a controller does. 0: only the window counts, a strict
         bound on the benchmark's metric, but not what the wire allows while it
-        tracks: on ``paper`` at 0.5 Hz that oracle left the wire 4.4 mm above the
-        reference for the second before the window, to arrive at the window's start
-        from above, on the cooling curve; heating from there, the wire rises on an
-        inner branch of the hysteresis, 4 °C cooler than after a full reversal, and
-        the next top needs less cooling (docs/nmpc.md, "Oracle").
+        tracks: it may arrive at the window's start from the other side of the
+        hysteresis, on an inner branch no tracking controller reaches
+        (docs/nmpc.md, "Oracle").
     verbose : bool
         Print Ipopt's iterations.
     """
@@ -130,9 +127,8 @@ def settings_for_period(period: float, params: Parameters,
     plant) over the window and max(one period, 5 cooling time constants) before it
     (enough to reach any state; the guess's input is replayed before them). Periods
     up to 10 s: exact Hessian on one block per sample, up to 600 iterations at
-    periods ≤ 2 s (in development runs at 1 Hz, 150 iterations stopped far short of
-    600), 300 above. Slower runs: coarser blocks and a limited-memory Hessian keep
-    Ipopt to about a minute per attempt.
+    periods ≤ 2 s, 300 above. Slower runs: coarser blocks and a limited-memory
+    Hessian keep Ipopt to about a minute per attempt (docs/nmpc.md, "Oracle").
 
     Parameters
     ----------

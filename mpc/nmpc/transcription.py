@@ -69,9 +69,7 @@ class MultipleShooting:
         Cap on the RK4 steps per interval (None: no cap). Long intervals of a slow
         (thick) wire are then integrated with longer steps: the thermal dynamics
         are affine in the power and slow there, and the cost of the linearisation
-        grows with the number of steps. 6 rather than 8: the NMPC's step is 0.80
-        against 0.95 ms on the thick wire at 0.2 Hz, tracking within the run-to-run
-        spread (``experiments/nmpc_robustness.py --set max_substeps=8``).
+        grows with the number of steps (6 rather than 8: measured in docs/nmpc.md).
     """
 
     max_step: float = 0.005
