@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from sma_casadi.model import ModelSettings
 
 from .errors import NMPCError
-from .transcription import MultipleShooting
+from .transcription import MultipleShooting, Transcription
 
 __all__ = ["NMPCSettings", "SOLVERS", "check_settings"]
 
@@ -43,7 +43,7 @@ class NMPCSettings:
         horizon length, the intervals growing geometrically from Ts
         (:func:`~mpc.nmpc.grid.graded_multiples`): fine where the input applied soon
         is decided, coarse at the end, which only needs to see the slow cooling.
-    transcription : object
+    transcription : Transcription
         A transcription (:class:`~mpc.nmpc.transcription.MultipleShooting`,
         :class:`~mpc.nmpc.transcription.DirectCollocation`) with ``discretise(...)``.
     solver : str
@@ -142,7 +142,7 @@ class NMPCSettings:
     interval: float | None = None
     preview_time_constants: float = 2.5
     grid: str = "uniform"
-    transcription: object = field(default_factory=MultipleShooting)
+    transcription: Transcription = field(default_factory=MultipleShooting)
     solver: str = "rti"
     qp_solver: str = "daqp"
     max_iter: int = 1

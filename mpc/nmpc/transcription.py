@@ -14,14 +14,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["Discretisation", "MultipleShooting", "DirectCollocation"]
+__all__ = ["Discretisation", "Transcription", "MultipleShooting", "DirectCollocation"]
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class Discretisation:
     """Per-stage symbols and defect constraints of a transcribed horizon.
 
@@ -51,6 +52,39 @@ class Discretisation:
     defects: list
     helper_guess: object = field(repr=False, default=None)
     flows: list | None = field(repr=False, default=None)
+
+
+@runtime_checkable
+class Transcription(Protocol):
+    """What the NMPC needs of a transcription: ``discretise`` (see :class:`MultipleShooting`).
+
+    A typing protocol (``isinstance`` works on it), implemented by
+    :class:`MultipleShooting` and :class:`DirectCollocation`; not instantiated itself.
+
+    Other Parameters
+    ----------------
+    *args, **kwargs
+        None (a protocol has no constructor of its own).
+    """
+
+    def discretise(self, dynamics: ca.Function, n_x: int, n_u: int,
+                   intervals) -> Discretisation:
+        """Transcribe ``xdot = dynamics(x, u)`` over the given control intervals.
+
+        Parameters
+        ----------
+        dynamics : casadi.Function
+            ``(x, u) -> xdot``.
+        n_x, n_u : int
+            Sizes of the state and of the input.
+        intervals : sequence of float
+            Length of each of the N control intervals [s].
+
+        Returns
+        -------
+        Discretisation
+        """
+        ...
 
 
 @dataclass(frozen=True)
