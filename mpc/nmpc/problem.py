@@ -19,11 +19,18 @@ import numpy as np
 from sma_casadi.controllers import ControllerLimits
 from sma_casadi.parameters import Parameters
 
-from . import nlpsol, warmstart
-from . import rti as rti_module
 from .formulation import NMPCLayout, NMPCSymbols, build_formulation
 from .grid import default_interval, node_grid
+from .nlpsol import ACCEPTED_STATUS, build_nlpsol
+from .nlpsol import codegen_function as sqp_codegen_function
+from .nlpsol import solver_options as nlp_solver_options
+from .rti import RTISolver, build_rti, step_succeeded
 from .settings import NMPCSettings, check_settings
+from .warmstart import fallback_function, warm_primal
+from .warmstart import initial_warm_start as first_warm_start
+from .warmstart import shift as shift_warm_start
+from .warmstart import shift_matrices as build_shift_matrices
+from .warmstart import warm_primal_expression as clipped_primal_expression
 
 __all__ = ["NMPC", "NMPCPlan"]
 
@@ -149,19 +156,19 @@ class NMPC:
         -------
         (str, dict)
         """
-        return nlpsol.solver_options(self.formulation, solver)
+        return nlp_solver_options(self.formulation, solver)
 
     @cached_property
     def solver(self) -> ca.Function:
         """The solver (built on first use): the RTI step Function for ``rti``, else an nlpsol."""
         if self.settings.solver == "rti":
             return self.step_function
-        return nlpsol.build_nlpsol(self.formulation)
+        return build_nlpsol(self.formulation)
 
     @cached_property
-    def rti(self) -> rti_module.RTISolver:
+    def rti(self) -> RTISolver:
         """The real-time iteration (:func:`mpc.nmpc.rti.build_rti`), built on first use."""
-        return rti_module.build_rti(self.formulation, self.shift_matrices)
+        return build_rti(self.formulation, self.shift_matrices)
 
     @property
     def step_function(self) -> ca.Function:
@@ -172,7 +179,7 @@ class NMPC:
     def fallback_step(self) -> ca.Function:
         """``nmpc_fallback(warm) -> (voltage, warm_next)`` after a failed solve
         (:func:`mpc.nmpc.warmstart.fallback_function`)."""
-        return warmstart.fallback_function(self.layout, self.shift_matrices, self.limits.vmax)
+        return fallback_function(self.layout, self.shift_matrices, self.limits.vmax)
 
     def codegen_function(self) -> ca.Function:
         """``nmpc_step(state, reference, warm) -> (voltage, warm_next)`` on ``sqpmethod``
@@ -182,7 +189,7 @@ class NMPC:
         -------
         casadi.Function
         """
-        return nlpsol.codegen_function(self.formulation, self.shift_matrices)
+        return sqp_codegen_function(self.formulation, self.shift_matrices)
 
     # ------------------------------------------------------------------ warm starts
     def model_state(self, temperature_C: float, position_mm: float) -> np.ndarray:
@@ -213,12 +220,12 @@ class NMPC:
         ndarray
             Length :attr:`n_warm`.
         """
-        return warmstart.initial_warm_start(self.formulation, state)
+        return first_warm_start(self.formulation, state)
 
     @cached_property
     def shift_matrices(self) -> tuple[np.ndarray, np.ndarray]:
         """(M_w, M_g): a solution one sample later (:func:`mpc.nmpc.warmstart.shift_matrices`)."""
-        return warmstart.shift_matrices(self.layout, self.node_times, self.limits.sample_time)
+        return build_shift_matrices(self.layout, self.node_times, self.limits.sample_time)
 
     def shift(self, warm) -> np.ndarray:
         """Shift a warm-start vector by one sample (primal and dual).
@@ -232,7 +239,7 @@ class NMPC:
         -------
         ndarray
         """
-        return warmstart.shift(self.layout, self.shift_matrices, warm)
+        return shift_warm_start(self.layout, self.shift_matrices, warm)
 
     def warm_primal_expression(self, state, primal):
         """:func:`mpc.nmpc.warmstart.warm_primal_expression` of this layout.
@@ -248,7 +255,7 @@ class NMPC:
         -------
         casadi.MX
         """
-        return warmstart.warm_primal_expression(self.layout, state, primal)
+        return clipped_primal_expression(self.layout, state, primal)
 
     def node_reference(self, preview) -> np.ndarray:
         """Reference at the N + 1 nodes from a per-sample preview (``NodeGrid.node_reference``).
@@ -323,7 +330,7 @@ class NMPC:
 
     def _solve_nlp(self, state, reference, warm):
         layout, s = self.layout, self.settings
-        w0 = warmstart.warm_primal(layout, state, warm)
+        w0 = warm_primal(layout, state, warm)
         if s.dual_warm_start:
             lam_x0, lam_g0 = np.split(warm[self.n_w:-1], [self.n_w])
         else:
@@ -340,7 +347,7 @@ class NMPC:
                                      + np.maximum(g - layout.ubg, 0),
                                      initial=0.0)) if np.all(np.isfinite(g)) else np.inf
         status = str(stats.get("return_status", ""))
-        success = bool(np.all(np.isfinite(w)) and status in nlpsol.ACCEPTED_STATUS
+        success = bool(np.all(np.isfinite(w)) and status in ACCEPTED_STATUS
                        and infeasibility <= s.fallback_infeasibility)
         solution = np.concatenate([w, np.asarray(result["lam_x"]).ravel(),
                                    np.asarray(result["lam_g"]).ravel(), [0.0]])
@@ -356,9 +363,7 @@ class NMPC:
         warm_next = np.asarray(warm_next).ravel()
         residual = float(residual)
         w = solution[:self.n_w]
-        # Looked up at call time: tests lower the tolerance to force the fallback.
-        tolerance = rti_module.QP_RESIDUAL_TOLERANCE
-        success = bool(np.all(np.isfinite(solution)) and residual <= tolerance)
+        success = step_succeeded(solution, residual)
         u = np.clip((w if success else warm)[self.layout.power], 0.0, 1.0)
         solution[-1] = u[0]
         status = "QP_Solved" if success else f"QP_Failed (residual {residual:.2g})"

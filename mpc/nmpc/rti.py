@@ -48,7 +48,7 @@ from .errors import NMPCError
 from .formulation import Formulation
 from .guides import feedforward_function
 
-__all__ = ["RTISolver", "build_rti", "rti_step_function", "stage_functions",
+__all__ = ["RTISolver", "build_rti", "rti_step_function", "stage_functions", "step_succeeded",
            "QP_RESIDUAL_TOLERANCE", "QP_OPTIONS"]
 
 #: A step whose QP optimality residual (relative to the gradient) exceeds this is a
@@ -87,6 +87,24 @@ class RTISolver:
 
     step: ca.Function
     direction: ca.Function
+
+
+def step_succeeded(solution, qp_residual: float) -> bool:
+    """Whether an RTI step is used: a finite solution and a QP residual within
+    :data:`QP_RESIDUAL_TOLERANCE` (read at call time; NaN fails).
+
+    Parameters
+    ----------
+    solution : ndarray
+        The step's ``solution`` output.
+    qp_residual : float
+        The step's ``qp_residual`` output.
+
+    Returns
+    -------
+    bool
+    """
+    return bool(np.all(np.isfinite(solution)) and qp_residual <= QP_RESIDUAL_TOLERANCE)
 
 
 def _selection(rows: int, placement) -> ca.DM:
