@@ -14,7 +14,8 @@ reports the minimum, median and maximum RMSE over the last period (and the media
 step time). ``--set
 NAME=VALUE`` (repeatable) changes an :class:`~mpc.nmpc.NMPCSettings` field for all
 runs (VALUE a Python literal; ``max_substeps=K`` sets the RK4 steps per interval of
-the multiple shooting). Writes JSON (every run) and prints a Markdown table.
+the multiple shooting, ``switch_smoothing=E`` the prediction model's switch width,
+``NMPCSettings.model``). Writes JSON (every run) and prints a Markdown table.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from sma_casadi.bench import machine_info
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits
 from sma_casadi.data import atomic_write_text
+from sma_casadi.model import ModelSettings
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
 
@@ -51,7 +53,7 @@ def main(argv=None):
                         help="an NMPCSettings field for every run (repeatable)")
     args = parser.parse_args(argv)
     overrides = {}
-    known = {f.name for f in fields(NMPCSettings)} | {"max_substeps"}
+    known = {f.name for f in fields(NMPCSettings)} | {"max_substeps", "switch_smoothing"}
     for item in args.set:
         name, _, value = item.partition("=")
         if name not in known:
@@ -63,6 +65,8 @@ def main(argv=None):
             parser.error(f"--set {item!r}: the value must be a Python literal")
         if name == "max_substeps":
             name, value = "transcription", MultipleShooting(max_substeps=value)
+        if name == "switch_smoothing":  # the prediction model's, NMPCSettings.model
+            name, value = "model", ModelSettings(switch_smoothing=value)
         overrides[name] = value
     params = preset(args.preset)
     limits = ControllerLimits(ambient_temperature=params.ambient_temperature)
