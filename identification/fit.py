@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from sma_casadi.data import ExperimentLog, read_log
+from sma_casadi.frames import is_dataframe
 from sma_casadi.parameters import Parameters, preset
 
 from .lm import SolverResult, levenberg_marquardt
@@ -26,7 +27,7 @@ def load_logs(logs, supply: float | None = None) -> list[ExperimentLog]:
 
     Parameters
     ----------
-    logs : iterable of str, Path or ExperimentLog
+    logs : iterable of str, Path, pandas.DataFrame or ExperimentLog
     supply : float, optional
         PWM supply voltage [V] for logs with a ``duty`` column.
 
@@ -34,7 +35,7 @@ def load_logs(logs, supply: float | None = None) -> list[ExperimentLog]:
     -------
     list of ExperimentLog
     """
-    if isinstance(logs, str | Path | ExperimentLog):
+    if isinstance(logs, str | Path | ExperimentLog) or is_dataframe(logs):
         logs = [logs]
     out = []
     for log in logs:
@@ -108,7 +109,7 @@ def fit(logs, estimate, base: Parameters | None = None, settings: FitSettings | 
 
     Parameters
     ----------
-    logs : iterable of str, Path or ExperimentLog
+    logs : iterable of str, Path, pandas.DataFrame or ExperimentLog
         Experiments fitted together (same parameters, own initial state and offsets).
     estimate : str or list of str
         Canonical names to estimate (``"h0,h2,mu_plus"`` or a list); all others

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from sma_casadi.data import atomic_write_text
+from sma_casadi.frames import parameter_frame
 from sma_casadi.model import OUTPUT_NAMES
 from sma_casadi.parameters import Parameters, save_parameters
 
@@ -134,6 +135,8 @@ class FitResult:
     def parameters(self) -> Parameters:
         """The full parameter set: fixed values and the estimates."""
         return self.problem.base.replace(**self.values)
+
+    to_dataframe = parameter_frame
 
     def ci95(self) -> dict:
         """Wald 95 % intervals per estimated parameter (``None`` when not identifiable)."""

@@ -23,6 +23,7 @@ from .closedloop import ClosedLoopResult, ClosedLoopSettings, run_closed_loop
 from .controllers import CascadePIDController, ControllerLimits, PIDController, SymbolicController
 from .data import atomic_write_text
 from .errors import InputError
+from .frames import bench_rows_frame
 from .parameters import Parameters
 from .reference import Sine
 
@@ -157,6 +158,8 @@ class BenchResult:
     settings: BenchSettings
     rows: list
     runs: dict
+
+    to_dataframe = bench_rows_frame
 
     def to_json(self) -> dict:
         """BENCH.json content (design contract)."""

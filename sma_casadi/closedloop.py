@@ -18,6 +18,7 @@ import numpy as np
 
 from .controllers import SymbolicController
 from .data import write_csv
+from .frames import DataFrameMixin
 from .model import ModelSettings, SMAModel
 from .parameters import Parameters
 
@@ -87,7 +88,7 @@ class Metrics:
 
 
 @dataclass
-class ClosedLoopResult:
+class ClosedLoopResult(DataFrameMixin):
     """Signals of a closed-loop run (true plant values, whatever the controller saw).
 
     Attributes

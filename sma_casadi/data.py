@@ -17,8 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .frames import is_dataframe
 
-__all__ = ["DataError", "ExperimentLog", "read_log", "write_csv", "atomic_write_text",
+__all__ = ["DataError", "ExperimentLog", "read_log", "log_from_table", "write_csv",
+           "atomic_write_text",
            "new_file_mode", "write_error", "MEASUREMENT_COLUMNS", "KNOWN_COLUMNS"]
 
 #: Measured channels a log may carry, in the order the fit uses them.
@@ -89,14 +91,29 @@ class ExperimentLog:
         """File stem, used to label per-experiment results."""
         return self.path.stem
 
+    @classmethod
+    def from_dataframe(cls, frame, supply: float | None = None, name: str | None = None,
+                       require_measurement: bool = False) -> ExperimentLog:
+        """A log from a pandas DataFrame, validated as the CSV reader validates files.
 
-def _parse_float(text: str, path, row: int, column: str) -> float:
-    text = text.strip()
-    if text == "":
+        See :func:`sma_casadi.interop.log_from_dataframe` (needs ``pandas``).
+        """
+        from .interop.frames import log_from_dataframe
+
+        return log_from_dataframe(frame, supply=supply, name=name,
+                                  require_measurement=require_measurement)
+
+
+def _parse_float(text, path, row, column: str) -> float:
+    if isinstance(text, str):
+        text = text.strip()
+        if text == "":
+            return math.nan
+    elif text is None:
         return math.nan
     try:
         value = float(text)
-    except ValueError:
+    except (TypeError, ValueError):
         raise DataError(path, f"{text!r} is not a number", row, column) from None
     if math.isinf(value):
         raise DataError(path, f"{text!r} is not a finite number", row, column)
@@ -109,8 +126,9 @@ def read_log(path: str | Path, supply: float | None = None,
 
     Parameters
     ----------
-    path : str or Path
-        The CSV file.
+    path : str, Path or pandas.DataFrame
+        The CSV file, or a DataFrame with the same columns
+        (:meth:`ExperimentLog.from_dataframe`).
     supply : float, optional
         PWM supply voltage [V] for logs with a ``duty`` column; overrides a
         ``# supply_V:`` comment line.
@@ -126,6 +144,8 @@ def read_log(path: str | Path, supply: float | None = None,
     DataError
         With a one-line message naming the file, row and column.
     """
+    if is_dataframe(path):
+        return ExperimentLog.from_dataframe(path, supply, require_measurement=require_measurement)
     path = Path(path)
     if not path.is_file():
         raise DataError(path, "file not found")
@@ -153,6 +173,65 @@ def read_log(path: str | Path, supply: float | None = None,
     reader = csv.reader(io.StringIO("\n".join(lines[header_row:])))
     header = [h.strip() for h in next(reader)]
     header_line = header_row + 1
+
+    def rows():
+        for offset, fields_ in enumerate(reader, start=1):
+            row = header_line + offset
+            if not fields_ or all(f.strip() == "" for f in fields_):
+                continue
+            if fields_[0].lstrip().startswith("#"):
+                continue
+            if len(fields_) != len(header):
+                # Name the first column without a cell, or the first cell without a column.
+                column = (header[len(fields_)] if len(fields_) < len(header)
+                          else f"{len(header) + 1} (not in the header)")
+                raise DataError(path, f"expected {len(header)} fields, found {len(fields_)}",
+                                row, column)
+            yield row, fields_
+
+    return log_from_table(path, header, rows(), meta, supply=supply,
+                          require_measurement=require_measurement, header_line=header_line)
+
+
+def log_from_table(source, header, rows, meta: dict, supply: float | None = None,
+                   require_measurement: bool = False, header_line: int | None = None,
+                   ) -> ExperimentLog:
+    """Validate a table of cells against the data contract and build its log.
+
+    The one home of the contract's column and row checks, shared by the CSV
+    reader (:func:`read_log`) and the DataFrame adapter
+    (:func:`sma_casadi.interop.log_from_dataframe`).
+
+    Parameters
+    ----------
+    source : str or Path
+        Where the table comes from, named by every error (the file, or a DataFrame's name).
+    header : list of str
+        Column names, stripped.
+    rows : iterable of (row, cells)
+        Each data row with its label (the file's line number, or the DataFrame's
+        index label) and one cell per column: text (empty = missing) or a number
+        (NaN = missing).
+    meta : dict of str to str
+        ``# key: value`` comment lines (a DataFrame's ``attrs``).
+    supply : float, optional
+        PWM supply voltage [V] for a ``duty`` column; overrides ``meta["supply_V"]``.
+    require_measurement : bool
+        Raise if no measured channel is present.
+    header_line : int, optional
+        The header's line number, named by header errors (None: none named).
+
+    Returns
+    -------
+    ExperimentLog
+        With ``path = Path(source)``.
+
+    Raises
+    ------
+    DataError
+        With a one-line message naming the source, row and column.
+    """
+    path = source
     if "time_s" not in header:
         raise DataError(path, "required column missing (header has: "
                         + ", ".join(header) + ")", header_line, "time_s")
@@ -166,24 +245,14 @@ def read_log(path: str | Path, supply: float | None = None,
     ignored = [h for h in header if h not in KNOWN_COLUMNS]
     values: dict[str, list[float]] = {h: [] for h in used}
     row_numbers = []
-    for offset, fields_ in enumerate(reader, start=1):
-        row = header_line + offset
-        if not fields_ or all(f.strip() == "" for f in fields_):
-            continue
-        if fields_[0].lstrip().startswith("#"):
-            continue
-        if len(fields_) != len(header):
-            # Name the first column without a cell, or the first cell without a column.
-            column = (header[len(fields_)] if len(fields_) < len(header)
-                      else f"{len(header) + 1} (not in the header)")
-            raise DataError(path, f"expected {len(header)} fields, found {len(fields_)}", row,
-                            column)
+    for row, fields_ in rows:
         for name, cell in zip(header, fields_, strict=True):
             if name in values:
                 values[name].append(_parse_float(cell, path, row, name))
         row_numbers.append(row)
     if not row_numbers:
-        raise DataError(path, "header only: no data rows", header_line + 1)
+        raise DataError(path, "header only: no data rows",
+                        None if header_line is None else header_line + 1)
     time = np.asarray(values["time_s"])
     for k, t in enumerate(time):
         if math.isnan(t):
@@ -216,8 +285,8 @@ def read_log(path: str | Path, supply: float | None = None,
     if require_measurement and not any(np.isfinite(c).any() for c in channels.values()):
         raise DataError(path, "no measured channel: need one of " + ", ".join(MEASUREMENT_COLUMNS),
                         header_line)
-    return ExperimentLog(path=path, time=time, voltage=voltage, channels=channels, meta=meta,
-                         ignored_columns=ignored)
+    return ExperimentLog(path=Path(path), time=time, voltage=voltage, channels=channels,
+                         meta=meta, ignored_columns=ignored)
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:

@@ -37,6 +37,7 @@ import numpy as np
 from .controllers import CascadePIDController, ControllerLimits, SymbolicController
 from .data import ExperimentLog, write_csv
 from .errors import InputError
+from .frames import DataFrameMixin
 from .hysteresis import curve_temperature
 from .model import ModelSettings, SMAModel
 from .parameters import Parameters
@@ -306,7 +307,7 @@ class ExtendedKalmanFilter:
 
 
 @dataclass
-class EstimationResult:
+class EstimationResult(DataFrameMixin):
     """Estimates of a run, one row per sample, with their standard deviations.
 
     Attributes

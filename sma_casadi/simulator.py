@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .data import write_csv
+from .frames import DataFrameMixin
 from .model import OUTPUT_NAMES, SMAModel
 from .parameters import Parameters
 
@@ -15,7 +16,7 @@ __all__ = ["SimulationResult", "simulate", "step_profile", "parse_steps", "refin
 
 
 @dataclass
-class SimulationResult:
+class SimulationResult(DataFrameMixin):
     """Signals of a simulation, one entry per sample time.
 
     Attributes
