@@ -96,25 +96,51 @@ class ExperimentLog:
                        require_measurement: bool = False) -> ExperimentLog:
         """A log from a pandas DataFrame, validated as the CSV reader validates files.
 
-        See :func:`sma_casadi.interop.log_from_dataframe` (needs ``pandas``).
+        Delegates to :func:`sma_casadi.interop.log_from_dataframe` (needs pandas:
+        ``pip install sma-casadi[interop]``).
+
+        Parameters
+        ----------
+        frame : pandas.DataFrame
+            The CSV contract's columns, one row per sample; ``frame.attrs`` holds
+            what a file's ``# key: value`` lines would (e.g. ``supply_V``).
+        supply : float, optional
+            PWM supply voltage [V] for a ``duty`` column.
+        name : str, optional
+            The log's name, used in errors (default ``attrs["name"]`` or ``dataframe``).
+        require_measurement : bool
+            Raise if no measured channel is present.
+
+        Returns
+        -------
+        ExperimentLog
         """
-        from .interop.frames import log_from_dataframe
+        from .interop.dataframes import log_from_dataframe
 
         return log_from_dataframe(frame, supply=supply, name=name,
                                   require_measurement=require_measurement)
 
 
 def _parse_float(text, path, row, column: str) -> float:
-    if isinstance(text, str):
+    """A cell as a float: text (a CSV field) or a number (a DataFrame cell); NaN if empty."""
+    if text is None:
+        return math.nan
+    if not isinstance(text, str):
+        try:
+            value = float(text)
+        except (TypeError, ValueError):
+            value = None
+        text = str(text)
+    else:
         text = text.strip()
         if text == "":
             return math.nan
-    elif text is None:
-        return math.nan
-    try:
-        value = float(text)
-    except (TypeError, ValueError):
-        raise DataError(path, f"{text!r} is not a number", row, column) from None
+        try:
+            value = float(text)
+        except ValueError:
+            value = None
+    if value is None:
+        raise DataError(path, f"{text!r} is not a number", row, column)
     if math.isinf(value):
         raise DataError(path, f"{text!r} is not a finite number", row, column)
     return value
