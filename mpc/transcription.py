@@ -132,23 +132,26 @@ class MultipleShooting:
 
 @dataclass(frozen=True)
 class DirectCollocation:
-    """Direct collocation on Legendre points of the given degree, one element per interval.
+    """Direct collocation on Legendre or Radau points, one element per interval.
 
     Parameters
     ----------
     degree : int
         Number of collocation points per interval; the helpers ``z_k`` are the
         ``degree`` collocation states of interval ``k``.
+    scheme : {"legendre", "radau"}
+        The collocation points (``casadi.collocation_points``); ``radau`` is do-mpc's.
     """
 
     degree: int = 3
+    scheme: str = "legendre"
 
     def discretise(self, dynamics: ca.Function, n_x: int, n_u: int,
                    intervals) -> Discretisation:
         """Transcribe ``xdot = dynamics(x, u)``; see :meth:`MultipleShooting.discretise`."""
         horizon = len(intervals)
         d = self.degree
-        tau = np.append(0.0, ca.collocation_points(d, "legendre"))
+        tau = np.append(0.0, ca.collocation_points(d, self.scheme))
         # Lagrange basis: C[j, r] = dℓ_j/dτ at τ_r, D[j] = ℓ_j(1).
         C = np.zeros((d + 1, d + 1))
         D = np.zeros(d + 1)

@@ -21,7 +21,7 @@ def _import_do_mpc():
         return optional_import("do_mpc", "to_dompc_model()")
 
 
-def to_dompc_model(params: Parameters, model: SMAModel | None = None):
+def to_dompc_model(params: Parameters, model: SMAModel | None = None, setup: bool = True):
     """A set-up continuous ``do_mpc.model.Model`` of the wire.
 
     The right-hand side is :meth:`SMAModel.rate` (thermal balance and the Duhem
@@ -35,11 +35,14 @@ def to_dompc_model(params: Parameters, model: SMAModel | None = None):
         The wire (numeric; fixed in the model).
     model : SMAModel, optional
         Model settings (switch smoothing); default :class:`SMAModel`.
+    setup : bool
+        Call ``setup()``. False: the model before it, to add time-varying
+        parameters (a reference), expressions or variables, then ``setup()`` it.
 
     Returns
     -------
     do_mpc.model.Model
-        Set up; states ``temperature_C`` [°C], ``martensite_fraction``; input
+        States ``temperature_C`` [°C], ``martensite_fraction``; input
         ``voltage_V`` [V]; expressions ``position_mm``, ``resistance_ohm``,
         ``current_A``.
 
@@ -64,5 +67,6 @@ def to_dompc_model(params: Parameters, model: SMAModel | None = None):
     outputs = model.output_expr(x, voltage, theta)
     for name in EXPRESSIONS:
         dm.set_expression(name, outputs[OUTPUT_NAMES.index(name)])
-    dm.setup()
+    if setup:
+        dm.setup()
     return dm
