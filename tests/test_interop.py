@@ -53,6 +53,15 @@ def test_adapters_without_their_library(monkeypatch):
             call()
 
 
+@pytest.mark.parametrize("module", ["sma_casadi.frames", "sma_casadi.interop.dataframes",
+                                    "sma_casadi.interop.python_control",
+                                    "sma_casadi.interop.dompc"])
+def test_numpydoc_complete(module):
+    from test_docs import gaps
+
+    assert gaps(module) == []
+
+
 # ----------------------------------------------------------------- DataFrames in
 pd = pytest.importorskip("pandas")
 
