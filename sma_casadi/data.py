@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .frames import is_dataframe
+from .frames import dataframe_table, is_dataframe, optional_import
 
 __all__ = ["DataError", "ExperimentLog", "read_log", "log_from_table", "write_csv",
            "atomic_write_text",
@@ -96,7 +96,7 @@ class ExperimentLog:
                        require_measurement: bool = False) -> ExperimentLog:
         """A log from a pandas DataFrame, validated as the CSV reader validates files.
 
-        Delegates to :func:`sma_casadi.interop.log_from_dataframe` (needs pandas:
+        See :func:`sma_casadi.interop.log_from_dataframe` (needs pandas:
         ``pip install sma-casadi[interop]``).
 
         Parameters
@@ -115,10 +115,13 @@ class ExperimentLog:
         -------
         ExperimentLog
         """
-        from .interop.dataframes import log_from_dataframe
-
-        return log_from_dataframe(frame, supply=supply, name=name,
-                                  require_measurement=require_measurement)
+        if not is_dataframe(frame):
+            optional_import("pandas", "ExperimentLog.from_dataframe()")
+            raise InputError(f"a log from a DataFrame: expected a pandas DataFrame, got "
+                             f"{type(frame).__name__}")
+        source, header, rows, meta = dataframe_table(frame, KNOWN_COLUMNS, name)
+        return log_from_table(source, header, rows, meta, supply=supply,
+                              require_measurement=require_measurement)
 
 
 def _parse_float(text, path, row, column: str) -> float:

@@ -17,11 +17,15 @@ import importlib
 import math
 import sys
 
-__all__ = ["optional_import", "is_dataframe", "DataFrameMixin", "bench_rows_frame",
-           "parameter_frame", "EXTRA"]
+import numpy as np
+
+__all__ = ["optional_import", "is_dataframe", "dataframe_table", "DataFrameMixin",
+           "bench_rows_frame", "parameter_frame", "EXTRA", "DEFAULT_FRAME_NAME"]
 
 #: The optional extra that brings pandas, python-control and do-mpc.
 EXTRA = "interop"
+#: The source name of a DataFrame without a name (in errors and as the log's name).
+DEFAULT_FRAME_NAME = "dataframe"
 
 
 def optional_import(module: str, feature: str, extra: str = EXTRA):
@@ -67,6 +71,46 @@ def is_dataframe(obj) -> bool:
     """
     pandas = sys.modules.get("pandas")
     return pandas is not None and isinstance(obj, pandas.DataFrame)
+
+
+def dataframe_table(frame, index_columns=(), name: str | None = None):
+    """A DataFrame as the table :func:`sma_casadi.data.log_from_table` validates.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        One row per sample.
+    index_columns : collection of str
+        Column names that a named index stands for (``df.set_index("time_s")``):
+        such an index becomes the first column.
+    name : str, optional
+        The source's name; default ``frame.attrs["name"]`` or :data:`DEFAULT_FRAME_NAME`.
+
+    Returns
+    -------
+    (source, header, rows, meta)
+        The name; the column names (stripped text); ``(index label, cells)`` per row,
+        missing cells (NaN, None, ``pd.NA``, ``NaT``) as NaN; ``attrs`` as text.
+
+    Raises
+    ------
+    ImportError
+        Without pandas.
+    """
+    pd = _pandas("a log from a DataFrame")
+    source = str(name or frame.attrs.get("name") or DEFAULT_FRAME_NAME)
+    if frame.index.name in index_columns and frame.index.name not in frame.columns:
+        frame = frame.reset_index()
+    header = [str(c).strip() for c in frame.columns]
+    meta = {str(k): str(v) for k, v in frame.attrs.items()}
+    cells = []
+    for position in range(frame.shape[1]):
+        column = frame.iloc[:, position]
+        values = column.to_numpy(dtype=object, copy=True)
+        values[np.asarray(pd.isna(column), dtype=bool)] = math.nan
+        cells.append(values)
+    rows = zip(frame.index, zip(*cells, strict=True), strict=True)
+    return source, header, rows, meta
 
 
 def _pandas(feature: str):

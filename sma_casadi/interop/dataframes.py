@@ -2,18 +2,9 @@
 
 from __future__ import annotations
 
-import math
+from ..data import ExperimentLog
 
-import numpy as np
-
-from ..data import KNOWN_COLUMNS, ExperimentLog, log_from_table
-from ..errors import InputError
-from ..frames import is_dataframe, optional_import
-
-__all__ = ["log_from_dataframe", "DEFAULT_NAME"]
-
-#: The source name of a DataFrame without a ``name`` (in errors and as the log's name).
-DEFAULT_NAME = "dataframe"
+__all__ = ["log_from_dataframe"]
 
 
 def log_from_dataframe(frame, supply: float | None = None, name: str | None = None,
@@ -57,21 +48,5 @@ def log_from_dataframe(frame, supply: float | None = None, name: str | None = No
     ImportError
         Without pandas (``pip install sma-casadi[interop]``).
     """
-    pd = optional_import("pandas", "log_from_dataframe()")
-    if not is_dataframe(frame):
-        raise InputError(f"log_from_dataframe: expected a pandas DataFrame, got "
-                         f"{type(frame).__name__}")
-    source = str(name or frame.attrs.get("name") or DEFAULT_NAME)
-    if frame.index.name in KNOWN_COLUMNS and frame.index.name not in frame.columns:
-        frame = frame.reset_index()
-    header = [str(c).strip() for c in frame.columns]
-    meta = {str(k): str(v) for k, v in frame.attrs.items()}
-    cells = []
-    for position in range(frame.shape[1]):
-        column = frame.iloc[:, position]
-        values = column.to_numpy(dtype=object, copy=True)
-        values[np.asarray(pd.isna(column), dtype=bool)] = math.nan
-        cells.append(values)
-    rows = zip(frame.index, zip(*cells, strict=True), strict=True)
-    return log_from_table(source, header, rows, meta, supply=supply,
-                          require_measurement=require_measurement)
+    return ExperimentLog.from_dataframe(frame, supply=supply, name=name,
+                                        require_measurement=require_measurement)
