@@ -24,6 +24,7 @@ from .closedloop import ClosedLoopResult, ClosedLoopSettings, run_closed_loop
 from .controllers import ControllerLimits, SymbolicController, make_pid_controller
 from .data import write_json
 from .errors import InputError
+from .frames import bench_rows_frame
 from .model import ModelSettings
 from .parameters import Parameters
 from .reference import Sine
@@ -171,6 +172,8 @@ class BenchResult:
     settings: BenchSettings
     rows: list
     runs: dict
+
+    to_dataframe = bench_rows_frame
 
     def to_json(self) -> dict:
         """BENCH.json content (design contract)."""

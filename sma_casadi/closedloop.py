@@ -20,6 +20,7 @@ import numpy as np
 from .compile import jit_options
 from .controllers import SymbolicController
 from .data import write_csv
+from .frames import DataFrameMixin
 from .model import ModelSettings, SMAModel
 from .parameters import Parameters
 from .protocols import SteppedController, as_stepped_controller
@@ -90,7 +91,7 @@ class Metrics:
 
 
 @dataclass
-class ClosedLoopResult:
+class ClosedLoopResult(DataFrameMixin):
     """Signals of a closed-loop run (true plant values, whatever the controller saw).
 
     Attributes

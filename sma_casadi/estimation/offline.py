@@ -12,6 +12,7 @@ import numpy as np
 
 from ..data import ExperimentLog, write_csv
 from ..errors import InputError
+from ..frames import DataFrameMixin
 from ..model import SMAModel
 from ..parameters import Parameters
 from .ekf import EstimatorSettings, ExtendedKalmanFilter
@@ -26,7 +27,7 @@ ESTIMATE_COLUMNS = ("time_s", "voltage_V", "current_A", "resistance_ohm", "tempe
 
 
 @dataclass
-class EstimationResult:
+class EstimationResult(DataFrameMixin):
     """Estimates of a run, one row per sample, with their standard deviations.
 
     Attributes
