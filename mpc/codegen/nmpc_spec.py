@@ -1,13 +1,11 @@
 """What an NMPC exports to C: its solver step (RTI or SQP), fallback, start-up and node layout.
 
-Everything this module reads of the NMPC beyond its documented methods goes through
-:func:`_nmpc_layout`, and the fallback the C step applies after a failed QP is
-:func:`_fallback_step`: the two places to change when the NMPC exposes them publicly.
+It reads the NMPC through its public interface only: ``step_function``,
+``fallback_step`` (the shifted previous plan after a failed QP, the same CasADi
+Function the Python controller applies), ``layout`` and ``settings``.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -106,41 +104,6 @@ def nmpc_spec(nmpc, variant: str = "rti") -> CControllerSpec:
         nonfatal_calls=nonfatal)
 
 
-@dataclass(frozen=True)
-class _Layout:
-    """Where the C fallback finds things in the NMPC's warm start ``[w, λ_x, λ_g, u_prev]``."""
-
-    n_w: int             # decision vector w
-    n_g: int             # constraints g
-    first_input: int     # index in w of the first control u_0 (power fraction in [0, 1])
-    shift_w: np.ndarray  # shift of w and λ_x by one sample (NMPC.shift_matrices)
-    shift_g: np.ndarray  # shift of λ_g
-    vmax: float          # u = (voltage / vmax)²
-
-
-def _nmpc_layout(nmpc) -> _Layout:
-    """The one reader of the NMPC's internals (its index of u_0 is private today)."""
-    shift_w, shift_g = nmpc.shift_matrices
-    return _Layout(n_w=nmpc.n_w, n_g=nmpc.n_g, first_input=int(nmpc._iu[0]),
-                   shift_w=shift_w, shift_g=shift_g, vmax=nmpc.limits.vmax)
-
-
-def _fallback_step(layout: _Layout, warm):
-    """NMPCController.step on a failed solve, symbolically: the shifted previous plan.
-
-    Returns ``(voltage, warm_next)``: the previous plan's first input, applied, and
-    the warm start shifted by one sample with that input as ``u_previous``.
-    """
-    n_w, n_g, vmax = layout.n_w, layout.n_g, layout.vmax
-    u_kept = ca.fmin(ca.fmax(warm[layout.first_input], 0), 1)
-    voltage_kept = vmax * ca.sqrt(u_kept)
-    mw, mg = (ca.sparsify(ca.DM(m)) for m in (layout.shift_w, layout.shift_g))
-    warm_kept = ca.vertcat(ca.mtimes(mw, warm[:n_w]), ca.mtimes(mw, warm[n_w:2 * n_w]),
-                           ca.mtimes(mg, warm[2 * n_w:2 * n_w + n_g]),
-                           (voltage_kept / vmax) ** 2)
-    return voltage_kept, warm_kept
-
-
 def _measured_state(measurement, stroke_mm):
     # As NMPC.model_state: the position sensor is a direct measurement of ξ (the
     # step functions clip ξ to [0, 1] themselves).
@@ -165,7 +128,8 @@ def _rti_step(nmpc, stroke_mm) -> ca.Function:
     # NMPC._solve_rti: success = a finite solution and a small QP residual (NaN fails).
     total = ca.sum1(solution)
     success = ca.logic_and(total - total == 0, qp_residual <= QP_RESIDUAL_TOLERANCE)
-    voltage_kept, warm_kept = _fallback_step(_nmpc_layout(nmpc), warm)
+    # NMPCController's fallback (the shifted previous plan), the same Function, inlined.
+    voltage_kept, warm_kept = nmpc.fallback_step.call([warm], True, False)
     return ca.Function("step", [warm, measurement, reference], [
         ca.if_else(success, voltage, voltage_kept),
         ca.if_else(success, ca.densify(warm_next), ca.densify(warm_kept))],

@@ -137,12 +137,6 @@ class NMPC:
         """The NLP's CasADi symbols (``formulation.symbols``)."""
         return self.formulation.symbols
 
-    @property
-    def _iu(self) -> np.ndarray:
-        # Transitional alias for mpc/codegen.py until it calls fallback_step and
-        # layout.power (see docs/nmpc.md); not part of the interface.
-        return self.layout.power
-
     # ------------------------------------------------------------------ solvers
     def solver_options(self, solver: str | None = None) -> tuple[str, dict]:
         """The nlpsol plugin and options (:func:`mpc.nmpc.nlpsol.solver_options`).
