@@ -1,0 +1,114 @@
+"""A closed loop on any plant: the controllers' Python interface against ``reset``/``step``."""
+
+from __future__ import annotations
+
+import time as _time
+
+import numpy as np
+
+from ..closedloop import ClosedLoopResult
+from ..errors import InputError
+from .base import CheckedPlant
+
+__all__ = ["run_with_plant"]
+
+
+def _column(measurements, key) -> np.ndarray:
+    return np.array([m.get(key, np.nan) for m in measurements], dtype=float)
+
+
+def run_with_plant(controller, plant_factory, reference, sample_time: float,
+                   duration: float | None = None, vmax: float | None = None,
+                   name: str | None = None,
+                   required=("position_mm", "temperature_C")) -> ClosedLoopResult:
+    """Run a controller against a plant made by a factory, tracking a reference.
+
+    The controller sees what :func:`sma_casadi.closedloop.run_closed_loop` gives a
+    Python controller: ``reset(sample, t0)`` then ``step(t, sample,
+    reference_preview)`` each sample, ``sample`` being the plant's measurement
+    plus ``voltage_V`` (the voltage held over the previous sample), the preview
+    ``preview_length`` samples long (attribute, default 1); a ``prepare(time,
+    reference)`` method is called first. The voltage is clipped to [0, vmax]
+    before ``plant.step``. Every measurement goes through :class:`CheckedPlant`.
+
+    Parameters
+    ----------
+    controller : object
+        ``reset``/``step`` as above (every controller of the project has them).
+    plant_factory : callable
+        ``make(sample_time) -> plant`` (see :class:`~sma_casadi.plants.Plant`).
+    reference : callable
+        Position reference [mm] of time, with ``period`` and ``default_duration()``.
+    sample_time : float
+        [s]
+    duration : float, optional
+        [s]; default ``reference.default_duration()``.
+    vmax : float, optional
+        Supply voltage [V]; default ``controller.limits.vmax``.
+    name : str, optional
+        The plant's name in error messages (default its type's name).
+    required : sequence of str
+        Measurement keys the plant must report (the project's controllers read
+        ``position_mm`` and ``temperature_C``).
+
+    Returns
+    -------
+    ClosedLoopResult
+        Signals as the plant reported them: row k holds the measurement at
+        ``time[k]`` (``reset`` for k = 0, the (k−1)-th ``step`` after) and the
+        voltage held from ``time[k]`` on; ``current`` is the current reported at
+        the end of sample k (flowing under ``voltage[k]``); channels the plant
+        does not report, and ``martensite_fraction``, are NaN.
+
+    Raises
+    ------
+    PlantError
+        The plant raised, returned a non-dict, a non-finite value or missed a key.
+    """
+    if vmax is None:
+        limits = getattr(controller, "limits", None)
+        if limits is None:
+            raise InputError("run_with_plant: give vmax (the controller has no limits)")
+        vmax = limits.vmax
+    duration = duration or reference.default_duration()
+    n = int(round(duration / sample_time))
+    if n < 1:
+        raise InputError(f"run_with_plant: duration {duration} s is shorter than one sample")
+    time = np.arange(n) * sample_time
+    ref = np.asarray(reference(time), dtype=float)
+    raw = plant_factory(sample_time)
+    plant = raw if isinstance(raw, CheckedPlant) else CheckedPlant(
+        raw, name or type(raw).__name__, required)
+    preview = int(getattr(controller, "preview_length", 1))
+    if hasattr(controller, "prepare"):
+        controller.prepare(time, ref)
+    measured = [plant.reset()]
+    voltage = np.empty(n)
+    solve_times = np.empty(n)
+    previous_voltage = 0.0
+    for k in range(n):
+        sample = dict(measured[k], voltage_V=previous_voltage)
+        if k == 0:
+            controller.reset(sample, time[0])
+        horizon = ref[k:k + preview]
+        if len(horizon) < preview:
+            horizon = np.asarray(reference(time[k] + sample_time * np.arange(preview)),
+                                 dtype=float)
+        start = _time.perf_counter()
+        v = float(controller.step(time[k], sample, horizon))
+        solve_times[k] = _time.perf_counter() - start
+        v = min(max(v, 0.0), float(vmax))
+        voltage[k] = v
+        previous_voltage = v
+        measured.append(plant.step(v))
+    rows = measured[:n]
+    inner = getattr(controller, "inner_references", None)
+    inner = np.full(n, np.nan) if inner is None else np.asarray(inner, dtype=float)
+    return ClosedLoopResult(controller=getattr(controller, "name", type(controller).__name__),
+                            time=time, reference=ref, position=_column(rows, "position_mm"),
+                            temperature=_column(rows, "temperature_C"), voltage=voltage,
+                            martensite_fraction=np.full(n, np.nan),
+                            current=_column(measured[1:], "current_A"),
+                            inner_reference=inner, solve_times=solve_times,
+                            metrics_window=min(reference.period, duration),
+                            failures=int(getattr(controller, "failures", 0)))
