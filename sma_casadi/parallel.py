@@ -1,0 +1,466 @@
+"""One executor seam for sweeps: serial, a local process pool, or a Dask cluster.
+
+Everything here is on the standard :class:`concurrent.futures.Executor`
+interface; the pool or Dask does the scheduling, this module only submits
+tasks and collects their results (:func:`run_tasks`), appending each finished
+one to a JSON-lines checkpoint so an interrupted sweep resumes where it
+stopped. Tasks are small picklable deterministic records with a stable key (a
+seed in the record when they draw random numbers); compiled CasADi functions
+are built once per worker with :func:`worker_cache`, never shipped.
+"""
+
+from __future__ import annotations
+
+import collections
+import concurrent.futures as cf
+import json
+import multiprocessing
+import os
+import sys
+import time as _time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import InputError
+
+__all__ = ["SerialExecutor", "make_executor", "run_tasks", "task_key", "worker_cache",
+           "read_checkpoint", "TaskFailure", "TaskError", "SCHEDULER_ENV"]
+
+#: Environment variable naming a Dask scheduler (``tcp://HOST:PORT``) when none is given.
+SCHEDULER_ENV = "SMA_CASADI_SCHEDULER"
+
+_CACHE: dict = {}
+
+
+def worker_cache(key, build: Callable[[], object]):
+    """A per-process cache: ``build()`` runs once per worker process and key.
+
+    Use it for compiled CasADi functions (closed-loop steps, NMPC solvers): a
+    task carries only the settings that define the function, the worker builds
+    it on first use and reuses it for every later task.
+
+    Parameters
+    ----------
+    key : hashable
+        What the built object depends on (e.g. ``("cascade", sample_time, substeps)``).
+    build : callable
+        ``build() -> object``, called when the key is not cached yet.
+
+    Returns
+    -------
+    object
+        The cached object.
+    """
+    try:
+        return _CACHE[key]
+    except KeyError:
+        value = _CACHE[key] = build()
+        return value
+
+
+class SerialExecutor(cf.Executor):
+    """An executor that runs each task inline at ``submit`` (``--jobs 1``).
+
+    Same interface and error behaviour as a pool: the returned future holds the
+    result or the exception.
+    """
+
+    def submit(self, fn, /, *args, **kwargs) -> cf.Future:
+        """Run ``fn(*args, **kwargs)`` now.
+
+        Parameters
+        ----------
+        fn : callable
+        *args, **kwargs
+            Its arguments.
+
+        Returns
+        -------
+        concurrent.futures.Future
+            Already done.
+        """
+        future = cf.Future()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except BaseException as err:  # a future carries any failure
+            future.set_exception(err)
+        return future
+
+
+class _DaskExecutor(cf.Executor):
+    """``Client.get_executor()`` that also closes its client on shutdown."""
+
+    def __init__(self, client):
+        self.client = client
+        self._executor = client.get_executor()
+
+    def submit(self, fn, /, *args, **kwargs):
+        return self._executor.submit(fn, *args, **kwargs)
+
+    def shutdown(self, wait=True, *, cancel_futures=False):
+        self._executor.shutdown(wait=wait)
+        self.client.close()
+
+
+def _start_method() -> str:
+    # fork would copy CasADi's and the JIT compiler's state (threads, open
+    # libraries) into the children; forkserver starts them from a clean process.
+    return "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+
+
+def make_executor(jobs: int | None = None, scheduler: str | None = None,
+                  timeout: float = 10.0) -> cf.Executor:
+    """The executor a user chose: serial, local processes or a Dask cluster.
+
+    Parameters
+    ----------
+    jobs : int, optional
+        Local worker processes (``--jobs``); default the number of cores; 1 runs
+        inline (:class:`SerialExecutor`). Ignored when a scheduler is given.
+    scheduler : str, optional
+        A Dask scheduler address ``tcp://HOST:PORT`` (``--scheduler``); default
+        the environment variable :data:`SCHEDULER_ENV` when set.
+    timeout : float
+        Seconds to wait for the scheduler before giving up.
+
+    Returns
+    -------
+    concurrent.futures.Executor
+        Use it as a context manager (``with make_executor(...) as ex:``) so the
+        pool or the Dask client is closed afterwards.
+
+    Raises
+    ------
+    InputError
+        ``jobs`` < 1 or not an integer; Dask asked for but not installed; the
+        scheduler unreachable within ``timeout``.
+    """
+    scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or None
+    if scheduler:
+        return _dask_executor(scheduler, timeout)
+    if jobs is None:
+        jobs = os.cpu_count() or 1
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise InputError(f"--jobs {jobs!r}: expected a whole number of processes ≥ 1")
+    if jobs == 1:
+        return SerialExecutor()
+    return cf.ProcessPoolExecutor(max_workers=jobs,
+                                  mp_context=multiprocessing.get_context(_start_method()))
+
+
+def _dask_executor(scheduler: str, timeout: float) -> cf.Executor:
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise InputError(f"--scheduler {scheduler}: Dask is not installed; "
+                         "pip install sma-casadi[distributed]") from None
+    try:
+        client = Client(scheduler, timeout=timeout)
+    except (OSError, TimeoutError, ValueError) as err:
+        reason = " ".join(str(err).split()) or type(err).__name__
+        raise InputError(f"--scheduler {scheduler}: cannot reach the Dask scheduler within "
+                         f"{timeout:g} s ({reason[:160]})") from None
+    return _DaskExecutor(client)
+
+
+def task_key(task) -> str:
+    """A task's stable key: its ``key`` attribute or ``"key"`` entry, as a string.
+
+    Parameters
+    ----------
+    task : object
+        A dataclass or named tuple with ``key``, or a mapping with ``"key"``.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    InputError
+        When the task has no key.
+    """
+    if isinstance(task, Mapping):
+        if "key" in task:
+            return str(task["key"])
+    elif hasattr(task, "key"):
+        return str(task.key)
+    raise InputError(f"task {task!r} has no key (give it a 'key' field or pass key=)")
+
+
+@dataclass(frozen=True)
+class TaskFailure:
+    """A task that raised on both attempts.
+
+    Attributes
+    ----------
+    key : str
+    error : str
+        ``ExceptionType: message`` on one line (the last attempt's).
+    exception : BaseException or None
+        The exception itself (None when only its text came back).
+    """
+
+    key: str
+    error: str
+    exception: BaseException | None = None
+
+
+class TaskError(RuntimeError):
+    """Some tasks failed after their retry; the others' results are in :attr:`results`.
+
+    Attributes
+    ----------
+    failures : list of TaskFailure
+    results : list
+        Results in task order, a :class:`TaskFailure` in place of each failed one.
+    """
+
+    def __init__(self, failures: list[TaskFailure], results: list):
+        self.failures = failures
+        self.results = results
+        keys = ", ".join(f.key for f in failures[:5]) + (" ..." if len(failures) > 5 else "")
+        super().__init__(f"{len(failures)} task(s) failed after a retry ({keys}): "
+                         f"{failures[0].error}")
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(str(err).split())
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+def _normalise(value):
+    # A result read back from the checkpoint and one just computed must be the
+    # same object, so both go through JSON (floats round-trip exactly).
+    return json.loads(json.dumps(value, allow_nan=True))
+
+
+def read_checkpoint(path) -> dict[str, object]:
+    """Finished results in a checkpoint, by key.
+
+    Parameters
+    ----------
+    path : str or Path
+        A JSON-lines file written by :func:`run_tasks`.
+
+    Returns
+    -------
+    dict of str to object
+        ``{key: result}`` for every line with a result; a truncated last line (a
+        crash while writing) is ignored, failure lines are skipped.
+
+    Raises
+    ------
+    InputError
+        A line other than the last one is not valid JSON.
+    """
+    path = Path(path)
+    if not path.exists():
+        return {}
+    lines = path.read_text(encoding="utf-8").splitlines()
+    done = {}
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            if number == len(lines):
+                break
+            raise InputError(f"{path}:{number}: not a JSON line; is this a checkpoint "
+                             "of run_tasks?") from None
+        if isinstance(record, dict) and "key" in record and "result" in record:
+            done[str(record["key"])] = record["result"]
+    return done
+
+
+class _Checkpoint:
+    def __init__(self, path, resume: bool):
+        self.path = Path(path) if path is not None else None
+        self.done = {}
+        if self.path is None:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if resume:
+            self.done = read_checkpoint(self.path)
+        # Rewrite the finished records only (drops a truncated tail), then append.
+        temporary = self.path.with_name(self.path.name + ".tmp")
+        with open(temporary, "w", encoding="utf-8") as stream:
+            for key, result in self.done.items():
+                stream.write(json.dumps({"key": key, "result": result}) + "\n")
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, self.path)
+        self._stream = open(self.path, "a", encoding="utf-8")
+
+    def write(self, record: dict):
+        if self.path is None:
+            return
+        self._stream.write(json.dumps(record) + "\n")
+        self._stream.flush()
+        os.fsync(self._stream.fileno())
+
+    def close(self):
+        if self.path is not None:
+            self._stream.close()
+
+
+class _Progress:
+    """tqdm bar on a terminal when installed, else one line per finished task."""
+
+    def __init__(self, total: int, initial: int, desc: str, enabled: bool, stream):
+        self.total, self.count, self.desc = total, initial, desc
+        self.enabled, self.stream = enabled, stream
+        self.start = _time.monotonic()
+        self.bar = None
+        if enabled and getattr(stream, "isatty", lambda: False)():
+            try:
+                from tqdm import tqdm
+            except ImportError:
+                tqdm = None
+            if tqdm is not None:
+                self.bar = tqdm(total=total, initial=initial, desc=desc, file=stream,
+                                unit="task", dynamic_ncols=True)
+
+    def update(self, key: str, status: str = "done"):
+        self.count += 1
+        if not self.enabled:
+            return
+        if self.bar is not None:
+            self.bar.update(1)
+            if status != "done":
+                self.bar.write(f"{self.desc}: {key} {status}", file=self.stream)
+            return
+        elapsed = _time.monotonic() - self.start
+        print(f"{self.desc}: {self.count}/{self.total} {key} {status} ({elapsed:.1f} s)",
+              file=self.stream, flush=True)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_tasks(tasks: Iterable, fn: Callable, executor: cf.Executor | None = None,
+              checkpoint=None, resume: bool = False, progress: bool = True,
+              desc: str = "tasks", key: Callable[[object], str] = task_key,
+              retries: int = 1, raise_on_failure: bool = True, stream=None) -> list:
+    """Run ``fn(task)`` for every task on an executor; results in task order.
+
+    Each finished result is appended to the checkpoint as one JSON line
+    ``{"key": ..., "result": ...}`` (flushed and synced) as soon as it arrives,
+    so a crash loses only the tasks still running. A task that raises is
+    submitted again ``retries`` times, then reported: its line is
+    ``{"key": ..., "error": ...}`` and it is never silently missing.
+
+    Parameters
+    ----------
+    tasks : iterable
+        Small picklable deterministic records with a stable key (see :func:`task_key`).
+    fn : callable
+        ``fn(task) -> result``, a module-level function (it is pickled by
+        reference); the result must be JSON-serialisable.
+    executor : concurrent.futures.Executor, optional
+        From :func:`make_executor`; default :class:`SerialExecutor`.
+    checkpoint : str or Path, optional
+        The JSON-lines file; None: no checkpoint.
+    resume : bool
+        Keep the results already in the checkpoint and skip their tasks; False
+        starts the file afresh.
+    progress : bool
+        Show progress: a tqdm bar with ETA when tqdm is installed and the stream
+        is a terminal, else one line per finished task; False: nothing (``--quiet``).
+    desc : str
+        Label of the progress bar and lines.
+    key : callable
+        ``key(task) -> str``; keys must be unique.
+    retries : int
+        Extra attempts for a task that raised.
+    raise_on_failure : bool
+        Raise :class:`TaskError` after all tasks ended when some failed; False
+        returns a :class:`TaskFailure` in place of each failed result.
+    stream : file, optional
+        Where progress goes (default ``sys.stderr``).
+
+    Returns
+    -------
+    list
+        ``result`` of every task, in the order of ``tasks``, each as JSON gives
+        it back (a resumed run and a single run return equal lists).
+
+    Raises
+    ------
+    TaskError
+        Tasks failed after their retries (``raise_on_failure``); when every
+        failure is the same :class:`~sma_casadi.errors.InputError` (bad user
+        input reaching each task), that error is raised instead.
+    InputError
+        Duplicate keys, a malformed checkpoint.
+    """
+    tasks = list(tasks)
+    keys = [key(task) for task in tasks]
+    if len(set(keys)) != len(keys):
+        duplicate = next(k for k in keys if keys.count(k) > 1)
+        raise InputError(f"{desc}: two tasks have the key {duplicate!r}")
+    executor = executor or SerialExecutor()
+    store = _Checkpoint(checkpoint, resume)
+    results = {k: store.done[k] for k in keys if k in store.done}
+    failures: dict[str, TaskFailure] = {}
+    bar = _Progress(len(tasks), len(results), desc, progress, stream or sys.stderr)
+    attempts: dict[str, int] = {}
+    pending: dict[cf.Future, int] = {}
+
+    def submit(index: int) -> None:
+        attempts[keys[index]] = attempts.get(keys[index], 0) + 1
+        try:
+            future = executor.submit(fn, tasks[index])
+        except Exception as err:  # a broken pool cannot take the retry
+            fail(index, err)
+            return
+        pending[future] = index
+        if future.done():  # the serial executor: record it before running the next
+            collect(future)
+
+    def fail(index: int, err: BaseException) -> None:
+        k = keys[index]
+        failures[k] = TaskFailure(k, _one_line(err), err)
+        store.write({"key": k, "error": failures[k].error})
+        bar.update(k, f"FAILED ({failures[k].error})")
+
+    def collect(future: cf.Future) -> None:
+        index = pending.pop(future)
+        k = keys[index]
+        try:
+            value = _normalise(future.result())
+        except Exception as err:
+            if attempts[k] <= retries:
+                queue.append(index)
+            else:
+                fail(index, err)
+            return
+        results[k] = value
+        store.write({"key": k, "result": value})
+        bar.update(k)
+
+    queue = collections.deque(i for i, k in enumerate(keys) if k not in results)
+    try:
+        while queue or pending:
+            while queue:
+                submit(queue.popleft())
+            if pending:
+                finished, _ = cf.wait(list(pending), return_when=cf.FIRST_COMPLETED)
+                for future in finished:
+                    collect(future)
+    finally:
+        for future in pending:
+            future.cancel()
+        bar.close()
+        store.close()
+    ordered = [results[k] if k in results else failures[k] for k in keys]
+    if failures and raise_on_failure:
+        errors = list(failures.values())
+        first = errors[0].exception
+        if isinstance(first, InputError) and all(f.error == errors[0].error for f in errors):
+            raise first
+        raise TaskError(errors, ordered)
+    return ordered
