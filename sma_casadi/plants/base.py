@@ -93,10 +93,10 @@ def check_plant_object(plant, name: str):
     PlantError
         When ``reset`` or ``step`` is missing or not callable.
     """
-    missing = [m for m in ("reset", "step") if not callable(getattr(plant, m, None))]
+    missing = [f"{m}()" for m in ("reset", "step") if not callable(getattr(plant, m, None))]
     if missing:
-        raise PlantError(f"plant {name}: the factory returned a {type(plant).__name__} "
-                         f"without {' and '.join(missing)}() (see docs/plants.md)")
+        raise PlantError(f"plant {name}: the factory's plant (type {type(plant).__name__}) has no "
+                         f"{' and no '.join(missing)} (see docs/plants.md)")
     return plant
 
 
