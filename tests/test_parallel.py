@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 
@@ -36,6 +37,12 @@ def counted(task):
     CALLS.append(task["key"])
     if task.get("interrupt"):
         raise KeyboardInterrupt
+    return simulate(task)
+
+
+def dies(task):
+    if task["h0"] == 70.0:
+        os._exit(3)
     return simulate(task)
 
 
@@ -96,6 +103,14 @@ def test_failing_task_is_retried_then_reported(tmp_path):
     results = run_tasks(TASKS, fragile, progress=False, raise_on_failure=False)
     assert isinstance(results[2], TaskFailure) and "RuntimeError" in results[2].error
     assert all(isinstance(r, dict) for i, r in enumerate(results) if i != 2)
+
+
+def test_dead_worker_is_reported_not_missing():
+    with make_executor(jobs=2) as executor:
+        results = run_tasks(TASKS, dies, executor, progress=False, raise_on_failure=False)
+    assert len(results) == len(TASKS)
+    assert isinstance(results[2], TaskFailure) and "BrokenProcessPool" in results[2].error
+    assert all(isinstance(r, dict | TaskFailure) for r in results)
 
 
 def test_input_errors():

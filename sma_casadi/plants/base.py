@@ -25,6 +25,11 @@ MEASUREMENT_KEYS = ("position_mm", "temperature_C", "current_A")
 class Plant(Protocol):
     """What the closed loop drives: any object with ``reset`` and ``step``.
 
+    Parameters
+    ----------
+    *args, **kwargs
+        None: a protocol is not instantiated, only matched (``isinstance(obj, Plant)``).
+
     Methods
     -------
     reset() -> dict
