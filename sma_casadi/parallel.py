@@ -230,10 +230,16 @@ def _one_line(err: BaseException) -> str:
     return f"{type(err).__name__}: {text}" if text else type(err).__name__
 
 
+def _plain(value):
+    if hasattr(value, "tolist"):  # numpy scalars and arrays
+        return value.tolist()
+    raise TypeError(f"a {type(value).__name__} is not JSON-serialisable")
+
+
 def _normalise(value):
     # A result read back from the checkpoint and one just computed must be the
     # same object, so both go through JSON (floats round-trip exactly).
-    return json.loads(json.dumps(value, allow_nan=True))
+    return json.loads(json.dumps(value, default=_plain))
 
 
 def read_checkpoint(path) -> dict[str, object]:
@@ -359,7 +365,8 @@ def run_tasks(tasks: Iterable, fn: Callable, executor: cf.Executor | None = None
         Small picklable deterministic records with a stable key (see :func:`task_key`).
     fn : callable
         ``fn(task) -> result``, a module-level function (it is pickled by
-        reference); the result must be JSON-serialisable.
+        reference); the result must be JSON-serialisable (numpy values are
+        converted with ``tolist``).
     executor : concurrent.futures.Executor, optional
         From :func:`make_executor`; default :class:`SerialExecutor`.
     checkpoint : str or Path, optional
@@ -431,12 +438,17 @@ def run_tasks(tasks: Iterable, fn: Callable, executor: cf.Executor | None = None
         index = pending.pop(future)
         k = keys[index]
         try:
-            value = _normalise(future.result())
+            value = future.result()
         except Exception as err:
             if attempts[k] <= retries:
                 queue.append(index)
             else:
                 fail(index, err)
+            return
+        try:
+            value = _normalise(value)
+        except (TypeError, ValueError) as err:  # rerunning would not help
+            fail(index, TypeError(f"the result of {fn.__name__} is not JSON: {err}"))
             return
         results[k] = value
         store.write({"key": k, "result": value})

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 
+import numpy as np
 import pytest
 
 from sma_casadi.errors import InputError
@@ -111,6 +113,29 @@ def test_dead_worker_is_reported_not_missing():
     assert len(results) == len(TASKS)
     assert isinstance(results[2], TaskFailure) and "BrokenProcessPool" in results[2].error
     assert all(isinstance(r, dict | TaskFailure) for r in results)
+
+
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def as_numpy(task):
+    return {"h0": np.float64(task["h0"]), "values": np.arange(2.0)}
+
+
+def test_numpy_results_and_progress_bar():
+    pytest.importorskip("tqdm")
+    terminal = _Terminal()
+    results = run_tasks(TASKS, as_numpy, progress=True, stream=terminal, desc="bar")
+    assert results[0] == {"h0": 40.0, "values": [0.0, 1.0]}
+    assert "bar: 100%" in terminal.getvalue() and "5/5" in terminal.getvalue()
+    results = run_tasks(TASKS, unserialisable, progress=False, raise_on_failure=False)
+    assert all("not JSON" in r.error for r in results)
+
+
+def unserialisable(task):
+    return {"plant": object()}
 
 
 def test_input_errors():

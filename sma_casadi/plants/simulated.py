@@ -99,7 +99,9 @@ class ModelPlant:
         model = _model(model_settings)
         self._outputs = model.outputs
         self._step = _step_function(model_settings, self.sample_time, substeps, switch)
-        self._x0 = np.asarray(initial_state or model.initial_state(params), dtype=float)
+        if initial_state is None:
+            initial_state = model.initial_state(params)
+        self._x0 = np.asarray(initial_state, dtype=float)
         self.state = self._x0.copy()
 
     def _measure(self, voltage: float) -> dict:
