@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 from sma_casadi.bench import machine_info
@@ -83,6 +84,7 @@ def main():
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()
     tasks = sweep_tasks(args.tasks, args.duration)
+    load_before = os.getloadavg()
     serial_s, serial_rows = timed(tasks, SerialExecutor(), not args.quiet)
     parallel_s, parallel_rows = timed(tasks, make_executor(jobs=args.jobs), not args.quiet)
     record = {
@@ -91,9 +93,12 @@ def main():
         "serial_wall_s": serial_s, "parallel_wall_s": parallel_s,
         "speedup": serial_s / parallel_s,
         "identical_rows": serial_rows == parallel_rows,
+        "load_average_1_5_15min": {"before": load_before, "after": os.getloadavg()},
+        "cpu_count": os.cpu_count(),
         "rows": serial_rows,
         "note": "wall times include the pool start and each worker's controller build; "
-                "other processes sharing the cores lower the speed-up",
+                "other processes sharing the cores lower the speed-up (see the load "
+                "averages: the goal assumes the cores are otherwise idle)",
         "machine": machine_info(),
     }
     atomic_write_text(args.out, json.dumps(record, indent=2) + "\n")
