@@ -448,7 +448,8 @@ def run_tasks(tasks: Iterable, fn: Callable, executor: cf.Executor | None = None
         try:
             value = _normalise(value)
         except (TypeError, ValueError) as err:  # rerunning would not help
-            fail(index, TypeError(f"the result of {fn.__name__} is not JSON: {err}"))
+            name = getattr(fn, '__name__', fn)
+            fail(index, TypeError(f"the result of {name} is not JSON: {err}"))
             return
         results[k] = value
         store.write({"key": k, "result": value})
