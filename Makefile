@@ -11,7 +11,7 @@ $(BIN)/python:
 
 # interop: the tests of the pandas / python-control / do-mpc adapters run, not skip.
 $(VENV)/.installed: $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e ".[test,bench,interop]"
+	$(BIN)/python -m pip install --quiet -e ".[test,bench,interop,distributed,progress]"
 	touch $@
 
 $(VENV)/.docs-installed: $(VENV)/.installed
