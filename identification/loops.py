@@ -11,14 +11,14 @@ shifts both curves, μ±(σ) = μ± + (dT/dσ)·σ.
 
 File format (CSV, ``#`` comment lines allowed before the header):
 
-=============== =========================================================
-column          meaning
-=============== =========================================================
+================= =======================================================
+column            meaning
+================= =======================================================
 ``temperature_C`` wire temperature [°C], required
 ``strain``        strain [-] (martensite is the long phase), or
 ``position_mm``   contraction [mm] (austenite is the short phase)
 ``stress_MPa``    applied stress [MPa], optional, constant within a file
-=============== =========================================================
+================= =======================================================
 
 The direction of each point (heating or cooling) is the sign of the temperature
 change from the previous point, held through flat stretches.
