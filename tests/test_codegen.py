@@ -244,3 +244,20 @@ def test_functions_missing_from_libm_are_supplied_as_casadi_computes_them(tmp_pa
     compiled = run_harness(build_harness(code), np.zeros((references.size, 2)), references)
     expected = np.asarray(ca.erfinv(ca.DM(references))).ravel()
     np.testing.assert_allclose(compiled.voltage, expected, rtol=1e-14, atol=1e-15)
+
+
+@needs_compiler
+def test_jit_code_calling_erfinv_links_and_matches_casadi():
+    # The JIT includes the same erfinv C as the generated code (sma_casadi/csrc/erfinv.c):
+    # without it the process dies with "undefined symbol: erfinv".
+    from sma_casadi.compile import compiled, libm_gap_source
+
+    x = ca.SX.sym("x")
+    interpreted = ca.Function("erfinv_jit_probe", [x], [ca.erfinv(x)])
+    fast = compiled(interpreted)
+    assert fast is not interpreted
+    points = np.concatenate([np.linspace(-0.999999, 0.999999, 2001), [-1, 1, 0, -0.7, 0.7, 2]])
+    expected = np.array([float(interpreted(p)) for p in points])
+    got = np.array([float(fast(p)) for p in points])
+    np.testing.assert_array_equal(got, expected)
+    assert "sma_casadi_erfinv" in libm_gap_source("erfinv")

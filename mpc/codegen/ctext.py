@@ -15,18 +15,14 @@ from string import Template
 import casadi as ca
 import numpy as np
 
+from sma_casadi.compile import LIBM_GAPS, libm_gap_source
+
 from .build import EXTERNAL_LIBRARIES, casadi_package_dir
 from .spec import CControllerSpec
 
 __all__ = ["c_number", "header_text", "source_text", "harness_text", "makefile_rule_text",
            "makefile_text", "libm_extra_text", "LIBM_GAPS"]
 
-#: Functions CasADi's generated code may call that the C library lacks, each with the
-#: template of a C implementation that reproduces CasADi's own numerics (so C and
-#: Python agree). ``erfinv``: casadi/core/calculus.hpp, a rational first guess,
-#: polished by two Newton steps except in the lower tail (as CasADi does: its erfinv
-#: is not odd there).
-LIBM_GAPS = {"erfinv": "erfinv.c"}
 
 
 @cache
@@ -180,14 +176,15 @@ def makefile_text() -> str:
 
 
 def libm_extra_text(name: str, missing) -> str:
-    """``<name>_libm_extra.h``: C versions of the ``missing`` functions of :data:`LIBM_GAPS`.
+    """``<name>_libm_extra.h``: C versions of the ``missing`` functions of
+    :data:`sma_casadi.compile.LIBM_GAPS` (the same text the JIT includes).
 
     Parameters
     ----------
     name : str
         The CasADi file's name (``P_casadi``).
     missing : sequence of str
-        Keys of :data:`LIBM_GAPS`.
+        Names in :data:`sma_casadi.compile.LIBM_GAPS`.
 
     Returns
     -------
@@ -195,4 +192,4 @@ def libm_extra_text(name: str, missing) -> str:
     """
     return _fill("libm_extra.h", name=name, missing=", ".join(missing),
                  guard=f"{name.upper()}_LIBM_EXTRA_H",
-                 body="\n".join(_template(LIBM_GAPS[f]).template for f in missing))
+                 body="\n".join(libm_gap_source(f) for f in missing))
