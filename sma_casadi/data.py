@@ -21,8 +21,8 @@ from .errors import InputError
 from .frames import dataframe_table, is_dataframe, optional_import
 
 __all__ = ["DataError", "ExperimentLog", "read_log", "load_logs", "log_from_table", "write_csv",
-           "atomic_write_text", "new_file_mode", "write_error", "write_json", "non_finite_key",
-           "MEASUREMENT_COLUMNS", "KNOWN_COLUMNS"]
+           "atomic_write", "atomic_write_text", "new_file_mode", "write_error", "write_json",
+           "non_finite_key", "MEASUREMENT_COLUMNS", "KNOWN_COLUMNS"]
 
 #: Measured channels a log may carry, in the order the fit uses them.
 MEASUREMENT_COLUMNS = ("temperature_C", "resistance_ohm", "position_mm", "current_A")
@@ -344,8 +344,46 @@ def load_logs(logs, supply: float | None = None) -> list[ExperimentLog]:
     return out
 
 
+def atomic_write(path: str | Path, write) -> Path:
+    """Write ``path`` through a temporary sibling and a rename (never half-written).
+
+    The one writer of the package's files: text (:func:`atomic_write_text`) and
+    figures (:func:`sma_casadi.graphics.save_figure`) go through it. An error of the
+    file system that names no file (a full disk fails the write or the close, not the
+    open) is raised naming ``path``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The destination; missing directories are created.
+    write : callable
+        ``write(temporary: str)`` writes the whole content to that path.
+
+    Returns
+    -------
+    Path
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # A short prefix: a legal 255-character name must still leave room for the suffixes.
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name[:64]}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.chmod(tmp, new_file_mode(path))
+        os.replace(tmp, path)
+    except OSError as err:
+        if err.filename is None:
+            raise OSError(err.errno, err.strerror or str(err), str(path)) from None
+        raise
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
 def atomic_write_text(path: str | Path, text: str) -> Path:
-    """Write text to ``path`` through a temporary file and a rename (never half-written).
+    """Write text to ``path`` through a temporary file and a rename (:func:`atomic_write`).
 
     Parameters
     ----------
@@ -356,20 +394,11 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     -------
     Path
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # A short prefix: a legal 255-character name must still leave room for the suffixes.
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name[:64]}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as handle:
+    def write(temporary):
+        with open(temporary, "w") as handle:
             handle.write(text)
-        os.chmod(tmp, new_file_mode(path))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+
+    return atomic_write(path, write)
 
 
 def new_file_mode(path: str | Path) -> int:

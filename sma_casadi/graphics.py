@@ -108,7 +108,7 @@ def limit_line(ax, value: float, label: str = "tmax"):
 
 
 def save_figure(fig, path) -> Path:
-    """Save a figure as PNG through a temporary file (never half-written).
+    """Save a figure as PNG, never half-written (:func:`sma_casadi.data.atomic_write`).
 
     Parameters
     ----------
@@ -121,23 +121,10 @@ def save_figure(fig, path) -> Path:
     -------
     Path
     """
-    import os
-    import tempfile
+    from .data import atomic_write
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    from .data import new_file_mode
-
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-        os.chmod(tmp, new_file_mode(path))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    return atomic_write(path, lambda temporary: fig.savefig(temporary, format="png", dpi=110,
+                                                            bbox_inches="tight"))
 
 
 def plot_signals(time, panels, path=None, title=None, figsize=None, limits=None):

@@ -31,6 +31,10 @@ __all__ = [
 
 #: Band inversion (ξ_C − ξ_H) below which crossing major curves are not warned about.
 INVERSION_TOLERANCE = 1e-6
+#: No temperature parameter (ambient, μ+, μ−) lies at or below absolute zero [°C].
+ABSOLUTE_ZERO = -273.15
+#: Melting point of NiTi [°C]: the ambient must be below it.
+MELTING_POINT = 1310.0
 
 
 def _linspace(a: float, b: float, n: int) -> list[float]:
@@ -224,6 +228,14 @@ class Parameters:
             value = getattr(self, name)
             if value <= 0:
                 raise ParameterError(f"parameter {name} must be positive, got {value}")
+        for name in ("ambient_temperature", "mu_plus", "mu_minus"):
+            if getattr(self, name) <= ABSOLUTE_ZERO:
+                raise ParameterError(f"parameter {name} must be above absolute zero "
+                                     f"({ABSOLUTE_ZERO} °C), got {getattr(self, name)}")
+        if self.ambient_temperature >= MELTING_POINT:
+            raise ParameterError(f"parameter ambient_temperature must be below the melting "
+                                 f"point of NiTi ({MELTING_POINT:g} °C), got "
+                                 f"{self.ambient_temperature}")
         if self.mu_plus <= self.mu_minus:
             raise ParameterError(f"mu_plus ({self.mu_plus}) must exceed mu_minus ({self.mu_minus}):"
                                  " the heating curve lies above the cooling curve")
@@ -316,9 +328,13 @@ def load_parameters(path: str | Path, base: Parameters | None = None) -> Paramet
         raise ParameterError(f"{path}: not a valid {path.suffix.lstrip('.').upper()} file: "
                              f"{str(err).splitlines()[0]}") from None
     if isinstance(data, dict) and "parameters" in data and isinstance(data["parameters"], dict):
+        if not isinstance(data.get("fixed", {}), dict):
+            raise ParameterError(f"{path}: \"fixed\" must be a table of parameter names")
         merged = dict(data.get("fixed", {}))
-        merged.update({k: (v["value"] if isinstance(v, dict) else v)
-                       for k, v in data["parameters"].items()})
+        for key, value in data["parameters"].items():
+            if isinstance(value, dict) and "value" not in value:
+                raise ParameterError(f"{path}: parameter {key} has no \"value\"")
+            merged[key] = value["value"] if isinstance(value, dict) else value
         data = merged
     if not isinstance(data, dict):
         raise ParameterError(f"{path}: expected a table of parameter names")
@@ -329,6 +345,8 @@ def load_parameters(path: str | Path, base: Parameters | None = None) -> Paramet
     for key, value in data.items():
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ParameterError(f"{path}: parameter {key} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ParameterError(f"{path}: parameter {key} must be finite, got {value}")
     return base.replace(**data)
 
 
@@ -379,9 +397,12 @@ def parse_override(text: str) -> tuple[str, float]:
     if name not in Parameters.names():
         raise ParameterError(f"--set {text!r}: unknown parameter name {name!r}")
     try:
-        return name, float(value)
+        number = float(value)
     except ValueError:
         raise ParameterError(f"--set {text!r}: value {value!r} is not a number") from None
+    if not math.isfinite(number):
+        raise ParameterError(f"--set {text!r}: the value must be finite")
+    return name, number
 
 
 def apply_overrides(params: Parameters, overrides) -> Parameters:

@@ -57,11 +57,14 @@ def run(argv, directory: Path):
 
 
 def assert_contract(status, stdout, stderr, before, after):
-    """The contract: 0 with finite new outputs, or 2 with one line and nothing changed."""
+    """The contract: 0 with finite new outputs, or 2 with one line and nothing changed.
+
+    ``warning:`` and ``notice:`` lines (e.g. ignored columns) may precede the error."""
     assert "Traceback" not in stderr, stderr
     assert status in (0, 2), (status, stderr)
     if status == 2:
-        lines = [line for line in stderr.splitlines() if not line.startswith("warning:")]
+        lines = [line for line in stderr.splitlines()
+                 if not line.startswith(("warning:", "notice:"))]
         assert len(lines) == 1 and lines[0].startswith("error: "), stderr
         assert after == before, "files changed on a failed command"
         return

@@ -200,6 +200,8 @@ BAD_NUMBERS = [
     (["tune", "--controller", "pid", "--vmax", "nan"], "--vmax"),
     (["estimate", "{log}", "--initial-temperature", "nan"], "--initial-temperature"),
     (["fit", "{log}", "--estimate", "h0", "--supply", "inf"], "--supply"),
+    (["fit", "{log}", "--estimate", "h0", "--supply", "nan"], "--supply"),
+    (["simulate", "--steps", "0:5", "--duration", "1", "--set", "h0=nan"], "--set"),
     (["fit", "{log}", "--estimate", "h0", "--starts", "0"], "--starts"),
     (["codegen", "--controller", "pid", "--sample-time", "0"], "--sample-time"),
     (["simulate", "--preset", "", "--steps", "0:5", "--duration", "1"], "--preset"),
@@ -221,6 +223,54 @@ def test_a_log_with_a_huge_gap_is_refused(tmp_path, capsys):
     write_csv(gap, {"time_s": [0, 1, 2, 1e7, 1e7 + 1], "voltage_V": [0, 1, 1, 1, 0]})
     assert_refused(capsys, "simulate", "--input", gap, "--out", tmp_path / "s.csv",
                    words="SMA_CASADI_MAX_SAMPLES")
+
+
+# ----------------------------------------------------------------------------- parameters
+
+
+PARAMETER_FILES = {
+    "fit_without_value.json": ('{"parameters": {"h0": {"value": 40.0}, "h2": {"std": 1.0}}}',
+                               'parameter h2 has no "value"'),
+    "nan.json": ('{"h0": NaN}', "parameter h0 must be finite"),
+    "nan.toml": ("h0 = nan\n", "parameter h0 must be finite"),
+    "fixed_list.json": ('{"parameters": {}, "fixed": [1]}', '"fixed" must be a table'),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PARAMETER_FILES))
+def test_a_bad_parameter_file_is_named_in_one_line(tmp_path, capsys, name):
+    text, words = PARAMETER_FILES[name]
+    params = tmp_path / name
+    params.write_text(text)
+    line = assert_refused(capsys, "simulate", "--steps", "0:5", "--duration", "1", "--params",
+                          params, "--out", tmp_path / "s.csv", words=words)
+    assert str(params) in line and not (tmp_path / "s.csv").exists()
+
+
+@pytest.mark.parametrize("assignment, words", [
+    ("ambient_temperature=-300", "above absolute zero"),
+    ("ambient_temperature=5000", "below the melting point"),
+    ("mu_minus=-280", "above absolute zero"),
+])
+def test_unphysical_parameters_are_refused(tmp_path, capsys, assignment, words):
+    assert_refused(capsys, "simulate", "--steps", "0:5", "--duration", "1", "--set", assignment,
+                   "--out", tmp_path / "s.csv", words=words)
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+def test_a_full_disk_names_the_file(tmp_path, capsys, monkeypatch):
+    import builtins
+
+    import sma_casadi.data
+
+    out = tmp_path / "sim.csv"
+    out.write_text(OLD)
+    # Every text write of the package goes to /dev/full: the write fails with ENOSPC.
+    monkeypatch.setattr(sma_casadi.data, "open", lambda path, mode="r", *a, **k:
+                        builtins.open("/dev/full", mode), raising=False)
+    assert_refused(capsys, "simulate", "--steps", "0:5", "--duration", "1", "--out", out,
+                   words=f"cannot write {out}: No space left on device")
+    assert out.read_text() == OLD and not no_temporaries(tmp_path)
 
 
 # ----------------------------------------------------------------------------- 7. notices

@@ -6,7 +6,7 @@ import math
 import sys
 
 from ..errors import InputError
-from .options import MAX_VOLTAGE, check_log, number, parameters_from_args
+from .options import MAX_VOLTAGE, check_log, notice_ignored_columns, number, parameters_from_args
 from .outputs import Outputs
 
 #: Packages imported when this subcommand is configured or run.
@@ -88,8 +88,7 @@ def run(args) -> int:
         out = outputs.file(args.out, "--out")
         plot = outputs.file(plot_path, "--plot") if plot_path else None
         log = read_log(args.log, supply=args.supply)
-        if log.ignored_columns:
-            print(f"note: ignoring column(s) {', '.join(log.ignored_columns)}")
+        notice_ignored_columns(log)
         check_log(log, ModelSettings().max_step)
         result = estimate_log(log, params, settings)
         readings = int(sum(math.isfinite(r) for r in result.resistance))

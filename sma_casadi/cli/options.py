@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import sys
 
 import numpy as np
 
@@ -24,8 +25,8 @@ from ..errors import InputError
 __all__ = ["Parser", "HelpFormatter", "add_parameter_options", "parameters_from_args",
            "add_limit_options", "limits_from_args", "add_iteration_option", "number",
            "integer", "MAX_SAMPLES", "MAX_VOLTAGE", "max_samples", "check_work",
-           "integration_steps", "check_log", "parse_assignments", "parse_bounds",
-           "parse_list"]
+           "integration_steps", "check_log", "notice_ignored_columns", "parse_assignments",
+           "parse_bounds", "parse_list"]
 
 #: Default bound on the samples (or RK4 steps) of one run; ``SMA_CASADI_MAX_SAMPLES``
 #: overrides it.
@@ -233,6 +234,24 @@ def check_log(log, max_step: float) -> None:
     steps = integration_steps(log.time, max_step)
     check_work(steps, f"{log.path}: {log.time[-1] - log.time[0]:.3g} s at RK4 steps ≤ "
                f"{max_step:g} s", "split the log or remove its long gaps")
+
+
+def notice_ignored_columns(log, quiet: bool = False) -> None:
+    """The one notice, on stderr, of the columns of a log that are not read.
+
+    ``notice: LOG: ignored column(s) a, b``; nothing when every column is read or
+    ``quiet``. A notice is not an error: a command that fails after it still prints
+    one ``error:`` line.
+
+    Parameters
+    ----------
+    log : ExperimentLog
+    quiet : bool
+        Print nothing.
+    """
+    if log.ignored_columns and not quiet:
+        print(f"notice: {log.path}: ignored column(s) {', '.join(log.ignored_columns)}",
+              file=sys.stderr)
 
 
 # ---------------------------------------------------------------------- shared groups
