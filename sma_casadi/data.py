@@ -306,8 +306,10 @@ def log_from_table(source, header, rows, meta: dict, supply: float | None = None
             try:
                 supply = float(meta["supply_V"])
             except ValueError:
-                raise DataError(path, f"supply_V comment {meta['supply_V']!r} is not a number"
-                                ) from None
+                supply = math.nan
+            if not (math.isfinite(supply) and supply > 0):
+                raise DataError(path, f"supply_V comment {meta['supply_V']!r}: expected a "
+                                "positive finite number [V]")
         voltage = supply * np.sqrt(raw_input)
     else:
         voltage = raw_input

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["plot_signals", "save_figure", "new_figure", "series_styles", "limit_line",
+__all__ = ["plot_signals", "save_figure", "finish_figure", "new_figure", "series_styles",
+           "limit_line",
            "REFERENCE_STYLE", "REFERENCE_LABEL", "LIMIT_STYLE"]
 
 #: The label that gets :data:`REFERENCE_STYLE` in :func:`series_styles`.
@@ -127,6 +128,31 @@ def save_figure(fig, path) -> Path:
                                                             bbox_inches="tight"))
 
 
+def finish_figure(fig, path=None, title=None):
+    """The end of every figure: its title, a tight layout, and the PNG if asked for.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure.
+    path : str or Path, optional
+        Save as PNG there (:func:`save_figure`).
+    title : str, optional
+        Figure title (``suptitle``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        ``fig``.
+    """
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    if path is not None:
+        save_figure(fig, path)
+    return fig
+
+
 def plot_signals(time, panels, path=None, title=None, figsize=None, limits=None):
     """Plot stacked panels sharing the time axis.
 
@@ -174,9 +200,4 @@ def plot_signals(time, panels, path=None, title=None, figsize=None, limits=None)
         if entries > 1:
             ax.legend(loc="best", fontsize=8)
     axes[-1, 0].set_xlabel("time [s]")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    if path is not None:
-        save_figure(fig, path)
-    return fig
+    return finish_figure(fig, path, title)

@@ -9,6 +9,7 @@ import numpy as np
 
 from .data import write_csv
 from .frames import DataFrameMixin
+from .limits import check_work
 from .model import OUTPUT_NAMES, SMAModel
 from .parameters import Parameters
 from .stepsize import check_voltage, interval_steps
@@ -99,9 +100,18 @@ def refine_grid(time: np.ndarray, max_step: float):
     (interval_of_step, step_length, end_index)
         For each RK4 step the interval it belongs to and its length; for each
         interval the index of its last RK4 step.
+
+    Raises
+    ------
+    InputError
+        More RK4 steps than :func:`sma_casadi.limits.max_samples`.
     """
     dt = np.diff(np.asarray(time, dtype=float))
-    counts = np.maximum(1, np.ceil(dt / max_step - 1e-9).astype(int))
+    counts = np.maximum(1.0, np.ceil(dt / max_step - 1e-9))
+    check_work(float(counts.sum()), f"{dt.sum():.3g} s at RK4 steps down to "
+               f"{np.min(max_step):.3g} s", "shorten the run, lower the voltage or check the "
+               "wire's parameters")
+    counts = counts.astype(int)
     interval = np.repeat(np.arange(len(dt)), counts)
     lengths = np.repeat(dt / counts, counts)
     return interval, lengths, np.cumsum(counts) - 1

@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from .errors import InputError
+from .limits import check_work
 from .parameters import Parameters
 
 __all__ = ["MAX_TEMPERATURE", "steady_temperature", "max_voltage", "check_voltage",
@@ -205,9 +206,18 @@ def substeps_for(params: Parameters, sample_time: float, max_step: float, voltag
     -------
     int
         ≥ 1.
+
+    Raises
+    ------
+    InputError
+        More steps than :func:`sma_casadi.limits.max_samples` (degenerate parameters).
     """
     step = min(max_step, step_bound(params, voltage, start_temperature))
-    return max(1, math.ceil(sample_time / step - 1e-9))
+    steps = sample_time / step
+    check_work(steps, f"one {sample_time:g} s sample at the RK4 step the wire's rates allow "
+               f"({step:.3g} s at {voltage:g} V)", "lower the voltage or check the wire's "
+               "parameters (heat capacity, convection)")
+    return max(1, math.ceil(steps - 1e-9))
 
 
 def interval_steps(params: Parameters, voltage, max_step: float,

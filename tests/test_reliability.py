@@ -368,3 +368,18 @@ def test_ctrl_c_during_the_c_compilation_is_an_interrupt(tmp_path, log):
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert out.read_text() == OLD
+
+
+def test_an_interrupt_lost_in_a_c_extension_is_still_reported():
+    # CasADi's bindings turn a KeyboardInterrupt raised while they convert arguments
+    # into NotImplementedError; the CLI asks interrupt_received() on every error.
+    from sma_casadi.cli import signals
+
+    with signals.handling():
+        assert signals.interrupt_received() is None
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.5)
+        except KeyboardInterrupt:
+            pass   # swallowed, as the bindings do
+        assert signals.interrupt_received() == signal.SIGINT

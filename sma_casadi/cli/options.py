@@ -8,19 +8,20 @@
   range, or a one-line usage error naming the option and the range;
 - bounded work: :func:`check_work` refuses a run of more than :data:`MAX_SAMPLES`
   samples (or integration steps) up front, naming the options that set it.
-  The bound can be raised with the environment variable ``SMA_CASADI_MAX_SAMPLES``.
+  The bound can be raised with the environment variable ``SMA_CASADI_MAX_SAMPLES``
+  (the three live in :mod:`sma_casadi.limits`, also used by the integrators).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 
 import numpy as np
 
 from ..errors import InputError
+from ..limits import MAX_SAMPLES, check_work, max_samples
 
 __all__ = ["Parser", "HelpFormatter", "add_parameter_options", "parameters_from_args",
            "add_limit_options", "limits_from_args", "add_iteration_option", "number",
@@ -28,9 +29,6 @@ __all__ = ["Parser", "HelpFormatter", "add_parameter_options", "parameters_from_
            "integration_steps", "check_log", "notice_ignored_columns", "parse_assignments",
            "parse_bounds", "parse_list"]
 
-#: Default bound on the samples (or RK4 steps) of one run; ``SMA_CASADI_MAX_SAMPLES``
-#: overrides it.
-MAX_SAMPLES = 10**7
 #: Largest voltage any option or log may ask for [V], whatever the wire: 25× the paper's
 #: 10 V supply. The wire's own bound is tighter: :func:`sma_casadi.stepsize.check_voltage`
 #: refuses a voltage whose steady state would pass 1300 °C (198.6 V on ``paper``,
@@ -159,42 +157,6 @@ def integer(lo=None, hi=None):
     convert.__name__ = "integer"
     convert.expected = expected
     return convert
-
-
-def max_samples() -> int:
-    """The bound on samples per run: ``SMA_CASADI_MAX_SAMPLES`` or :data:`MAX_SAMPLES`."""
-    text = os.environ.get("SMA_CASADI_MAX_SAMPLES")
-    if not text:
-        return MAX_SAMPLES
-    try:
-        value = int(float(text))
-    except ValueError:
-        raise InputError(f"SMA_CASADI_MAX_SAMPLES {text!r}: expected an integer") from None
-    return max(1, value)
-
-
-def check_work(samples: float, what: str, change: str, limit: int | None = None) -> None:
-    """Refuse a run of more than the sample bound, up front.
-
-    Parameters
-    ----------
-    samples : float
-        Samples (or integration steps) the run would take.
-    what : str
-        Which options give it, e.g. ``"--duration 1e9 s at --dt 0.01 s"``.
-    change : str
-        How to reduce it, e.g. ``"lower --duration or raise --dt"``.
-    limit : int, optional
-        A command's own bound (default :func:`max_samples`).
-
-    Raises
-    ------
-    InputError
-    """
-    bound = max_samples() if limit is None else limit
-    if not samples <= bound:
-        raise InputError(f"{what} is {samples:.3g} samples, above the limit of {bound:.3g} "
-                         f"({change}, or set SMA_CASADI_MAX_SAMPLES)")
 
 
 def integration_steps(time, max_step: float) -> float:

@@ -297,8 +297,13 @@ class Outputs:
         InputError
             The file system refused a rename (nothing changed).
         KeyboardInterrupt
-            A signal arrived during the commit (nothing changed).
+            A signal arrived before or during the commit (nothing changed), also
+            one whose exception was lost on the way
+            (:func:`~sma_casadi.cli.signals.interrupt_received`).
         """
+        signum = signals.interrupt_received()
+        if signum is not None:   # a signal whose exception a C extension swallowed
+            raise signals.interruption(signum)
         if only is not None:
             keep = {Path(p) for p in only}
             dropped = [o for o in self._outputs if o.staged not in keep]
@@ -320,13 +325,16 @@ class Outputs:
                         out.target.mkdir()
                         made.append(out.target)
                 for staged, target in pairs:
-                    if os.path.lexists(target):
-                        if not target.is_file():
-                            raise OutputError(f"{target}: exists and is not a regular file")
-                        old = target.parent / staging_name(target, "old")
-                        os.rename(target, old)
-                        moved_aside.append((old, target))
-                    os.rename(staged, target)
+                    try:
+                        if os.path.lexists(target):
+                            if not target.is_file():
+                                raise OutputError(f"{target}: exists and is not a regular file")
+                            old = target.parent / staging_name(target, "old")
+                            os.rename(target, old)
+                            moved_aside.append((old, target))
+                        os.rename(staged, target)
+                    except OSError as err:   # name the output, not its staging file
+                        raise OSError(err.errno, err.strerror, str(target)) from None
                     done.append(target)
                 signals.check()   # an interrupt during the commit undoes it
             except BaseException as err:

@@ -52,6 +52,7 @@ class _State:
     raised = False       # one exception per run: later signals are ignored
     canary = None        # the canary process (see handling)
     canary_signal = None  # the signal that killed it
+    received = None      # the first handled signal delivered to this process
 
 
 def interruption(signum: int) -> KeyboardInterrupt:
@@ -72,6 +73,7 @@ _exception = interruption
 
 
 def _handler(signum, frame):
+    _State.received = _State.received or signum
     if _State.raised:
         return
     if _State.depth:
@@ -132,7 +134,9 @@ def interrupt_received():
     """The signal that hit the process group during the run, if any (else None).
 
     An error raised by a C library whose child was killed by Ctrl-C (a failed
-    compile) reaches the caller before the re-delivered interrupt: the CLI asks
+    compile) reaches the caller before the re-delivered interrupt, and CasADi's
+    bindings turn a :class:`KeyboardInterrupt` raised while they convert arguments
+    into ``NotImplementedError("Wrong number or type of arguments")``: the CLI asks
     this on every error, so that it reports the interruption, not the error.
 
     Returns
@@ -140,6 +144,8 @@ def interrupt_received():
     int or None
         The signal number.
     """
+    if _State.received is not None:   # its exception may have been lost in a C extension
+        return _State.received
     if _State.canary_signal is not None:
         return _State.canary_signal
     canary = _State.canary
@@ -178,7 +184,7 @@ def handling():
         yield
         return
     _State.depth, _State.pending, _State.raised = 0, None, False
-    _State.canary, _State.canary_signal = None, None
+    _State.canary, _State.canary_signal, _State.received = None, None, None
     previous = {s: signal.signal(s, _handler) for s in HANDLED}
     canary, stopping = _start_canary(), threading.Event()
     _State.canary = canary

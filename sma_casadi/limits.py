@@ -1,0 +1,61 @@
+"""Bounded work: the one limit on the samples and RK4 steps of a run.
+
+Every command and the library's integrators refuse, up front and in one line, a run
+that would take more than :func:`max_samples` samples or RK4 steps (the CLI's
+options, a log's gaps, the steps the wire's rates need: :mod:`sma_casadi.stepsize`),
+rather than try to allocate it. The bound is :data:`MAX_SAMPLES`; the environment
+variable ``SMA_CASADI_MAX_SAMPLES`` raises or lowers it.
+"""
+
+from __future__ import annotations
+
+import os
+
+from .errors import InputError
+
+__all__ = ["MAX_SAMPLES", "max_samples", "check_work"]
+
+#: Default bound on the samples (or RK4 steps) of one run; ``SMA_CASADI_MAX_SAMPLES``
+#: overrides it.
+MAX_SAMPLES = 10**7
+
+
+def max_samples() -> int:
+    """The bound on samples per run: ``SMA_CASADI_MAX_SAMPLES`` or :data:`MAX_SAMPLES`.
+
+    Returns
+    -------
+    int
+    """
+    text = os.environ.get("SMA_CASADI_MAX_SAMPLES")
+    if not text:
+        return MAX_SAMPLES
+    try:
+        value = int(float(text))
+    except (ValueError, OverflowError):
+        raise InputError(f"SMA_CASADI_MAX_SAMPLES {text!r}: expected an integer") from None
+    return max(1, value)
+
+
+def check_work(samples: float, what: str, change: str, limit: int | None = None) -> None:
+    """Refuse a run of more than the sample bound, up front.
+
+    Parameters
+    ----------
+    samples : float
+        Samples (or integration steps) the run would take.
+    what : str
+        Which options give it, e.g. ``"--duration 1e9 s at --dt 0.01 s"``.
+    change : str
+        How to reduce it, e.g. ``"lower --duration or raise --dt"``.
+    limit : int, optional
+        A command's own bound (default :func:`max_samples`).
+
+    Raises
+    ------
+    InputError
+    """
+    bound = max_samples() if limit is None else limit
+    if not samples <= bound:
+        raise InputError(f"{what} is {samples:.3g} samples, above the limit of {bound:.3g} "
+                         f"({change}, or set SMA_CASADI_MAX_SAMPLES)")
