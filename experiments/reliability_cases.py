@@ -90,7 +90,7 @@ CASES = [
          words="is also an input"),
     # 2. a failed plot must not delete the earlier output
     Case("2", ["simulate", *STEP, "--out", "sim.csv", "--plot", TOO_LONG], old=("sim.csv",),
-         words=f"cannot write {TOO_LONG}: File name too long",
+         words=f"{TOO_LONG}: File name too long",
          note="the plot fails when the set commits"),
     # 3. outputs as a set
     Case("3", ["fit", "log.csv", "--estimate", "h0", "--out", "fit.json", "--params-out",

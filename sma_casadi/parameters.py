@@ -241,6 +241,18 @@ class Parameters:
                                  " the heating curve lies above the cooling curve")
         if self.convection(self.ambient_temperature) <= 0:
             raise ParameterError("convection h(T) = h0 + h1 T + h2 T² must be positive at ambient")
+        derived = {"wire_length": lambda: self.wire_length,
+                   "heat_capacity": lambda: self.heat_capacity,
+                   "resistance": lambda: self.rho_martensite * self.wire_length**2 / self.volume}
+        for name, compute in derived.items():
+            try:
+                value = compute()
+            except OverflowError:   # float ** raises where * gives inf
+                value = math.inf
+            if not (math.isfinite(value) and value > 0):
+                raise ParameterError(f"derived {name} = {value:g} must be positive and finite "
+                                     "(check density, specific_heat, volume, surface_area and the "
+                                     "resistivities)")
         if self.stroke >= self.wire_length:
             raise ParameterError(f"stroke ({self.stroke} m) must be shorter than the wire "
                                  f"({self.wire_length:.4g} m)")
