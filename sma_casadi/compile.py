@@ -29,7 +29,8 @@ __all__ = ["find_c_compiler", "jit_options", "compiled", "LIBM_GAPS", "libm_gap_
 #: implementation in ``sma_casadi/csrc/<name>.c`` that reproduces CasADi's numerics (so C
 #: and Python agree). ``erfinv``: casadi/core/calculus.hpp, a rational first guess,
 #: polished by two Newton steps except in the lower tail (as CasADi does: its erfinv is
-#: not odd there). Each file defines ``sma_casadi_<name>`` and ``#define``s the bare name.
+#: not odd there). Each file defines ``sma_casadi_<name>`` and
+#: maps the bare name to it with ``#define``.
 LIBM_GAPS = ("erfinv",)
 
 _JIT_DIR: str | None = None

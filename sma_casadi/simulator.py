@@ -107,7 +107,8 @@ def refine_grid(time: np.ndarray, max_step: float):
         More RK4 steps than :func:`sma_casadi.limits.max_samples`.
     """
     dt = np.diff(np.asarray(time, dtype=float))
-    counts = np.maximum(1.0, np.ceil(dt / max_step - 1e-9))
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):   # refused below
+        counts = np.maximum(1.0, np.ceil(dt / max_step - 1e-9))
     check_work(float(counts.sum()), f"{dt.sum():.3g} s at RK4 steps down to "
                f"{np.min(max_step):.3g} s", "shorten the run, lower the voltage or check the "
                "wire's parameters")
