@@ -6,6 +6,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -19,7 +21,9 @@ from sma_casadi.stepsize import check_voltage, max_voltage, substeps_for  # noqa
 MODEL = SMAModel()
 SAMPLE_TIME = 0.01
 PRESETS = {name: preset(name) for name in ("paper", "flexinol_381um")}
-PROPERTY = settings(max_examples=60, deadline=None, derandomize=True)
+#: SMA_FUZZ_EXAMPLES (as in test_fuzz.py) raises the examples for a longer run.
+PROPERTY = settings(max_examples=int(os.environ.get("SMA_FUZZ_EXAMPLES", "60")), deadline=None,
+                    derandomize=True)
 
 
 def step(params, temperature, xi, voltage):
