@@ -123,7 +123,7 @@ class EstimationResult(DataFrameMixin):
         -------
         matplotlib.figure.Figure
         """
-        from ..graphics import REFERENCE_STYLE, new_figure, save_figure
+        from ..graphics import REFERENCE_STYLE, finish_figure, new_figure
 
         fig, axes = new_figure(4, 1, for_file=path is not None, sharex=True, figsize=(8, 8.2))
         panels = [("temperature_C", "temperature [°C]"),
@@ -144,12 +144,7 @@ class EstimationResult(DataFrameMixin):
         axes[3].set_ylabel("voltage [V]")
         axes[3].set_xlabel("time [s]")
         axes[3].grid(True, alpha=0.3)
-        if title:
-            fig.suptitle(title)
-        fig.tight_layout()
-        if path is not None:
-            save_figure(fig, path)
-        return fig
+        return finish_figure(fig, path, title)
 
 
 class EstimateRecorder:
