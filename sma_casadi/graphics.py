@@ -14,7 +14,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["plot_signals", "save_figure", "new_figure", "series_styles", "limit_line",
+__all__ = ["plot_signals", "save_figure", "finish_figure", "new_figure", "series_styles",
+           "limit_line",
            "REFERENCE_STYLE", "REFERENCE_LABEL", "LIMIT_STYLE"]
 
 #: The label that gets :data:`REFERENCE_STYLE` in :func:`series_styles`.
@@ -108,7 +109,7 @@ def limit_line(ax, value: float, label: str = "tmax"):
 
 
 def save_figure(fig, path) -> Path:
-    """Save a figure as PNG through a temporary file (never half-written).
+    """Save a figure as PNG, never half-written (:func:`sma_casadi.data.atomic_write`).
 
     Parameters
     ----------
@@ -121,23 +122,35 @@ def save_figure(fig, path) -> Path:
     -------
     Path
     """
-    import os
-    import tempfile
+    from .data import atomic_write
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    from .data import new_file_mode
+    return atomic_write(path, lambda temporary: fig.savefig(temporary, format="png", dpi=110,
+                                                            bbox_inches="tight"))
 
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-        os.chmod(tmp, new_file_mode(path))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+
+def finish_figure(fig, path=None, title=None):
+    """The end of every figure: its title, a tight layout, and the PNG if asked for.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure.
+    path : str or Path, optional
+        Save as PNG there (:func:`save_figure`).
+    title : str, optional
+        Figure title (``suptitle``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        ``fig``.
+    """
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    if path is not None:
+        save_figure(fig, path)
+    return fig
 
 
 def plot_signals(time, panels, path=None, title=None, figsize=None, limits=None):
@@ -187,9 +200,4 @@ def plot_signals(time, panels, path=None, title=None, figsize=None, limits=None)
         if entries > 1:
             ax.legend(loc="best", fontsize=8)
     axes[-1, 0].set_xlabel("time [s]")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    if path is not None:
-        save_figure(fig, path)
-    return fig
+    return finish_figure(fig, path, title)
