@@ -16,6 +16,7 @@ from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from sma_casadi import SMAModel, preset  # noqa: E402
+from sma_casadi.hysteresis import major_curves  # noqa: E402
 from sma_casadi.stepsize import check_voltage, max_voltage, substeps_for  # noqa: E402
 
 MODEL = SMAModel()
@@ -68,11 +69,17 @@ def test_voltage_beyond_the_melting_bound_is_refused_in_one_line():
 
 @PROPERTY
 @given(name=st.sampled_from(sorted(PRESETS)), temperature=st.floats(-40, 400),
-       xi=st.floats(0, 1), fraction=st.floats(0, 1))
-def test_the_chosen_step_is_converged(name, temperature, xi, fraction):
+       position=st.floats(0, 1), fraction=st.floats(0, 1))
+def test_the_chosen_step_is_converged(name, temperature, position, fraction):
     # Halving the chosen step moves the state by little: the step resolves ξ through
-    # the transformation band and T through the stiff hot end.
+    # the transformation band and T through the stiff hot end. The states are those the
+    # model can reach: inside the band ξ_C(T) ≤ ξ ≤ ξ_H(T), which is forward-invariant
+    # (a state outside it, e.g. ξ = 0 at 0 °C, sits on the clamp's kink, where RK4
+    # converges only to first order).
     params = PRESETS[name]
+    xi_heat, xi_cool = (float(x) for x in major_curves(
+        temperature, params.mu_plus, params.sigma_plus, params.mu_minus, params.sigma_minus))
+    xi = xi_cool + position * (xi_heat - xi_cool)
     voltage = fraction * max_voltage(params)
     n = substeps_for(params, SAMPLE_TIME, MODEL.settings.max_step, voltage, temperature)
     theta = params.to_vector()
