@@ -49,11 +49,13 @@ def _build(problem, segment: float, sigma: dict):
             if e.time[k] - e.time[cuts[-1]] >= segment - 1e-12 and k < n - 1:
                 cuts.append(k)
         cuts.append(n - 1)
-        t0 = e.initial_temperature
-        if problem.fit_initial:
-            t0_sym = u[n_z + len(problem.offset_keys) + i]
+        slot = problem.t0_slots[i]
+        if slot is not None:
+            t0_sym = u[n_z + len(problem.offset_keys) + slot]
             xa0 = fun["initial"](z, scale, base, t0_sym, 1.0)
         else:
+            given = problem.t0_given[i]
+            t0 = given[0] if given is not None else e.initial_temperature
             xa0 = fun["initial"](z, scale, base, 0.0 if t0 is None else t0,
                                  0.0 if t0 is None else 1.0)
         x_start = xa0[:2]
@@ -168,10 +170,16 @@ def solve_multiple_shooting(problem, settings) -> FitSolution:
             sigma = estimated_sigma(problem, u, settings.sigma)
     if status == "failed":
         return FitSolution("failed", message, None, math.nan, 0, {}, None, starts=1,
-                           reached_best=0, start_costs=[None])
+                           reached_best=0, start_costs=[None],
+                           start_runs=[{"start": 1, "cost": None,
+                                        "iterations": total_iterations, "status": "failed",
+                                        "message": message}])
     # the weighted Jacobian of the continuous trajectory: the single-shooting one
     r_w, jac_w = weighted_residuals(problem, sigma)(u, True)
     cost = 0.5 * float(r_w @ r_w)
     cost = cost if math.isfinite(cost) else math.nan
     return FitSolution(status, message, u, cost, total_iterations, sigma, jac_w, starts=1,
-                       reached_best=1, start_costs=[cost])
+                       reached_best=1, start_costs=[cost],
+                       start_runs=[{"start": 1, "cost": cost if math.isfinite(cost) else None,
+                                    "iterations": total_iterations, "status": status,
+                                    "message": message}])

@@ -7,15 +7,21 @@ Unknowns ``u = (z, offsets)``: ``z`` the estimated canonical parameters divided 
 their scale (so that ``z ≈ 1``), then one additive offset per experiment and
 offset channel (CSV units, e.g. mm).
 
-Initial state of every experiment: the temperature of the first sample where
-``temperature_C`` is measured, else the ambient temperature; the martensite
-fraction on the major heating curve at that temperature, ξ0 = 1 − h+(T0), which
-is fully martensitic (ξ0 = 1) for a wire starting cold.
+Initial state of every experiment: a given T0 (``FitSettings.initial_temperatures``
+or the log's ``# initial_temperature_C:`` comment), else the temperature of the
+first sample where ``temperature_C`` is measured, else the ambient temperature; the
+martensite fraction on the major heating curve at that temperature,
+ξ0 = 1 − h+(T0), which is fully martensitic (ξ0 = 1) for a wire starting cold.
+With ``initial_temperature="estimate"`` (``"shared"``) the logs without a given T0
+get one T0 unknown each (one for all), bounded by
+``FitSettings.initial_temperature_bounds``.
 """
 
 from __future__ import annotations
 
+import math
 import warnings
+from dataclasses import replace
 
 import numpy as np
 
@@ -35,8 +41,15 @@ from .inputs import (
 from .integration import SamplingGrid, model_functions
 from .noise import data_noise
 from .settings import FitSettings
+from .stepchoice import auto_max_step
 
-__all__ = ["FitProblem", "ExperimentData", "FitInputError", "parse_names"]
+#: A log "starts at rest" when its voltage is 0 over its first this many samples (at least).
+REST_SAMPLES = 5
+#: |T0 − ambient| [°C] above which an estimated T0 of a log at rest is warned about.
+REST_TOLERANCE = 10.0
+
+__all__ = ["FitProblem", "ExperimentData", "FitInputError", "parse_names",
+           "log_initial_temperature", "baseline_length", "starts_at_rest"]
 
 
 class FitProblem:
@@ -72,7 +85,9 @@ class FitProblem:
     offset_keys : list of (str, str)
         ``(experiment name, channel)`` of each offset unknown.
     fit_initial : bool
-        Whether the initial temperature of each experiment is an unknown.
+        Whether some initial temperature is an unknown.
+    t0_slots : list of int or None
+        Per experiment, the index of its T0 unknown (``None``: T0 given or first sample).
     layout : list of (int, str, slice)
         ``(experiment index, channel, slice of the residual vector)``.
     n_residuals : int
@@ -109,13 +124,17 @@ class FitProblem:
         self.estimate = list(estimate)
         self.est_index = tuple(names.index(n) for n in self.estimate)
         self.base_vector = np.asarray(base.to_vector(), dtype=float)
-        if settings.initial_temperature not in ("first", "estimate"):
-            raise FitInputError("initial_temperature must be 'first' or 'estimate', got "
-                                f"{settings.initial_temperature!r}")
-        self.fit_initial = settings.initial_temperature == "estimate"
+        if settings.initial_temperature not in ("first", "estimate", "shared"):
+            raise FitInputError("initial_temperature must be 'first', 'estimate' or 'shared', "
+                                f"got {settings.initial_temperature!r}")
         self._setup_channels(logs)
+        self._setup_initial(logs)
         self._setup_bounds()
         self.model_settings = settings.model_settings()
+        if settings.automatic_step:
+            self.model_settings = replace(self.model_settings, max_step=auto_max_step(
+                base, [e.time for e in self.experiments],
+                [e.voltage for e in self.experiments]))
         self.max_step = self.model_settings.max_step
         if not self.max_step > 0:
             raise FitInputError(f"max_step must be positive, got {self.max_step}")
@@ -147,12 +166,47 @@ class FitProblem:
                     start += n
         self.n_residuals = start
 
+    def _setup_initial(self, logs):
+        """Given T0s (settings, then the logs' comments) and the slots of estimated ones."""
+        given = dict(self.settings.initial_temperatures)
+        names = [e.name for e in self.experiments]
+        unknown = [n for n in given if n not in names]
+        if unknown:
+            raise FitInputError(f"--initial-temperature: no log named {', '.join(unknown)} "
+                                f"(logs: {', '.join(names)})")
+        self.t0_given = []
+        for e, log in zip(self.experiments, logs, strict=True):
+            value, source = given.get(e.name), "given"
+            if value is None:
+                value, source = log_initial_temperature(log), "comment"
+            if value is not None and not (math.isfinite(value) and -100.0 < value < 1300.0):
+                raise FitInputError(f"{log.path}: initial temperature {value!r} °C is not a "
+                                    "temperature")
+            self.t0_given.append(None if value is None else (float(value), source))
+        mode = self.settings.initial_temperature
+        self.t0_slots = [None] * len(self.experiments)
+        free = [i for i, g in enumerate(self.t0_given) if g is None]
+        if mode == "estimate":
+            for k, i in enumerate(free):
+                self.t0_slots[i] = k
+        elif mode == "shared" and free:
+            for i in free:
+                self.t0_slots[i] = 0
+        self.fit_initial = any(s is not None for s in self.t0_slots)
+        amb = self.base.ambient_temperature
+        bounds = self.settings.initial_temperature_bounds or (amb - 5.0, amb + 60.0)
+        lo, hi = float(bounds[0]), float(bounds[1])
+        if not lo < hi:
+            raise FitInputError(f"--initial-temperature-bounds: {lo:g}:{hi:g} is empty")
+        self.t0_bounds = (lo, hi)
+        self.rest = [starts_at_rest(log) for log in logs]
+
     def _setup_bounds(self):
         self.scale, lo, hi, self.bounds = search_bounds(self.estimate, self.base,
                                                         self.settings.bounds)
-        n_nuisance = len(self.offset_keys) + self.n_initial
-        self.lower = np.r_[lo, np.full(n_nuisance, -np.inf)]
-        self.upper = np.r_[hi, np.full(n_nuisance, np.inf)]
+        n_off = len(self.offset_keys)
+        self.lower = np.r_[lo, np.full(n_off, -np.inf), np.full(self.n_initial, self.t0_bounds[0])]
+        self.upper = np.r_[hi, np.full(n_off, np.inf), np.full(self.n_initial, self.t0_bounds[1])]
 
     # -- unknowns ----------------------------------------------------------------------------
     @property
@@ -162,8 +216,9 @@ class FitProblem:
 
     @property
     def n_initial(self) -> int:
-        """Number of estimated initial temperatures (one per experiment, or none)."""
-        return len(self.experiments) if self.fit_initial else 0
+        """Number of estimated initial temperatures (per log without a given T0, one, or none)."""
+        slots = [s for s in self.t0_slots if s is not None]
+        return max(slots) + 1 if slots else 0
 
     @property
     def n_unknowns(self) -> int:
@@ -171,7 +226,7 @@ class FitProblem:
         return self.n_z + len(self.offset_keys) + self.n_initial
 
     def initial_guess(self, index: int) -> float:
-        """First measured temperature of an experiment, else the (base) ambient.
+        """T0 of an experiment without estimation: given, else first measured, else ambient.
 
         Parameters
         ----------
@@ -183,11 +238,37 @@ class FitProblem:
         float
             T0 [°C].
         """
+        if self.t0_given[index] is not None:
+            return self.t0_given[index][0]
         t0 = self.experiments[index].initial_temperature
         return self.base.ambient_temperature if t0 is None else t0
 
+    def initial_start(self) -> np.ndarray:
+        """Start values of the T0 unknowns (the first experiment's guess of each, in bounds).
+
+        Returns
+        -------
+        ndarray
+            ``(n_initial,)`` [°C].
+        """
+        start = np.zeros(self.n_initial)
+        for i in reversed(range(len(self.experiments))):
+            if self.t0_slots[i] is not None:
+                start[self.t0_slots[i]] = self.initial_guess(i)
+        return np.clip(start, *self.t0_bounds)
+
+    def initial_slots(self) -> dict:
+        """``{experiment: index of its T0 unknown}`` for the estimated ones.
+
+        Returns
+        -------
+        dict of str to int
+        """
+        return {e.name: s for e, s in zip(self.experiments, self.t0_slots, strict=True)
+                if s is not None}
+
     def initial_temperatures(self, u) -> dict:
-        """``{experiment: T0}`` estimated (empty unless ``initial_temperature="estimate"``).
+        """``{experiment: T0}`` estimated (empty unless T0 is estimated).
 
         Parameters
         ----------
@@ -199,8 +280,59 @@ class FitProblem:
         dict of str to float
         """
         first = self.n_z + len(self.offset_keys)
-        return {e.name: float(u[first + i]) for i, e in enumerate(self.experiments)
-                if self.fit_initial}
+        return {name: float(u[first + s]) for name, s in self.initial_slots().items()}
+
+    def initial_temperature_report(self, u) -> list:
+        """Per experiment, ``(T0 used [°C], source)``.
+
+        Sources: ``estimated``, ``given`` (option), ``comment`` (the log's
+        ``# initial_temperature_C:``), ``first sample`` (temperature_C), ``ambient``.
+
+        Parameters
+        ----------
+        u : ndarray
+            Unknowns.
+
+        Returns
+        -------
+        list of (float, str)
+        """
+        first = self.n_z + len(self.offset_keys)
+        out = []
+        for i, e in enumerate(self.experiments):
+            if self.t0_slots[i] is not None:
+                out.append((float(u[first + self.t0_slots[i]]), "estimated"))
+            elif self.t0_given[i] is not None:
+                out.append(self.t0_given[i])
+            elif e.initial_temperature is not None:
+                out.append((e.initial_temperature, "first sample"))
+            else:
+                out.append((float(self.base.ambient_temperature), "ambient"))
+        return out
+
+    def initial_state_warnings(self, u) -> list[str]:
+        """Warnings for logs that start at rest but got an estimated T0 far from ambient.
+
+        Parameters
+        ----------
+        u : ndarray
+            Unknowns at the optimum.
+
+        Returns
+        -------
+        list of str
+        """
+        amb = float(self.parameters(u).ambient_temperature)
+        out = []
+        for (t0, source), e, rest in zip(self.initial_temperature_report(u), self.experiments,
+                                         self.rest, strict=True):
+            if source == "estimated" and rest and abs(t0 - amb) > REST_TOLERANCE:
+                out.append(f"{e.name} starts at rest (0 V and a steady position over its first "
+                           f"samples) but its estimated T0 = {t0:.4g} °C is {t0 - amb:+.3g} °C "
+                           f"from the ambient {amb:.4g} °C: a wire at rest is near ambient; "
+                           "give T0 (# initial_temperature_C: comment or --initial-temperature "
+                           "LOG=T) or narrow --initial-temperature-bounds")
+        return out
 
     def start_vector(self, values: dict | None = None) -> np.ndarray:
         """Unknowns for the base values (or ``values``), offsets from a linear fit to them.
@@ -216,8 +348,7 @@ class FitProblem:
             ``u``.
         """
         z = np.asarray([(values or {}).get(n, getattr(self.base, n)) for n in self.estimate])
-        u = np.r_[z / self.scale, np.zeros(len(self.offset_keys)),
-                  [self.initial_guess(i) for i in range(self.n_initial)]]
+        u = np.r_[z / self.scale, np.zeros(len(self.offset_keys)), self.initial_start()]
         if self.offset_keys:
             u = self.best_offsets(u)
         return u
@@ -295,9 +426,12 @@ class FitProblem:
         return (np.asarray(u[: self.n_z], float), self.scale, self.base_vector)
 
     def _initial(self, e: ExperimentData, z, scale, base, u=None):
+        index = self.experiments.index(e)
         t0 = e.initial_temperature
-        if self.fit_initial:
-            t0 = float(u[self.n_z + len(self.offset_keys) + self.experiments.index(e)])
+        if self.t0_given[index] is not None:
+            t0 = self.t0_given[index][0]
+        if self.t0_slots[index] is not None:
+            t0 = float(u[self.n_z + len(self.offset_keys) + self.t0_slots[index]])
         return np.asarray(self.functions["initial"](z, scale, base, 0.0 if t0 is None else t0,
                                                     0.0 if t0 is None else 1.0)).ravel()
 
@@ -367,9 +501,9 @@ class FitProblem:
             if jacobian:
                 rows = 5 + 5 * np.arange(self.n_z) + row
                 jac[sl, : self.n_z] = out[np.ix_(rows, idx)].T
-                if self.fit_initial:
-                    jac[sl, self.n_z + len(self.offset_keys) + i] = out[5 + 5 * self.n_z + row,
-                                                                        idx]
+                if self.t0_slots[i] is not None:
+                    jac[sl, self.n_z + len(self.offset_keys) + self.t0_slots[i]] = out[
+                        5 + 5 * self.n_z + row, idx]
                 if key in offsets:
                     jac[sl, self.n_z + self.offset_keys.index(key)] = 1.0
         return (r, jac) if jacobian else r
@@ -456,3 +590,84 @@ class FitProblem:
         dict of str to float
         """
         return data_noise(self.experiments, self.channels)
+
+
+def log_initial_temperature(log) -> float | None:
+    """A log's given initial temperature: ``log.initial_temperature`` or its comment.
+
+    Parameters
+    ----------
+    log : ExperimentLog
+        The log (``# initial_temperature_C: 31.5`` is kept in ``meta``).
+
+    Returns
+    -------
+    float or None
+        [°C]; ``None`` when not given.
+
+    Raises
+    ------
+    FitInputError
+        The comment is not a number.
+    """
+    value = getattr(log, "initial_temperature", None)
+    if value is not None:
+        return float(value)
+    text = getattr(log, "meta", {}).get("initial_temperature_C")
+    if text is None:
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise FitInputError(f"{log.path}: initial_temperature_C comment {text!r} is not a "
+                            "number") from None
+
+
+def baseline_length(voltage) -> int:
+    """Samples before the input first changes (the whole log when it never does).
+
+    Parameters
+    ----------
+    voltage : ndarray
+        Input of a log [V].
+
+    Returns
+    -------
+    int
+    """
+    v = np.asarray(voltage, dtype=float)
+    if len(v) == 0:
+        return 0
+    changed = np.flatnonzero(v != v[0])
+    return int(changed[0]) if len(changed) else len(v)
+
+
+def starts_at_rest(log) -> bool:
+    """Whether a log starts at rest: 0 V over its first samples and a steady position.
+
+    At rest: the voltage is 0 before it first changes, for at least
+    :data:`REST_SAMPLES` samples, and where ``position_mm`` is measured there its
+    range over those samples is below 0.05 mm plus six times its sample-to-sample
+    noise (√(mean Δy²/2)).
+
+    Parameters
+    ----------
+    log : ExperimentLog
+        The log.
+
+    Returns
+    -------
+    bool
+    """
+    n = baseline_length(log.voltage)
+    if n < REST_SAMPLES or float(np.asarray(log.voltage, float)[0]) != 0.0:
+        return False
+    pos = log.channels.get("position_mm")
+    if pos is None:
+        return True
+    y = np.asarray(pos, dtype=float)[:n]
+    y = y[np.isfinite(y)]
+    if len(y) < 2:
+        return True
+    noise = math.sqrt(float(np.mean(np.diff(y) ** 2)) / 2.0)
+    return float(np.ptp(y)) <= 0.05 + 6.0 * noise

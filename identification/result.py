@@ -13,6 +13,7 @@ from sma_casadi.model import OUTPUT_NAMES
 from sma_casadi.parameters import Parameters, save_parameters
 
 from .plots import CHANNEL_LABELS, plot_measured_vs_model
+from .report import ResidualReport, residual_report
 from .solution import FitSolution
 from .uncertainty import at_bound, fisher_uncertainty
 
@@ -25,6 +26,13 @@ def _num(x):
         return None
     x = float(x)
     return x if math.isfinite(x) else None
+
+
+def _robust(entry: dict, source: dict) -> dict:
+    """``entry`` with ``std_robust`` from ``source`` when it has one."""
+    if "std_robust" in source:
+        entry["std_robust"] = _num(source["std_robust"])
+    return entry
 
 
 class FitResult:
@@ -61,7 +69,13 @@ class FitResult:
     initial_temperatures : dict
         ``{experiment: {"value", "std"}}`` when T0 is estimated (else empty).
     starts : dict
-        ``{"n", "reached_best", "costs"}`` of the multi-start.
+        ``{"n", "reached_best", "costs", "runs"}`` of the multi-start; ``runs`` holds
+        per start ``{"start", "cost", "iterations", "status", "message"}``.
+    std_robust : dict of str to float
+        Block-sandwich std per estimated parameter (honest when the residuals are
+        structured; :mod:`identification.report`).
+    report : ResidualReport or None
+        Residual diagnostics, robust std, RMSE per log, information criteria.
     uncertainty : Uncertainty
         Covariance, correlation, condition number, weakest direction.
     warnings : list of str
@@ -82,7 +96,9 @@ class FitResult:
     at_bound : list of bool
         Per estimated parameter (empty when the fit failed).
     starts : dict
-        ``{"n", "reached_best", "costs"}``.
+        ``{"n", "reached_best", "costs", "runs"}``.
+    report : ResidualReport, optional
+        Residual diagnostics and robust uncertainty (:func:`~identification.report.residual_report`).
 
     Notes
     -----
@@ -91,7 +107,7 @@ class FitResult:
     """
 
     def __init__(self, problem, u, status, message, cost, iterations, sigma, uncertainty,
-                 at_bound, starts, wall_time):
+                 at_bound, starts, wall_time, report: ResidualReport | None = None):
         self.problem = problem
         self.u = np.asarray(u, float)
         self.status = status
@@ -103,7 +119,9 @@ class FitResult:
         self.start = {n: float(getattr(problem.base, n)) for n in self.estimate}
         self.sigma = dict(sigma or {})
         self.uncertainty = uncertainty
-        self.starts = starts
+        self.starts = dict(starts)
+        self.starts.setdefault("runs", [])
+        self.report = report
         self.validation = None
         self.profiles = []
         n_z = problem.n_z
@@ -120,9 +138,10 @@ class FitResult:
                 self.offsets.setdefault(name, {})[channel] = {"value": value,
                                                               "std": float(off_std[k])}
             n_off = len(problem.offset_keys)
+            slots = problem.initial_slots()
             self.initial_temperatures = {
-                name: {"value": value, "std": float(off_std[n_off + k])}
-                for k, (name, value) in enumerate(problem.initial_temperatures(self.u).items())}
+                name: {"value": value, "std": float(off_std[n_off + slots[name]])}
+                for name, value in problem.initial_temperatures(self.u).items()}
         else:
             self.values = dict(self.start)
             self.std = dict.fromkeys(self.estimate, math.nan)
@@ -131,6 +150,21 @@ class FitResult:
             self.rmse = {}
             self.offsets = {}
             self.initial_temperatures = {}
+        self.std_robust = dict.fromkeys(self.estimate, math.nan)
+        if report is not None:
+            for j, n in enumerate(self.estimate):
+                # a direction the Fisher information cannot resolve has no robust std either
+                if math.isfinite(self.std[n]):
+                    self.std_robust[n] = float(report.robust_std[j])
+            self.warnings = list(report.warnings) + self.warnings
+            n_off = len(problem.offset_keys)
+            rob = report.robust_nuisance_std
+            for k, (name, channel) in enumerate(problem.offset_keys):
+                self.offsets[name][channel]["std_robust"] = float(rob[k])
+            slots = problem.initial_slots()
+            for name, d in self.initial_temperatures.items():
+                d["std_robust"] = float(rob[n_off + slots[name]])
+        self.warnings += problem.initial_state_warnings(self.u)
         if status == "max_iterations":
             self.warnings.append(f"the solver stopped after {self.iterations} iterations without "
                                  "converging: raise max_iterations or improve the start")
@@ -154,7 +188,8 @@ class FitResult:
             :meth:`failed` when the solver failed.
         """
         if not solution.ok:
-            return cls.failed(problem, solution.message, solution.starts, wall_time)
+            return cls.failed(problem, solution.message, solution.starts, wall_time,
+                              solution.start_runs)
         u = solution.u
         n_z = problem.n_z
         flags = at_bound(u, problem.lower, problem.upper, n_z)
@@ -163,15 +198,18 @@ class FitResult:
                                  problem.scale * u[:n_z], flags, problem.channels,
                                  correlation_threshold=settings.correlation_threshold,
                                  condition_threshold=settings.condition_threshold)
+        estimated = sum(1 for c in problem.channels if c not in settings.sigma)
+        report = residual_report(problem, u, solution.sigma, solution.jacobian, estimated)
         return cls(problem=problem, u=u, status=solution.status, message=solution.message,
                    cost=solution.cost, iterations=solution.iterations, sigma=solution.sigma,
                    uncertainty=unc, at_bound=flags,
                    starts={"n": solution.starts, "reached_best": solution.reached_best,
-                           "costs": solution.start_costs},
-                   wall_time=wall_time)
+                           "costs": solution.start_costs, "runs": solution.start_runs},
+                   wall_time=wall_time, report=report)
 
     @classmethod
-    def failed(cls, problem, reason: str, starts: int, wall_time: float) -> FitResult:
+    def failed(cls, problem, reason: str, starts: int, wall_time: float,
+               runs: list | None = None) -> FitResult:
         """A result for a fit whose solver failed (``status == "failed"``).
 
         Parameters
@@ -184,6 +222,8 @@ class FitResult:
             Number of starts tried.
         wall_time : float
             Duration of the fit [s].
+        runs : list of dict, optional
+            Per start ``{"start", "cost", "iterations", "status", "message"}``.
 
         Returns
         -------
@@ -191,10 +231,10 @@ class FitResult:
             Values at their start, no uncertainty.
         """
         z = np.asarray([getattr(problem.base, n) for n in problem.estimate]) / problem.scale
-        u = np.r_[z, np.zeros(len(problem.offset_keys)),
-                  [problem.initial_guess(i) for i in range(problem.n_initial)]]
+        u = np.r_[z, np.zeros(len(problem.offset_keys)), problem.initial_start()]
         return cls(problem, u, "failed", reason, math.nan, 0, {}, None, [],
-                   {"n": starts, "reached_best": 0, "costs": [None] * starts}, wall_time)
+                   {"n": starts, "reached_best": 0, "costs": [None] * starts,
+                    "runs": list(runs or [])}, wall_time)
 
     # -------------------------------------------------------------------------------------
     @property
@@ -216,20 +256,41 @@ class FitResult:
         return dict(zip(self.estimate, self.uncertainty.ci95(list(self.values.values())),
                         strict=True))
 
+    def ci95_robust(self) -> dict:
+        """95 % intervals ``value ± 1.96 std_robust`` (``None`` where not available)."""
+        from .uncertainty import Z95
+
+        out = {}
+        for n in self.estimate:
+            s = self.std_robust[n]
+            v = self.values[n]
+            out[n] = [v - Z95 * s, v + Z95 * s] if math.isfinite(s) else None
+        return out
+
     def to_json(self) -> dict:
         """The FIT.json document (DESIGN.md), plus diagnostic keys.
 
         The design's keys are ``status, cost, iterations, wall_time_s, parameters,
         fixed, correlation, channels``. Added: ``message`` (the solver's reason),
         ``warnings``, ``offsets`` (per experiment), ``starts``, ``identifiability``,
-        ``experiments`` and, when computed, ``validation`` and ``profiles``.
+        ``experiments`` and, when computed, ``validation`` and ``profiles``; then
+        per parameter ``std_robust`` and ``ci95_robust`` (block sandwich), per
+        experiment ``rmse`` (train, per channel) and the initial temperature used,
+        ``residuals`` (whiteness per log and channel), ``information_criteria``,
+        ``starts["runs"]`` (every start's cost, iterations, status and reason) and
+        ``max_step_s`` (the RK4 step used).
         Non-finite numbers (e.g. the std of a parameter the data cannot
         determine) are written as ``null``.
         """
         ci = self.ci95()
+        ci_r = self.ci95_robust()
         params = {n: {"value": _num(self.values[n]), "std": _num(self.std[n]),
                       "ci95": None if ci[n] is None else [_num(ci[n][0]), _num(ci[n][1])],
-                      "at_bound": bool(self.at_bound[n])} for n in self.estimate}
+                      "at_bound": bool(self.at_bound[n]),
+                      "std_robust": _num(self.std_robust[n]),
+                      "ci95_robust": None if ci_r[n] is None else [_num(ci_r[n][0]),
+                                                                   _num(ci_r[n][1])]}
+                  for n in self.estimate}
         fixed = {n: float(v) for n, v in self.problem.base.to_dict().items()
                  if n not in self.estimate}
         if self.uncertainty is not None:
@@ -248,12 +309,15 @@ class FitResult:
                          for c in self.problem.channels},
             "message": self.message,
             "warnings": list(self.warnings),
-            "offsets": {e: {c: {"value": _num(d["value"]), "std": _num(d["std"])}
+            "offsets": {e: {c: _robust({"value": _num(d["value"]), "std": _num(d["std"])}, d)
                             for c, d in chans.items()} for e, chans in self.offsets.items()},
-            "initial_temperatures": {e: {"value": _num(d["value"]), "std": _num(d["std"])}
+            "initial_temperatures": {e: _robust({"value": _num(d["value"]),
+                                                 "std": _num(d["std"])}, d)
                                      for e, d in self.initial_temperatures.items()},
             "starts": {"n": self.starts["n"], "reached_best": self.starts["reached_best"],
-                       "costs": [_num(c) for c in self.starts["costs"]]},
+                       "costs": [_num(c) for c in self.starts["costs"]],
+                       "runs": [dict(run, cost=_num(run["cost"]))
+                                for run in self.starts["runs"]]},
             "identifiability": None if self.uncertainty is None else {
                 "identifiable": bool(self.uncertainty.identifiable),
                 "condition_number": _num(self.uncertainty.condition_number),
@@ -266,6 +330,17 @@ class FitResult:
                                                        else None)}
                             for e in self.problem.experiments],
         }
+        t0_used = self.problem.initial_temperature_report(self.u)
+        for i, entry in enumerate(doc["experiments"]):
+            if self.report is not None:
+                entry["rmse"] = {c: _num(v) for c, v in self.report.experiment_rmse[i].items()}
+            entry["T0_C"] = _num(t0_used[i][0])
+            entry["T0_source"] = t0_used[i][1]
+        if self.report is not None:
+            doc["residuals"] = [d.to_dict() for d in self.report.diagnostics]
+            doc["information_criteria"] = {k: _num(v) if isinstance(v, float) else v
+                                           for k, v in self.report.information_criteria.items()}
+        doc["max_step_s"] = float(self.problem.max_step)
         if self.validation is not None:
             doc["validation"] = self.validation.to_dict()
         if self.profiles:
@@ -308,15 +383,36 @@ class FitResult:
         if self.starts["n"] > 1:
             lines.append(f"{self.starts['reached_best']} of {self.starts['n']} starts reached "
                          "the best cost")
-        lines.append(f"{'parameter':<20}{'start':>14}{'value':>14}{'± std':>12}")
+            for run in self.starts["runs"]:
+                cost = "n/a" if run["cost"] is None else f"{run['cost']:.6g}"
+                lines.append(f"  start {run['start']}: cost {cost}, {run['iterations']} "
+                             f"iterations, {run['status']} ({run['message']})")
+
+        def fmt(x):
+            return f"{x:.3g}" if math.isfinite(x) else "n/a"
+
+        lines.append(f"{'parameter':<20}{'start':>14}{'value':>14}{'± std':>12}"
+                     f"{'± robust':>12}")
         for n in self.estimate:
-            std = self.std[n]
             flag = "  at bound" if self.at_bound[n] else ""
             lines.append(f"{n:<20}{self.start[n]:>14.6g}{self.values[n]:>14.6g}"
-                         f"{(f'{std:.3g}' if math.isfinite(std) else 'n/a'):>12}{flag}")
+                         f"{fmt(self.std[n]):>12}{fmt(self.std_robust[n]):>12}{flag}")
         for c in self.problem.channels:
             if c in self.rmse:
                 lines.append(f"channel {c}: rmse {self.rmse[c]:.4g}, sigma {self.sigma[c]:.4g}")
+        if self.report is not None:
+            for e, rmse in zip(self.problem.experiments, self.report.experiment_rmse,
+                               strict=True):
+                lines.append(f"train {e.name}: " + ", ".join(f"{c} rmse {v:.4g}"
+                                                             for c, v in rmse.items()))
+            for d in self.report.diagnostics:
+                lines.append(f"residuals {d.log} {d.channel}: integrated time "
+                             f"{d.integrated_time:.3g} samples, {d.effective_samples:.0f} "
+                             f"effective of {d.samples}, lag-1 {d.lag1:+.2f}"
+                             + ("  structured" if d.structured else ""))
+            ic = self.report.information_criteria
+            lines.append(f"information criteria (n {ic['n']}, k {ic['k']}): AIC {ic['aic']:.6g},"
+                         f" BIC {ic['bic']:.6g} (comparable only between fits of the same data)")
         for e, chans in self.offsets.items():
             for c, d in chans.items():
                 lines.append(f"offset {e} {c}: {d['value']:+.4g} ± {d['std']:.2g}")

@@ -34,11 +34,17 @@ class FitSettings:
         Bounds of estimated parameters (canonical SI units); the others use
         :func:`default_bounds`. A start outside its bounds is an error.
     initial_temperature : str
-        ``"first"`` (default): each experiment starts at its first measured
-        temperature (else the ambient), ξ0 = 1 − h+(T0). ``"estimate"``: that value
-        only starts a per-experiment nuisance unknown T0, fitted with the rest and
-        part of the covariance; use it when the first sample is noisy and the
-        parameters are tight (a 0.3 °C error in T0 can shift μ± by several std).
+        ``"first"`` (default): each experiment starts at its given initial
+        temperature (``initial_temperatures``, or the log's ``# initial_temperature_C:``
+        comment), else its first measured temperature, else the ambient; ξ0 = 1 − h+(T0).
+        ``"estimate"``: every log without a given T0 gets a nuisance unknown T0
+        (started at that value, within ``initial_temperature_bounds``), fitted with the
+        rest and part of the covariance. ``"shared"``: one T0 shared by those logs.
+    initial_temperatures : dict of str to float
+        Given T0 [°C] per log (keyed by the log's name, its file stem); a given T0
+        is never estimated. Overrides the log's comment.
+    initial_temperature_bounds : (float, float), optional
+        Bounds of an estimated T0 [°C]; default ``[ambient − 5, ambient + 60]``.
     starts : int
         Number of starts. The first is the given parameter set, the others are
         drawn inside the bounds with ``seed`` (see :mod:`identification.multistart`).
@@ -60,8 +66,10 @@ class FitSettings:
         settings are :meth:`model_settings`.
     max_step : float, optional
         Largest RK4 step [s]; when given (and non-zero) it overrides
-        ``model.max_step`` (default 1 ms). Kept so that ``FitSettings(max_step=…)``
-        and ``--max-step`` work without building a ``ModelSettings``.
+        ``model.max_step``. When neither is given, the step is chosen from the data
+        and the wire (:func:`identification.stepchoice.auto_max_step`: the shortest
+        of the sample time, τ/20 with τ the thermal time constant, and the
+        stability bound of :mod:`sma_casadi.stepsize` at the logs' largest voltage).
     switch_smoothing : float, optional
         Duhem switch width ε [°C/s]; when given (and non-zero) it overrides
         ``model.switch_smoothing``. Same results as passing it in ``model``.
@@ -93,6 +101,8 @@ class FitSettings:
     offsets: list[str] = field(default_factory=list)
     bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
     initial_temperature: str = "first"
+    initial_temperatures: dict[str, float] = field(default_factory=dict)
+    initial_temperature_bounds: tuple[float, float] | None = None
     starts: int = 1
     seed: int = 0
     max_iterations: int = 100
@@ -122,6 +132,11 @@ class FitSettings:
         model = self.model or ModelSettings()
         return replace(model, switch_smoothing=self.switch_smoothing or model.switch_smoothing,
                        max_step=self.max_step or model.max_step)
+
+    @property
+    def automatic_step(self) -> bool:
+        """True when neither ``max_step`` nor ``model`` is given: the step follows the data."""
+        return not self.max_step and self.model is None
 
     def report(self, message: str) -> None:
         """Send a progress message to ``progress`` or stderr (if ``verbose``).

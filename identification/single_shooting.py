@@ -74,9 +74,13 @@ def solve_single_shooting(problem, settings) -> FitSolution:
             settings.report(f"start {k + 1}/{len(starts)}")
         runs.append(solve(problem, u0, sigma0, settings, label=label))
     ok = [r for r in runs if r.status != "failed" and math.isfinite(r.cost)]
+    start_runs = [{"start": k + 1, "cost": r.cost if math.isfinite(r.cost) else None,
+                   "iterations": int(r.iterations), "status": r.status, "message": r.message}
+                  for k, r in enumerate(runs)]
     if not ok:
         return FitSolution("failed", runs[0].message, None, math.nan, 0, {}, None,
-                           starts=len(starts), reached_best=0, start_costs=[None] * len(starts))
+                           starts=len(starts), reached_best=0, start_costs=[None] * len(starts),
+                           start_runs=start_runs)
     best = min(ok, key=lambda r: r.cost)
     tol = settings.start_tolerance * max(1.0, abs(best.cost))
     reached = sum(1 for r in ok if r.cost <= best.cost + tol)
@@ -106,4 +110,4 @@ def solve_single_shooting(problem, settings) -> FitSolution:
         cost = 0.5 * float(r @ r)
     return FitSolution(result.status, result.message, result.u, cost, iterations, sigma,
                        jacobian, starts=len(starts), reached_best=reached,
-                       start_costs=start_costs)
+                       start_costs=start_costs, start_runs=start_runs)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -38,6 +38,10 @@ class FitSolution:
         Starts that reached the best cost (within ``FitSettings.start_tolerance``).
     start_costs : list of float or None
         Final cost of every start (``None`` where not finite).
+    start_runs : list of dict
+        Per start, before noise re-weighting: ``{"start", "cost", "iterations",
+        "status", "message"}`` (1-based start number, cost ``None`` where not finite,
+        the solver's reason for stopping).
     """
 
     status: str
@@ -50,6 +54,7 @@ class FitSolution:
     starts: int = 1
     reached_best: int = 0
     start_costs: list | None = None
+    start_runs: list = field(default_factory=list)
 
     @property
     def ok(self) -> bool:

@@ -192,8 +192,10 @@ def fisher_uncertainty(jacobian, names, scale, values, at_bound, channels, *,
                 pairs.append((abs(c), a, b, c))
     ranked = sorted(pairs, reverse=True)
     for _, a, b, c in ranked[:3]:
-        messages.append(f"{names[a]} and {names[b]} cannot be told apart (correlation {c:+.4f}):"
-                        f" fix one of them (--set, and drop it from --estimate)")
+        messages.append(f"{names[a]} and {names[b]} trade off (correlation {c:+.4f}): their "
+                        "individual std (Fisher) assumes white residuals and the model right, "
+                        "so the data pin only a combination of them; see std_robust / "
+                        "--profile, or fix one of them (--set, and drop it from --estimate)")
     if len(ranked) > 3:
         messages.append(f"{len(ranked) - 3} more pairs have |correlation| ≥ "
                         f"{correlation_threshold:g} (see the correlation matrix)")

@@ -104,10 +104,10 @@ def test_position_only_warns_about_temperature_scale(logs):
     text = "\n".join(result.warnings)
     assert "no temperature channel" in text
     assert "fix" in text and "h0" in text and "mu_plus" in text
-    assert "cannot be told apart" in text or "near-singular" in text
+    assert "trade off" in text or "near-singular" in text
     # with the temperature channel the same parameters are fine
     ok = fit(logs, ["specific_heat", "h0", "mu_plus", "sigma_plus"], base=START)
-    assert not any("cannot be told apart" in w or "near-singular" in w for w in ok.warnings)
+    assert not any("trade off" in w or "near-singular" in w for w in ok.warnings)
 
 
 def test_exact_degeneracy_is_named_and_not_given_a_std(logs):
@@ -115,7 +115,7 @@ def test_exact_degeneracy_is_named_and_not_given_a_std(logs):
     result = fit(logs, ["density", "specific_heat", "h0"], base=START)
     assert not result.uncertainty.identifiable
     text = "\n".join(result.warnings)
-    assert "near-singular" in text or "cannot be told apart" in text
+    assert "near-singular" in text or "trade off" in text
     assert "density" in text and "specific_heat" in text
     assert not np.isfinite(result.std["density"]) and not np.isfinite(result.std["specific_heat"])
     doc = result.to_json()
@@ -267,7 +267,9 @@ def test_failed_solution_gives_a_failed_result(logs):
     result = FitResult.from_solution(problem, solution, wall_time=0.0)
     assert not result.ok and result.message == "boom"
     assert result.values == {"h0": START.h0}
-    assert result.to_json()["starts"] == {"n": 2, "reached_best": 0, "costs": [None, None]}
+    starts = result.to_json()["starts"]
+    assert {k: starts[k] for k in ("n", "reached_best", "costs")} == {
+        "n": 2, "reached_best": 0, "costs": [None, None]}
 
 
 def test_load_logs_lives_next_to_the_csv_reader(logs):

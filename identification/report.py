@@ -1,0 +1,208 @@
+"""What a fit's residuals say: whiteness, a robust covariance, RMSE per log, information criteria.
+
+The Fisher std of :mod:`identification.uncertainty` assumes white residuals of the
+estimated noise σ. A model that misses a term leaves structured residuals (lobes
+seconds long), and then the Fisher std is over-confident by about √τ, τ the
+integrated autocorrelation time of the residuals in samples. This module
+
+* diagnoses every residual series (one log, one channel) with
+  :func:`~identification.diagnostics.residual_diagnostics`;
+* computes the block-sandwich covariance
+  (:func:`~identification.diagnostics.block_sandwich_covariance`) on the weighted
+  residuals and Jacobian of the fit, the rows of each log in time order (the
+  channels of one sample next to each other), blocks ≥ 5τ long: it equals the
+  Fisher covariance for white residuals and widens with their structure;
+* reports the train RMSE per log and channel and the Gaussian information criteria.
+
+The information criteria use the Gaussian log-likelihood with the reported σ per
+channel, ``log L = −Σ_c [n_c/2 · log(2π σ_c²)] − ½ Σ (r/σ)²``, ``k`` the unknowns
+(parameters, offsets, initial temperatures) plus one per estimated σ:
+``AIC = 2k − 2 log L``, ``BIC = k log n − 2 log L``. They are comparable only between
+variants fitted to the same data (same logs, channels and samples).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .diagnostics import SeriesDiagnostic, block_sandwich_covariance, residual_diagnostics
+
+__all__ = ["ResidualReport", "residual_report", "information_criteria", "experiment_rmse",
+           "structured_warnings"]
+
+
+@dataclass
+class ResidualReport:
+    """Residual diagnostics, robust uncertainty and model-comparison figures of a fit.
+
+    Attributes
+    ----------
+    diagnostics : list of SeriesDiagnostic
+        One per log and fitted channel measured in it.
+    robust_std : ndarray
+        Block-sandwich std of each estimated parameter (physical units, NaN where
+        the Fisher information is singular).
+    robust_nuisance_std : ndarray
+        The same for the offsets, then the initial temperatures.
+    experiment_rmse : list of dict
+        Per experiment, ``{channel: rmse}`` of the train residuals (CSV units).
+    information_criteria : dict
+        ``{"n", "k", "log_likelihood", "aic", "bic"}``.
+    warnings : list of str
+        Structured-residual warnings (one line each).
+    """
+
+    diagnostics: list[SeriesDiagnostic]
+    robust_std: np.ndarray
+    robust_nuisance_std: np.ndarray
+    experiment_rmse: list
+    information_criteria: dict
+    warnings: list = field(default_factory=list)
+
+    @property
+    def structured(self) -> bool:
+        """Whether any residual series is structured."""
+        return any(d.structured for d in self.diagnostics)
+
+
+def experiment_rmse(problem, r) -> list[dict]:
+    """Root-mean-square residual per experiment and channel.
+
+    Parameters
+    ----------
+    problem : FitProblem
+        The problem (its residual layout).
+    r : ndarray
+        Unweighted residuals (:meth:`FitProblem.raw_residuals`).
+
+    Returns
+    -------
+    list of dict
+        One ``{channel: rmse}`` per experiment, in the problem's order.
+    """
+    out = [{} for _ in problem.experiments]
+    for i, channel, sl in problem.layout:
+        out[i][channel] = float(np.sqrt(np.mean(r[sl] ** 2)))
+    return out
+
+
+def information_criteria(problem, r, sigma: dict, estimated_sigma: int) -> dict:
+    """Gaussian log-likelihood, AIC and BIC of a fit (module docstring).
+
+    Parameters
+    ----------
+    problem : FitProblem
+        The problem (layout, number of unknowns).
+    r : ndarray
+        Unweighted residuals.
+    sigma : dict of str to float
+        Noise σ per channel used for the weights.
+    estimated_sigma : int
+        Number of channels whose σ was estimated (counted in ``k``).
+
+    Returns
+    -------
+    dict
+        ``{"n", "k", "log_likelihood", "aic", "bic"}``.
+    """
+    n = int(problem.n_residuals)
+    k = int(problem.n_unknowns + estimated_sigma)
+    log_l = 0.0
+    for _, channel, sl in problem.layout:
+        s = float(sigma[channel])
+        part = r[sl]
+        log_l -= 0.5 * len(part) * math.log(2.0 * math.pi * s * s)
+        log_l -= 0.5 * float(part @ part) / (s * s)
+    return {"n": n, "k": k, "log_likelihood": log_l, "aic": 2.0 * k - 2.0 * log_l,
+            "bic": k * math.log(max(n, 1)) - 2.0 * log_l}
+
+
+def _time_ordered_rows(problem) -> list[np.ndarray]:
+    """Per experiment, the residual rows sorted by sample (channels of a sample adjacent)."""
+    rows: list[list] = [[] for _ in problem.experiments]
+    for i, channel, sl in problem.layout:
+        idx = problem.experiments[i].measured[channel][0]
+        rows[i].append((idx, np.arange(sl.start, sl.stop)))
+    out = []
+    for parts in rows:
+        if not parts:
+            out.append(np.zeros(0, dtype=int))
+            continue
+        samples = np.concatenate([p[0] for p in parts])
+        positions = np.concatenate([p[1] for p in parts])
+        out.append(positions[np.argsort(samples, kind="stable")])
+    return out
+
+
+def structured_warnings(diagnostics: list[SeriesDiagnostic], limit: int = 3) -> list[str]:
+    """One warning per structured series (the worst ``limit``), then a count of the others.
+
+    Parameters
+    ----------
+    diagnostics : list of SeriesDiagnostic
+        Residual diagnostics.
+    limit : int
+        Series named individually.
+
+    Returns
+    -------
+    list of str
+    """
+    bad = sorted((d for d in diagnostics if d.structured), key=lambda d: -d.integrated_time)
+    out = []
+    for d in bad[:limit]:
+        out.append(f"residuals of {d.log} {d.channel} are structured (integrated autocorrelation "
+                   f"time {d.integrated_time:.3g} samples, lag-1 {d.lag1:+.2f}, "
+                   f"{d.effective_samples:.0f} effective of {d.samples} samples): the model "
+                   "misses something there and the Fisher std, which assumes white residuals, "
+                   f"is over-confident by ≈ √τ = {math.sqrt(d.integrated_time):.2g}×; "
+                   "use std_robust / ci95_robust (block sandwich) or a profile")
+    if len(bad) > limit:
+        out.append(f"{len(bad) - limit} more residual series are structured (see \"residuals\")")
+    return out
+
+
+def residual_report(problem, u, sigma: dict, jacobian, estimated_sigma: int) -> ResidualReport:
+    """Diagnose the residuals of a fit and compute its block-sandwich uncertainty.
+
+    Parameters
+    ----------
+    problem : FitProblem
+        The problem solved.
+    u : ndarray
+        Unknowns at the optimum.
+    sigma : dict of str to float
+        Noise σ per channel of the weights.
+    jacobian : ndarray
+        Weighted residual Jacobian at ``u`` with ``sigma`` (:class:`FitSolution`).
+    estimated_sigma : int
+        Number of channels whose σ was estimated.
+
+    Returns
+    -------
+    ResidualReport
+    """
+    r = problem.raw_residuals(u)
+    series = {(problem.experiments[i].name, c): r[sl] for i, c, sl in problem.layout}
+    diagnostics = residual_diagnostics(series)
+    weights = problem.weights(sigma)
+    rw = r * weights
+    order = _time_ordered_rows(problem)
+    keep = [rows for rows in order if len(rows)]
+    n_z = problem.n_z
+    p = problem.n_unknowns
+    with np.errstate(all="ignore"):
+        cov = block_sandwich_covariance([jacobian[rows] for rows in keep],
+                                        [rw[rows] for rows in keep])
+    diag = np.diag(cov) if cov.shape == (p, p) else np.full(p, np.nan)
+    std_u = np.sqrt(np.where(diag >= 0, diag, np.nan))
+    robust = std_u[:n_z] * np.asarray(problem.scale)
+    return ResidualReport(diagnostics=diagnostics, robust_std=robust,
+                          robust_nuisance_std=std_u[n_z:],
+                          experiment_rmse=experiment_rmse(problem, r),
+                          information_criteria=information_criteria(problem, r, sigma,
+                                                                    estimated_sigma),
+                          warnings=structured_warnings(diagnostics))
