@@ -98,7 +98,8 @@ class FitResult:
     starts : dict
         ``{"n", "reached_best", "costs", "runs"}``.
     report : ResidualReport, optional
-        Residual diagnostics and robust uncertainty (:func:`~identification.report.residual_report`).
+        Residual diagnostics and robust uncertainty
+        (:func:`~identification.report.residual_report`).
 
     Notes
     -----
@@ -455,7 +456,8 @@ class FitResult:
                                       title=f"fit ({self.status}): "
                                       + ", ".join(self.estimate))
 
-    def validate(self, logs, supply: float | None = None):
+    def validate(self, logs, supply: float | None = None, offsets: str = "baseline",
+                 initial_temperatures: dict | None = None):
         """Prediction RMSE per channel on held-out logs (see :func:`identification.validate`).
 
         Parameters
@@ -464,6 +466,11 @@ class FitResult:
             Logs that were not fitted.
         supply : float, optional
             PWM supply [V] for logs with ``duty``.
+        offsets : str
+            ``"baseline"`` (the held-out log's samples before its input changes) or
+            ``"fit"`` (least squares over the whole held-out log, optimistic).
+        initial_temperatures : dict of str to float, optional
+            Given T0 [°C] per held-out log name.
 
         Returns
         -------
@@ -472,7 +479,8 @@ class FitResult:
         """
         from .validation import validate
 
-        self.validation = validate(self, logs, supply=supply)
+        self.validation = validate(self, logs, supply=supply, offsets=offsets,
+                                   initial_temperatures=initial_temperatures)
         return self.validation
 
     def profile(self, name: str, points: int = 13, span: float = 3.0):

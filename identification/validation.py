@@ -1,4 +1,19 @@
-"""Validation: prediction error of a fitted parameter set on held-out logs."""
+"""Validation: prediction error of a fitted parameter set on held-out logs.
+
+A channel fitted with a per-log offset (a sensor zero) needs an offset on the
+held-out log too. By default (``offsets="baseline"``) it comes from the held-out
+log's own baseline, its samples before the input first changes: the mean of
+measured − predicted there. That uses no sample the prediction is judged on after
+the input moves, unlike the least-squares offset over the whole log
+(``offsets="fit"``), which is optimistic. A log without a baseline sample of the
+channel falls back to the least-squares offset, and the result says so
+(``offset_source``).
+
+The initial temperature of a held-out log: a given one (``initial_temperatures``,
+keyed by log name), else its ``# initial_temperature_C:`` comment, else the fit's
+T0 of a fitted log of the same name, else its first measured temperature, else the
+ambient.
+"""
 
 from __future__ import annotations
 
@@ -13,14 +28,19 @@ from sma_casadi.model import SMAModel
 from sma_casadi.simulator import simulate
 
 from .inputs import FitInputError, unique_names
+from .problem import baseline_length, log_initial_temperature
+
+#: Ways of aligning a held-out log's offset channels.
+OFFSET_METHODS = ("baseline", "fit")
 
 __all__ = ["ValidationResult", "validate", "initial_state"]
 
 
-def initial_state(params, log) -> tuple[float, float]:
+def initial_state(params, log, t0: float | None = None) -> tuple[float, float]:
     """Initial state the fit assumes for a log (see :mod:`identification.problem`).
 
-    T0 is the first measured ``temperature_C`` sample, else the ambient; ξ0 lies
+    T0 is ``t0`` when given, else the log's ``# initial_temperature_C:`` comment,
+    else its first measured ``temperature_C`` sample, else the ambient; ξ0 lies
     on the major heating curve, ``1 − h+(T0)`` (1 for a cold wire).
 
     Parameters
@@ -28,16 +48,21 @@ def initial_state(params, log) -> tuple[float, float]:
     params : Parameters
         The parameter set (ambient temperature and heating curve).
     log : ExperimentLog
-        The log (its first ``temperature_C`` sample, if any).
+        The log (its comment or first ``temperature_C`` sample, if any).
+    t0 : float, optional
+        A given initial temperature [°C].
 
     Returns
     -------
     (float, float)
     """
     temp = log.channels.get("temperature_C")
-    t0 = params.ambient_temperature
-    if temp is not None and np.isfinite(temp).any():
-        t0 = float(temp[np.flatnonzero(np.isfinite(temp))[0]])
+    if t0 is None:
+        t0 = log_initial_temperature(log)
+    if t0 is None:
+        t0 = params.ambient_temperature
+        if temp is not None and np.isfinite(temp).any():
+            t0 = float(temp[np.flatnonzero(np.isfinite(temp))[0]])
     return t0, 1.0 - float(austenite_curve(t0, params.mu_plus, params.sigma_plus))
 
 
@@ -56,15 +81,21 @@ class ValidationResult:
         Signals for plotting (same layout as :meth:`FitResult.predictions`).
     channels : list of str
         Channels validated (fitted channels present in some held-out log).
+    offset_source : dict
+        ``{log name: {channel: "baseline" | "fit"}}``: how each offset was taken.
+    initial_temperatures : dict
+        ``{log name: T0 [°C]}`` used for each held-out log.
     """
 
     rmse: dict
     offsets: dict = field(default_factory=dict)
     predictions: list = field(default_factory=list)
     channels: list = field(default_factory=list)
+    offset_source: dict = field(default_factory=dict)
+    initial_temperatures: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        """JSON-ready ``{log: {channel: {"rmse": ..., "offset": ...}}}``."""
+        """JSON-ready ``{log: {channel: {"rmse", "offset", "offset_source"}}}``."""
         out = {}
         for name, chans in self.rmse.items():
             out[name] = {}
@@ -72,14 +103,23 @@ class ValidationResult:
                 entry = {"rmse": float(v) if math.isfinite(v) else None}
                 if c in self.offsets.get(name, {}):
                     entry["offset"] = self.offsets[name][c]
+                    entry["offset_source"] = self.offset_source[name][c]
                 out[name][c] = entry
         return out
 
     def summary(self) -> str:
-        """One line per held-out log."""
-        return "\n".join(f"validation {name}: " + ", ".join(f"{c} rmse {v:.4g}"
-                                                            for c, v in chans.items())
-                         for name, chans in self.rmse.items())
+        """One line per held-out log (with how its offsets were taken)."""
+        lines = []
+        for name, chans in self.rmse.items():
+            parts = []
+            for c, v in chans.items():
+                text = f"{c} rmse {v:.4g}"
+                if c in self.offsets.get(name, {}):
+                    text += (f" (offset {self.offsets[name][c]:+.4g} from the "
+                             f"{_SOURCE_TEXT[self.offset_source[name][c]]})")
+                parts.append(text)
+            lines.append(f"validation {name}: " + ", ".join(parts))
+        return "\n".join(lines)
 
     def plot(self, path=None):
         """Measured vs predicted per channel and held-out log, with residuals.
@@ -99,7 +139,24 @@ class ValidationResult:
                                       title="validation on held-out logs")
 
 
-def validate(result, logs, supply: float | None = None) -> ValidationResult:
+_SOURCE_TEXT = {"baseline": "log's baseline before the input changes",
+                "fit": "least-squares fit over the whole log",
+                "fit (no baseline)": "least-squares fit: no baseline sample before the input "
+                                     "changes"}
+
+
+def _offset(values, y, idx, n_base: int, method: str):
+    """(offset, source) aligning model ``y`` on measured ``values`` at ``idx``."""
+    if method == "baseline":
+        base = idx < n_base
+        if base.any():
+            return float(np.mean(values[idx][base] - y[idx][base])), "baseline"
+        return float(np.mean(values[idx] - y[idx])), "fit (no baseline)"
+    return float(np.mean(values[idx] - y[idx])), "fit"
+
+
+def validate(result, logs, supply: float | None = None, offsets: str = "baseline",
+             initial_temperatures: dict | None = None) -> ValidationResult:
     """Simulate held-out logs with the fitted parameters and report the RMSE per channel.
 
     Parameters
@@ -110,19 +167,46 @@ def validate(result, logs, supply: float | None = None) -> ValidationResult:
         Logs that were not fitted.
     supply : float, optional
         PWM supply [V] for logs with ``duty``.
+    offsets : str
+        ``"baseline"`` (default) or ``"fit"``: how offset channels are aligned
+        (module docstring).
+    initial_temperatures : dict of str to float, optional
+        Given T0 [°C] per held-out log name.
 
     Returns
     -------
     ValidationResult
+
+    Raises
+    ------
+    FitInputError
+        Unknown ``offsets`` method, a log measuring no fitted channel.
     """
+    if offsets not in OFFSET_METHODS:
+        raise FitInputError(f"--validate-offsets: expected one of {', '.join(OFFSET_METHODS)}, "
+                            f"got {offsets!r}")
+    given = dict(initial_temperatures or {})
+    fitted_t0 = {e.name: t0 for e, (t0, source) in zip(
+        result.problem.experiments, result.problem.initial_temperature_report(result.u),
+        strict=True) if source == "estimated"}
     problem = result.problem
     params = result.parameters
     model = SMAModel(problem.model_settings)
-    rmse, offsets, predictions = {}, {}, []
+    rmse, aligned, sources, used_t0, predictions = {}, {}, {}, {}, []
     channels = []
     logs = load_logs(logs, supply)
-    for log, name in zip(logs, unique_names(log.name for log in logs), strict=True):
-        sim = simulate(params, log.time, log.voltage, x0=initial_state(params, log), model=model)
+    names = unique_names(log.name for log in logs)
+    unknown = [n for n in given if n not in names]
+    if unknown:
+        raise FitInputError(f"--initial-temperature: no held-out log named {', '.join(unknown)}")
+    for log, name in zip(logs, names, strict=True):
+        t0 = given.get(name)
+        if t0 is None and log_initial_temperature(log) is None:
+            t0 = fitted_t0.get(name)
+        x0 = initial_state(params, log, t0)
+        used_t0[name] = float(x0[0])
+        n_base = baseline_length(log.voltage)
+        sim = simulate(params, log.time, log.voltage, x0=x0, model=model)
         model_signals = {"temperature_C": sim.temperature, "resistance_ohm": sim.resistance,
                          "position_mm": sim.position, "current_A": sim.current}
         rmse[name], measured, fitted, idxs = {}, {}, {}, {}
@@ -133,8 +217,9 @@ def validate(result, logs, supply: float | None = None) -> ValidationResult:
             idx = np.flatnonzero(np.isfinite(values))
             y = model_signals[c].copy()
             if c in problem.settings.offsets:
-                off = float(np.mean(values[idx] - y[idx]))
-                offsets.setdefault(name, {})[c] = off
+                off, source = _offset(values, y, idx, n_base, offsets)
+                aligned.setdefault(name, {})[c] = off
+                sources.setdefault(name, {})[c] = source
                 y = y + off
             rmse[name][c] = float(np.sqrt(np.mean((values[idx] - y[idx]) ** 2)))
             measured[c], fitted[c], idxs[c] = (log.time[idx], values[idx]), y, idx
@@ -146,5 +231,6 @@ def validate(result, logs, supply: float | None = None) -> ValidationResult:
         predictions.append({"name": name, "time": log.time, "measured": measured,
                             "fitted": fitted, "idx": idxs})
     channels = [c for c in problem.channels if c in channels]
-    return ValidationResult(rmse=rmse, offsets=offsets, predictions=predictions,
-                            channels=channels)
+    return ValidationResult(rmse=rmse, offsets=aligned, predictions=predictions,
+                            channels=channels, offset_source=sources,
+                            initial_temperatures=used_t0)

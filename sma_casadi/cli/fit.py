@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from .options import (
@@ -26,6 +27,8 @@ examples:
       --params-out wire.toml
   sma-casadi fit rig*.csv --estimate h0,mu_plus --offsets position_mm --starts 4 \\
       --validate held_out.csv --profile h0 --out fit.json
+  sma-casadi fit wires/*.csv --each --estimate h0,mu_plus --jobs 2 --out wires.json \\
+      --table wires.csv
 """
 
 
@@ -59,7 +62,8 @@ def configure(parser) -> None:
     add_iteration_option(parser, 100, "iterations per start", hidden_alias="--max-iterations",
                          lo=0)
     parser.add_argument("--max-step", type=number(0, lo_open=True, unit="s"),
-                        help="largest RK4 step [s] (default 0.001)")
+                        help="largest RK4 step [s] (default: min(sample time, thermal time "
+                        "constant / 20, the stability bound at the logs' largest voltage))")
     parser.add_argument("--multiple-shooting", type=number(0, lo_open=True, unit="s"),
                         metavar="SEGMENT_S",
                         help="multiple shooting with segments of this length [s] (Ipopt)")
@@ -67,6 +71,10 @@ def configure(parser) -> None:
                         help="do not compile the model to C (slower, same result)")
     parser.add_argument("--validate", nargs="+", default=[], metavar="LOG.csv",
                         help="held-out logs: report the prediction RMSE per channel and plot")
+    parser.add_argument("--validate-offsets", choices=("baseline", "fit"), default="baseline",
+                        help="offsets of held-out logs: from each log's own baseline (its "
+                        "samples before the input first changes; default) or least squares over"
+                        " the whole log (optimistic)")
     parser.add_argument("--validate-plot", metavar="FILE.png",
                         help="validation figure (default: next to --plot or --out)")
     parser.add_argument("--profile", metavar="NAMES",
@@ -80,8 +88,45 @@ def configure(parser) -> None:
     parser.add_argument("--params-out", metavar="FILE.toml",
                         help="full parameter set for --params of any command")
     parser.add_argument("--fit-initial-temperature", action="store_true",
-                        help="estimate T0 per experiment (started at the first measured sample)")
+                        help="estimate T0 per log without a given T0 (within "
+                        "--initial-temperature-bounds)")
+    parser.add_argument("--shared-initial-temperature", action="store_true",
+                        help="estimate one T0 shared by the logs without a given T0")
+    parser.add_argument("--initial-temperature", action="append", default=[],
+                        metavar="LOG=T",
+                        help="given T0 [°C] of a log (its file stem; repeatable), for fitted "
+                        "and held-out logs; overrides a '# initial_temperature_C:' comment")
+    parser.add_argument("--initial-temperature-bounds", metavar="LO:HI",
+                        help="bounds of an estimated T0 [°C] (default ambient − 5 : ambient + 60)")
+    parser.add_argument("--each", action="store_true",
+                        help="one fit per log (or per --group); --out is the summary JSON")
+    parser.add_argument("--group", action="append", default=[], metavar="GLOB",
+                        help="with --each: logs whose file name matches GLOB are fitted "
+                        "together (repeatable)")
+    parser.add_argument("--jobs", type=integer(1, 1024), metavar="N",
+                        help="with --each: worker processes (default: the number of cores)")
+    parser.add_argument("--table", metavar="FILE.csv",
+                        help="with --each: the summary table as CSV (default: next to --out)")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+def _t0_bounds(text):
+    """``"LO:HI"`` → (lo, hi) [°C], or None."""
+    if text is None:
+        return None
+    from identification.inputs import FitInputError
+
+    lo, sep, hi = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        bounds = (float(lo), float(hi))
+    except ValueError:
+        raise FitInputError(f"--initial-temperature-bounds {text!r}: expected LO:HI "
+                            "in °C") from None
+    if not bounds[0] < bounds[1]:
+        raise FitInputError(f"--initial-temperature-bounds {text!r}: LO must be below HI")
+    return bounds
 
 
 def _derived(path_opt, args, suffix: str) -> Path:
@@ -123,16 +168,24 @@ def run(args) -> int:
     from identification.fit import load_logs
     from identification.problem import FitInputError, parse_names
     from identification.settings import FitSettings
-    from sma_casadi.model import ModelSettings
+    from identification.stepchoice import auto_max_step
 
     base = parameters_from_args(args)
     estimate = parse_names(args.estimate)
+    if args.fit_initial_temperature and args.shared_initial_temperature:
+        raise FitInputError("--fit-initial-temperature and --shared-initial-temperature "
+                            "exclude each other")
+    mode = ("estimate" if args.fit_initial_temperature
+            else "shared" if args.shared_initial_temperature else "first")
+    given_t0 = parse_assignments(args.initial_temperature, "--initial-temperature")
     settings = FitSettings(
         channels=parse_names(args.channels, "--channels") if args.channels else None,
         sigma=parse_assignments(args.sigma, "--sigma"),
         offsets=parse_names(args.offsets, "--offsets") if args.offsets else [],
         bounds=parse_bounds(args.bounds),
-        initial_temperature="estimate" if args.fit_initial_temperature else "first",
+        initial_temperature=mode,
+        initial_temperatures=given_t0,
+        initial_temperature_bounds=_t0_bounds(args.initial_temperature_bounds),
         starts=args.starts, seed=args.seed,
         max_iterations=args.max_iter, max_step=args.max_step,
         multiple_shooting=args.multiple_shooting, jit=False if args.no_jit else None,
@@ -141,6 +194,18 @@ def run(args) -> int:
     bad = [p for p in profiles if p not in estimate]
     if bad:
         raise FitInputError(f"--profile: {', '.join(bad)} not estimated")
+    if args.each:
+        from .fit_each import run_each
+
+        return run_each(args, estimate, base, settings)
+    for option, value in (("--group", args.group), ("--jobs", args.jobs),
+                          ("--table", args.table)):
+        if value:
+            raise FitInputError(f"{option} needs --each")
+    names = {Path(p).stem for p in args.logs + args.validate}
+    unknown = [n for n in given_t0 if n not in names]
+    if unknown:
+        raise FitInputError(f"--initial-temperature: no log named {', '.join(unknown)}")
     with Outputs({"LOG.csv": args.logs, "--validate": args.validate,
                   "--params": args.params}) as outputs:
         out = outputs.file(args.out, "--out")
@@ -149,13 +214,17 @@ def run(args) -> int:
                         for option, path in _figure_paths(args, profiles)]
         logs = load_logs(args.logs, args.supply)
         held_out = load_logs(args.validate, args.supply) if args.validate else []
-        max_step = args.max_step or ModelSettings().max_step
+        max_step = args.max_step or auto_max_step(base, [lg.time for lg in logs + held_out],
+                                                  [lg.voltage for lg in logs + held_out])
         for log in logs + held_out:
             check_log(log, max_step)
             if log.ignored_columns and not args.quiet:
                 print(f"notice: {log.path}: ignored column(s) {', '.join(log.ignored_columns)}",
                       file=sys.stderr)
-        result = fit(logs, estimate, base=base, settings=settings)
+        fit_names = {lg.name for lg in logs}
+        result = fit(logs, estimate, base=base,
+                     settings=replace(settings, initial_temperatures={
+                         k: v for k, v in given_t0.items() if k in fit_names}))
         if not result.ok:
             result.save(out)
             outputs.commit(only=[out])   # FIT.json records the failure; nothing else
@@ -164,7 +233,11 @@ def run(args) -> int:
             return 1
         figures = []
         if held_out:
-            figures.append(result.validate(held_out).plot())
+            held_names = {lg.name for lg in held_out}
+            figures.append(result.validate(
+                held_out, offsets=args.validate_offsets,
+                initial_temperatures={k: v for k, v in given_t0.items() if k in held_names},
+            ).plot())
         for name in profiles:
             figures.append(result.profile(name).plot())
         if args.plot:
