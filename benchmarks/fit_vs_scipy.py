@@ -1,12 +1,21 @@
-"""Benchmark: ``identification.fit`` against scipy least_squares + solve_ivp with FD Jacobians.
+"""Benchmark: ``identification.fit`` against two scipy baselines with FD Jacobians (issue 14).
 
-Same data for both (3 experiments × 3000 samples at 10 ms: steps, staircase with
+Same data for all (3 experiments × 3000 samples at 10 ms: steps, staircase with
 minor loops, PRBS; temperature and position with noise 0.3 °C / 0.02 mm),
 same 6 estimated parameters, same start, bounds, scaling, weights and
-initial-state rule. The baseline is what a user would otherwise write: the
-model's right-hand side in Python, ``solve_ivp`` (RK45, ``max_step`` = sample
-time so that the zero-order-hold input is seen, rtol 1e-6) and
-``least_squares`` (trf, 2-point finite-difference Jacobian).
+initial-state rule. The baselines are what a user would otherwise write: the
+model's right-hand side in Python and ``least_squares`` (trf, 2-point
+finite-difference Jacobian) around
+
+* ``rk45``: one ``solve_ivp`` (RK45, ``max_step`` = sample time so that the
+  zero-order-hold input is seen, rtol 1e-6, atol 1e-8) over each log;
+* ``lsoda``: ``solve_ivp`` (LSODA, rtol 1e-6, atol 1e-8) restarted on every
+  sample interval with the input held constant (the exact zero-order hold).
+
+Both run in the same process and run, one after the other, so the ratio is
+measured on one machine state. ``identification.fit`` runs with its defaults
+(the automatic RK4 step of :mod:`identification.stepchoice`, JIT when a compiler
+is found); its warm time (compiled functions cached) and cold time are reported.
 
 Accuracy is compared on the parameter error against the truth (in units of
 the reported std) and on the cost of both answers evaluated by the same model.
@@ -68,10 +77,48 @@ def make_rhs(theta, time, voltage, smoothing=0.01):
     return rhs
 
 
-def scipy_fit(logs, problem):
-    """least_squares(trf, 2-point FD) around solve_ivp(RK45): the baseline."""
+def simulate_rk45(rhs, log, x0):
+    """One solve_ivp(RK45, max_step = dt) over the log; (T, ξ) at its samples or None."""
     from scipy.integrate import solve_ivp
+
+    dt = log.time[1] - log.time[0]
+    sol = solve_ivp(rhs, (log.time[0], log.time[-1]), x0, t_eval=log.time,
+                    method="RK45", max_step=dt, rtol=1e-6, atol=1e-8)
+    if not sol.success or sol.y.shape[1] != len(log.time):
+        return None
+    return sol.y
+
+
+def simulate_lsoda(rhs, log, x0):
+    """solve_ivp(LSODA) restarted per sample interval (input held); (T, ξ) or None."""
+    from scipy.integrate import solve_ivp
+
+    n = len(log.time)
+    out = np.empty((2, n))
+    out[:, 0] = x = np.asarray(x0, float)
+    for k in range(n - 1):
+        a, b = log.time[k], log.time[k + 1]
+        # rhs reads the input of the interval from the time: the midpoint lies inside it
+        sol = solve_ivp(lambda t, y, mid=0.5 * (a + b): rhs(mid, y), (a, b), x,
+                        method="LSODA", rtol=1e-6, atol=1e-8)
+        if not sol.success:
+            return None
+        out[:, k + 1] = x = sol.y[:, -1]
+    return out
+
+
+SIMULATORS = {"rk45": simulate_rk45, "lsoda": simulate_lsoda}
+DESCRIPTIONS = {"rk45": "least_squares(trf, 2-point) + solve_ivp(RK45, max_step=dt, rtol=1e-6, "
+                        "atol=1e-8) over each log",
+                "lsoda": "least_squares(trf, 2-point) + solve_ivp(LSODA, rtol=1e-6, atol=1e-8) "
+                         "restarted per sample"}
+
+
+def scipy_fit(logs, problem, method="rk45"):
+    """least_squares(trf, 2-point FD) around a scipy simulation: a baseline."""
     from scipy.optimize import least_squares
+
+    simulate = SIMULATORS[method]
 
     base = problem.base_vector
     idx = list(problem.est_index)
@@ -86,13 +133,11 @@ def scipy_fit(logs, problem):
             t0 = float(log.channels["temperature_C"][0])
             hp = 0.5 * (1 + math.erf((t0 - theta[10]) / (theta[11] * math.sqrt(2))))
             rhs = make_rhs(theta, log.time, log.voltage)
-            dt = log.time[1] - log.time[0]
-            sol = solve_ivp(rhs, (log.time[0], log.time[-1]), [t0, 1 - hp], t_eval=log.time,
-                            method="RK45", max_step=dt, rtol=1e-6, atol=1e-8)
+            y = simulate(rhs, log, [t0, 1 - hp])
             n_sim[0] += 1
-            if not sol.success or sol.y.shape[1] != len(log.time):
+            if y is None:
                 return np.full(sum(2 * len(lg.time) for lg in logs), 1e6)
-            temp, xi = sol.y
+            temp, xi = y
             pos = 1e3 * theta[14] * (1 - xi)
             out += [(temp - log.channels["temperature_C"]) / SIGMA["temperature_C"],
                     (pos - log.channels["position_mm"]) / SIGMA["position_mm"]]
@@ -114,6 +159,8 @@ def main(argv=None):
     parser.add_argument("--out", default="out/bench_fit_vs_scipy.json")
     parser.add_argument("--samples", type=int, default=3000, help="samples per experiment")
     parser.add_argument("--skip-scipy", action="store_true")
+    parser.add_argument("--baselines", default="rk45,lsoda",
+                        help="comma-separated scipy baselines to run (rk45, lsoda)")
     args = parser.parse_args(argv)
     dt = 0.01
     duration = (args.samples - 1) * dt
@@ -141,29 +188,44 @@ def main(argv=None):
 
     rows = {"casadi_lm": {"wall_time_s": ours_warm, "wall_time_cold_s": ours_cold,
                           "iterations": ours.iterations, "status": ours.status,
+                          "max_step_s": ours.problem.max_step,
                           "cost": model_cost(ours.values), "parameters": errors(ours.values),
                           "std": ours.std}}
     print(f"identification.fit: {ours_warm:.2f} s (cold, incl. C compile: {ours_cold:.2f} s), "
           f"{ours.iterations} iterations, cost {rows['casadi_lm']['cost']:.2f}")
-    if not args.skip_scipy:
-        base = scipy_fit(logs, problem)
+    baselines = [] if args.skip_scipy else [b.strip() for b in args.baselines.split(",")
+                                            if b.strip()]
+    speedups = {}
+    for method in baselines:
+        base = scipy_fit(logs, problem, method)
         base["cost"] = model_cost(base["values"])
         base["parameters"] = errors(base["values"])
-        rows["scipy_least_squares_solve_ivp"] = base
-        print(f"scipy baseline: {base['wall_time_s']:.1f} s, {base['simulations']} simulations,"
-              f" cost {base['cost']:.2f}")
-        rows["speedup"] = base["wall_time_s"] / ours_warm
-        rows["speedup_cold"] = base["wall_time_s"] / ours_cold
-        print(f"speed-up: {rows['speedup']:.1f}x (cold {rows['speedup_cold']:.1f}x)")
+        base["description"] = DESCRIPTIONS[method]
+        key = ("scipy_least_squares_solve_ivp" if method == "rk45"
+               else f"scipy_least_squares_{method}")
+        rows[key] = base
+        speedups[method] = base["wall_time_s"] / ours_warm
+        print(f"scipy {method}: {base['wall_time_s']:.1f} s, {base['simulations']} "
+              f"simulations, cost {base['cost']:.2f}, speed-up {speedups[method]:.1f}x")
+    if "rk45" in speedups:
+        rows["speedup"] = speedups["rk45"]
+        rows["speedup_cold"] = rows["scipy_least_squares_solve_ivp"]["wall_time_s"] / ours_cold
+    if speedups:
+        faster = min(speedups, key=speedups.get)
+        rows["speedup_vs_faster_baseline"] = {"baseline": faster, "ratio": speedups[faster],
+                                              "goal": 100.0,
+                                              "goal_met": bool(speedups[faster] >= 100.0)}
+        print(f"against the faster baseline ({faster}): {speedups[faster]:.1f}x "
+              f"({'goal ≥ 100x met' if speedups[faster] >= 100 else 'goal ≥ 100x MISSED'})")
     worst = {k: max(abs(p["error_in_std"]) for p in v["parameters"].values())
-             for k, v in rows.items() if isinstance(v, dict)}
+             for k, v in rows.items() if isinstance(v, dict) and "parameters" in v}
     print("largest |error| / std:", {k: round(v, 2) for k, v in worst.items()})
     doc = {"settings": {"experiments": len(logs), "samples_per_experiment": args.samples,
                         "dt_s": dt, "estimate": ESTIMATE, "channels": list(SIGMA),
                         "noise": SIGMA, "truth": {n: getattr(TRUTH, n) for n in ESTIMATE},
                         "start": {n: getattr(START, n) for n in ESTIMATE},
-                        "baseline": "least_squares(trf, 2-point) + solve_ivp(RK45, "
-                                    "max_step=dt, rtol=1e-6, atol=1e-8)"},
+                        "baseline": DESCRIPTIONS["rk45"],
+                        "baselines": {m: DESCRIPTIONS[m] for m in baselines}},
            "machine": machine_info(),
            "results": rows, "max_abs_error_in_std": worst}
     atomic_write_text(Path(args.out), json.dumps(doc, indent=2) + "\n")
