@@ -24,9 +24,12 @@ from sma_casadi.hysteresis import austenite_curve
 from sma_casadi.model import ModelSettings, SMAModel
 from sma_casadi.simulator import refine_grid
 
-__all__ = ["model_functions", "SamplingGrid"]
+__all__ = ["model_functions", "SamplingGrid", "BufferedFunction"]
 
 _FUNCTION_CACHE: dict = {}
+#: Trajectory functions per (step, output, samples, steps per interval) and their maps:
+#: built once per process (the step functions they wrap live in ``_FUNCTION_CACHE``).
+_TRAJECTORY_CACHE: dict = {}
 
 
 def model_functions(est_index: tuple[int, ...], model: ModelSettings, jit: bool | None,
@@ -115,6 +118,61 @@ def model_functions(est_index: tuple[int, ...], model: ModelSettings, jit: bool 
     return functions
 
 
+class BufferedFunction:
+    """A CasADi function evaluated on preallocated numpy buffers (``Function.buffer``).
+
+    Converting large matrices between numpy and CasADi's DM costs far more than
+    integrating a log (tens of ms for a 3000-sample trajectory with sensitivities,
+    against well under a millisecond through bound buffers); this wrapper binds one
+    contiguous array per input and output once and copies the arguments in.
+
+    Parameters
+    ----------
+    function : casadi.Function
+        Dense inputs and outputs.
+
+    Notes
+    -----
+    Not thread-safe: one instance per thread (each problem builds its own).
+    """
+
+    def __init__(self, function: ca.Function):
+        self.function = function
+        self._in = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
+        self._out = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
+        self._shape = [(function.size1_out(i), function.size2_out(i))
+                       for i in range(function.n_out())]
+        self._buffer, self._evaluate = function.buffer()
+        for i, a in enumerate(self._in):
+            self._buffer.set_arg(i, memoryview(a))
+        for i, a in enumerate(self._out):
+            self._buffer.set_res(i, memoryview(a))
+
+    def __call__(self, *args) -> np.ndarray:
+        """Evaluate; the first output as a new ``(rows, columns)`` array.
+
+        Parameters
+        ----------
+        *args : array_like
+            One per input, any shape with the input's number of entries (column-major).
+
+        Returns
+        -------
+        ndarray
+
+        Raises
+        ------
+        RuntimeError
+            The evaluation failed (non-zero return code).
+        """
+        for buf, a in zip(self._in, args, strict=True):
+            buf[:] = np.ravel(np.asarray(a, dtype=float), order="F")
+        self._evaluate()
+        if self._buffer.ret() != 0:
+            raise RuntimeError(f"{self.function.name()}: evaluation failed")
+        return self._out[0].reshape(self._shape[0], order="F").copy()
+
+
 class SamplingGrid:
     """RK4 plan of one log: K equal steps per interval (fold) or a refined step list.
 
@@ -172,6 +230,72 @@ class SamplingGrid:
         xa, v, z, scale, base, h = args
         out = fold(xa, ca.repmat(v, 1, self.k), z, scale, base, ca.repmat(h / self.k, 1, self.k))
         return ca.Function(f"{tag}_interval", args, [out])
+
+    def trajectory(self, step: ca.Function, output: ca.Function, tag: str) -> BufferedFunction:
+        """Integration and outputs at every sample in one buffered function (``"fold"`` mode).
+
+        Parameters
+        ----------
+        step : casadi.Function
+            ``step`` or ``step_sens`` of :func:`model_functions`.
+        output : casadi.Function
+            The matching ``output`` or ``output_sens``.
+        tag : str
+            Cache key.
+
+        Returns
+        -------
+        BufferedFunction
+            ``f(xa0, voltage (1, n), z, scale, base, dt (1, n − 1))`` → outputs ``(rows, n)``.
+        """
+        key = ("trajectory", tag)
+        if key in self._cache:
+            return self._cache[key]
+        shared = (id(step), id(output), self.n, self.k)
+        if shared not in _TRAJECTORY_CACHE:
+            acc = self.interval_function(step, tag).mapaccum(self.n - 1)
+            xa0 = ca.MX.sym("xa0", step.size1_in(0))
+            volt = ca.MX.sym("v", 1, self.n)
+            z = ca.MX.sym("z", step.size_in(2))
+            scale = ca.MX.sym("scale", step.size_in(3))
+            base = ca.MX.sym("base", step.size_in(4))
+            dt = ca.MX.sym("dt", 1, self.n - 1)
+            states = ca.horzcat(xa0, acc(xa0, volt[:, :-1], z, scale, base, dt))
+            y = output.map(self.n)(states, volt, z, scale, base)
+            _TRAJECTORY_CACHE[shared] = (step, output, ca.Function(
+                f"{tag}_trajectory", [xa0, volt, z, scale, base, dt], [y]))
+        self._cache[key] = BufferedFunction(_TRAJECTORY_CACHE[shared][2])
+        return self._cache[key]
+
+    def trajectory_map(self, step: ca.Function, output: ca.Function, tag: str,
+                       count: int) -> BufferedFunction:
+        """:meth:`trajectory` mapped over ``count`` logs of this grid's shape, one thread each.
+
+        Parameters
+        ----------
+        step, output : casadi.Function
+            As :meth:`trajectory`.
+        tag : str
+            Cache key.
+        count : int
+            Logs evaluated together.
+
+        Returns
+        -------
+        BufferedFunction
+            ``f(xa0 (nx, count), voltage (1, n·count), z, scale, base, dt (1, (n − 1)·count))``
+            → outputs ``(rows, n·count)``, the logs side by side.
+        """
+        key = ("map", tag, count)
+        if key in self._cache:
+            return self._cache[key]
+        single = self.trajectory(step, output, tag).function
+        shared = (id(single), count)
+        if shared not in _TRAJECTORY_CACHE:
+            _TRAJECTORY_CACHE[shared] = (single, None, single.map(
+                f"{tag}_threads", "thread", count, [2, 3, 4], []))
+        self._cache[key] = BufferedFunction(_TRAJECTORY_CACHE[shared][2])
+        return self._cache[key]
 
     def _accumulator(self, step: ca.Function, tag: str) -> ca.Function:
         if tag not in self._cache:

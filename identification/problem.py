@@ -20,6 +20,7 @@ get one T0 unknown each (one for all), bounded by
 from __future__ import annotations
 
 import math
+import os
 import warnings
 from dataclasses import replace
 
@@ -80,6 +81,8 @@ class FitProblem:
         θ of ``base``.
     channels : list of str
         Fitted channels, in :data:`~sma_casadi.data.MEASUREMENT_COLUMNS` order.
+    logs : list of ExperimentLog
+        The logs given.
     experiments : list of ExperimentData
         The logs prepared for fitting (unique names).
     offset_keys : list of (str, str)
@@ -114,6 +117,7 @@ class FitProblem:
                  settings: FitSettings):
         self.settings = settings
         self.base = base
+        self.logs = list(logs)
         names = Parameters.names()
         unknown = [n for n in estimate if n not in names]
         if unknown:
@@ -141,6 +145,7 @@ class FitProblem:
         self.functions = model_functions(self.est_index, self.model_settings, settings.jit,
                                          self.fit_initial)
         self.grids = [SamplingGrid(e.time, self.max_step) for e in self.experiments]
+        self._map_cache: dict = {}
         self.n_evaluations = 0
         self.n_jacobians = 0
 
@@ -456,6 +461,12 @@ class FitProblem:
         z, scale, base = self._args(u)
         e, grid = self.experiments[index], self.grids[index]
         xa0 = self._initial(e, z, scale, base, u)
+        if grid.mode == "fold" and grid.n > 1:
+            # integration and outputs in one call on bound numpy buffers (no DM conversion)
+            names = ("step_sens", "output_sens", "sens") if sensitivities else (
+                "step", "output", "plain")
+            fn = grid.trajectory(self.functions[names[0]], self.functions[names[1]], names[2])
+            return fn(xa0 if sensitivities else xa0[:2], e.voltage, z, scale, base, grid.dt)
         if sensitivities:
             states = grid.integrate(self.functions["step_sens"], "sens", xa0, e.voltage, z, scale,
                                     base)
@@ -465,6 +476,48 @@ class FitProblem:
                                     scale, base)
             out = self.functions["output"].map(grid.n)
         return np.asarray(out(states, e.voltage[None, :], z, scale, base))
+
+    def _grouped_outputs(self, u, sensitivities: bool) -> dict:
+        """Outputs of experiments sharing a sampling grid shape, evaluated together.
+
+        Experiments whose grids have the same samples and RK4 steps per interval are
+        integrated by one CasADi ``map`` with ``"thread"`` parallelization (one thread
+        per experiment, at most ``FitSettings.threads``); the others are left to
+        :meth:`outputs`. Same arithmetic, so the same numbers either way.
+        """
+        threads = self.settings.threads or os.cpu_count() or 1
+        if threads < 2:
+            return {}
+        groups: dict = {}
+        for i, grid in enumerate(self.grids):
+            if grid.mode == "fold" and grid.n > 1:
+                groups.setdefault((grid.n, grid.k), []).append(i)
+        names = ("step_sens", "output_sens", "sens") if sensitivities else (
+            "step", "output", "plain")
+        z, scale, base = self._args(u)
+        out = {}
+        for (n, _), members in groups.items():
+            for start in range(0, len(members), threads):
+                chunk = members[start:start + threads]
+                if len(chunk) < 2:
+                    continue
+                fn = self._mapped(chunk, names)
+                xa0 = np.column_stack([self._initial(self.experiments[i], z, scale, base, u)
+                                       [: None if sensitivities else 2] for i in chunk])
+                volt = np.concatenate([self.experiments[i].voltage for i in chunk])
+                dt = np.concatenate([self.grids[i].dt for i in chunk])
+                y = fn(xa0, volt, z, scale, base, dt)
+                for k, i in enumerate(chunk):
+                    out[i] = y[:, k * n:(k + 1) * n]
+        return out
+
+    def _mapped(self, chunk: list, names: tuple):
+        """The buffered threaded map of the trajectory over the experiments ``chunk``."""
+        key = (names[2], tuple(chunk))
+        if key not in self._map_cache:
+            self._map_cache[key] = self.grids[chunk[0]].trajectory_map(
+                self.functions[names[0]], self.functions[names[1]], names[2], len(chunk))
+        return self._map_cache[key]
 
     def raw_residuals(self, u, jacobian: bool = False):
         """Unweighted residuals model − measurement (and their Jacobian w.r.t. ``u``).
@@ -488,7 +541,7 @@ class FitProblem:
         r = np.empty(self.n_residuals)
         jac = np.zeros((self.n_residuals, self.n_unknowns)) if jacobian else None
         offsets = self.offsets(u)
-        cache = {}
+        cache = self._grouped_outputs(u, jacobian)
         for i, channel, sl in self.layout:
             if i not in cache:
                 cache[i] = self.outputs(u, i, sensitivities=jacobian)

@@ -50,6 +50,14 @@ class FitSettings:
         drawn inside the bounds with ``seed`` (see :mod:`identification.multistart`).
     seed : int
         Seed of the multi-start generator (deterministic).
+    threads : int, optional
+        Threads integrating the logs that share a sampling grid (CasADi ``map`` with
+        ``"thread"`` parallelization); default the number of cores; 1 integrates
+        one log after the other. Same results either way.
+    jobs : int
+        Worker processes for the starts (:mod:`identification.parallel_starts`, on
+        :func:`sma_casadi.parallel.make_executor`); 1 (default) runs them inline.
+        Same results either way.
     max_iterations : int
         Levenberg–Marquardt iterations per start and per noise re-weighting round.
     ftol : float
@@ -105,6 +113,8 @@ class FitSettings:
     initial_temperature_bounds: tuple[float, float] | None = None
     starts: int = 1
     seed: int = 0
+    jobs: int = 1
+    threads: int | None = None
     max_iterations: int = 100
     ftol: float = 1e-10
     xtol: float = 1e-9

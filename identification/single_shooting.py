@@ -14,6 +14,7 @@ import math
 from .lm import SolverResult, levenberg_marquardt
 from .multistart import start_points
 from .noise import estimated_sigma, initial_sigma, weighted_residuals
+from .parallel_starts import run_starts
 from .solution import FitSolution
 
 __all__ = ["solve", "solve_single_shooting"]
@@ -68,7 +69,9 @@ def solve_single_shooting(problem, settings) -> FitSolution:
     sigma0 = initial_sigma(problem, settings.sigma)
     starts = start_points(problem, settings.starts, settings.seed)
     runs: list[SolverResult] = []
-    for k, u0 in enumerate(starts):
+    if settings.jobs > 1 and len(starts) > 1:
+        runs = run_starts(problem, starts, sigma0, settings, solve)
+    for k, u0 in enumerate(starts if not runs else []):
         label = f"start {k + 1}/{len(starts)}: " if len(starts) > 1 else ""
         if len(starts) > 1:
             settings.report(f"start {k + 1}/{len(starts)}")
@@ -89,6 +92,9 @@ def solve_single_shooting(problem, settings) -> FitSolution:
     result = best
     iterations = best.iterations
     cost, jacobian = best.cost, best.jacobian
+    if jacobian.shape[0] == 0:          # a worker's start: re-evaluate at its optimum
+        r, jacobian = weighted_residuals(problem, sigma0)(best.u, True)
+        cost = 0.5 * float(r @ r)
     if any(c not in settings.sigma for c in problem.channels):
         for round_ in range(settings.sigma_rounds):
             new_sigma = estimated_sigma(problem, result.u, settings.sigma)

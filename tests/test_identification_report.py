@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -192,6 +193,26 @@ def test_automatic_step_and_its_accuracy_check(logs):
 
 
 # -- batch ----------------------------------------------------------------------------------
+def test_parallel_starts_give_the_serial_result(logs):
+    settings = FitSettings(starts=3, max_iterations=15)
+    serial = fit(logs, ESTIMATE, base=START, settings=settings)
+    pooled = fit(logs, ESTIMATE, base=START, settings=replace(settings, jobs=2))
+    assert pooled.starts["costs"] == serial.starts["costs"]
+    assert pooled.starts["runs"] == serial.starts["runs"]
+    assert pooled.values == serial.values and pooled.std == serial.std
+
+
+def test_threaded_logs_give_the_serial_numbers(tmp_path):
+    paths = write_synthetic_logs(TRUTH, tmp_path, kinds=("steps", "prbs", "staircase"), seed=4,
+                                 duration=3.0, dt=0.02)
+    one = fit(paths, ESTIMATE, base=START, settings=FitSettings(threads=1))
+    three = fit(paths, ESTIMATE, base=START, settings=FitSettings(threads=3))
+    assert one.values == three.values and one.std == three.std and one.cost == three.cost
+    r1, j1 = one.problem.raw_residuals(one.u, jacobian=True)
+    r3, j3 = three.problem.raw_residuals(one.u, jacobian=True)
+    assert np.array_equal(r1, r3) and np.array_equal(j1, j3)
+
+
 def test_group_logs(logs):
     assert group_logs(logs) == {"steps": [logs[0]], "prbs": [logs[1]]}
     assert group_logs(logs, ["st*", "pr*"]) == {"st*": [logs[0]], "pr*": [logs[1]]}
@@ -214,7 +235,7 @@ def test_cli_each_writes_one_table(logs, tmp_path, capsys):
     assert len(csv) == 3
 
 
-@pytest.mark.parametrize("extra", [["--each", "--jobs", "0"], ["--group", "x*"],
+@pytest.mark.parametrize("extra", [["--each", "--jobs", "0"], ["--group", "x*"], ["--jobs", "0"],
                                    ["--initial-temperature", "nolog=20"],
                                    ["--initial-temperature-bounds", "50:20"],
                                    ["--validate-offsets", "mean"],

@@ -104,7 +104,8 @@ def configure(parser) -> None:
                         help="with --each: logs whose file name matches GLOB are fitted "
                         "together (repeatable)")
     parser.add_argument("--jobs", type=integer(1, 1024), metavar="N",
-                        help="with --each: worker processes (default: the number of cores)")
+                        help="worker processes: with --each, for the fits (default: the number "
+                        "of cores); else for the --starts (default 1: inline)")
     parser.add_argument("--table", metavar="FILE.csv",
                         help="with --each: the summary table as CSV (default: next to --out)")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
@@ -186,7 +187,7 @@ def run(args) -> int:
         initial_temperature=mode,
         initial_temperatures=given_t0,
         initial_temperature_bounds=_t0_bounds(args.initial_temperature_bounds),
-        starts=args.starts, seed=args.seed,
+        starts=args.starts, seed=args.seed, jobs=1 if args.each else (args.jobs or 1),
         max_iterations=args.max_iter, max_step=args.max_step,
         multiple_shooting=args.multiple_shooting, jit=False if args.no_jit else None,
         verbose=not args.quiet)
@@ -198,8 +199,7 @@ def run(args) -> int:
         from .fit_each import run_each
 
         return run_each(args, estimate, base, settings)
-    for option, value in (("--group", args.group), ("--jobs", args.jobs),
-                          ("--table", args.table)):
+    for option, value in (("--group", args.group), ("--table", args.table)):
         if value:
             raise FitInputError(f"{option} needs --each")
     names = {Path(p).stem for p in args.logs + args.validate}
