@@ -100,6 +100,7 @@ def group_tasks(groups: dict, estimate: list, base: Parameters, settings: FitSet
     """
     plain = {k: v for k, v in asdict(settings).items() if k in _SETTING_FIELDS}
     plain["jobs"] = 1                      # the groups run in parallel, not their starts
+    plain["threads"] = 1                   # nor their logs (no oversubscription)
     return [{"key": name, "logs": list(logs), "estimate": list(estimate),
              "base": base.to_dict(), "settings": plain, "supply": supply}
             for name, logs in groups.items()]

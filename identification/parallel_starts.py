@@ -73,7 +73,7 @@ def run_starts(problem, starts: list, sigma: dict, settings, solve) -> list[Solv
         Residuals and Jacobian are not sent back: they are empty arrays (the
         caller re-evaluates the best start).
     """
-    plain = replace(settings, progress=None, verbose=False, jobs=1)
+    plain = replace(settings, progress=None, verbose=False, jobs=1, threads=1)
     token = uuid.uuid4().hex
     tasks = [{"key": f"start {k + 1}", "token": token, "logs": problem.logs,
               "estimate": list(problem.estimate), "base": problem.base, "settings": plain,
