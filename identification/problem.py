@@ -31,6 +31,7 @@ from sma_casadi.model import OUTPUT_NAMES
 from sma_casadi.parameters import ParameterError, Parameters
 from sma_casadi.stepsize import check_voltage
 
+from .initial_state import REST_TOLERANCE, baseline_length, log_initial_temperature, starts_at_rest
 from .inputs import (
     ExperimentData,
     FitInputError,
@@ -43,11 +44,6 @@ from .integration import SamplingGrid, model_functions
 from .noise import data_noise
 from .settings import FitSettings
 from .stepchoice import auto_max_step
-
-#: A log "starts at rest" when its voltage is 0 over its first this many samples (at least).
-REST_SAMPLES = 5
-#: |T0 − ambient| [°C] above which an estimated T0 of a log at rest is warned about.
-REST_TOLERANCE = 10.0
 
 __all__ = ["FitProblem", "ExperimentData", "FitInputError", "parse_names",
            "log_initial_temperature", "baseline_length", "starts_at_rest"]
@@ -644,83 +640,3 @@ class FitProblem:
         """
         return data_noise(self.experiments, self.channels)
 
-
-def log_initial_temperature(log) -> float | None:
-    """A log's given initial temperature: ``log.initial_temperature`` or its comment.
-
-    Parameters
-    ----------
-    log : ExperimentLog
-        The log (``# initial_temperature_C: 31.5`` is kept in ``meta``).
-
-    Returns
-    -------
-    float or None
-        [°C]; ``None`` when not given.
-
-    Raises
-    ------
-    FitInputError
-        The comment is not a number.
-    """
-    value = getattr(log, "initial_temperature", None)
-    if value is not None:
-        return float(value)
-    text = getattr(log, "meta", {}).get("initial_temperature_C")
-    if text is None:
-        return None
-    try:
-        return float(text)
-    except ValueError:
-        raise FitInputError(f"{log.path}: initial_temperature_C comment {text!r} is not a "
-                            "number") from None
-
-
-def baseline_length(voltage) -> int:
-    """Samples before the input first changes (the whole log when it never does).
-
-    Parameters
-    ----------
-    voltage : ndarray
-        Input of a log [V].
-
-    Returns
-    -------
-    int
-    """
-    v = np.asarray(voltage, dtype=float)
-    if len(v) == 0:
-        return 0
-    changed = np.flatnonzero(v != v[0])
-    return int(changed[0]) if len(changed) else len(v)
-
-
-def starts_at_rest(log) -> bool:
-    """Whether a log starts at rest: 0 V over its first samples and a steady position.
-
-    At rest: the voltage is 0 before it first changes, for at least
-    :data:`REST_SAMPLES` samples, and where ``position_mm`` is measured there its
-    range over those samples is below 0.05 mm plus six times its sample-to-sample
-    noise (√(mean Δy²/2)).
-
-    Parameters
-    ----------
-    log : ExperimentLog
-        The log.
-
-    Returns
-    -------
-    bool
-    """
-    n = baseline_length(log.voltage)
-    if n < REST_SAMPLES or float(np.asarray(log.voltage, float)[0]) != 0.0:
-        return False
-    pos = log.channels.get("position_mm")
-    if pos is None:
-        return True
-    y = np.asarray(pos, dtype=float)[:n]
-    y = y[np.isfinite(y)]
-    if len(y) < 2:
-        return True
-    noise = math.sqrt(float(np.mean(np.diff(y) ** 2)) / 2.0)
-    return float(np.ptp(y)) <= 0.05 + 6.0 * noise

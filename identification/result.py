@@ -411,6 +411,9 @@ class FitResult:
                              f"{d.integrated_time:.3g} samples, {d.effective_samples:.0f} "
                              f"effective of {d.samples}, lag-1 {d.lag1:+.2f}"
                              + ("  structured" if d.structured else ""))
+            lines.append(f"RK4 step {1e3 * self.problem.max_step:.3g} ms"
+                         + (" (automatic: min(sample time, τ/20, stability bound))"
+                            if self.problem.settings.automatic_step else ""))
             ic = self.report.information_criteria
             lines.append(f"information criteria (n {ic['n']}, k {ic['k']}): AIC {ic['aic']:.6g},"
                          f" BIC {ic['bic']:.6g} (comparable only between fits of the same data)")

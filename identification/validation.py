@@ -27,8 +27,8 @@ from sma_casadi.hysteresis import austenite_curve
 from sma_casadi.model import SMAModel
 from sma_casadi.simulator import simulate
 
+from .initial_state import baseline_length, log_initial_temperature
 from .inputs import FitInputError, unique_names
-from .problem import baseline_length, log_initial_temperature
 
 #: Ways of aligning a held-out log's offset channels.
 OFFSET_METHODS = ("baseline", "fit")
