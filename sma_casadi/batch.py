@@ -130,10 +130,14 @@ def _batch_step(serialized, sample_time, substeps, model_settings):
 
 @lru_cache(maxsize=16)
 def _casadi_chunk(step: ca.Function, plants: int, samples: int, parallelization: str,
-                  jit: bool) -> ca.Function:
-    """``samples`` steps of ``step`` mapped over ``plants``, unrolled in one MX graph:
-    ``(Z0 (nz, P), R (1, n), W (2, n·P), G (ng, P), T (np, P)) -> (Z (nz, n·P), V, I)``,
-    column ``k·P + j`` for sample k of plant j."""
+                  jit: bool, metrics: bool) -> ca.Function:
+    """``samples`` steps of ``step`` mapped over ``plants``, unrolled in one MX graph.
+
+    ``(Z0 (nz, P), R (1, n), W (2, n·P), G (ng, P), T (np, P))`` to ``(Z (nz, n·P), V, I)``
+    (``metrics`` False: the closed-loop step's states, voltages and inner references)
+    or to ``(Z_last (nz, P), temperature, position, electric power)`` (``metrics``: the
+    :func:`batch_step_function`'s terms), column ``k·P + j`` for sample k of plant j.
+    """
     mapped = step.map(plants, parallelization)
     nz, ng, npar = step.size1_in(0), step.size1_in(3), step.size1_in(4)
     z0 = ca.MX.sym("z0", nz, plants)
@@ -141,14 +145,13 @@ def _casadi_chunk(step: ca.Function, plants: int, samples: int, parallelization:
     noise = ca.MX.sym("noise", 2, samples * plants)
     gains = ca.MX.sym("gains", ng, plants)
     theta = ca.MX.sym("theta", npar, plants)
-    z, zs, vs, inners = z0, [], [], []
+    z, columns = z0, []
     for k in range(samples):
-        z, v, inner, _ = mapped(z, ref[k], noise[:, k * plants:(k + 1) * plants], gains, theta)
-        zs.append(z)
-        vs.append(v)
-        inners.append(inner)
+        z, *out = mapped(z, ref[k], noise[:, k * plants:(k + 1) * plants], gains, theta)
+        columns.append(out[2:] if metrics else [z, *out[:2]])
+    outputs = [ca.horzcat(*series) for series in zip(*columns, strict=True)]
     chunk = ca.Function(f"{step.name()}_batch", [z0, ref, noise, gains, theta],
-                        [ca.horzcat(*zs), ca.horzcat(*vs), ca.horzcat(*inners)])
+                        [z, *outputs] if metrics else outputs)
     return compiled(chunk) if jit else chunk
 
 
@@ -228,14 +231,19 @@ def _resolve_kernel(options: BatchOptions, batch: _Batch):
         return None
 
 
-def _run_casadi(batch: _Batch, options: BatchOptions):
-    """Yield ``(start, count, states (2, count, P), voltage (count, P), inner (count, P))``
-    chunk by chunk; states are at each sample's start."""
+def _run_casadi(batch: _Batch, options: BatchOptions, metrics: bool):
+    """Yield per chunk ``(start, count, states (2, count, P), voltage (count, P), inner)``
+    (states at each sample's start), or with ``metrics`` ``(start, count, temperature,
+    position, electric_power)``, each (count, P)."""
     settings = batch.settings
-    step = closed_loop_function(batch.controller.step_function, settings.sample_time,
-                                settings.substeps, batch.model.settings, settings.jit)
+    if metrics:
+        step = batch_step_function(batch.controller, settings.sample_time, settings.substeps,
+                                   batch.model.settings)
+    else:
+        step = closed_loop_function(batch.controller.step_function, settings.sample_time,
+                                    settings.substeps, batch.model.settings)
     plants, n, size = len(batch.plants), batch.n, options.chunk
-    chunk = _casadi_chunk(step, plants, size, options.parallelization, settings.jit)
+    chunk = _casadi_chunk(step, plants, size, options.parallelization, settings.jit, metrics)
     z = batch.z0
     for start in range(0, n, size):
         count = min(size, n - start)
@@ -243,12 +251,16 @@ def _run_casadi(batch: _Batch, options: BatchOptions):
                               np.full(size - count, batch.reference[-1])])
         noise = np.zeros((2, size, plants))
         noise[:, :count] = batch.noise(count)
-        zc, vc, ic = chunk(z, ref[None, :], noise.reshape(2, size * plants), batch.gains,
-                           batch.theta)
-        zc = np.asarray(zc).reshape(-1, size, plants)[:, :count]
+        out = chunk(z, ref[None, :], noise.reshape(2, size * plants), batch.gains, batch.theta)
+        series = [np.asarray(o).reshape(size, plants)[:count] for o in out[1:]]
+        if metrics:
+            # a padded last chunk runs past the end; its final state is never used
+            z = np.asarray(out[0])
+            yield (start, count, *series)
+            continue
+        zc = np.asarray(out[0]).reshape(-1, size, plants)[:, :count]
         states = np.concatenate([z[:2, None], zc[:2, :count - 1]], axis=1)
-        yield (start, count, states, np.asarray(vc).reshape(size, plants)[:count],
-               np.asarray(ic).reshape(size, plants)[:count])
+        yield (start, count, states, *series)
         z = zc[:, -1]
 
 
@@ -338,7 +350,7 @@ def run_closed_loop_batch(controller, plants, reference,
     batch = _Batch(controller, plants, reference, settings, seeds, model or default_model())
     kernel = _resolve_kernel(options, batch)
     if kernel is None:
-        chunks = list(_run_casadi(batch, options))
+        chunks = list(_run_casadi(batch, options, metrics=False))
         states = np.concatenate([c[2] for c in chunks], axis=1)
         voltage = np.concatenate([c[3] for c in chunks])
         inner = np.concatenate([c[4] for c in chunks])
@@ -382,18 +394,14 @@ def batch_metrics(controller, plants, reference, settings: ClosedLoopSettings | 
     if kernel is not None:
         _run_simd(kernel, batch, options, False, acc)
     else:
-        outputs = batch.model.outputs
-        for start, count, states, voltage, _ in _run_casadi(batch, options):
-            for j in range(len(batch.plants)):
-                y = np.asarray(outputs.map(count)(np.ascontiguousarray(states[:, :, j]),
-                                                  voltage[None, :, j].copy(),
-                                                  batch.theta[:, j]))
-                error = y[_POSITION] - batch.reference[start:start + count]
-                on = np.arange(start, start + count) >= batch.window_start
-                acc[0, j] += np.sum(error[on] ** 2)
-                acc[1, j] = max(acc[1, j], np.max(np.abs(error[on]), initial=0.0))
-                acc[2, j] = max(acc[2, j], np.max(y[_TEMPERATURE]))
-                acc[3, j] += np.sum(voltage[:, j] * y[_CURRENT])
+        for start, count, temperature, position, power in _run_casadi(batch, options, True):
+            error = position - batch.reference[start:start + count, None]
+            on = np.arange(start, start + count) >= batch.window_start
+            if on.any():
+                acc[0] += np.sum(error[on] ** 2, axis=0)
+                acc[1] = np.maximum(acc[1], np.max(np.abs(error[on]), axis=0))
+            acc[2] = np.maximum(acc[2], np.max(temperature, axis=0))
+            acc[3] += np.sum(power, axis=0)
     count = batch.n - batch.window_start
     ts = settings.sample_time
     return [Metrics(rmse_mm=float(np.sqrt(acc[0, j] / count)),

@@ -267,11 +267,13 @@ def plant_kernel(step: ca.Function) -> PlantKernel:
     directory = Path(jit_options()["jit_options"]["directory"])
     library = directory / f"sma_batch_{key}.so"
     if not library.exists():
-        c_file = directory / f"sma_batch_{key}.c"
+        # per-process names, then an atomic rename: concurrent builds never mix
+        c_file = directory / f"sma_batch_{key}.{os.getpid()}.c"
         c_file.write_text(source)
-        partial = directory / f"sma_batch_{key}.{os.getpid()}.so"
+        partial = c_file.with_suffix(".so")
         command = [compiler, *COMPILER_FLAGS, str(c_file), "-o", str(partial), "-lmvec", "-lm"]
         done = subprocess.run(command, capture_output=True, text=True)
+        c_file.unlink(missing_ok=True)
         if done.returncode != 0:
             first = (done.stderr.strip().splitlines() or ["(no message)"])[0]
             raise KernelUnavailable(f"building the vectorised batch kernel failed: {first}")
