@@ -236,6 +236,7 @@ class PlantKernel:
 
 
 _KERNELS: dict = {}
+_BY_FUNCTION: dict = {}
 
 
 def plant_kernel(step: ca.Function) -> PlantKernel:
@@ -256,9 +257,12 @@ def plant_kernel(step: ca.Function) -> PlantKernel:
         No C compiler, an operation without a C form, or a failed build (the
         compiler's first error line is in the message).
     """
+    if step in _BY_FUNCTION:  # skip regenerating the source of a step already loaded
+        return _BY_FUNCTION[step]
     source = generate_source(step)
     key = hashlib.sha256((source + repr(COMPILER_FLAGS)).encode()).hexdigest()[:20]
     if key in _KERNELS:
+        _BY_FUNCTION[step] = _KERNELS[key]
         return _KERNELS[key]
     compiler = find_c_compiler()
     if compiler is None:
@@ -279,7 +283,7 @@ def plant_kernel(step: ca.Function) -> PlantKernel:
             raise KernelUnavailable(f"building the vectorised batch kernel failed: {first}")
         os.replace(partial, library)
     kernel = PlantKernel(library, "batch", step.size1_in(0), step.size1_in(3), step.size1_in(4))
-    _KERNELS[key] = kernel
+    _KERNELS[key] = _BY_FUNCTION[step] = kernel
     return kernel
 
 
