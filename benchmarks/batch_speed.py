@@ -83,10 +83,11 @@ def main(argv=None):
         for name, jit in (("interpreted", False), ("jit", True)):
             run_closed_loop(controller, params, Sine(0.2), ClosedLoopSettings(duration=1.0,
                                                                              jit=jit))
-            entry["one_wire_at_a_time"][name] = measure(
-                lambda jit=jit: run_closed_loop(controller, params, Sine(0.2),
-                                                ClosedLoopSettings(duration=duration, jit=jit)),
-                duration, 1)
+            def one(jit=jit, controller=controller):
+                run_closed_loop(controller, params, Sine(0.2),
+                                ClosedLoopSettings(duration=duration, jit=jit))
+
+            entry["one_wire_at_a_time"][name] = measure(one, duration, 1)
         for name in kernels:
             kernel, jit = KERNELS[name]
             options = BatchOptions(kernel=kernel)
@@ -97,20 +98,22 @@ def main(argv=None):
                               ClosedLoopSettings(duration=1.0, jit=jit), options=options)
                 entry["builds_s"][f"{name}_{size}"] = time.perf_counter() - start
                 settings = ClosedLoopSettings(duration=duration, jit=jit)
-                row = measure(lambda size=size, settings=settings, options=options: batch_metrics(
-                    controller, plants[:size], Sine(0.2), settings, options=options),
-                    duration, size)
+                def run(size=size, settings=settings, options=options, controller=controller):
+                    batch_metrics(controller, plants[:size], Sine(0.2), settings, options=options)
+
+                row = measure(run, duration, size)
                 rows.append(row)
                 print(f"{kind:>8s} {name:>10s} {size:5d} plants: "
                       f"{row['real_time_factor_per_core']:8.0f}× per core "
                       f"({row['real_time_factor_wall']:8.0f}× wall, load "
                       f"{row['load_average_after'][0]:.1f})", flush=True)
         if "simd" in kernels and 100 in sizes:
-            entry["full_results_simd_100"] = measure(
-                lambda: run_closed_loop_batch(controller, plants[:100], Sine(0.2),
-                                              ClosedLoopSettings(duration=duration),
-                                              options=BatchOptions(kernel="simd")),
-                duration, 100)
+            def full(controller=controller):
+                run_closed_loop_batch(controller, plants[:100], Sine(0.2),
+                                      ClosedLoopSettings(duration=duration),
+                                      options=BatchOptions(kernel="simd"))
+
+            entry["full_results_simd_100"] = measure(full, duration, 100)
         best = max(r["real_time_factor_per_core"] for rows in entry["batch_metrics"].values()
                    for r in rows)
         entry["best_per_core"] = best

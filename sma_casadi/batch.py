@@ -38,8 +38,13 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from .closedloop import (ClosedLoopResult, ClosedLoopSettings, Metrics, closed_loop_function,
-                         default_model)
+from .closedloop import (
+    ClosedLoopResult,
+    ClosedLoopSettings,
+    Metrics,
+    closed_loop_function,
+    default_model,
+)
 from .compile import compiled
 from .controllers import ControllerLimits, SymbolicController, make_pid_controller
 from .errors import InputError
@@ -270,8 +275,10 @@ def _run_simd(kernel, batch: _Batch, options: BatchOptions, keep: bool, acc: np.
     ring = np.empty((2, kernel.n_state, plants))
     gains = np.ascontiguousarray(batch.gains)
     theta = np.ascontiguousarray(batch.theta)
-    if keep:
-        z_all = np.empty((n, kernel.n_state, plants))
+    if keep:  # states (T, ξ) at each sample's start; the controller memory is not kept
+        states = np.empty((2, n, plants))
+        states[:, 0] = batch.z0[:2]
+        z_chunk = np.empty((min(size, n), kernel.n_state, plants))
         voltage = np.empty((n, plants))
         inner = np.empty((n, plants))
     for start in range(0, n, size):
@@ -280,15 +287,16 @@ def _run_simd(kernel, batch: _Batch, options: BatchOptions, keep: bool, acc: np.
         noise = np.ascontiguousarray(batch.noise(count))
         if keep:
             kernel("full", start, batch.window_start, z0, ref, noise, gains, theta,
-                   z_all[start:start + count], voltage[start:start + count],
-                   inner[start:start + count], acc)
-            z0 = np.ascontiguousarray(z_all[start + count - 1])
+                   z_chunk[:count], voltage[start:start + count], inner[start:start + count],
+                   acc)
+            z0 = z_chunk[count - 1].copy()
+            later = min(count, n - start - 1)  # the state after sample k is row k + 1's
+            states[:, start + 1:start + 1 + later] = z_chunk[:later, :2].transpose(1, 0, 2)
         else:
             kernel("metrics", start, batch.window_start, z0, ref, noise, gains, theta, ring,
                    acc=acc)
             z0 = ring[(count - 1) & 1].copy()
     if keep:
-        states = np.concatenate([batch.z0[None, :2], z_all[:-1, :2]]).transpose(1, 0, 2)
         return states, voltage, inner
     return None
 

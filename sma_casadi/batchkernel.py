@@ -190,6 +190,15 @@ void {name}_{variant}(long P, long n, long k0, long window_start, const double *
 class PlantKernel:
     """The compiled ``full`` and ``metrics`` kernels of :func:`generate_source`.
 
+    Parameters
+    ----------
+    path : str or Path
+        The shared library.
+    name : str
+        Prefix of its C functions.
+    n_state, n_gains, n_parameters : int
+        Rows of ``z``, ``gains`` and ``theta``.
+
     Attributes
     ----------
     path : pathlib.Path
@@ -229,7 +238,10 @@ class PlantKernel:
             if array is not None and (array.dtype.kind != "f" or array.itemsize != 8
                                       or not array.flags.c_contiguous):
                 raise ValueError("kernel arrays must be C-contiguous float64")
-        pointer = (lambda a: None if a is None else a.ctypes.data)
+
+        def pointer(a):
+            return None if a is None else a.ctypes.data
+
         self._kernels[variant](plants, samples, int(k0), int(window_start), pointer(z0),
                                pointer(ref), pointer(noise), pointer(gains), pointer(theta),
                                pointer(z), pointer(voltage), pointer(inner), pointer(acc))
