@@ -435,7 +435,8 @@ def _common_substeps(plants, settings: ClosedLoopSettings, vmax: float,
 def monte_carlo_rows(controller_kind: str, gains, limits: ControllerLimits, plants, freqs,
                      settings: ClosedLoopSettings | None = None, seeds=None,
                      options: BatchOptions | None = None,
-                     model_params: Parameters | None = None) -> list[dict]:
+                     model_params: Parameters | None = None, exact: bool = False,
+                     block: int = 100) -> list[dict]:
     """BENCH.json-style rows of one PID/cascade on Monte-Carlo plants over frequencies.
 
     Parameters
@@ -459,6 +460,15 @@ def monte_carlo_rows(controller_kind: str, gains, limits: ControllerLimits, plan
     options : BatchOptions, optional
     model_params : Parameters, optional
         What the default gains are designed on (default: the first plant).
+    exact : bool
+        False: :func:`batch_metrics` (no per-sample arrays; sums in another order
+        than numpy's, so within relative 1e-12 of ``run_closed_loop``'s metrics).
+        True: full results of ``block`` plants at a time
+        (:func:`run_closed_loop_batch`) and their :attr:`ClosedLoopResult.metrics`,
+        the very numbers ``run_benchmark`` gives on each plant (bit for bit with
+        the ``"casadi"`` kernel).
+    block : int
+        Plants per call with ``exact`` (memory: about 80 bytes per plant and sample).
 
     Returns
     -------
@@ -483,8 +493,16 @@ def monte_carlo_rows(controller_kind: str, gains, limits: ControllerLimits, plan
     model = default_model()
     settings = replace(settings, substeps=_common_substeps(plants, settings, limits.vmax, model))
     rows = []
+    seeds = [settings.seed] * len(plants) if seeds is None else list(seeds)
     for freq in freqs:
-        metrics = batch_metrics(controller, plants, Sine(freq), settings, seeds, options, model)
+        if exact:
+            metrics = [run.metrics for first in range(0, len(plants), block)
+                       for run in run_closed_loop_batch(
+                           controller, plants[first:first + block], Sine(freq), settings,
+                           seeds[first:first + block], options, model)]
+        else:
+            metrics = batch_metrics(controller, plants, Sine(freq), settings, seeds, options,
+                                    model)
         rows.extend({"controller": controller_kind, "freq_hz": float(freq), "plant": j,
                      **m.to_dict()} for j, m in enumerate(metrics))
     return rows

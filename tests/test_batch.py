@@ -133,6 +133,10 @@ def test_monte_carlo_rows(plants):
     for key, value in single.items():
         assert rows[5][key] == pytest.approx(value, rel=1e-12)
     assert rows[0]["rmse_mm"] != rows[1]["rmse_mm"]  # the plants differ
+    exact = monte_carlo_rows("pid", None, limits, plants, [0.5], settings,
+                             options=BatchOptions(kernel="casadi"), model_params=params,
+                             exact=True, block=2)
+    assert exact[2] == {"controller": "pid", "freq_hz": 0.5, "plant": 2, **single}
 
 
 def test_bad_input(plants):
