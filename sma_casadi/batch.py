@@ -301,12 +301,13 @@ def _run_simd(kernel, batch: _Batch, options: BatchOptions, keep: bool, acc: np.
     return None
 
 
-def _result(batch: _Batch, j: int, states, voltage, inner) -> ClosedLoopResult:
-    """One plant's result, built as run_closed_loop builds it."""
+def _result(batch: _Batch, j: int, states, voltage, inner, outputs_map) -> ClosedLoopResult:
+    """One plant's result, built as run_closed_loop builds it (``outputs_map``: the
+    model's outputs mapped over the run's samples)."""
     n = batch.n
     v = np.ascontiguousarray(voltage[:, j])
-    outputs = np.asarray(batch.model.outputs.map(n)(np.ascontiguousarray(states[:, :, j]),
-                                                    v[None, :], batch.theta[:, j]))
+    outputs = np.asarray(outputs_map(np.ascontiguousarray(states[:, :, j]), v[None, :],
+                                     batch.theta[:, j]))
     inner_j = np.ascontiguousarray(inner[:, j])
     if np.all(inner_j == batch.reference):
         inner_j = np.full(n, np.nan)
@@ -365,7 +366,9 @@ def run_closed_loop_batch(controller, plants, reference,
     else:
         acc = np.zeros((4, len(batch.plants)))
         states, voltage, inner = _run_simd(kernel, batch, options, True, acc)
-    return [_result(batch, j, states, voltage, inner) for j in range(len(batch.plants))]
+    outputs_map = batch.model.outputs.map(batch.n)
+    return [_result(batch, j, states, voltage, inner, outputs_map)
+            for j in range(len(batch.plants))]
 
 
 def batch_metrics(controller, plants, reference, settings: ClosedLoopSettings | None = None,
