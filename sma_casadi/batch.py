@@ -97,9 +97,10 @@ def batch_step_function(controller: SymbolicController, sample_time: float,
     """The closed-loop step with the per-sample metrics terms, for the SIMD kernel.
 
     ``(z, reference, noise, gains, theta) -> (z_next, voltage, inner_reference,
-    temperature, position, electric_power)``: :func:`closed_loop_function`'s step,
-    and the plant's temperature [°C], position [mm] and v·i [W] at the sample's
-    start under its voltage (what :attr:`ClosedLoopResult.metrics` averages).
+    temperature, position, electric_power, current)``: :func:`closed_loop_function`'s
+    step, and the plant's temperature [°C], position [mm], v·i [W] and current [A]
+    at the sample's start under its voltage (what :class:`ClosedLoopResult` holds
+    and its :attr:`~ClosedLoopResult.metrics` average).
 
     Parameters
     ----------
@@ -128,9 +129,9 @@ def _batch_step(serialized, sample_time, substeps, model_settings):
     y = model.outputs(inputs[0][:2], voltage, inputs[4])
     return ca.Function("batch_step", inputs,
                        [z_next, voltage, inner, y[_TEMPERATURE], y[_POSITION],
-                        voltage * y[_CURRENT]],
+                        voltage * y[_CURRENT], y[_CURRENT]],
                        step.name_in(), ["z_next", "voltage", "inner_reference", "temperature",
-                                        "position", "electric_power"])
+                                        "position", "electric_power", "current"])
 
 
 @lru_cache(maxsize=16)
@@ -153,7 +154,7 @@ def _casadi_chunk(step: ca.Function, plants: int, samples: int, parallelization:
     z, columns = z0, []
     for k in range(samples):
         z, *out = mapped(z, ref[k], noise[:, k * plants:(k + 1) * plants], gains, theta)
-        columns.append(out[2:] if metrics else [z, *out[:2]])
+        columns.append(out[2:5] if metrics else [z, *out[:2]])
     outputs = [ca.horzcat(*series) for series in zip(*columns, strict=True)]
     chunk = ca.Function(f"{step.name()}_batch", [z0, ref, noise, gains, theta],
                         [z, *outputs] if metrics else outputs)
@@ -269,54 +270,78 @@ def _run_casadi(batch: _Batch, options: BatchOptions, metrics: bool):
         z = zc[:, -1]
 
 
+_SIGNALS = ("temperature", "martensite_fraction", "position", "current", "voltage", "inner")
+
+
 def _run_simd(kernel, batch: _Batch, options: BatchOptions, keep: bool, acc: np.ndarray):
+    """Run the SIMD kernel; with ``keep``, return the signals of :data:`_SIGNALS`, each
+    (n, P), else only accumulate the metrics in ``acc``."""
     plants, n, size = len(batch.plants), batch.n, 10 * options.chunk
     z0 = np.ascontiguousarray(batch.z0)
     ring = np.empty((2, kernel.n_state, plants))
     gains = np.ascontiguousarray(batch.gains)
     theta = np.ascontiguousarray(batch.theta)
-    if keep:  # states (T, ξ) at each sample's start; the controller memory is not kept
-        states = np.empty((2, n, plants))
-        states[:, 0] = batch.z0[:2]
+    if keep:  # (T, ξ) at each sample's start; the controller memory is not kept
+        signals = {name: np.empty((n, plants)) for name in _SIGNALS}
+        signals["temperature"][0], signals["martensite_fraction"][0] = batch.z0[:2]
         z_chunk = np.empty((min(size, n), kernel.n_state, plants))
-        voltage = np.empty((n, plants))
-        inner = np.empty((n, plants))
     for start in range(0, n, size):
         count = min(size, n - start)
         ref = np.ascontiguousarray(batch.reference[start:start + count])
         noise = np.ascontiguousarray(batch.noise(count))
         if keep:
+            window = slice(start, start + count)
             kernel("full", start, batch.window_start, z0, ref, noise, gains, theta,
-                   z_chunk[:count], voltage[start:start + count], inner[start:start + count],
-                   acc)
+                   z_chunk[:count], signals["voltage"][window], signals["inner"][window],
+                   signals["position"][window], signals["current"][window], acc)
             z0 = z_chunk[count - 1].copy()
             later = min(count, n - start - 1)  # the state after sample k is row k + 1's
-            states[:, start + 1:start + 1 + later] = z_chunk[:later, :2].transpose(1, 0, 2)
+            signals["temperature"][start + 1:start + 1 + later] = z_chunk[:later, 0]
+            signals["martensite_fraction"][start + 1:start + 1 + later] = z_chunk[:later, 1]
         else:
             kernel("metrics", start, batch.window_start, z0, ref, noise, gains, theta, ring,
                    acc=acc)
             z0 = ring[(count - 1) & 1].copy()
-    if keep:
-        return states, voltage, inner
-    return None
+    return signals if keep else None
 
 
-def _result(batch: _Batch, j: int, states, voltage, inner, outputs_map) -> ClosedLoopResult:
-    """One plant's result, built as run_closed_loop builds it (``outputs_map``: the
-    model's outputs mapped over the run's samples)."""
-    n = batch.n
-    v = np.ascontiguousarray(voltage[:, j])
-    outputs = np.asarray(outputs_map(np.ascontiguousarray(states[:, :, j]), v[None, :],
-                                     batch.theta[:, j]))
-    inner_j = np.ascontiguousarray(inner[:, j])
-    if np.all(inner_j == batch.reference):
-        inner_j = np.full(n, np.nan)
-    return ClosedLoopResult(controller=batch.controller.name, time=batch.time,
-                            reference=batch.reference, position=outputs[_POSITION],
-                            temperature=outputs[_TEMPERATURE], voltage=v,
-                            martensite_fraction=outputs[1], current=outputs[_CURRENT],
-                            inner_reference=inner_j, solve_times=None,
-                            metrics_window=batch.window)
+def _casadi_signals(batch: _Batch, options: BatchOptions) -> dict:
+    """The signals of :data:`_SIGNALS` from the CasADi kernel, the outputs evaluated
+    per plant as ``run_closed_loop`` evaluates them."""
+    chunks = list(_run_casadi(batch, options, metrics=False))
+    states = np.concatenate([c[2] for c in chunks], axis=1)
+    signals = {"voltage": np.concatenate([c[3] for c in chunks]),
+               "inner": np.concatenate([c[4] for c in chunks])}
+    outputs_map = batch.model.outputs.map(batch.n)
+    rows = {"temperature": _TEMPERATURE, "martensite_fraction": 1, "position": _POSITION,
+            "current": _CURRENT}
+    for name in rows:
+        signals[name] = np.empty((batch.n, len(batch.plants)))
+    for j in range(len(batch.plants)):
+        y = np.asarray(outputs_map(np.ascontiguousarray(states[:, :, j]),
+                                   np.ascontiguousarray(signals["voltage"][:, j])[None, :],
+                                   batch.theta[:, j]))
+        for name, row in rows.items():
+            signals[name][:, j] = y[row]
+    return signals
+
+
+def _results(batch: _Batch, signals: dict) -> list[ClosedLoopResult]:
+    """One result per plant, as run_closed_loop builds it."""
+    per_plant = {name: np.ascontiguousarray(value.T) for name, value in signals.items()}
+    results = []
+    for j in range(len(batch.plants)):
+        inner = per_plant["inner"][j]
+        if np.all(inner == batch.reference):
+            inner = np.full(batch.n, np.nan)
+        results.append(ClosedLoopResult(
+            controller=batch.controller.name, time=batch.time, reference=batch.reference,
+            position=per_plant["position"][j], temperature=per_plant["temperature"][j],
+            voltage=per_plant["voltage"][j],
+            martensite_fraction=per_plant["martensite_fraction"][j],
+            current=per_plant["current"][j], inner_reference=inner, solve_times=None,
+            metrics_window=batch.window))
+    return results
 
 
 def run_closed_loop_batch(controller, plants, reference,
@@ -359,16 +384,10 @@ def run_closed_loop_batch(controller, plants, reference,
     batch = _Batch(controller, plants, reference, settings, seeds, model or default_model())
     kernel = _resolve_kernel(options, batch)
     if kernel is None:
-        chunks = list(_run_casadi(batch, options, metrics=False))
-        states = np.concatenate([c[2] for c in chunks], axis=1)
-        voltage = np.concatenate([c[3] for c in chunks])
-        inner = np.concatenate([c[4] for c in chunks])
+        signals = _casadi_signals(batch, options)
     else:
-        acc = np.zeros((4, len(batch.plants)))
-        states, voltage, inner = _run_simd(kernel, batch, options, True, acc)
-    outputs_map = batch.model.outputs.map(batch.n)
-    return [_result(batch, j, states, voltage, inner, outputs_map)
-            for j in range(len(batch.plants))]
+        signals = _run_simd(kernel, batch, options, True, np.zeros((4, len(batch.plants))))
+    return _results(batch, signals)
 
 
 def batch_metrics(controller, plants, reference, settings: ClosedLoopSettings | None = None,
@@ -471,7 +490,7 @@ def monte_carlo_rows(controller_kind: str, gains, limits: ControllerLimits, plan
         the very numbers ``run_benchmark`` gives on each plant (bit for bit with
         the ``"casadi"`` kernel).
     block : int
-        Plants per call with ``exact`` (memory: about 80 bytes per plant and sample).
+        Plants per call with ``exact`` (memory: about 100 bytes per plant and sample).
 
     Returns
     -------

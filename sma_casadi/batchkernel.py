@@ -106,22 +106,24 @@ def generate_source(step: ca.Function, name: str = "batch") -> str:
     """C source of the batch kernels of a closed-loop step with metrics outputs.
 
     ``step`` maps ``(z, reference, noise, gains, theta)`` to ``(z_next, voltage,
-    inner_reference, temperature, position, electric_power)`` (all but ``z``,
-    ``noise``, ``gains``, ``theta`` scalars). Two kernels are written,
-    ``NAME_full`` (keeps the state, voltage and inner reference of every sample) and
-    ``NAME_metrics`` (keeps two states only), both with the signature::
+    inner_reference, temperature, position, electric_power, current)`` (all but
+    ``z``, ``noise``, ``gains``, ``theta`` scalars). Two kernels are written,
+    ``NAME_full`` (keeps the state, voltage, inner reference, position and current
+    of every sample) and ``NAME_metrics`` (keeps two states only), both with the
+    signature::
 
         void f(long P, long n, long k0, long window_start, const double *z0,
                const double *ref, const double *noise, const double *gains,
                const double *theta, double *z, double *voltage, double *inner,
-               double *acc)
+               double *position, double *current, double *acc)
 
     for ``P`` plants and ``n`` samples (global indices ``k0 … k0 + n − 1``): ``z0``
     (nz, P); ``ref`` (n,); ``noise`` (2, n, P); ``gains`` (ng, P); ``theta`` (np, P);
-    ``z`` (n, nz, P) for ``full``, (2, nz, P) for ``metrics``; ``voltage``, ``inner``
-    (n, P) (``full`` only); ``acc`` (4, P) accumulates per plant the sum of squared
-    tracking errors and their largest magnitude from ``window_start`` on, the peak
-    temperature and the sum of electric power, all samples.
+    ``z`` (n, nz, P) for ``full``, (2, nz, P) for ``metrics``; ``voltage``, ``inner``,
+    ``position``, ``current`` (n, P) (``full`` only); ``acc`` (4, P) accumulates per
+    plant the sum of squared tracking errors and their largest magnitude from
+    ``window_start`` on, the peak temperature and the sum of electric power, all
+    samples.
 
     Parameters
     ----------
@@ -150,14 +152,16 @@ def generate_source(step: ca.Function, name: str = "batch") -> str:
         outputs = [lambda j: f"zo[{j} * P + i]",
                    (lambda j: "voltage[k * P + i]") if keep else (lambda j: None),
                    (lambda j: "inner[k * P + i]") if keep else (lambda j: None),
-                   lambda j: "t_", lambda j: "y_", lambda j: "e_"]
+                   lambda j: "t_", lambda j: "y_", lambda j: "e_",
+                   (lambda j: "current[k * P + i]") if keep else (lambda j: None)]
         body = "\n      ".join(_body(step, inputs, outputs))
         zi = "z + (k - 1) * NZ * P" if keep else "z + ((k - 1) & 1) * NZ * P"
         zo = "z + k * NZ * P" if keep else "z + (k & 1) * NZ * P"
         kernels.append(f"""
 void {name}_{variant}(long P, long n, long k0, long window_start, const double *z0,
     const double *ref, const double *noise, const double *gains, const double *theta,
-    double *z, double *voltage, double *inner, double *acc) {{
+    double *z, double *voltage, double *inner, double *position, double *current,
+    double *acc) {{
   for (long k = 0; k < n; ++k) {{
     const double *zi = k == 0 ? z0 : {zi};
     double *zo = {zo};
@@ -168,6 +172,7 @@ void {name}_{variant}(long P, long n, long k0, long window_start, const double *
       double t_, y_, e_, err;
       double {', '.join(f'w{j}' for j in range(n_work))};
       {body}
+      {"position[k * P + i] = y_;" if keep else ""}
       err = y_ - r;
       acc[i] += on * (err * err);
       err = on * fabs(err);
@@ -214,12 +219,13 @@ class PlantKernel:
         self._kernels = {}
         for variant in ("full", "metrics"):
             function = getattr(self._library, f"{name}_{variant}")
-            function.argtypes = [ctypes.c_long] * 4 + [ctypes.c_void_p] * 9
+            function.argtypes = [ctypes.c_long] * 4 + [ctypes.c_void_p] * 11
             function.restype = None
             self._kernels[variant] = function
 
     def __call__(self, variant: str, k0: int, window_start: int, z0, ref, noise, gains, theta,
-                 z, voltage=None, inner=None, acc=None) -> None:
+                 z, voltage=None, inner=None, position=None, current=None,
+                 acc=None) -> None:
         """Run ``len(ref)`` samples for ``z0.shape[1]`` plants (arrays as in
         :func:`generate_source`, float64 and C-contiguous; results written in place).
 
@@ -230,11 +236,12 @@ class PlantKernel:
             Global index of the first sample; first sample of the metrics window.
         z0, ref, noise, gains, theta : ndarray
             Inputs.
-        z, voltage, inner, acc : ndarray
-            Outputs (``voltage`` and ``inner`` may be None for ``metrics``).
+        z, voltage, inner, position, current, acc : ndarray
+            Outputs (all but ``z`` and ``acc`` may be None for ``metrics``).
         """
         plants, samples = z0.shape[1], ref.shape[0]
-        for array in (z0, ref, noise, gains, theta, z, voltage, inner, acc):
+        for array in (z0, ref, noise, gains, theta, z, voltage, inner, position, current,
+                      acc):
             if array is not None and (array.dtype.kind != "f" or array.itemsize != 8
                                       or not array.flags.c_contiguous):
                 raise ValueError("kernel arrays must be C-contiguous float64")
@@ -244,7 +251,8 @@ class PlantKernel:
 
         self._kernels[variant](plants, samples, int(k0), int(window_start), pointer(z0),
                                pointer(ref), pointer(noise), pointer(gains), pointer(theta),
-                               pointer(z), pointer(voltage), pointer(inner), pointer(acc))
+                               pointer(z), pointer(voltage), pointer(inner),
+                               pointer(position), pointer(current), pointer(acc))
 
 
 _KERNELS: dict = {}
@@ -310,7 +318,7 @@ def kernel_available() -> bool:
     x = ca.SX.sym("x")
     z = ca.SX.sym("z", 1)
     probe = ca.Function("probe", [z, x, ca.SX.sym("w", 2), ca.SX.sym("g", 1), ca.SX.sym("t", 1)],
-                        [ca.exp(z), x, x, z, z, z])
+                        [ca.exp(z), x, x, z, z, z, z])
     try:
         plant_kernel(probe)
     except (KernelUnavailable, OSError):
