@@ -11,6 +11,11 @@ from sma_casadi.parameters import Parameters
 
 __all__ = ["FitSettings", "default_bounds", "OFFSET_CHANNELS"]
 
+#: Default upper bounds of the optional real-wire terms (lower bound 0): α ≤ 1e-4 /K
+#: (NiTi ≈ 1e-5), dT/dσ ≤ 1e-6 K/Pa (NiTi ≈ 1.5e-7), load ≤ 200 N, spring ≤ 1e5 N/m.
+WIRE_TERM_BOUNDS = {"thermal_expansion": 1e-4, "clausius_clapeyron": 1e-6, "bias_force": 200.0,
+                    "bias_spring_rate": 1e5}
+
 #: Channels that may carry a per-experiment additive offset (nuisance parameter).
 OFFSET_CHANNELS = ("position_mm", "temperature_C", "resistance_ohm", "current_A")
 
@@ -144,8 +149,8 @@ def default_bounds(name: str, start: float) -> tuple[float, float]:
 
     Positive physical constants may move by a factor 10 either way, the
     transformation temperatures μ± by ±40 °C, σ± within [0.2, max(30, 3 σ)] °C,
-    the ambient by ±30 °C, h1 within ±5 and h2 within ±0.05 (always including
-    the start).
+    the ambient by ±30 °C, h1 within ±5 and h2 within ±0.05, the real-wire
+    terms within [0, :data:`WIRE_TERM_BOUNDS`] (always including the start).
 
     Parameters
     ----------
@@ -164,6 +169,8 @@ def default_bounds(name: str, start: float) -> tuple[float, float]:
         return start - 40.0, start + 40.0
     if name == "ambient_temperature":
         return start - 30.0, start + 30.0
+    if name in WIRE_TERM_BOUNDS:   # the optional real-wire terms: ≥ 0, start 0 = off
+        return 0.0, max(WIRE_TERM_BOUNDS[name], 10.0 * start)
     if name in ("sigma_plus", "sigma_minus"):
         return min(0.2, start / 2), max(30.0, 3.0 * start)
     if name == "h1":

@@ -3,6 +3,13 @@
 ξ is the martensite fraction. The major heating curve is ξ_H = 1 − h+(T) and the
 major cooling curve ξ_C = 1 − h−(T), with h± Gaussian cumulative distributions.
 Every function here works on CasADi symbols and on plain floats.
+
+Under a stress σ both curves shift by the Clausius–Clapeyron slope,
+μ±(σ) = μ± + (dT/dσ)·σ (:func:`stress_shift`). With a bias spring the stress,
+hence the shift s, depends on the state itself; the curves then have the
+state-dependent means μ± + s(ξ, T), and :func:`martensite_rate` takes the
+shift's partial derivatives so that the quasi-static solution is the implicit
+major curve ξ = 1 − h(T − s(ξ, T)).
 """
 
 from __future__ import annotations
@@ -12,7 +19,7 @@ import math
 import casadi as ca
 
 __all__ = ["austenite_curve", "curve_temperature", "curve_slope", "major_curves",
-           "martensite_rate_per_kelvin", "switch_weight", "martensite_rate"]
+           "martensite_rate_per_kelvin", "switch_weight", "martensite_rate", "stress_shift"]
 
 #: Floor on the band width D = ξ_H − ξ_C: in float64 the erf form gives D = 0
 #: exactly in both tails, and the literal formula would return 0/0.
@@ -135,6 +142,28 @@ def martensite_rate_per_kelvin(temperature, xi, mu_plus, sigma_plus, mu_minus, s
     return heating, cooling
 
 
+def stress_shift(stress, clausius_clapeyron):
+    """Shift of the transformation temperatures under stress, s = (dT/dσ)·σ [K].
+
+    The one home of the Clausius–Clapeyron shift: the dynamic model
+    (:meth:`sma_casadi.model.SMAModel.rate`) and the quasi-static loop fit
+    (:mod:`identification.loops`) both use it.
+
+    Parameters
+    ----------
+    stress : float or casadi.SX
+        σ [Pa].
+    clausius_clapeyron : float or casadi.SX
+        dT/dσ [K/Pa].
+
+    Returns
+    -------
+    float or casadi.SX
+        s [K]: μ±(σ) = μ± + s.
+    """
+    return clausius_clapeyron * stress
+
+
 def switch_weight(temperature_rate, smoothing):
     """Weight of the heating branch, w = ½(1 + tanh(Ṫ/ε)).
 
@@ -154,8 +183,14 @@ def switch_weight(temperature_rate, smoothing):
 
 
 def martensite_rate(temperature, temperature_rate, xi, mu_plus, sigma_plus, mu_minus,
-                    sigma_minus, smoothing, weight=None):
+                    sigma_minus, smoothing, weight=None, shift_slope=None):
     """dξ/dt = Ṫ · [w S+ + (1 − w) S−], the smoothed Duhem switch.
+
+    With a state-dependent stress shift s(ξ, T) (a bias spring), pass the shifted
+    means μ± + s and ``shift_slope = (∂s/∂ξ, ∂s/∂T)``: then each branch's slope S
+    becomes S·(1 − ∂s/∂T)/(1 + S·∂s/∂ξ), which follows the implicit major curves
+    ξ = 1 − h(T − μ − s(ξ, T)) exactly (their total derivative). Both partials are
+    ≤ 0 for a spring (it pulls harder as the wire shortens), so the divisor is ≥ 1.
 
     Parameters
     ----------
@@ -171,6 +206,8 @@ def martensite_rate(temperature, temperature_rate, xi, mu_plus, sigma_plus, mu_m
         branch). At a hold the smoothed switch averages the two branches, and its
         derivative is neither one-sided derivative; an optimiser linearising there
         asks for the branch it intends to move along.
+    shift_slope : (float or casadi.SX, float or casadi.SX), optional
+        (∂s/∂ξ [K], ∂s/∂T [K/K]) of the stress shift (None: no state-dependent shift).
 
     Returns
     -------
@@ -179,6 +216,10 @@ def martensite_rate(temperature, temperature_rate, xi, mu_plus, sigma_plus, mu_m
     """
     heating, cooling = martensite_rate_per_kelvin(temperature, xi, mu_plus, sigma_plus,
                                                   mu_minus, sigma_minus)
+    if shift_slope is not None:
+        along, across = shift_slope
+        heating = heating * (1.0 - across) / (1.0 + heating * along)
+        cooling = cooling * (1.0 - across) / (1.0 + cooling * along)
     if weight is None:
         weight = switch_weight(temperature_rate, smoothing)
     return temperature_rate * (weight * heating + (1.0 - weight) * cooling)

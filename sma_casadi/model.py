@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from .hysteresis import major_curves, martensite_rate
+from .hysteresis import major_curves, martensite_rate, stress_shift
 from .parameters import Parameters
 from .thermal import heat_loss
 
@@ -126,6 +126,57 @@ class SMAModel:
         """
         return p["surface_area"] ** 2 / (4.0 * math.pi * p["volume"])
 
+    @classmethod
+    def position_mm(cls, x, p):
+        """Position (contraction) 1e3·(stroke·(1 − ξ) − α·l·(T − T_e)) [mm].
+
+        The one home of the position formula: the transformation shortens the wire
+        by up to ``stroke``, thermal expansion (``thermal_expansion`` α, default 0)
+        lengthens it by α·l·(T − T_e), l = :meth:`wire_length`. Written so that
+        α = 0 gives exactly 1e3·stroke·(1 − ξ).
+
+        Parameters
+        ----------
+        x : casadi.SX or array_like
+            State (T [°C], ξ).
+        p : dict
+            Named parameters, as :meth:`unpack` returns them.
+
+        Returns
+        -------
+        casadi.SX or float
+            Position [mm].
+        """
+        return (1e3 * p["stroke"] * (1 - x[1]) - 1e3 * p["thermal_expansion"]
+                * cls.wire_length(p) * (x[0] - p["ambient_temperature"]))
+
+    @classmethod
+    def stress_shift(cls, x, p):
+        """Clausius–Clapeyron shift of μ± under the bias load, and its partial derivatives.
+
+        σ = (bias_force + bias_spring_rate·x)/A_wire, A_wire = V/l and x the
+        contraction (:meth:`position_mm` in metres); s = clausius_clapeyron·σ
+        (:func:`~sma_casadi.hysteresis.stress_shift`). All three are exactly 0 when
+        ``clausius_clapeyron`` is 0.
+
+        Parameters
+        ----------
+        x : casadi.SX or array_like
+            State (T [°C], ξ).
+        p : dict
+            Named parameters, as :meth:`unpack` returns them.
+
+        Returns
+        -------
+        (shift, d_shift_d_xi, d_shift_d_temperature)
+            s [K], ∂s/∂ξ [K], ∂s/∂T [K/K].
+        """
+        area = p["volume"] / cls.wire_length(p)
+        force = p["bias_force"] + p["bias_spring_rate"] * 1e-3 * cls.position_mm(x, p)
+        per_metre = stress_shift(p["bias_spring_rate"] / area, p["clausius_clapeyron"])
+        return (stress_shift(force / area, p["clausius_clapeyron"]), -per_metre * p["stroke"],
+                -per_metre * p["thermal_expansion"] * cls.wire_length(p))
+
     def resistance(self, x, theta):
         """Resistance R = ρ_e l² / V (seed Eq. 6–8) [Ω].
 
@@ -199,10 +250,12 @@ class SMAModel:
         heat_out = heat_loss(temperature, p["h0"], p["h1"], p["h2"], p["surface_area"],
                              p["ambient_temperature"])
         temperature_rate = (heat_in - heat_out) / (p["density"] * p["specific_heat"] * p["volume"])
-        xi_rate = martensite_rate(temperature, temperature_rate, xi, p["mu_plus"],
-                                  p["sigma_plus"], p["mu_minus"], p["sigma_minus"],
-                                  self.settings.switch_smoothing,
-                                  weight=heating_weight)
+        # Under a bias load both curves shift by s(ξ, T): μ± + s.
+        shift, shift_xi, shift_t = self.stress_shift(x, p)
+        xi_rate = martensite_rate(temperature, temperature_rate, xi, p["mu_plus"] + shift,
+                                  p["sigma_plus"], p["mu_minus"] + shift, p["sigma_minus"],
+                                  self.settings.switch_smoothing, weight=heating_weight,
+                                  shift_slope=(shift_xi, shift_t))
         return ca.vertcat(temperature_rate, xi_rate)
 
     def project_to_band(self, x, theta):
@@ -219,15 +272,20 @@ class SMAModel:
         -------
         casadi.SX or casadi.DM
             ``(T, clip(ξ))``; where σ+ ≠ σ− inverts the band, its ends are swapped.
+            Under a bias load the curves are taken at T − s(ξ, T) with the ξ given.
         """
         p = self.unpack(theta)
-        xi_heat, xi_cool = major_curves(x[0], p["mu_plus"], p["sigma_plus"], p["mu_minus"],
-                                        p["sigma_minus"])
+        shift = self.stress_shift(x, p)[0]
+        xi_heat, xi_cool = major_curves(x[0], p["mu_plus"] + shift, p["sigma_plus"],
+                                        p["mu_minus"] + shift, p["sigma_minus"])
         low, high = ca.fmin(xi_heat, xi_cool), ca.fmax(xi_heat, xi_cool)
         return ca.vertcat(x[0], ca.fmin(ca.fmax(x[1], low), high))
 
     def output_expr(self, x, v, theta):
         """Outputs (T, ξ, R, i, position in mm) as a CasADi expression.
+
+        Position from :meth:`position_mm` (thermal expansion included; the
+        resistance uses the transformation length only).
 
         Parameters
         ----------
@@ -245,7 +303,7 @@ class SMAModel:
         """
         p = self.unpack(theta)
         resistance = self.resistance(x, theta)
-        position_mm = 1e3 * p["stroke"] * (1 - x[1])
+        position_mm = self.position_mm(x, p)
         return ca.vertcat(x[0], x[1], resistance, v / resistance, position_mm)
 
     def discrete_step(self, sample_time: float, substeps: int | None = None) -> ca.Function:
@@ -292,6 +350,37 @@ class SMAModel:
         if n not in cache:
             cache[n] = self.rk4.mapaccum(f"sma_rk4_{n}", n)
         return cache[n]
+
+    def heating_curve_state(self, params: Parameters, temperature: float) -> list[float]:
+        """State on the major heating curve at a temperature, under the bias load.
+
+        ξ solves ξ = 1 − h+(T − μ+ − s(ξ, T)) (bisection; without a
+        Clausius–Clapeyron slope simply 1 − h+(T)): the state of a wire heated
+        from cold to T, e.g. a run that starts warm.
+
+        Parameters
+        ----------
+        params : Parameters
+            The wire.
+        temperature : float
+            T [°C].
+
+        Returns
+        -------
+        list of float
+            ``[T, ξ]``.
+        """
+        from .hysteresis import austenite_curve
+
+        p = params.to_dict()
+        low, high = 0.0, 1.0
+        for _ in range(60):   # f(ξ) = ξ − ξ_H(T, ξ) rises with ξ (the spring only helps)
+            xi = 0.5 * (low + high)
+            shift = float(self.stress_shift([temperature, xi], p)[0])
+            value = xi - (1.0 - float(austenite_curve(temperature, p["mu_plus"] + shift,
+                                                      p["sigma_plus"])))
+            low, high = (low, xi) if value > 0 else (xi, high)
+        return [float(temperature), 0.5 * (low + high)]
 
     def initial_state(self, params: Parameters, temperature: float | None = None,
                       martensite_fraction: float = 1.0):

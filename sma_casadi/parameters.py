@@ -21,6 +21,7 @@ __all__ = [
     "ParameterError",
     "PRESETS",
     "preset",
+    "wire_geometry",
     "load_parameters",
     "save_parameters",
     "apply_overrides",
@@ -28,6 +29,11 @@ __all__ = [
     "resolve_parameters",
 ]
 
+
+#: Optional real-wire terms: physical only when ≥ 0, and 0 switches them off.
+NON_NEGATIVE = ("thermal_expansion", "clausius_clapeyron", "bias_force", "bias_spring_rate")
+#: Largest wire stress [Pa] accepted from the bias load (NiTi breaks near 1 GPa).
+MAX_BIAS_STRESS = 1.5e9
 
 #: Band inversion (ξ_C − ξ_H) below which crossing major curves are not warned about.
 INVERSION_TOLERANCE = 1e-6
@@ -67,6 +73,21 @@ class Parameters:
         Mean and spread [°C] of the cooling (austenite → martensite) curve.
     stroke : float
         Contraction at full transformation [m].
+    thermal_expansion : float
+        Linear thermal expansion coefficient α of the wire [1/K] (default 0 = off):
+        the position output loses α·l·(T − T_e), position_mm =
+        1e3·(stroke·(1 − ξ) − α·l·(T − T_e)) with l the wire length.
+    clausius_clapeyron : float
+        Clausius–Clapeyron slope dT/dσ of the transformation temperatures [K/Pa]
+        (default 0 = off; NiTi ≈ 1/6.5e6 K/Pa): both curves shift by
+        dT/dσ·σ, μ±(σ) = μ± + dT/dσ·σ, with μ± the zero-stress values.
+    bias_force : float
+        Force pulling the wire [N]: a constant load, or a bias spring's preload at
+        zero contraction (default 0).
+    bias_spring_rate : float
+        Rate of a bias spring [N/m] (default 0 = a constant load): the force grows
+        with the contraction x, F = bias_force + bias_spring_rate·x, and the wire
+        stress is σ = F / A_wire with A_wire = volume / wire_length.
     """
 
     density: float = 6450.0
@@ -84,6 +105,10 @@ class Parameters:
     mu_minus: float = 47.0
     sigma_minus: float = 3.04
     stroke: float = 8e-3
+    thermal_expansion: float = 0.0
+    clausius_clapeyron: float = 0.0
+    bias_force: float = 0.0
+    bias_spring_rate: float = 0.0
 
     @classmethod
     def names(cls) -> list[str]:
@@ -99,6 +124,27 @@ class Parameters:
     def wire_diameter(self) -> float:
         """Wire diameter d = 4 V / A_s [m]."""
         return 4.0 * self.volume / self.surface_area
+
+    @property
+    def wire_cross_section(self) -> float:
+        """Wire cross-section A_wire = V / l_M [m²] (the area the bias force acts on)."""
+        return self.volume / self.wire_length
+
+    def wire_stress(self, contraction: float = 0.0) -> float:
+        """Stress of the wire under the bias load, (F + k·x) / A_wire [Pa].
+
+        Parameters
+        ----------
+        contraction : float
+            Contraction x [m] (0 at the martensite length; ``stroke`` when fully
+            austenitic).
+
+        Returns
+        -------
+        float
+            σ [Pa].
+        """
+        return (self.bias_force + self.bias_spring_rate * contraction) / self.wire_cross_section
 
     @property
     def heat_capacity(self) -> float:
@@ -224,6 +270,10 @@ class Parameters:
             value = getattr(self, name)
             if value <= 0:
                 raise ParameterError(f"parameter {name} must be positive, got {value}")
+        for name in NON_NEGATIVE:
+            value = getattr(self, name)
+            if value < 0:
+                raise ParameterError(f"parameter {name} must be ≥ 0 (0 = off), got {value}")
         if self.mu_plus <= self.mu_minus:
             raise ParameterError(f"mu_plus ({self.mu_plus}) must exceed mu_minus ({self.mu_minus}):"
                                  " the heating curve lies above the cooling curve")
@@ -232,6 +282,12 @@ class Parameters:
         if self.stroke >= self.wire_length:
             raise ParameterError(f"stroke ({self.stroke} m) must be shorter than the wire "
                                  f"({self.wire_length:.4g} m)")
+        stress = self.wire_stress(self.stroke)
+        if stress > MAX_BIAS_STRESS:
+            raise ParameterError(f"the bias load stresses the wire to {stress / 1e6:.4g} MPa at"
+                                 f" full stroke (bias_force + bias_spring_rate·stroke over "
+                                 f"A_wire = {self.wire_cross_section:.4g} m²); NiTi breaks near "
+                                 f"1000 MPa, at most {MAX_BIAS_STRESS / 1e6:g} MPa accepted")
         t_cross = self.crossing_temperature()
         if t_cross is not None and operating_range[0] <= t_cross <= operating_range[1]:
             # Beyond T* the band is inverted (ξ_C > ξ_H). Deep in the tails of both
@@ -254,20 +310,47 @@ class Parameters:
         return max(h(self.mu_plus, self.sigma_plus) - h(self.mu_minus, self.sigma_minus), 0.0)
 
 
+def wire_geometry(diameter: float, length: float) -> dict[str, float]:
+    """Volume and surface area of a cylindrical wire, the form :class:`Parameters` takes.
+
+    Parameters
+    ----------
+    diameter : float
+        d [m].
+    length : float
+        l [m].
+
+    Returns
+    -------
+    dict
+        ``{"volume": π d² l / 4, "surface_area": π d l}`` [m³], [m²].
+    """
+    return {"volume": math.pi * diameter**2 / 4.0 * length,
+            "surface_area": math.pi * diameter * length}
+
+
 def _thick_wire(diameter: float = 0.381e-3, length: float = 0.273) -> Parameters:
     # Geometry recomputed from d and l so that the preset stays self-consistent;
     # hysteresis from Dutta & Ghorbel 2005, Table I (0.381 mm Flexinol).
-    volume = math.pi * diameter**2 / 4.0 * length
-    area = math.pi * diameter * length
-    return Parameters(volume=volume, surface_area=area, mu_plus=78.9, sigma_plus=11.2,
+    return Parameters(**wire_geometry(diameter, length), mu_plus=78.9, sigma_plus=11.2,
                       mu_minus=34.0, sigma_minus=5.8)
 
 
+def _ht_wire(diameter: float = 0.5e-3, length: float = 1.0) -> Parameters:
+    # A 0.5 mm × 1 m high-temperature (90 °C) grade wire against a bias spring:
+    # datasheet-like transformation temperatures under the recommended load
+    # (clausius_clapeyron left 0, so these μ± are the loaded ones), 1.5 % stroke.
+    return Parameters(**wire_geometry(diameter, length), mu_plus=93.0, sigma_plus=3.5,
+                      mu_minus=67.0, sigma_minus=3.5, stroke=0.015)
+
+
 #: Built-in presets. ``paper`` is Table 1 of the seed paper with Flexinol 70 °C
-#: transformation temperatures; ``flexinol_381um`` a consistent 0.381 mm wire.
+#: transformation temperatures; ``flexinol_381um`` a consistent 0.381 mm wire;
+#: ``flexinol_ht_500um`` a 0.5 mm × 1 m 90 °C-grade wire (a rig's datasheet start).
 PRESETS: dict[str, Parameters] = {
     "paper": Parameters(),
     "flexinol_381um": _thick_wire(),
+    "flexinol_ht_500um": _ht_wire(),
 }
 
 
@@ -277,7 +360,7 @@ def preset(name: str = "paper") -> Parameters:
     Parameters
     ----------
     name : str
-        One of :data:`PRESETS` (``paper``, ``flexinol_381um``).
+        One of :data:`PRESETS` (``paper``, ``flexinol_381um``, ``flexinol_ht_500um``).
 
     Returns
     -------

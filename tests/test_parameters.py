@@ -20,7 +20,8 @@ from sma_casadi.parameters import (
 
 CANONICAL = ["density", "specific_heat", "volume", "surface_area", "ambient_temperature", "h0",
              "h1", "h2", "rho_martensite", "rho_austenite", "mu_plus", "sigma_plus", "mu_minus",
-             "sigma_minus", "stroke"]
+             "sigma_minus", "stroke", "thermal_expansion", "clausius_clapeyron", "bias_force",
+             "bias_spring_rate"]
 
 
 def test_canonical_names_and_vector_order():
@@ -28,7 +29,7 @@ def test_canonical_names_and_vector_order():
     p = preset("paper")
     assert p.to_vector() == [getattr(p, n) for n in CANONICAL]
     assert Parameters.from_vector(p.to_vector()) == p
-    with pytest.raises(ParameterError, match="expected 15"):
+    with pytest.raises(ParameterError, match="expected 19"):
         Parameters.from_vector([1.0, 2.0])
 
 
@@ -67,6 +68,36 @@ def test_non_positive_quantities_rejected(name, value):
     with pytest.raises(ParameterError, match=f"{name} must be positive") as info:
         preset("paper").replace(**{name: value}).validate()
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("name", ["thermal_expansion", "clausius_clapeyron", "bias_force",
+                                  "bias_spring_rate"])
+def test_real_wire_terms_default_off_and_non_negative(name):
+    assert getattr(preset("paper"), name) == 0.0
+    preset("paper").replace(**{name: 0.0}).validate()
+    with pytest.raises(ParameterError, match=f"{name} must be ≥ 0") as info:
+        preset("paper").replace(**{name: -1e-9}).validate()
+    assert "\n" not in str(info.value)
+    with pytest.raises(ParameterError, match=f"{name} must be finite"):
+        preset("paper").replace(**{name: math.inf}).validate()
+
+
+def test_wire_stress_from_bias_load():
+    p = preset("flexinol_ht_500um").replace(bias_force=20.0, bias_spring_rate=400.0)
+    area = math.pi * 0.5e-3**2 / 4
+    assert p.wire_cross_section == pytest.approx(area, rel=1e-12)
+    assert p.wire_length == pytest.approx(1.0, rel=1e-12)
+    assert p.wire_stress() == pytest.approx(20.0 / area)
+    assert p.wire_stress(0.01) == pytest.approx(24.0 / area)   # the spring stretches
+    with pytest.raises(ParameterError, match="MPa at full stroke"):
+        p.replace(bias_force=1e4).validate()
+
+
+def test_real_wire_terms_in_files_and_overrides(tmp_path):
+    p = preset("paper").replace(thermal_expansion=1e-5, clausius_clapeyron=1 / 6.5e6)
+    path = save_parameters(p, tmp_path / "wire.toml")
+    assert load_parameters(path) == p
+    assert apply_overrides(preset("paper"), ["bias_spring_rate=250"]).bias_spring_rate == 250.0
 
 
 def test_non_finite_rejected():
