@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 
 from sma_casadi.data import DataError
-from sma_casadi.hysteresis import major_curves
+from sma_casadi.hysteresis import major_curves, stress_shift
 from sma_casadi.parameters import Parameters
 
 __all__ = ["QuasiStaticLoop", "read_loop", "is_loop_file", "LoopFitResult", "fit_loops",
@@ -224,7 +224,7 @@ class LoopFitResult:
     parameters : dict
         ``{name: {"value", "std", "ci95", "at_bound"}}`` of the estimated names.
     params : Parameters
-        The base parameters with the estimates in.
+        The base parameters with the estimates in (``clausius_clapeyron`` too).
     loops : list of QuasiStaticLoop
         The data.
     nuisance : dict
@@ -271,7 +271,7 @@ class LoopFitResult:
         temperature = loop.temperature if temperature is None else np.asarray(temperature)
         heating = loop.heating if heating is None else np.asarray(heating, dtype=bool)
         values = {name: getattr(self.params, name) for name in LOOP_PARAMETERS[:4]}
-        cc = self.parameters.get("clausius_clapeyron", {}).get("value", 0.0)
+        cc = self.params.clausius_clapeyron
         extra = self.nuisance[loop.name]
         return _signal(temperature, heating, values, cc, loop.stress_mpa, extra["amplitude"],
                        extra["zero"], loop.signal_name, np)
@@ -350,7 +350,7 @@ class LoopFitResult:
 
 def _signal(temperature, heating, values, cc, stress_mpa, amplitude, zero, signal_name, lib):
     """Model of a loop's signal: amplitude·ξ + zero (strain) or amplitude·(1 − ξ) + zero."""
-    shift = 0.0 if stress_mpa is None else cc * stress_mpa * 1e6
+    shift = 0.0 if stress_mpa is None else stress_shift(stress_mpa * 1e6, cc)
     xi_heat, xi_cool = major_curves(temperature, values["mu_plus"] + shift, values["sigma_plus"],
                                     values["mu_minus"] + shift, values["sigma_minus"])
     if lib is np:
@@ -406,7 +406,9 @@ def fit_loops(loops, estimate, base: Parameters, max_iterations: int = 200,
         Names among :data:`LOOP_PARAMETERS`; ``clausius_clapeyron`` needs files at two
         or more stresses.
     base : Parameters
-        Values of the names not estimated, and the base of :attr:`LoopFitResult.params`.
+        Values of the names not estimated (its ``clausius_clapeyron`` shifts the
+        curves of files with ``stress_MPa`` when that slope is not estimated), and
+        the base of :attr:`LoopFitResult.params`.
     max_iterations : int
         Ipopt's iteration limit.
     verbose : bool
@@ -447,7 +449,7 @@ def fit_loops(loops, estimate, base: Parameters, max_iterations: int = 200,
     cc = theta[names.index("clausius_clapeyron")] if "clausius_clapeyron" in names else 0.0
     # Scale: temperatures in °C, dT/dσ in K/MPa inside the solver.
     scale = np.array([1e-6 if n == "clausius_clapeyron" else 1.0 for n in names])
-    cc_si = cc * 1e-6 if isinstance(cc, ca.SX) else 0.0
+    cc_si = cc * 1e-6 if isinstance(cc, ca.SX) else base.clausius_clapeyron
     residuals = []   # each file's residual in units of its amplitude
     for k, loop in enumerate(loops):
         model = _signal(loop.temperature, loop.heating, values, cc_si, loop.stress_mpa,
@@ -457,7 +459,9 @@ def fit_loops(loops, estimate, base: Parameters, max_iterations: int = 200,
     w = ca.vertcat(theta, nuis)
     x0 = [start.get(n, 0.0) if n != "clausius_clapeyron" else 0.0 for n in names]
     x0 += [v for pair in nuisance_start for v in pair]
-    lbx = [(0.05 if n.startswith("sigma") else -np.inf) for n in names] + [-np.inf] * nuis.numel()
+    # σ± stay positive, dT/dσ non-negative (Parameters.validate's rule)
+    lbx = [(0.05 if n.startswith("sigma") else 0.0 if n == "clausius_clapeyron" else -np.inf)
+           for n in names] + [-np.inf] * nuis.numel()
     jac = ca.jacobian(r, w)
     sigma_obj = ca.SX.sym("obj_factor")
     lam = ca.SX.sym("lam_g", 0)
@@ -487,8 +491,7 @@ def fit_loops(loops, estimate, base: Parameters, max_iterations: int = 200,
         value, s = float(w_opt[k]) * scale[k], float(std[k]) * scale[k]
         estimates[name] = {"value": value, "std": s, "ci95": [value - 1.96 * s, value + 1.96 * s],
                            "at_bound": bool(name.startswith("sigma") and w_opt[k] <= 0.05 + 1e-9)}
-        if name != "clausius_clapeyron":
-            changes[name] = value
+        changes[name] = value
     for name in LOOP_PARAMETERS[:4]:
         changes.setdefault(name, start[name])
     params = base.replace(**changes)

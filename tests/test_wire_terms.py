@@ -93,3 +93,22 @@ def test_heating_curve_state_solves_the_implicit_curve():
                                abs=1e-9)
     assert MODEL.heating_curve_state(preset("paper"), 26.0)[1] == pytest.approx(1.0)
     assert math.isclose(MODEL.heating_curve_state(preset("paper"), 73.0)[1], 0.5, abs_tol=1e-9)
+
+
+def test_fit_recovers_thermal_expansion_and_clausius_clapeyron(tmp_path):
+    from identification import fit
+    from identification.synthetic import write_synthetic_logs
+
+    truth = preset("paper").replace(mu_plus=58.0, mu_minus=33.0, thermal_expansion=1.2e-5,
+                                    clausius_clapeyron=CC, bias_force=0.12, bias_spring_rate=5.0)
+    paths = write_synthetic_logs(truth, tmp_path, kinds=("steps", "prbs"), duration=8, seed=3)
+    base = truth.replace(thermal_expansion=0.0, clausius_clapeyron=0.0)
+    result = fit(paths, ["thermal_expansion", "clausius_clapeyron"], base=base)
+    assert result.ok
+    for name in ("thermal_expansion", "clausius_clapeyron"):
+        error = abs(result.values[name] - getattr(truth, name))
+        assert error < 4 * result.std[name]
+        assert error < 0.03 * getattr(truth, name)
+    fixed = result.to_json()["fixed"]
+    assert fixed["bias_force"] == 0.12 and fixed["bias_spring_rate"] == 5.0
+    assert result.parameters.thermal_expansion == result.values["thermal_expansion"]

@@ -26,6 +26,9 @@ examples:
       --params-out wire.toml
   sma-casadi fit rig*.csv --estimate h0,mu_plus --offsets position_mm --starts 4 \\
       --validate held_out.csv --profile h0 --out fit.json
+  sma-casadi fit loop_50MPa.csv loop_150MPa.csv \\
+      --estimate mu_plus,sigma_plus,mu_minus,sigma_minus,clausius_clapeyron \\
+      --out loops.json --plot loops.png --params-out curves.toml
 """
 
 
@@ -38,7 +41,8 @@ def configure(parser) -> None:
         The subcommand's parser.
     """
     parser.add_argument("logs", nargs="+", metavar="LOG.csv",
-                        help="experiment logs fitted together")
+                        help="experiment logs fitted together, or quasi-static loop files "
+                        "(temperature_C and strain or position_mm, no time_s)")
     parser.add_argument("--estimate", required=True, metavar="NAMES",
                         help="comma-separated canonical names to estimate, e.g. h0,h2,mu_plus")
     parser.add_argument("--channels", metavar="NAMES",
@@ -119,6 +123,10 @@ def run(args) -> int:
     int
         Exit status (0 ok, 1 solver failure; bad input raises).
     """
+    from .loops import loop_files, run_loops
+
+    if loop_files(args.logs):   # quasi-static loops: no time column
+        return run_loops(args)
     from identification import fit
     from identification.fit import load_logs
     from identification.problem import FitInputError, parse_names
