@@ -1,7 +1,10 @@
 """Experiment logs: the CSV data contract of DESIGN.md, and atomic file writing.
 
 One file per experiment, one row per sample, a header row with units in the
-column names, ``#`` comment lines (``# key: value``) allowed before the header.
+column names, ``#`` comment lines (``# key: value``) allowed before the header:
+``# supply_V: 24`` (the PWM supply of a ``duty`` column) and
+``# initial_temperature_C: 31.5`` (the wire's temperature at the first sample,
+:attr:`ExperimentLog.initial_temperature`) are understood.
 """
 
 from __future__ import annotations
@@ -72,7 +75,12 @@ class ExperimentLog:
     meta : dict of str to str
         ``# key: value`` comment lines.
     ignored_columns : list of str
-        Columns not in the contract (ignored, with a notice by the CLI).
+        Columns not in the contract (ignored, with a notice by the CLI). With both
+        ``voltage_V`` and ``duty``, ``voltage_V`` is the input and ``duty`` is listed
+        here (giving a supply too is an error).
+    initial_temperature : float or None
+        The wire's temperature at the first sample [°C] from a
+        ``# initial_temperature_C: 31.5`` comment line, None without one.
     """
 
     path: Path
@@ -81,6 +89,7 @@ class ExperimentLog:
     channels: dict[str, np.ndarray] = field(default_factory=dict)
     meta: dict[str, str] = field(default_factory=dict)
     ignored_columns: list[str] = field(default_factory=list)
+    initial_temperature: float | None = None
 
     @property
     def n_samples(self) -> int:
@@ -291,6 +300,14 @@ def log_from_table(source, header, rows, meta: dict, supply: float | None = None
             raise DataError(path, f"time must be strictly increasing ({t} after {time[k - 1]})",
                             row_numbers[k], "time_s")
     input_column = "voltage_V" if "voltage_V" in values else "duty"
+    if input_column == "voltage_V" and "duty" in values:
+        # Documented precedence: the voltage column is the input, duty is ignored (and
+        # listed); a supply given too would be silently unused, so it is refused.
+        if supply is not None:
+            raise DataError(path, "both voltage_V and duty: voltage_V is the input, so the "
+                            "supply (--supply) would be unused; drop one column or the supply",
+                            header_line, "duty")
+        ignored = [*ignored, "duty"]
     raw_input = np.asarray(values[input_column])
     for k, u in enumerate(raw_input):
         if math.isnan(u):
@@ -316,7 +333,23 @@ def log_from_table(source, header, rows, meta: dict, supply: float | None = None
         raise DataError(path, "no measured channel: need one of " + ", ".join(MEASUREMENT_COLUMNS),
                         header_line)
     return ExperimentLog(path=Path(path), time=time, voltage=voltage, channels=channels,
-                         meta=meta, ignored_columns=ignored)
+                         meta=meta, ignored_columns=ignored,
+                         initial_temperature=_initial_temperature(path, meta, header_line))
+
+
+def _initial_temperature(path, meta: dict, header_line) -> float | None:
+    """The ``# initial_temperature_C:`` comment as a float (None without one)."""
+    text = meta.get("initial_temperature_C")
+    if text is None:
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value < -273.15:
+        raise DataError(path, f"initial_temperature_C comment {text!r} is not a temperature "
+                        "(a finite number of °C)", None if header_line is None else 1)
+    return value
 
 
 def load_logs(logs, supply: float | None = None) -> list[ExperimentLog]:

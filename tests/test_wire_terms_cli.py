@@ -84,3 +84,83 @@ def test_fit_loops_bad_name_is_one_line(tmp_path, capsys):
     code, _, err = run(capsys, "fit", loop, "--estimate", "h0", "--out", out)
     assert code == 2 and err.count("\n") == 1 and "quasi-static" in err
     assert not out.exists()
+
+
+def _replay_log(tmp_path, comment="", offset=0.0):
+    from identification.synthetic import steps_profile, synthetic_log
+    from sma_casadi.data import write_csv
+    from sma_casadi.parameters import preset
+
+    time, voltage = steps_profile(duration=4.0)
+    columns, comments = synthetic_log(preset("paper"), time, voltage, seed=1,
+                                      offsets={"position_mm": offset})
+    path = write_csv(tmp_path / "log.csv", columns, comments)
+    if comment:
+        path.write_text(comment + "\n" + path.read_text())
+    return str(path)
+
+
+def test_simulate_compare_prints_rmse_and_writes_json_and_figure(tmp_path, capsys):
+    log = _replay_log(tmp_path, offset=0.5)
+    cmp, png = tmp_path / "cmp.json", tmp_path / "cmp.png"
+    code, out, err = run(capsys, "simulate", "--input", log, "--compare", "--out-compare", cmp,
+                         "--plot", png, "--out", tmp_path / "sim.csv")
+    assert code == 0, err
+    doc = json.loads(cmp.read_text())["channels"]
+    # the same wire: the residual is the noise (0.3 °C) and the 0.5 mm sensor offset
+    assert 0.25 < doc["temperature_C"]["rmse"] < 0.4
+    assert doc["position_mm"]["bias"] == pytest.approx(0.5, abs=0.01)
+    assert "compare: temperature_C rmse" in out and "position_mm rmse" in out
+    assert png.stat().st_size > 1000
+
+
+def test_simulate_compare_needs_input_and_out_compare_needs_compare(tmp_path, capsys):
+    code, _, err = run(capsys, "simulate", "--steps", "0:0,1:5", "--duration", "2", "--compare",
+                       "--out", tmp_path / "s.csv")
+    assert code == 2 and "--compare needs --input" in err and err.count("\n") == 1
+    code, _, err = run(capsys, "simulate", "--input", _replay_log(tmp_path), "--out-compare",
+                       tmp_path / "c.json", "--out", tmp_path / "s.csv")
+    assert code == 2 and "--out-compare needs --compare" in err
+    assert not (tmp_path / "s.csv").exists()
+
+
+def test_simulate_starts_at_the_logs_initial_temperature_or_the_option(tmp_path, capsys):
+    log = _replay_log(tmp_path, comment="# initial_temperature_C: 45.5")
+    sim = tmp_path / "sim.csv"
+    code, out, _ = run(capsys, "simulate", "--input", log, "--out", sim)
+    assert code == 0 and "initial temperature 45.5 °C" in out
+    first = sim.read_text().splitlines()[1].split(",")
+    header = sim.read_text().splitlines()[0].split(",")
+    assert float(first[header.index("temperature_C")]) == 45.5
+    code, out, _ = run(capsys, "simulate", "--input", log, "--initial-temperature", "60",
+                       "--out", sim)
+    assert code == 0 and "from --initial-temperature" in out
+    code, _, err = run(capsys, "simulate", "--input", log, "--initial-temperature", "nan",
+                       "--out", sim)
+    assert code == 2 and err.count("\n") == 1
+
+
+def test_initial_temperature_comment_is_read_and_checked(tmp_path):
+    from sma_casadi.data import DataError, read_log
+
+    log = read_log(_replay_log(tmp_path, comment="# initial_temperature_C: 31.5"))
+    assert log.initial_temperature == 31.5
+    assert read_log(_replay_log(tmp_path)).initial_temperature is None
+    with pytest.raises(DataError, match="initial_temperature_C comment 'warm'"):
+        read_log(_replay_log(tmp_path, comment="# initial_temperature_C: warm"))
+
+
+def test_voltage_and_duty_both_present_precedence_and_supply_error(tmp_path, capsys):
+    from sma_casadi.data import DataError, read_log
+
+    path = tmp_path / "both.csv"
+    path.write_text("time_s,voltage_V,duty,position_mm\n0,0,0,0\n0.01,3,0.25,0.1\n")
+    log = read_log(path)
+    assert list(log.voltage) == [0.0, 3.0] and "duty" in log.ignored_columns
+    with pytest.raises(DataError, match="both voltage_V and duty"):
+        read_log(path, supply=24.0)
+    code, _, err = run(capsys, "simulate", "--input", path, "--supply", "24",
+                       "--out", tmp_path / "s.csv")
+    assert code == 2 and err.count("\n") == 1 and "column duty" in err
+    code, _, err = run(capsys, "simulate", "--input", path, "--out", tmp_path / "s.csv")
+    assert code == 0 and "ignored column(s) duty" in err

@@ -1,4 +1,12 @@
-"""``sma-casadi simulate``: replay a log's voltage or a step profile through the model."""
+"""``sma-casadi simulate``: replay a log's voltage or a step profile through the model.
+
+``--compare`` (with ``--input``) puts the log's measured channels next to the
+simulation: overlaid in the ``--plot`` figure, RMSE and bias (mean of measured −
+simulated) per channel printed and, with ``--out-compare``, written as JSON. The
+run starts at ``--initial-temperature``, else at the log's
+``# initial_temperature_C:`` comment, on the major heating curve there (a wire
+heated from cold); without either at the ambient, fully martensitic.
+"""
 
 from __future__ import annotations
 
@@ -17,6 +25,8 @@ EXAMPLES = """\
 examples:
   sma-casadi simulate --steps 0:0,1:5,6:0 --duration 8 --out sim.csv --plot sim.png
   sma-casadi simulate --input rig.csv --supply 24 --set h0=45 --out replay.csv
+  sma-casadi simulate --input rig.csv --params fitted.toml --compare --plot cmp.png \\
+      --out-compare cmp.json --initial-temperature 41 --out replay.csv
 """
 
 
@@ -38,8 +48,70 @@ def configure(parser):
                         help="sample time with --steps [s]")
     parser.add_argument("--supply", type=number(0, MAX_VOLTAGE, lo_open=True, unit="V"),
                         help="PWM supply [V] for logs with duty")
+    parser.add_argument("--initial-temperature", type=number(-273.15, 1300.0, unit="°C"),
+                        metavar="T0",
+                        help="start at T0 [°C] on the major heating curve (default: the log's"
+                        " '# initial_temperature_C:' comment, else the ambient)")
+    parser.add_argument("--compare", action="store_true",
+                        help="with --input: overlay the log's measured channels in --plot and "
+                        "print the RMSE per channel")
+    parser.add_argument("--out-compare", metavar="CMP.json",
+                        help="with --compare: also write the RMSE per channel as JSON")
     parser.add_argument("--out", required=True, metavar="SIM.csv", help="output CSV")
     parser.add_argument("--plot", metavar="SIM.png", help="also save a figure")
+
+
+def _comparison(log, columns) -> dict:
+    """RMSE, bias (mean of measured − simulated) and samples per measured channel."""
+    from ..data import MEASUREMENT_COLUMNS
+
+    out = {}
+    for name in MEASUREMENT_COLUMNS:
+        measured = log.channels.get(name)
+        if measured is None:
+            continue
+        ok = np.isfinite(measured)
+        if not ok.any():
+            continue
+        error = measured[ok] - columns[name][ok]
+        out[name] = {"rmse": float(np.sqrt(np.mean(error**2))), "bias": float(np.mean(error)),
+                     "samples": int(ok.sum())}
+    return out
+
+
+def _compare_figure(columns, log, title):
+    """Voltage, then each simulated channel with the measured one overlaid, then ξ."""
+    from ..graphics import plot_signals
+
+    time = columns["time_s"]
+    panels = [("voltage [V]", {"voltage": columns["voltage_V"]}, "steps")]
+    units = {"temperature_C": "temperature [°C]", "position_mm": "position [mm]",
+             "resistance_ohm": "resistance [Ω]", "current_A": "current [A]"}
+    for name, label in units.items():
+        measured = log.channels.get(name)
+        has = measured is not None and np.isfinite(measured).any()
+        if name in ("temperature_C", "position_mm") or has:
+            series = {"simulated": columns[name]}
+            if has:
+                ok = np.isfinite(measured)
+                series["measured"] = (log.time[ok], measured[ok])
+            panels.append((label, series, None))
+    panels.append(("martensite fraction [-]", {"ξ (simulated)": columns["martensite_fraction"]},
+                   None))
+    return plot_signals(time, panels, title=title)
+
+
+def _initial_state(args, log, params):
+    """(x0, where it came from) or (None, None) for the default cold start."""
+    from ..model import SMAModel
+
+    if args.initial_temperature is not None:
+        source, t0 = "--initial-temperature", args.initial_temperature
+    elif log is not None and log.initial_temperature is not None:
+        source, t0 = f"{log.path} initial_temperature_C", log.initial_temperature
+    else:
+        return None, None
+    return SMAModel().heating_curve_state(params, t0), source
 
 
 def _profile(args, max_step):
@@ -52,7 +124,7 @@ def _profile(args, max_step):
             print(f"notice: {log.path}: ignored column(s) {', '.join(log.ignored_columns)}",
                   file=sys.stderr)
         check_log(log, max_step)
-        return log.time, log.voltage
+        return log.time, log.voltage, log
     if args.duration is None:
         raise InputError("simulate: --steps needs --duration S")
     check_work(args.duration / args.dt + 1, f"--duration {args.duration:g} s at --dt "
@@ -66,7 +138,7 @@ def _profile(args, max_step):
     if any(abs(v) > MAX_VOLTAGE for _, v in points):
         raise InputError(f"--steps {args.steps!r}: voltages must be within ±{MAX_VOLTAGE:g} V")
     try:
-        return step_profile(points, args.duration, args.dt)
+        return (*step_profile(points, args.duration, args.dt), None)
     except ValueError as err:
         raise InputError(str(err)) from None
 
@@ -88,11 +160,20 @@ def run(args) -> int:
     from ..simulator import simulate
 
     params = parameters_from_args(args)
+    if args.compare and not args.input:
+        raise InputError("simulate: --compare needs --input LOG.csv (the measured channels)")
+    if args.out_compare and not args.compare:
+        raise InputError("simulate: --out-compare needs --compare")
     with Outputs({"--input": args.input, "--params": args.params}) as outputs:
         out = outputs.file(args.out, "--out")
         plot = outputs.file(args.plot, "--plot") if args.plot else None
-        time, voltage = _profile(args, ModelSettings().max_step)
-        result = simulate(params, time, voltage)
+        out_compare = outputs.file(args.out_compare, "--out-compare") if args.out_compare else None
+        time, voltage, log = _profile(args, ModelSettings().max_step)
+        x0, source = _initial_state(args, log, params)
+        try:
+            result = simulate(params, time, voltage, x0=x0)
+        except ValueError as err:
+            raise InputError(f"simulate: {err}") from None
         columns = result.columns()
         for name in ("temperature_C", "position_mm", "martensite_fraction"):
             bad = ~np.isfinite(columns[name])
@@ -102,15 +183,36 @@ def run(args) -> int:
                 raise InputError(f"simulate: the model diverged ({name} not finite or not "
                                  f"physical from t = {columns['time_s'][np.argmax(bad)]:g} s);"
                                  " nothing written")
+        comparison = _comparison(log, columns) if args.compare else None
+        if args.compare and not comparison:
+            raise InputError(f"simulate --compare: {args.input} has no measured channel")
         result.to_csv(out)
+        if out_compare is not None:
+            from ..data import write_json
+
+            write_json(out_compare, {"log": str(args.input), "initial_state": {
+                "source": source or "ambient, martensitic",
+                "temperature_C": float(columns["temperature_C"][0]),
+                "martensite_fraction": float(columns["martensite_fraction"][0])},
+                "channels": comparison})
         if plot is not None:
             from ..graphics import save_figure
 
-            save_figure(result.plot(), plot)
+            figure = (_compare_figure(columns, log, f"{args.input}: measured vs simulated")
+                      if args.compare else result.plot())
+            save_figure(figure, plot)
         outputs.commit()
     # The summary is computed from the columns written.
     temperature, position = columns["temperature_C"], columns["position_mm"]
     print(f"simulated {columns['time_s'][-1] - columns['time_s'][0]:.3g} s "
           f"({len(columns['time_s'])} samples): max temperature {temperature.max():.1f} °C, "
           f"position {position.min():.2f}..{position.max():.2f} mm -> {args.out}")
+    if source is not None:
+        print(f"initial temperature {columns['temperature_C'][0]:.4g} °C (from {source})")
+    if comparison:
+        units = {"temperature_C": "°C", "position_mm": "mm", "resistance_ohm": "Ω",
+                 "current_A": "A"}
+        print("compare: " + ", ".join(
+            f"{name} rmse {entry['rmse']:.4g} {units[name]} (bias {entry['bias']:+.3g}, "
+            f"{entry['samples']} samples)" for name, entry in comparison.items()))
     return 0
