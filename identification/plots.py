@@ -6,11 +6,19 @@ import numpy as np
 
 from sma_casadi.graphics import save_figure
 
-__all__ = ["plot_measured_vs_model", "plot_profile", "CHANNEL_LABELS"]
+__all__ = ["plot_measured_vs_model", "plot_profile", "CHANNEL_LABELS", "CHANNEL_UNITS",
+           "STATE_LABELS"]
 
+#: Unit of each channel.
+CHANNEL_UNITS = {"temperature_C": "°C", "resistance_ohm": "Ω", "position_mm": "mm",
+                 "current_A": "A"}
 #: Axis label of each channel.
 CHANNEL_LABELS = {"temperature_C": "temperature [°C]", "resistance_ohm": "resistance [Ω]",
                   "position_mm": "position [mm]", "current_A": "current [A]"}
+#: Axis label of each model state drawn when it is not measured.
+STATE_LABELS = {"temperature_C": "temperature [°C]", "martensite_fraction": "martensite ξ [-]"}
+#: Unit of each state in the legend ("" for none).
+STATE_UNITS = {"temperature_C": "°C", "martensite_fraction": ""}
 
 
 def _pyplot():
@@ -22,13 +30,28 @@ def _pyplot():
     return plt
 
 
+def _state_rows(predictions, channels) -> list[str]:
+    """Model states to draw below the channels: those no channel row shows."""
+    states = []
+    for name in STATE_LABELS:
+        if name in channels:
+            continue
+        if any(name in pred.get("states", {}) for pred in predictions):
+            states.append(name)
+    return states
+
+
 def plot_measured_vs_model(predictions, channels, path=None, title=None):
     """Measured (dots) vs model (line) and residuals, channel rows × experiment columns.
+
+    Below the channels, every model state that is not measured (the temperature of
+    a position-only fit, the martensite fraction) gets a row of its own, so that a
+    fit reaching 150 °C unseen shows it. Residual axes and legends carry units.
 
     Parameters
     ----------
     predictions : list of dict
-        As returned by :meth:`FitResult.predictions`.
+        As returned by :meth:`FitResult.predictions` (``states`` optional).
     channels : list of str
         Channels to show (a channel not measured in an experiment leaves its cell empty).
     path : str or Path, optional
@@ -41,9 +64,10 @@ def plot_measured_vs_model(predictions, channels, path=None, title=None):
     matplotlib.figure.Figure
     """
     plt = _pyplot()
-    n_rows, n_cols = 2 * len(channels), max(1, len(predictions))
-    heights = [3, 1.3] * len(channels)
-    fig, axes = plt.subplots(n_rows, n_cols, figsize=(4.2 * n_cols + 1, 1.15 * sum(heights)),
+    states = _state_rows(predictions, channels)
+    n_cols = max(1, len(predictions))
+    heights = [3, 1.3] * len(channels) + [1.8] * len(states)
+    fig, axes = plt.subplots(len(heights), n_cols, figsize=(4.2 * n_cols + 1, 1.15 * sum(heights)),
                              squeeze=False, sharex="col",
                              gridspec_kw={"height_ratios": heights})
     for col, pred in enumerate(predictions):
@@ -53,23 +77,37 @@ def plot_measured_vs_model(predictions, channels, path=None, title=None):
                 ax.set_axis_off()
                 axr.set_axis_off()
                 continue
+            unit = CHANNEL_UNITS.get(c, "")
             t, y = pred["measured"][c]
             fitted = pred["fitted"][c]
-            ax.plot(t, y, ".", ms=2, alpha=0.5, label="measured")
-            ax.plot(pred["time"], fitted, "-", lw=1.2, label="model")
             res = y - fitted[pred["idx"][c]]
+            rms = float(np.sqrt(np.mean(res**2)))
+            ax.plot(t, y, ".", ms=2, alpha=0.5, label=f"measured [{unit}]")
+            ax.plot(pred["time"], fitted, "-", lw=1.2, label=f"model [{unit}]")
             axr.plot(t, res, ".", ms=1.5, color="tab:red")
             axr.axhline(0.0, color="k", lw=0.6)
             if col == 0:
                 ax.set_ylabel(CHANNEL_LABELS.get(c, c))
-                axr.set_ylabel("residual")
+                axr.set_ylabel(f"residual [{unit}]")
             if k == 0:
-                rms = float(np.sqrt(np.mean(res**2)))
                 ax.set_title(f"{pred['name']}", fontsize=9)
-                ax.legend(loc="best", fontsize=7, title=f"rmse {rms:.3g}",
-                          title_fontsize=7)
+            ax.legend(loc="best", fontsize=7, title=f"rmse {rms:.3g} {unit}", title_fontsize=7)
             ax.grid(True, alpha=0.3)
             axr.grid(True, alpha=0.3)
+        for j, name in enumerate(states):
+            ax = axes[2 * len(channels) + j, col]
+            values = pred.get("states", {}).get(name)
+            if values is None:
+                ax.set_axis_off()
+                continue
+            values = np.asarray(values, float).ravel()
+            peak = f" (max {values.max():.4g} {STATE_UNITS[name]})" if STATE_UNITS[name] else ""
+            ax.plot(pred["time"], values, "-", lw=1.2, color="tab:purple",
+                    label=f"model, not measured{peak}")
+            if col == 0:
+                ax.set_ylabel(STATE_LABELS[name])
+            ax.legend(loc="best", fontsize=7)
+            ax.grid(True, alpha=0.3)
         axes[-1, col].set_xlabel("time [s]")
     if title:
         fig.suptitle(title)

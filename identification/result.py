@@ -329,7 +329,8 @@ class FitResult:
         return "\n".join(lines)
 
     def predictions(self) -> list[dict]:
-        """Per experiment: ``{"name", "time", "measured": {ch: (t, y)}, "fitted": {ch: y}}``."""
+        """Per experiment: ``{"name", "time", "measured": {ch: (t, y)}, "fitted": {ch: y},
+        "idx", "states": {"temperature_C", "martensite_fraction"}}`` (the model's states)."""
         out = []
         offsets = self.problem.offsets(self.u)
         for i, e in enumerate(self.problem.experiments):
@@ -340,7 +341,8 @@ class FitResult:
                 fitted[c] = y[OUTPUT_NAMES.index(c)] + offsets.get((e.name, c), 0.0)
                 measured[c] = (e.time[idx], values)
             out.append({"name": e.name, "time": e.time, "measured": measured, "fitted": fitted,
-                        "idx": {c: idx for c, (idx, _) in e.measured.items()}})
+                        "idx": {c: idx for c, (idx, _) in e.measured.items()},
+                        "states": {"temperature_C": y[0], "martensite_fraction": y[1]}})
         return out
 
     def plot(self, path=None):

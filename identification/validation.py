@@ -144,7 +144,9 @@ def validate(result, logs, supply: float | None = None) -> ValidationResult:
             raise FitInputError(f"{log.path}: none of the fitted channels "
                                 f"({', '.join(problem.channels)}) is measured")
         predictions.append({"name": name, "time": log.time, "measured": measured,
-                            "fitted": fitted, "idx": idxs})
+                            "fitted": fitted, "idx": idxs,
+                            "states": {"temperature_C": sim.temperature,
+                                       "martensite_fraction": sim.martensite_fraction}})
     channels = [c for c in problem.channels if c in channels]
     return ValidationResult(rmse=rmse, offsets=offsets, predictions=predictions,
                             channels=channels)
