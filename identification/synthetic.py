@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from sma_casadi.data import write_csv
+from sma_casadi.model import SMAModel
 from sma_casadi.parameters import Parameters
 from sma_casadi.simulator import simulate
 
@@ -112,7 +113,8 @@ PROFILES = {"steps": steps_profile, "staircase": staircase_profile, "prbs": prbs
 
 def synthetic_log(params: Parameters, time, voltage, noise: dict | None = None, seed: int = 0,
                   channels=("temperature_C", "position_mm"), offsets: dict | None = None,
-                  supply: float | None = None) -> tuple[dict, dict]:
+                  supply: float | None = None, initial_temperature: float | None = None,
+                  ) -> tuple[dict, dict]:
     """Simulate a voltage profile and add Gaussian noise to the chosen channels.
 
     Parameters
@@ -132,6 +134,10 @@ def synthetic_log(params: Parameters, time, voltage, noise: dict | None = None, 
     supply : float, optional
         Write a PWM ``duty = (v / supply)²`` column and a ``supply_V`` comment
         instead of ``voltage_V`` (same mean power as v).
+    initial_temperature : float, optional
+        Start warm at this temperature [°C], on the major heating curve
+        (:meth:`~sma_casadi.model.SMAModel.heating_curve_state`), and say so in an
+        ``initial_temperature_C`` comment; default the ambient, fully martensitic.
 
     Returns
     -------
@@ -140,11 +146,16 @@ def synthetic_log(params: Parameters, time, voltage, noise: dict | None = None, 
     """
     noise = {**DEFAULT_NOISE, **(noise or {})}
     rng = np.random.default_rng(seed)
-    sim = simulate(params, time, voltage)
+    x0 = None
+    if initial_temperature is not None:
+        x0 = SMAModel().heating_curve_state(params, float(initial_temperature))
+    sim = simulate(params, time, voltage, x0=x0)
     signals = {"temperature_C": sim.temperature, "position_mm": sim.position,
                "resistance_ohm": sim.resistance, "current_A": sim.current}
     columns = {"time_s": sim.time}
     comments = {"generator": "identification.synthetic", "seed": seed}
+    if initial_temperature is not None:
+        comments["initial_temperature_C"] = float(initial_temperature)
     if supply is None:
         columns["voltage_V"] = sim.voltage
     else:
