@@ -76,6 +76,34 @@ def one_seed(truth, seed: int, work: Path) -> dict:
     return out
 
 
+def bias_in_std(rows, name: str, truth: float) -> dict:
+    """Mean error of one parameter over the seeds, in units of the mean Fisher std.
+
+    Parameters
+    ----------
+    rows : list of dict
+        :func:`one_seed` results.
+    name : str
+        Parameter.
+    truth : float
+        Its true value.
+
+    Returns
+    -------
+    dict
+        ``mean_error``, ``in_fisher_std`` (mean error / mean std) and
+        ``spread_in_fisher_std`` (std of the estimates over seeds / mean std: ≈ 1 when
+        the Fisher std is right about the noise).
+    """
+    values = [r[name]["value"] for r in rows]
+    stds = [r[name]["std"] for r in rows if r[name]["std"]]
+    mean_std = sum(stds) / len(stds) if stds else float("nan")
+    mean = sum(values) / len(values)
+    spread = (sum((v - mean) ** 2 for v in values) / max(len(values) - 1, 1)) ** 0.5
+    return {"mean_error": mean - truth, "in_fisher_std": (mean - truth) / mean_std,
+            "spread_in_fisher_std": spread / mean_std}
+
+
 def coverage(rows) -> dict:
     """Fraction of seeds covered per parameter and interval (None when not reported).
 
@@ -131,12 +159,16 @@ def main(argv=None) -> int:
             started = _time.perf_counter()
             rows = [one_seed(truth, seed, Path(scratch) / label) for seed in range(args.seeds)]
             cov = coverage(rows)
-            report["cases"][label] = {"coverage": cov, "seeds": rows,
+            bias = {n: bias_in_std(rows, n, getattr(truth, n)) for n in ESTIMATE}
+            report["cases"][label] = {"coverage": cov, "bias": bias, "seeds": rows,
                                       "wall_time_s": _time.perf_counter() - started}
             for key, per in cov.items():
                 cells = ", ".join(f"{n} {'n/a' if v is None else f'{100 * v:.0f} %'}"
                                   for n, v in per.items())
                 print(f"{label:<12} {key:<12} {cells}")
+            print(f"{label:<12} {'bias':<12} " + ", ".join(
+                f"{n} {b['mean_error']:+.3g} = {b['in_fisher_std']:+.1f} std (spread over seeds"
+                f" {b['spread_in_fisher_std']:.2f} std)" for n, b in bias.items()))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")

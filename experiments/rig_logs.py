@@ -206,8 +206,10 @@ def _figures(fits, held, fig_dir: Path) -> list[Path]:
     for col, name in enumerate(names):
         ax, axt = axes[0, col], axes[1, col]
         on, off = held["on"][name], held["off"][name]
-        ax.plot(on["time"], on["measured"], ".", ms=1.5, color="0.5", label="measured − baseline")
-        ax.plot(on["time"], on["predicted"], "-", lw=1.1, label=f"terms on ({on['rmse_mm']:.3f} mm)")
+        ax.plot(on["time"], on["measured"], ".", ms=1.5, color="0.5",
+                label="measured − baseline")
+        ax.plot(on["time"], on["predicted"], "-", lw=1.1,
+                label=f"terms on ({on['rmse_mm']:.3f} mm)")
         ax.plot(off["time"], off["predicted"], "--", lw=1.1,
                 label=f"terms off ({off['rmse_mm']:.3f} mm)")
         title = name + ("" if on["initial_temperature_C"] is None
