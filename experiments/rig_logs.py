@@ -21,8 +21,8 @@ Run (≈ 1–2 min)::
     python experiments/rig_logs.py --out-dir out/rig --figures docs/img
 
 Writes ``OUT/train_*.csv``, ``OUT/heldout_*.csv``, ``OUT/rig_results.json`` (truth,
-both fits, held-out RMSE per run) and the figures ``rig_fit.png``,
-``rig_heldout.png`` in ``--figures``.
+both fits, held-out RMSE per run) and the figures ``rig_fit.png`` (terms on),
+``rig_fit_off.png`` (terms off), ``rig_heldout.png`` in ``--figures``.
 """
 
 from __future__ import annotations
@@ -199,7 +199,8 @@ def run_fits(train) -> dict:
 def _figures(fits, held, fig_dir: Path) -> list[Path]:
     from sma_casadi.graphics import new_figure, save_figure
 
-    paths = [save_figure(fits["on"].plot(), fig_dir / "rig_fit.png")]
+    paths = [save_figure(fits["on"].plot(), fig_dir / "rig_fit.png"),
+             save_figure(fits["off"].plot(), fig_dir / "rig_fit_off.png")]
     names = list(held["on"])
     fig, axes = new_figure(2, len(names), for_file=True, figsize=(3.2 * len(names), 5.6),
                            sharex="col", squeeze=False)

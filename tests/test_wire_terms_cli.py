@@ -112,6 +112,12 @@ def test_simulate_compare_prints_rmse_and_writes_json_and_figure(tmp_path, capsy
     assert doc["position_mm"]["bias"] == pytest.approx(0.5, abs=0.01)
     assert "compare: temperature_C rmse" in out and "position_mm rmse" in out
     assert png.stat().st_size > 1000
+    code, out, err = run(capsys, "simulate", "--input", log, "--compare", "--baseline-offset",
+                         "--out-compare", cmp, "--out", tmp_path / "sim.csv")
+    assert code == 0, err
+    position = json.loads(cmp.read_text())["channels"]["position_mm"]
+    assert position["offset"] == pytest.approx(0.5, abs=0.02)
+    assert position["rmse"] < 0.03 and "baseline offset +0.5" in out
 
 
 def test_simulate_compare_needs_input_and_out_compare_needs_compare(tmp_path, capsys):

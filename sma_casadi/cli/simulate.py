@@ -2,7 +2,9 @@
 
 ``--compare`` (with ``--input``) puts the log's measured channels next to the
 simulation: overlaid in the ``--plot`` figure, RMSE and bias (mean of measured −
-simulated) per channel printed and, with ``--out-compare``, written as JSON. The
+simulated) per channel printed and, with ``--out-compare``, written as JSON;
+``--baseline-offset`` first removes each channel's offset taken from the samples
+before the input first changes (a sensor zero is not a prediction). The
 run starts at ``--initial-temperature``, else at the log's
 ``# initial_temperature_C:`` comment, on the major heating curve there (a wire
 heated from cold); without either at the ambient, fully martensitic.
@@ -55,16 +57,25 @@ def configure(parser):
     parser.add_argument("--compare", action="store_true",
                         help="with --input: overlay the log's measured channels in --plot and "
                         "print the RMSE per channel")
+    parser.add_argument("--baseline-offset", action="store_true",
+                        help="with --compare: remove each channel's offset, the mean of measured"
+                        " − simulated over the samples before the input first changes")
     parser.add_argument("--out-compare", metavar="CMP.json",
                         help="with --compare: also write the RMSE per channel as JSON")
     parser.add_argument("--out", required=True, metavar="SIM.csv", help="output CSV")
     parser.add_argument("--plot", metavar="SIM.png", help="also save a figure")
 
 
-def _comparison(log, columns) -> dict:
-    """RMSE, bias (mean of measured − simulated) and samples per measured channel."""
+def _comparison(log, columns, baseline: bool = False) -> dict:
+    """RMSE, bias (mean of measured − simulated) and samples per measured channel.
+
+    With ``baseline``, each channel's offset over the samples before the input first
+    changes is removed first (and reported as ``offset``).
+    """
     from ..data import MEASUREMENT_COLUMNS
 
+    changes = np.flatnonzero(np.diff(log.voltage) != 0)
+    lead = int(changes[0]) + 1 if len(changes) else len(log.voltage)
     out = {}
     for name in MEASUREMENT_COLUMNS:
         measured = log.channels.get(name)
@@ -73,13 +84,22 @@ def _comparison(log, columns) -> dict:
         ok = np.isfinite(measured)
         if not ok.any():
             continue
+        entry = {}
+        if baseline:
+            before = ok.copy()
+            before[lead:] = False
+            if not before.any():
+                raise InputError(f"simulate --baseline-offset: {log.path}: no {name} sample "
+                                 "before the input first changes")
+            entry["offset"] = float(np.mean(measured[before] - columns[name][before]))
+            measured = measured - entry["offset"]
         error = measured[ok] - columns[name][ok]
         out[name] = {"rmse": float(np.sqrt(np.mean(error**2))), "bias": float(np.mean(error)),
-                     "samples": int(ok.sum())}
+                     "samples": int(ok.sum()), **entry}
     return out
 
 
-def _compare_figure(columns, log, title):
+def _compare_figure(columns, log, comparison, title):
     """Voltage, then each simulated channel with the measured one overlaid, then ξ."""
     from ..graphics import plot_signals
 
@@ -94,7 +114,9 @@ def _compare_figure(columns, log, title):
             series = {"simulated": columns[name]}
             if has:
                 ok = np.isfinite(measured)
-                series["measured"] = (log.time[ok], measured[ok])
+                offset = comparison[name].get("offset", 0.0)
+                key = "measured − baseline offset" if "offset" in comparison[name] else "measured"
+                series[key] = (log.time[ok], measured[ok] - offset)
             panels.append((label, series, None))
     panels.append(("martensite fraction [-]", {"ξ (simulated)": columns["martensite_fraction"]},
                    None))
@@ -164,6 +186,8 @@ def run(args) -> int:
         raise InputError("simulate: --compare needs --input LOG.csv (the measured channels)")
     if args.out_compare and not args.compare:
         raise InputError("simulate: --out-compare needs --compare")
+    if args.baseline_offset and not args.compare:
+        raise InputError("simulate: --baseline-offset needs --compare")
     with Outputs({"--input": args.input, "--params": args.params}) as outputs:
         out = outputs.file(args.out, "--out")
         plot = outputs.file(args.plot, "--plot") if args.plot else None
@@ -183,7 +207,7 @@ def run(args) -> int:
                 raise InputError(f"simulate: the model diverged ({name} not finite or not "
                                  f"physical from t = {columns['time_s'][np.argmax(bad)]:g} s);"
                                  " nothing written")
-        comparison = _comparison(log, columns) if args.compare else None
+        comparison = _comparison(log, columns, args.baseline_offset) if args.compare else None
         if args.compare and not comparison:
             raise InputError(f"simulate --compare: {args.input} has no measured channel")
         result.to_csv(out)
@@ -198,7 +222,8 @@ def run(args) -> int:
         if plot is not None:
             from ..graphics import save_figure
 
-            figure = (_compare_figure(columns, log, f"{args.input}: measured vs simulated")
+            figure = (_compare_figure(columns, log, comparison,
+                                      f"{args.input}: measured vs simulated")
                       if args.compare else result.plot())
             save_figure(figure, plot)
         outputs.commit()
@@ -213,6 +238,7 @@ def run(args) -> int:
         units = {"temperature_C": "°C", "position_mm": "mm", "resistance_ohm": "Ω",
                  "current_A": "A"}
         print("compare: " + ", ".join(
-            f"{name} rmse {entry['rmse']:.4g} {units[name]} (bias {entry['bias']:+.3g}, "
-            f"{entry['samples']} samples)" for name, entry in comparison.items()))
+            f"{name} rmse {entry['rmse']:.4g} {units[name]} (bias {entry['bias']:+.3g}"
+            + (f", baseline offset {entry['offset']:+.4g}" if "offset" in entry else "")
+            + f", {entry['samples']} samples)" for name, entry in comparison.items()))
     return 0
