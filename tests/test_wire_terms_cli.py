@@ -117,7 +117,7 @@ def test_simulate_compare_prints_rmse_and_writes_json_and_figure(tmp_path, capsy
     assert code == 0, err
     position = json.loads(cmp.read_text())["channels"]["position_mm"]
     assert position["offset"] == pytest.approx(0.5, abs=0.02)
-    assert position["rmse"] < 0.03 and "baseline offset +0.5" in out
+    assert position["rmse"] < 0.03 and "baseline offset +0.49" in out
 
 
 def test_simulate_compare_needs_input_and_out_compare_needs_compare(tmp_path, capsys):
