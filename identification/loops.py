@@ -490,7 +490,7 @@ def fit_loops(loops, estimate, base: Parameters, max_iterations: int = 200,
     for k, name in enumerate(names):
         value, s = float(w_opt[k]) * scale[k], float(std[k]) * scale[k]
         estimates[name] = {"value": value, "std": s, "ci95": [value - 1.96 * s, value + 1.96 * s],
-                           "at_bound": bool(name.startswith("sigma") and w_opt[k] <= 0.05 + 1e-9)}
+                           "at_bound": bool(w_opt[k] <= lbx[k] + 1e-9)}
         changes[name] = value
     for name in LOOP_PARAMETERS[:4]:
         changes.setdefault(name, start[name])
