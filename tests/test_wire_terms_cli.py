@@ -170,3 +170,16 @@ def test_voltage_and_duty_both_present_precedence_and_supply_error(tmp_path, cap
     assert code == 2 and err.count("\n") == 1 and "column duty" in err
     code, _, err = run(capsys, "simulate", "--input", path, "--out", tmp_path / "s.csv")
     assert code == 0 and "ignored column(s) duty" in err
+
+
+def test_set_real_wire_terms_on_the_command_line(tmp_path, capsys):
+    sim = tmp_path / "sim.csv"
+    code, out, err = run(capsys, "simulate", "--steps", "0:0,0.5:5", "--duration", "2",
+                         "--set", "thermal_expansion=2e-5", "--out", sim)
+    assert code == 0, err
+    hot = [float(r.split(",")[5]) for r in sim.read_text().splitlines()[1:]]
+    assert max(hot) < 8.0 - 0.2   # 2e-5 × 0.273 m × 55 K ≈ 0.3 mm less than the stroke
+    code, _, err = run(capsys, "simulate", "--steps", "0:0", "--duration", "1",
+                       "--set", "bias_spring_rate=-5", "--out", tmp_path / "bad.csv")
+    assert code == 2 and err.count("\n") == 1 and "bias_spring_rate must be ≥ 0" in err
+    assert not (tmp_path / "bad.csv").exists()
