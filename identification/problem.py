@@ -115,7 +115,8 @@ class FitProblem:
         self.fit_initial = settings.initial_temperature == "estimate"
         self._setup_channels(logs)
         self._setup_bounds()
-        self.model_settings = settings.model_settings()
+        # The real-wire terms only when the base has them or the fit estimates them.
+        self.model_settings = settings.model_settings().for_parameters(base, self.estimate)
         self.max_step = self.model_settings.max_step
         if not self.max_step > 0:
             raise FitInputError(f"max_step must be positive, got {self.max_step}")

@@ -16,7 +16,10 @@ from .hysteresis import major_curves, martensite_rate, stress_shift
 from .parameters import Parameters
 from .thermal import heat_loss
 
-__all__ = ["ModelSettings", "SMAModel", "OUTPUT_NAMES", "STATE_NAMES"]
+__all__ = ["ModelSettings", "SMAModel", "OUTPUT_NAMES", "STATE_NAMES", "WIRE_TERMS"]
+
+#: The optional real-wire parameters (all 0 = the base model).
+WIRE_TERMS = ("thermal_expansion", "clausius_clapeyron", "bias_force", "bias_spring_rate")
 
 STATE_NAMES = ("temperature_C", "martensite_fraction")
 #: Rows of the output map y(x, v, θ), named as CSV columns.
@@ -45,11 +48,38 @@ class ModelSettings:
         ξ_H and, since the clamped rate has no restoring force outside the
         band, stays out of it for good (up to 0.035 measured). Inside the band
         the clip does nothing.
+    wire_terms : bool
+        Build the real-wire terms (``thermal_expansion``, the Clausius–Clapeyron
+        shift under ``bias_force``/``bias_spring_rate``) into the expressions
+        (default). False builds the base model only (≈ 20 % fewer operations per
+        RK4 step), valid only for parameter sets whose four terms are all 0:
+        :meth:`for_parameters` chooses it.
     """
 
     switch_smoothing: float = 0.01
     max_step: float = 1e-3
     project_to_band: bool = True
+    wire_terms: bool = True
+
+    def for_parameters(self, params: Parameters, estimated=()) -> ModelSettings:
+        """These settings with ``wire_terms`` off when the terms are all 0 and not estimated.
+
+        Parameters
+        ----------
+        params : Parameters
+            The parameter set the model will be evaluated with.
+        estimated : iterable of str
+            Names that will vary (a term estimated from 0 needs the expressions).
+
+        Returns
+        -------
+        ModelSettings
+        """
+        from dataclasses import replace
+
+        needed = any(getattr(params, n) != 0 for n in WIRE_TERMS) or bool(
+            set(estimated) & set(WIRE_TERMS))
+        return replace(self, wire_terms=self.wire_terms and needed)
 
 
 class SMAModel:
@@ -250,6 +280,11 @@ class SMAModel:
         heat_out = heat_loss(temperature, p["h0"], p["h1"], p["h2"], p["surface_area"],
                              p["ambient_temperature"])
         temperature_rate = (heat_in - heat_out) / (p["density"] * p["specific_heat"] * p["volume"])
+        if not self.settings.wire_terms:
+            return ca.vertcat(temperature_rate, martensite_rate(
+                temperature, temperature_rate, xi, p["mu_plus"], p["sigma_plus"],
+                p["mu_minus"], p["sigma_minus"], self.settings.switch_smoothing,
+                weight=heating_weight))
         # Under a bias load both curves shift by s(ξ, T): μ± + s.
         shift, shift_xi, shift_t = self.stress_shift(x, p)
         xi_rate = martensite_rate(temperature, temperature_rate, xi, p["mu_plus"] + shift,
@@ -275,9 +310,12 @@ class SMAModel:
             Under a bias load the curves are taken at T − s(ξ, T) with the ξ given.
         """
         p = self.unpack(theta)
-        shift = self.stress_shift(x, p)[0]
-        xi_heat, xi_cool = major_curves(x[0], p["mu_plus"] + shift, p["sigma_plus"],
-                                        p["mu_minus"] + shift, p["sigma_minus"])
+        mu_plus, mu_minus = p["mu_plus"], p["mu_minus"]
+        if self.settings.wire_terms:
+            shift = self.stress_shift(x, p)[0]
+            mu_plus, mu_minus = mu_plus + shift, mu_minus + shift
+        xi_heat, xi_cool = major_curves(x[0], mu_plus, p["sigma_plus"], mu_minus,
+                                        p["sigma_minus"])
         low, high = ca.fmin(xi_heat, xi_cool), ca.fmax(xi_heat, xi_cool)
         return ca.vertcat(x[0], ca.fmin(ca.fmax(x[1], low), high))
 
@@ -303,7 +341,8 @@ class SMAModel:
         """
         p = self.unpack(theta)
         resistance = self.resistance(x, theta)
-        position_mm = self.position_mm(x, p)
+        position_mm = (self.position_mm(x, p) if self.settings.wire_terms
+                       else 1e3 * p["stroke"] * (1 - x[1]))
         return ca.vertcat(x[0], x[1], resistance, v / resistance, position_mm)
 
     def discrete_step(self, sample_time: float, substeps: int | None = None) -> ca.Function:

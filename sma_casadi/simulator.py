@@ -9,7 +9,7 @@ import numpy as np
 
 from .data import write_csv
 from .frames import DataFrameMixin
-from .model import OUTPUT_NAMES, SMAModel
+from .model import OUTPUT_NAMES, ModelSettings, SMAModel
 from .parameters import Parameters
 from .stepsize import check_voltage, interval_steps
 
@@ -144,13 +144,15 @@ def simulate(params: Parameters, time, voltage, x0=None, model: SMAModel | None 
     x0 : (float, float), optional
         Initial (T [°C], ξ); default ambient and fully martensitic.
     model : SMAModel, optional
-        Reuse a model (and its settings); default a new one.
+        Reuse a model (and its settings); default a new one, without the real-wire
+        terms' expressions when ``params`` has them all 0
+        (:meth:`~sma_casadi.model.ModelSettings.for_parameters`).
 
     Returns
     -------
     SimulationResult
     """
-    model = model or SMAModel()
+    model = model or SMAModel(ModelSettings().for_parameters(params))
     time = np.asarray(time, dtype=float).ravel()
     voltage = np.asarray(voltage, dtype=float).ravel()
     if time.shape != voltage.shape:

@@ -112,3 +112,20 @@ def test_fit_recovers_thermal_expansion_and_clausius_clapeyron(tmp_path):
     fixed = result.to_json()["fixed"]
     assert fixed["bias_force"] == 0.12 and fixed["bias_spring_rate"] == 5.0
     assert result.parameters.thermal_expansion == result.values["thermal_expansion"]
+
+
+def test_base_model_is_built_without_the_terms_only_when_they_are_all_off():
+    from sma_casadi.model import ModelSettings
+
+    settings = ModelSettings()
+    assert settings.wire_terms
+    assert not settings.for_parameters(preset("paper")).wire_terms
+    assert settings.for_parameters(preset("paper"), ["thermal_expansion"]).wire_terms
+    assert settings.for_parameters(preset("paper").replace(bias_force=0.1)).wire_terms
+    base = SMAModel(settings.for_parameters(preset("paper")))
+    theta = preset("paper").to_vector()
+    for x, v in [([30.0, 1.0], 3.0), ([74.0, 0.4], 5.0), ([60.0, 0.2], 0.0)]:
+        assert np.array_equal(np.asarray(base.rk4(x, v, theta, 1e-3)),
+                              np.asarray(MODEL.rk4(x, v, theta, 1e-3)))
+        assert np.array_equal(np.asarray(base.outputs(x, v, theta)),
+                              np.asarray(MODEL.outputs(x, v, theta)))
