@@ -130,7 +130,8 @@ class FitProblem:
         self._setup_channels(logs)
         self._setup_initial(logs)
         self._setup_bounds()
-        self.model_settings = settings.model_settings()
+        # The real-wire terms only when the base has them or the fit estimates them.
+        self.model_settings = settings.model_settings().for_parameters(base, self.estimate)
         if settings.automatic_step:
             self.model_settings = replace(self.model_settings, max_step=auto_max_step(
                 base, [e.time for e in self.experiments],
