@@ -9,10 +9,12 @@ import numpy as np
 from sma_casadi.controllers import ControllerLimits
 from sma_casadi.parameters import Parameters
 
+from .disturbance import DisturbanceEstimator
+from .errors import NMPCError
 from .problem import NMPC
 from .settings import NMPCSettings
 
-__all__ = ["NMPCController", "bench_factory"]
+__all__ = ["NMPCController", "bench_factory", "bench_factory_offset_free"]
 
 
 class NMPCController:
@@ -41,6 +43,11 @@ class NMPCController:
         (``problem.fallback_step``).
     plans : list of NMPCPlan
         Every solve of the current run (when ``keep_plans``).
+    estimator : DisturbanceEstimator or None
+        The offset-free NMPC's disturbance estimator (``settings.offset_free``):
+        each sample it predicts the last one with the applied voltage and corrects
+        with the readings; the NMPC starts from its (T, ξ, d_a) and tracks the
+        reference minus its d_y. None: the state from the sensors.
     build_time : float
         Wall time to build the problem and its solver [s].
     cold_solve_time : float
@@ -54,10 +61,17 @@ class NMPCController:
         self.problem = NMPC(model_params, limits, settings)
         self.problem.solver  # noqa: B018  (build now, so that build time is not a solve)
         self.problem.fallback_step  # noqa: B018
+        self.estimator = (DisturbanceEstimator(self.problem.formulation)
+                          if self.problem.settings.offset_free else None)
         self.build_time = _time.perf_counter() - start
         self.name = name
         self.keep_plans = keep_plans
         self.reset()
+
+    @property
+    def limits(self) -> ControllerLimits:
+        """Sample time, vmax, tmax (the problem's)."""
+        return self.problem.limits
 
     @property
     def preview_length(self) -> int:
@@ -88,9 +102,32 @@ class NMPCController:
         self.cold_solve_time = float("nan")
         self._warm = None
         self._samples = 0
+        self._estimated = False
         if sample is not None:
-            state = self.problem.model_state(sample["temperature_C"], sample["position_mm"])
+            state = self._state(sample, first=True)
             self._warm = self.problem.initial_warm_start(state)
+
+    def _state(self, sample, first: bool) -> np.ndarray:
+        """The prediction's initial state: from the sensors, or the estimator's."""
+        if self.estimator is None:
+            return self.problem.model_state(sample["temperature_C"], sample["position_mm"])
+        position = sample.get("position_mm", float("nan"))
+        if not np.isfinite(position):
+            raise NMPCError("the offset-free NMPC needs a position reading (position_mm) "
+                            "every sample")
+        temperature = sample.get("temperature_C", float("nan"))
+        if first or not self._estimated:
+            self.estimator.reset(temperature, position)
+            self._estimated = True
+        else:
+            self.estimator.update(sample.get("voltage_V", 0.0), temperature, position)
+        return self.estimator.prediction_state
+
+    def _first_state(self, sample) -> np.ndarray:
+        # The first step after reset(sample): that sample is already in the estimate.
+        if self.estimator is None:
+            return self.problem.model_state(sample["temperature_C"], sample["position_mm"])
+        return self.estimator.prediction_state
 
     def step(self, time: float, sample, reference_preview) -> float:
         """Voltage for this sample from the measured position and temperature.
@@ -100,7 +137,9 @@ class NMPCController:
         time : float
             Sample time [s] (unused: the reference preview carries the timing).
         sample : dict
-            ``position_mm`` and ``temperature_C`` measured now.
+            ``position_mm`` and ``temperature_C`` measured now (offset-free: also
+            ``voltage_V``, the voltage held over the last sample; a missing or NaN
+            temperature is predicted open-loop).
         reference_preview : array_like
             Reference [mm] at the next :attr:`preview_length` samples.
 
@@ -110,12 +149,15 @@ class NMPCController:
             Voltage [V] in [0, vmax].
         """
         problem = self.problem
-        state = problem.model_state(sample["temperature_C"], sample["position_mm"])
+        state = self._state(sample, first=False) if self._samples > 0 or self._warm is None \
+            else self._first_state(sample)
         if self._warm is None:
             self._warm = problem.initial_warm_start(state)
+        reference = problem.node_reference(reference_preview)
+        if self.estimator is not None:
+            reference = reference - self.estimator.output_offset
         start = _time.perf_counter()
-        plan, solution = problem.solve(state, problem.node_reference(reference_preview),
-                                       self._warm)
+        plan, solution = problem.solve(state, reference, self._warm)
         if self._samples == 0:
             self.cold_solve_time = _time.perf_counter() - start
         self._samples += 1
@@ -151,3 +193,25 @@ def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits,
     NMPCController
     """
     return NMPCController(model_params, limits, NMPCSettings(), name=name)
+
+
+def bench_factory_offset_free(name: str, model_params: Parameters, limits: ControllerLimits,
+                              gains=None):
+    """Bench registry entry (``nmpc_of``): the offset-free NMPC, otherwise default settings.
+
+    Parameters
+    ----------
+    name : str
+        Controller name in the benchmark.
+    model_params : Parameters
+        The prediction model.
+    limits : ControllerLimits
+        Sample time, vmax, tmax.
+    gains : None
+        Unused (the registry's common signature).
+
+    Returns
+    -------
+    NMPCController
+    """
+    return NMPCController(model_params, limits, NMPCSettings(offset_free=True), name=name)

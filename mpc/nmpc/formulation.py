@@ -10,7 +10,8 @@ vector, parameters, cost, constraints, residuals, integrators). The solvers
 Layout of w, stage by stage: ``[T_k, ξ_k, u_k, s_k, z_k]`` for k < N (z_k the
 transcription's helpers), then ``[T_N, ξ_N, s_N]``; of g: ``[T_k − s_k, defects_k]``,
 then ``T_N − s_N``. The NLP parameters are ``[reference (N + 1), u_previous,
-position_now]``.
+position_now]``, then the ambient offset d_a of the offset-free NMPC
+(``settings.offset_free``), which the integrators take as a second input.
 """
 
 from __future__ import annotations
@@ -28,8 +29,9 @@ from sma_casadi.parameters import Parameters
 from .grid import NodeGrid
 from .guides import POWER_FLOOR, curve_temperatures, guide_switches, voltage_of_power
 from .settings import NMPCSettings
+from .transcription import Discretisation
 
-__all__ = ["NMPCLayout", "NMPCSymbols", "Formulation", "build_formulation"]
+__all__ = ["NMPCLayout", "NMPCSymbols", "Formulation", "build_formulation", "ambient_unit_vector"]
 
 
 def _read_only(values, dtype) -> np.ndarray:
@@ -92,7 +94,8 @@ class NMPCSymbols:
     w : casadi.SX
         Decision vector (:class:`NMPCLayout`).
     p : casadi.SX
-        Parameters ``[reference (N + 1), u_previous, position_now]``.
+        Parameters ``[reference (N + 1), u_previous, position_now]`` (then
+        ``ambient_offset`` when offset-free).
     f : casadi.SX
         Cost ``sumsqr(residuals) + linear_cost``.
     g : casadi.SX
@@ -157,12 +160,13 @@ class Formulation:
         return self.limits.tmax - self.settings.temperature_margin
 
     def parameters(self, state, reference, previous_u) -> np.ndarray:
-        """The NLP parameter vector ``[reference (N + 1), u_previous, position_now]``.
+        """The NLP parameter vector ``[reference (N + 1), u_previous, position_now]``
+        (then ``ambient_offset`` when ``settings.offset_free``).
 
         Parameters
         ----------
         state : array_like
-            (T [°C], ξ).
+            (T [°C], ξ), then the ambient offset d_a [°C] when ``settings.offset_free``.
         reference : array_like
             Node references [mm] (N + 1).
         previous_u : float
@@ -173,7 +177,35 @@ class Formulation:
         ndarray
         """
         position = 1e3 * self.params.stroke * (1 - float(state[1]))
-        return np.concatenate([np.asarray(reference, float).ravel(), [previous_u, position]])
+        disturbance = [float(state[2])] if self.settings.offset_free else []
+        return np.concatenate([np.asarray(reference, float).ravel(),
+                               [previous_u, position], disturbance])
+
+
+def ambient_unit_vector() -> np.ndarray:
+    """The unit vector of the ambient temperature in θ (:meth:`Parameters.names` order).
+
+    Returns
+    -------
+    ndarray
+    """
+    unit = np.zeros(len(Parameters.names()))
+    unit[Parameters.names().index("ambient_temperature")] = 1.0
+    return unit
+
+
+def _fix_disturbance(disc, offset):
+    """A discretisation whose controls ``(u_k, d_k)`` keep only u_k, d_k replaced by ``offset``.
+
+    The flows keep both inputs (``flow(x, [u, d], h)``): the real-time iteration
+    passes the estimated disturbance to them.
+    """
+    controls = [c[0] for c in disc.controls]
+    symbols = ca.vertcat(*[c[1] for c in disc.controls])
+    fixed = ca.repmat(offset, symbols.numel(), 1)
+    defects = [ca.substitute(defect, symbols, fixed) for defect in disc.defects]
+    return Discretisation(disc.states, controls, disc.helpers, defects,
+                          helper_guess=disc.helper_guess, flows=disc.flows)
 
 
 def build_formulation(params: Parameters, limits: ControllerLimits, settings: NMPCSettings,
@@ -203,15 +235,26 @@ def build_formulation(params: Parameters, limits: ControllerLimits, settings: NM
     x = ca.SX.sym("x", 2)
     u = ca.SX.sym("u")
     voltage = voltage_of_power(u, vmax, POWER_FLOOR)
-    dynamics = ca.Function("sma_power_dynamics", [x, u], [model.dynamics(x, voltage, theta)])
-    disc = s.transcription.discretise(dynamics, 2, 1, intervals)
+    # Offset-free: the heat balance's disturbance d_a (an offset of the ambient
+    # temperature, entering through θ so that the hysteresis sees the same Ṫ) is a
+    # second input of the integrators, held fixed over the horizon (an NLP parameter).
+    offset = ca.SX.sym("ambient_offset")
+    inputs = ca.vertcat(u, offset) if s.offset_free else u
+    if s.offset_free:
+        theta = theta + ca.DM(ambient_unit_vector()) * offset
+    dynamics = ca.Function("sma_power_dynamics", [x, inputs],
+                           [model.dynamics(x, voltage, theta)])
+    disc = s.transcription.discretise(dynamics, 2, inputs.numel(), intervals)
+    if s.offset_free:
+        disc = _fix_disturbance(disc, offset)
     branch_flows = None
     if disc.flows is not None:
         weight = ca.SX.sym("heating_weight")
         branch_dynamics = ca.Function("sma_power_dynamics_branch",
-                                      [x, ca.vertcat(u, weight)],
+                                      [x, ca.vertcat(inputs, weight)],
                                       [model.rate(x, voltage, theta, weight)])
-        branch_flows = s.transcription.discretise(branch_dynamics, 2, 2, intervals).flows
+        branch_flows = s.transcription.discretise(branch_dynamics, 2, inputs.numel() + 1,
+                                                  intervals).flows
     slacks = [ca.SX.sym(f"s_{k}") for k in range(n + 1)]
     reference = ca.SX.sym("reference", n + 1)
     previous_u = ca.SX.sym("u_previous")
@@ -269,7 +312,8 @@ def build_formulation(params: Parameters, limits: ControllerLimits, settings: NM
         temperature=_read_only(temperature, int), martensite=_read_only(temperature + 1, int),
         lbx=_read_only(lbx, float), ubx=_read_only(ubx, float),
         lbg=_read_only(lbg, float), ubg=_read_only(ubg, float))
-    symbols = NMPCSymbols(w=w, p=ca.vertcat(reference, previous_u, position_now),
+    p_sym = ca.vertcat(reference, previous_u, position_now, offset if s.offset_free else ca.SX())
+    symbols = NMPCSymbols(w=w, p=p_sym,
                           f=ca.sumsqr(r) + linear, g=g, residuals=r, linear_cost=linear,
                           discretisation=disc, branch_flows=branch_flows)
     return Formulation(params=params, limits=limits, settings=settings, grid=grid,

@@ -14,6 +14,7 @@ import numpy as np
 
 from sma_casadi.compile import jit_options
 
+from .errors import NMPCError
 from .formulation import Formulation
 from .warmstart import warm_primal_expression
 
@@ -153,8 +154,16 @@ def codegen_function(formulation: Formulation, shift) -> ca.Function:
     Returns
     -------
     casadi.Function
+
+    Raises
+    ------
+    NMPCError
+        For the offset-free NMPC (``settings.offset_free``): not generated yet.
     """
     s, layout = formulation.settings, formulation.layout
+    if s.offset_free:
+        raise NMPCError("the sqpmethod step for C has no disturbance input: build it with "
+                        "NMPCSettings(offset_free=False)")
     n_w, n_g = layout.n_w, layout.n_g
     options = dict(solver_options(formulation, "rti" if s.solver == "rti" else "sqp-qrqp")[1])
     for key in ("jit", "compiler", "jit_options"):

@@ -324,13 +324,13 @@ class NMPC:
 
     def _solve_nlp(self, state, reference, warm):
         layout, s = self.layout, self.settings
-        w0 = warm_primal(layout, state, warm)
+        w0 = warm_primal(layout, state[:2], warm)
         if s.dual_warm_start:
             lam_x0, lam_g0 = np.split(warm[self.n_w:-1], [self.n_w])
         else:
             lam_x0, lam_g0 = np.zeros(self.n_w), np.zeros(self.n_g)
         lbx, ubx = layout.lbx.copy(), layout.ubx.copy()
-        lbx[:2] = ubx[:2] = state
+        lbx[:2] = ubx[:2] = state[:2]
         result = self.solver(x0=w0, lam_x0=lam_x0, lam_g0=lam_g0,
                              p=self.parameters(state, reference, warm[-1]),
                              lbx=lbx, ubx=ubx, lbg=layout.lbg, ubg=layout.ubg)

@@ -75,7 +75,8 @@ class RTISolver:
     ----------
     step : casadi.Function
         ``rti_step(state, reference, warm) -> (voltage, warm_next, solution,
-        qp_residual, step_length)``: ``solution`` is the unshifted
+        qp_residual, step_length)``: ``state`` is (T, ξ), or (T, ξ, d_a) for the
+        offset-free NMPC (``settings.offset_free``); ``solution`` is the unshifted
         ``[w, λ_x, λ_g, u_0]`` (for plans and the fallback); ``qp_residual`` the
         relative KKT residual of the QP solution (NaN or large: failed, compare with
         :data:`QP_RESIDUAL_TOLERANCE`); ``step_length`` the accepted step (0: the
@@ -118,6 +119,9 @@ def stage_functions(formulation: Formulation):
     """Per interval: ``(flow, h)`` and ``(stage, h)``, ``flow(x, u, h) -> x⁺`` and
     ``stage(x, u, h, r⁺) -> (x⁺, A, B)``.
 
+    With ``settings.offset_free`` both take the heat-balance disturbance d_a as a
+    last argument, ``flow(x, u, h, d)`` and ``stage(x, u, h, r⁺, d)``.
+
     ``x⁺`` is the smoothed model's; ``A``, ``B`` are the one-sided Jacobians of the
     branch the wire moves along over the interval: the sign of its temperature
     change where that is clear (|ΔT| > 2εh, ε the prediction model's switch width),
@@ -145,11 +149,14 @@ def stage_functions(formulation: Formulation):
     u = ca.SX.sym("u")
     h = ca.SX.sym("h")
     r_next = ca.SX.sym("r_next")
+    # Offset-free: the heat-balance disturbance is the integrators' second input.
+    d = ca.SX.sym("ambient_offset", 1 if s.offset_free else 0)
+    inputs = ca.vertcat(u, d)
     made = {}
     for k, (integrator, _) in enumerate(flows):
         if integrator.name() in made:
             continue
-        x_next = integrator(x, u, h)
+        x_next = integrator(x, inputs, h)
         warming = x_next[0] - x[0]
         towards = ca.if_else(r_next > stroke_mm * (1 - x[1]), 1.0, 0.0)
         heating = ca.if_else(ca.fabs(warming) > switch_width * h,
@@ -157,14 +164,15 @@ def stage_functions(formulation: Formulation):
         if s.branch_jacobians:
             # One integration on the chosen branch (the weight a constant of it).
             weight = ca.SX.sym("weight")
-            end = branch[k][0](x, ca.vertcat(u, weight), h)
-            jacobians = ca.Function("branch_jacobians", [x, u, h, weight],
+            end = branch[k][0](x, ca.vertcat(inputs, weight), h)
+            jacobians = ca.Function("branch_jacobians", [x, u, h, weight, d],
                                     [ca.jacobian(end, x), ca.jacobian(end, u)])
-            a_k, b_k = jacobians(x, u, h, heating)
+            a_k, b_k = jacobians(x, u, h, heating, d)
         else:  # the smoothed switch's own Jacobian (for comparison)
             a_k, b_k = ca.jacobian(x_next, x), ca.jacobian(x_next, u)
-        value = ca.Function(f"rti_flow_{k}", [x, u, h], [x_next], {"cse": True})
-        stage = ca.Function(f"rti_stage_{k}", [x, u, h, r_next], [x_next, a_k, b_k],
+        extra = [d] if s.offset_free else []
+        value = ca.Function(f"rti_flow_{k}", [x, u, h, *extra], [x_next], {"cse": True})
+        stage = ca.Function(f"rti_stage_{k}", [x, u, h, r_next, *extra], [x_next, a_k, b_k],
                             {"cse": True})
         if s.compile_stages:
             value, stage = compiled(value), compiled(stage)
@@ -260,11 +268,14 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
                                           "a": ca.Sparsity.dense(inequality.size, n_f)},
                   {**QP_OPTIONS.get(s.qp_solver, {}), "error_on_fail": False})
 
-    state = ca.MX.sym("state", 2)
+    offset_free = s.offset_free
+    state = ca.MX.sym("state", 3 if offset_free else 2)
     reference = ca.MX.sym("reference", n + 1)
     warm = ca.MX.sym("warm", layout.n_warm)
     x0 = ca.vertcat(state[0], ca.fmin(ca.fmax(state[1], 0), 1))
-    parameters = ca.vertcat(reference, warm[-1], 1e3 * formulation.params.stroke * (1 - x0[1]))
+    disturbance = [state[2]] if offset_free else []
+    parameters = ca.vertcat(reference, warm[-1], 1e3 * formulation.params.stroke * (1 - x0[1]),
+                            *disturbance)
 
     def nlp_vector(nodes, u):
         """NLP vectors (n_w × m) of node states (N + 1 of 2 × m) and inputs u (N × m);
@@ -280,7 +291,8 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
         for k in range(n):
             stage, length = flow[k]
             stage = stage.map(trials) if mapped else stage
-            nodes.append(stage(nodes[-1], u[k, :], length))
+            extra = [ca.repmat(d, 1, trials) for d in disturbance]
+            nodes.append(stage(nodes[-1], u[k, :], length, *extra))
         return nlp_vector(nodes, u)
 
     def best_of(candidates, values, first, first_value, labels=None):
@@ -320,7 +332,7 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
     sensitivities = [sensitivity]
     for k in range(n):
         stage, length = flow_jac[k]
-        x_next, a_k, b_k = stage(nodes[-1], u_bar[k], length, reference[k + 1])
+        x_next, a_k, b_k = stage(nodes[-1], u_bar[k], length, reference[k + 1], *disturbance)
         nodes.append(x_next)
         unit = np.zeros((1, n))
         unit[0, k] = 1.0

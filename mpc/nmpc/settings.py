@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from sma_casadi.model import ModelSettings
@@ -9,7 +10,7 @@ from sma_casadi.model import ModelSettings
 from .errors import NMPCError
 from .transcription import MultipleShooting, Transcription
 
-__all__ = ["NMPCSettings", "SOLVERS", "check_settings"]
+__all__ = ["NMPCSettings", "DisturbanceSettings", "SOLVERS", "check_settings"]
 
 #: Solver presets (``settings.solver`` picks one).
 SOLVERS = ("rti", "sqp-qrqp", "sqp-osqp", "ipopt", "fatrop")
@@ -17,6 +18,55 @@ SOLVERS = ("rti", "sqp-qrqp", "sqp-osqp", "ipopt", "fatrop")
 
 def _prediction_model() -> ModelSettings:
     return ModelSettings(switch_smoothing=0.2)
+
+
+@dataclass(frozen=True)
+class DisturbanceSettings:
+    """Noise model of the offset-free NMPC's disturbance estimator (:mod:`mpc.nmpc.disturbance`).
+
+    The estimator is a Kalman filter on (T, d_a, d_y): T the temperature, d_a an
+    integrating offset of the ambient temperature in the heat balance (a heat
+    disturbance d_q = h(T) A_s d_a [W]), d_y an integrating offset of the position
+    output [mm]; ξ is propagated by the prediction model from the estimated
+    temperature history, without process noise (docs/nmpc.md, "Offset-free NMPC").
+
+    Parameters
+    ----------
+    temperature_noise : float
+        Standard deviation of a temperature reading [°C].
+    position_noise : float
+        Standard deviation of a position reading [mm].
+    temperature_process_noise : float
+        Intensity of the white noise on Ṫ [°C/√s] (model error of one sample).
+    ambient_process_noise : float
+        Intensity of the random walk of d_a [°C/√s]: how fast the heat-balance
+        disturbance may change.
+    output_process_noise : float
+        Intensity of the random walk of d_y [mm/√s]: how fast the position
+        disturbance may change (the speed of the position's integral action).
+    initial_ambient_std, initial_output_std : float
+        Prior standard deviations of d_a [°C] and d_y [mm] (prior means 0).
+    """
+
+    temperature_noise: float = 0.1
+    position_noise: float = 0.01
+    temperature_process_noise: float = 0.5
+    ambient_process_noise: float = 2.0
+    output_process_noise: float = 0.2
+    initial_ambient_std: float = 5.0
+    initial_output_std: float = 0.5
+
+    def __post_init__(self):
+        for name in ("temperature_noise", "position_noise", "temperature_process_noise",
+                     "ambient_process_noise", "output_process_noise", "initial_ambient_std",
+                     "initial_output_std"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise NMPCError(f"disturbance setting {name} must be finite and >= 0, "
+                                f"not {value!r}")
+        if self.temperature_noise == 0 or self.position_noise == 0:
+            raise NMPCError("disturbance settings: temperature_noise and position_noise "
+                            "must be > 0")
 
 
 @dataclass(frozen=True)
@@ -136,6 +186,15 @@ class NMPCSettings:
         ``rti`` with the line search: the quasi-static feedforward
         (:func:`~mpc.nmpc.guides.feedforward_function`) and its coasted copies also
         compete as starts.
+    offset_free : bool
+        Offset-free NMPC (docs/nmpc.md): integrating disturbances on the heat
+        balance (an ambient-temperature offset d_a) and on the position output
+        (d_y), estimated every sample by :class:`mpc.nmpc.disturbance.DisturbanceEstimator`;
+        the prediction starts from the estimator's (T, ξ) with d_a in its heat
+        balance and tracks r − d_y. False: the state from the sensors (T measured,
+        ξ = 1 − position / stroke), no integral action.
+    disturbance : DisturbanceSettings
+        The estimator's noise model (``offset_free`` only).
     """
 
     horizon: int = 20
@@ -166,6 +225,8 @@ class NMPCSettings:
     line_search: bool = True
     coast_fractions: tuple = (0.25,)
     feedforward_start: bool = True
+    offset_free: bool = False
+    disturbance: DisturbanceSettings = field(default_factory=DisturbanceSettings)
 
 
 def check_settings(settings: NMPCSettings) -> None:

@@ -33,7 +33,7 @@ def initial_warm_start(formulation: Formulation, state) -> np.ndarray:
     formulation : Formulation
         The problem.
     state : array_like
-        (T [°C], ξ).
+        (T [°C], ξ) (further entries, the offset-free NMPC's disturbance, are ignored).
 
     Returns
     -------
@@ -41,7 +41,7 @@ def initial_warm_start(formulation: Formulation, state) -> np.ndarray:
         ``[w (n_w), λ_x (n_w), λ_g (n_g), u_previous]``.
     """
     layout = formulation.layout
-    state = np.asarray(state, dtype=float).ravel()
+    state = np.asarray(state, dtype=float).ravel()[:2]
     w = np.zeros(layout.n_w)
     n, sw = layout.horizon, layout.stage_w
     helper = np.asarray(formulation.symbols.discretisation.helper_guess(state, 0.0),
