@@ -56,10 +56,15 @@ def nmpc_spec(nmpc, variant: str = "rti") -> CControllerSpec:
     InputError
         An unknown variant.
     CodegenError
-        An NMPC built with compiled stages (rti).
+        An NMPC built with compiled stages (rti), or the offset-free NMPC.
     """
     if variant not in NMPC_VARIANTS:
         raise InputError(f"nmpc variant {variant!r}: expected one of {', '.join(NMPC_VARIANTS)}")
+    if getattr(nmpc.settings, "offset_free", False):
+        # Its disturbance estimator runs in Python (mpc.nmpc.disturbance), not in the step.
+        raise CodegenError("nmpc code generation: the offset-free NMPC (NMPCSettings("
+                           "offset_free=True)) cannot be generated as C yet; use "
+                           "offset_free=False")
     stroke_mm = 1e3 * nmpc.params.stroke
     if variant == "rti":
         step, nonfatal = _rti_step(nmpc, stroke_mm), ("rti_qp",)

@@ -36,6 +36,7 @@ does not import ``mpc``.
 
 from __future__ import annotations
 
+import collections
 import math
 
 import casadi as ca
@@ -144,7 +145,10 @@ class DisturbanceEstimator:
     Attributes
     ----------
     state : ndarray
-        (T [°C], ξ, d_a [°C], d_y [mm]).
+        (T [°C], ξ, d_a [°C], d_y [mm]) at the time of the last reading used
+        (``measurement_delay`` samples ago).
+    delay : int
+        ``settings.disturbance.measurement_delay``.
     covariance : ndarray
         3×3 covariance of (T, d_a, d_y).
     innovation : ndarray
@@ -157,8 +161,11 @@ class DisturbanceEstimator:
         self.params = formulation.params
         self.vmax = formulation.limits.vmax
         self._step = _filter_step(formulation)
+        self._flow = disturbance_flow(formulation)
         if formulation.settings.compile_stages:
-            self._step = compiled(self._step)
+            self._step, self._flow = compiled(self._step), compiled(self._flow)
+        self.delay = formulation.settings.disturbance.measurement_delay
+        self._voltages = collections.deque(maxlen=self.delay + 1)
         self._stroke_mm = 1e3 * formulation.params.stroke
         self.state = np.array([self.params.ambient_temperature, 1.0, 0.0, 0.0])
         self.covariance = np.eye(3)
@@ -189,6 +196,7 @@ class DisturbanceEstimator:
         self.covariance = np.diag([s.temperature_noise**2, s.initial_ambient_std**2,
                                    s.initial_output_std**2])
         self.innovation = np.zeros(2)
+        self._voltages.clear()
 
     def update(self, voltage_V: float, temperature_C: float, position_mm: float) -> None:
         """Predict the sample just held at ``voltage_V``, then correct with the readings.
@@ -202,20 +210,43 @@ class DisturbanceEstimator:
         position_mm : float
             Position read now [mm] (NaN: no reading).
         """
-        u = (min(max(float(voltage_V), 0.0), self.vmax) / self.vmax) ** 2
+        self._voltages.append(self._power(voltage_V))
+        if len(self._voltages) <= self.delay:
+            return  # the readings still show the state of the first sample
+        u = self._voltages[0]
         readings = np.array([temperature_C, position_mm], dtype=float)
         mask = np.isfinite(readings).astype(float)
+        measured_xi = not self.formulation.settings.disturbance.output_disturbance
+        if measured_xi:
+            mask[1] = 0.0
         packed = np.concatenate([self.state, self.covariance.ravel(order="F"), [u],
                                  np.where(mask > 0, readings, 0.0), mask])
         out = np.asarray(self._step(packed)).ravel()
         self.state = out[:4]
         self.covariance = out[4:13].reshape(3, 3, order="F")
         self.innovation = out[13:]
+        if measured_xi and math.isfinite(position_mm):
+            self.state[1] = min(max(1.0 - float(position_mm) / self._stroke_mm, 0.0), 1.0)
+            self.state[3] = 0.0
+
+    def _power(self, voltage_V: float) -> float:
+        return (min(max(float(voltage_V), 0.0), self.vmax) / self.vmax) ** 2
 
     @property
     def prediction_state(self) -> np.ndarray:
-        """What the NMPC predicts from: (T [°C], ξ, d_a [°C])."""
-        return self.state[:3].copy()
+        """What the NMPC predicts from: (T [°C], ξ, d_a [°C]).
+
+        With a ``measurement_delay`` of n samples, the filter's estimate of n samples
+        ago predicted forward through the n voltages applied since.
+        """
+        x = self.state[:2]
+        if self.delay:
+            pending = list(self._voltages)[-self.delay:] if len(self._voltages) > self.delay \
+                else list(self._voltages)
+            for u in pending:
+                x = np.asarray(self._flow(x, [u, self.state[2]])).ravel()
+            x[1] = min(max(x[1], 0.0), 1.0)
+        return np.array([x[0], x[1], self.state[2]])
 
     @property
     def output_offset(self) -> float:

@@ -46,6 +46,16 @@ class DisturbanceSettings:
         disturbance may change (the speed of the position's integral action).
     initial_ambient_std, initial_output_std : float
         Prior standard deviations of d_a [°C] and d_y [mm] (prior means 0).
+    output_disturbance : bool
+        True: the position-output disturbance d_y, ξ propagated by the model
+        (n_d = 2). False: ξ from the position sensor every sample (ξ = 1 −
+        position / stroke, as without ``offset_free``), the heat-balance
+        disturbance d_a alone (n_d = 1).
+    measurement_delay : int
+        Samples by which the readings lag the plant (a sensor or bus delay the rig
+        knows). The filter then compares each reading with its estimate of that
+        many samples ago, and the NMPC starts from that estimate predicted forward
+        through the voltages applied since (0: no delay).
     """
 
     temperature_noise: float = 0.1
@@ -55,6 +65,8 @@ class DisturbanceSettings:
     output_process_noise: float = 0.2
     initial_ambient_std: float = 5.0
     initial_output_std: float = 0.5
+    output_disturbance: bool = True
+    measurement_delay: int = 0
 
     def __post_init__(self):
         for name in ("temperature_noise", "position_noise", "temperature_process_noise",
@@ -64,6 +76,9 @@ class DisturbanceSettings:
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise NMPCError(f"disturbance setting {name} must be finite and >= 0, "
                                 f"not {value!r}")
+        if not (isinstance(self.measurement_delay, int) and self.measurement_delay >= 0):
+            raise NMPCError(f"disturbance setting measurement_delay must be an integer >= 0, "
+                            f"not {self.measurement_delay!r}")
         if self.temperature_noise == 0 or self.position_noise == 0:
             raise NMPCError("disturbance settings: temperature_noise and position_noise "
                             "must be > 0")
