@@ -17,10 +17,16 @@ preset. Scenarios (the plant):
 - ``params_low``, ``params_high``: the parameters of those two alone (no expansion,
   no delay), to tell the parametric from the structural mismatch.
 
+Controllers: ``nmpc`` (the default settings), ``nmpc_of`` (``offset_free=True``,
+told the rig's sensor delay: ``measurement_delay`` 1 in the mismatch scenarios),
+``nmpc_of_unaware`` (not told), ``nmpc_of_output`` (the output disturbance d_y,
+``output_disturbance=True``, told the delay), ``cascade_tuned``.
+
 ``max_true_T_C`` is the plant's true temperature (recorded inside the delay). The
 tuned cascade's gains come from ``<gains-dir>/<preset>_cascade.json``
 (``sma-casadi tune --preset P --controller cascade --reference sine:0.2 --out G.json``);
-without them the row is skipped. Writes the JSON rows and a Markdown table next to it.
+without them the row is skipped. Writes the JSON rows and a Markdown table next to
+it. ``--detectability`` prints the PBH rank table of docs/nmpc.md instead.
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 SCENARIOS = ("nominal", "mismatch_low", "mismatch_high", "params_low", "params_high")
-CONTROLLERS = ("nmpc", "nmpc_of", "cascade_tuned")
+CONTROLLERS = ("nmpc", "nmpc_of", "nmpc_of_unaware", "nmpc_of_output", "cascade_tuned")
 EXPANSION = 1.1e-5  # NiTi, 1/K
 
 
@@ -65,15 +71,23 @@ def plant_parameters(params, scenario):
         sigma_minus=params.sigma_minus * 1.3)
 
 
-def make_controller(name, params, limits, gains_dir, preset_name):
-    """A controller by name; None when the tuned gains are missing."""
-    from mpc.nmpc import NMPCController, NMPCSettings
+def make_controller(name, params, limits, gains_dir, preset_name, delay=0):
+    """A controller by name (``delay``: the rig's sensor delay, samples); None when the
+    tuned gains are missing."""
+    from mpc.nmpc import DisturbanceSettings, NMPCController, NMPCSettings
     from sma_casadi.controllers import load_gains, make_pid_controller
     from sma_casadi.protocols import as_stepped_controller
 
-    if name in ("nmpc", "nmpc_of"):
-        return NMPCController(params, limits, NMPCSettings(offset_free=name == "nmpc_of"),
-                              name=name)
+    if name == "nmpc":
+        return NMPCController(params, limits, NMPCSettings(), name=name)
+    if name.startswith("nmpc_of"):
+        # nmpc_of: told the rig's sensor delay; nmpc_of_unaware: not told;
+        # nmpc_of_output: the output disturbance d_y (ξ from the model), told the delay.
+        disturbance = DisturbanceSettings(
+            measurement_delay=0 if name == "nmpc_of_unaware" else delay,
+            output_disturbance=name == "nmpc_of_output")
+        return NMPCController(params, limits,
+                              NMPCSettings(offset_free=True, disturbance=disturbance), name=name)
     path = Path(gains_dir or ".") / f"{preset_name}_cascade.json"
     if not path.is_file():
         return None
@@ -93,7 +107,8 @@ def run_case(case):
     preset_name, scenario, name, freq, gains_dir = case
     params = preset(preset_name)
     limits = ControllerLimits()
-    controller = make_controller(name, params, limits, gains_dir, preset_name)
+    delay = 1 if scenario.startswith("mismatch_") else 0
+    controller = make_controller(name, params, limits, gains_dir, preset_name, delay)
     if controller is None:
         return None
     reference = Sine(freq)
@@ -156,17 +171,53 @@ def markdown(rows):
     return "\n".join(lines)
 
 
+def detectability_table(presets):
+    """Markdown rows of the PBH test (:func:`mpc.nmpc.detectability`) on both branches."""
+    import math
+
+    from mpc.nmpc import NMPC, NMPCSettings, detectability
+    from sma_casadi.controllers import ControllerLimits
+    from sma_casadi.hysteresis import major_curves
+    from sma_casadi.model import SMAModel
+    from sma_casadi.parameters import preset
+
+    rows = []
+    for name in presets:
+        p = preset(name)
+        formulation = NMPC(p, ControllerLimits(), NMPCSettings(offset_free=True)).formulation
+        for t in (p.mu_plus - 1.5 * p.sigma_plus, p.mu_plus, p.mu_minus):
+            heat, cool = (float(c) for c in major_curves(t, p.mu_plus, p.sigma_plus,
+                                                          p.mu_minus, p.sigma_minus))
+            hold = math.sqrt(float(SMAModel().holding_voltage_squared(t, heat, p)))
+            for label, state, v in (("heating", (t, heat), hold + 1.0),
+                                    ("hold", (t, heat), hold), ("cooling", (t, cool), 0.0)):
+                d = detectability(formulation, state, v)
+                rows.append(
+                    f"| {name} | {label} | {t:.1f} | {state[1]:.3f} | {v:.2f} | "
+                    f"{d['temperature_rate']:+.3f} | {d['martensite_rate']:+.2e} | "
+                    f"{d['full_rank']} ({d['full_smallest_singular_value']:.1e}) | "
+                    f"{d['filter_rank']} ({d['filter_smallest_singular_value']:.1e}) | "
+                    f"{d['heat_only_rank']} ({d['heat_only_smallest_singular_value']:.1e}) |")
+    return "\n".join(rows)
+
+
 def main(argv=None):
     """Run the grid (see the module docstring) and write JSON + Markdown."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", default="paper,flexinol_381um")
     parser.add_argument("--freqs", default="0.01,0.05,0.2,1")
     parser.add_argument("--scenarios", default=",".join(SCENARIOS))
-    parser.add_argument("--controllers", default=",".join(CONTROLLERS))
+    parser.add_argument("--controllers", default="nmpc,nmpc_of,cascade_tuned",
+                        help=f"any of {', '.join(CONTROLLERS)}")
     parser.add_argument("--gains-dir", default="out/tuned")
     parser.add_argument("--jobs", type=int, default=1)
     parser.add_argument("--out", default="out/offset_free.json")
+    parser.add_argument("--detectability", action="store_true",
+                        help="print the PBH rank table of the presets and stop")
     args = parser.parse_args(argv)
+    if args.detectability:
+        print(detectability_table(args.presets.split(",")))
+        return
     cases = [(p, s, c, float(f), args.gains_dir) for p in args.presets.split(",")
              for s in args.scenarios.split(",") for f in args.freqs.split(",")
              for c in args.controllers.split(",")]

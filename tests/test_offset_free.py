@@ -59,6 +59,8 @@ def test_filter_system_detectable_on_both_branches(formulation, temperature):
         check = detectability(formulation, state, voltage)
         # The filter's (T, d_a, d_y) with the outputs (T, position): PBH rank 3 at λ = 1.
         assert check["filter_rank"] == check["filter_size"] == 3, (name, check)
+        # output_disturbance=False: (T, ξ, d_a) with ξ read from the position.
+        assert check["heat_only_rank"] == check["heat_only_size"] == 3, (name, check)
         if name == "heating":
             assert check["temperature_rate"] > 0 and check["martensite_rate"] < 0
         if name == "cooling":
@@ -75,12 +77,22 @@ def _final_error(controller, plant_params, seconds=1.0):
     return float(np.mean(run.position[last] - run.reference[last])), run
 
 
-def test_constant_heat_leak_tracked_without_offset():
+LEAKY = dataclasses.replace(PARAMS, h0=0.85 * PARAMS.h0)
+
+
+@pytest.fixture(scope="module")
+def plain_error():
+    return _final_error(NMPCController(PARAMS, LIMITS), LEAKY)[0]
+
+
+@pytest.mark.parametrize("output_disturbance", [False, pytest.param(True, marks=pytest.mark.slow)])
+def test_constant_heat_leak_tracked_without_offset(plain_error, output_disturbance):
     # h0 −15 %: the plant loses less heat than the model at every temperature.
-    plant = dataclasses.replace(PARAMS, h0=0.85 * PARAMS.h0)
-    plain, _ = _final_error(NMPCController(PARAMS, LIMITS), plant)
-    controller = NMPCController(PARAMS, LIMITS, OFFSET_FREE)
-    offset_free, run = _final_error(controller, plant)
+    plain = plain_error
+    settings = NMPCSettings(offset_free=True, disturbance=DisturbanceSettings(
+        output_disturbance=output_disturbance))
+    controller = NMPCController(PARAMS, LIMITS, settings)
+    offset_free, run = _final_error(controller, LEAKY)
     # Measured: 0.0001 mm against 0.1–0.3 mm without the disturbance model. The bound
     # is ten position-sensor noise levels of the estimator (0.01 mm), far below the
     # plain NMPC's offset and a hundred times below the ramp's 7.5 mm per 10 s.
@@ -149,3 +161,16 @@ def test_codegen_refuses_offset_free():
 def test_default_is_the_plain_nmpc():
     assert NMPCSettings().offset_free is False
     assert NMPCController(PARAMS, LIMITS).estimator is None
+
+
+def test_self_sensing_nmpc_runs_offset_free():
+    from mpc.selfsensing import bench_factory
+    from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
+    from sma_casadi.reference import Sine
+
+    controller = bench_factory("nmpc_selfsensing", PARAMS, LIMITS, nmpc_settings=OFFSET_FREE)
+    run = run_closed_loop(controller, PARAMS, Sine(0.5), ClosedLoopSettings(duration=1.0))
+    assert np.all(np.isfinite(run.voltage))
+    assert run.voltage.min() >= controller.sensing.minimum_voltage - 1e-12
+    assert run.position.max() > 1.0  # it heats from the cold start on the estimates
+    assert controller.inner.estimator is not None

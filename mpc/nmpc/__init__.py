@@ -29,7 +29,9 @@ Formulation choices (their measurements are in docs/nmpc.md):
 
 The model state is (T, ξ) with T measured and ξ = 1 − position / stroke (clipped
 to [0, 1]) from the position sensor: the position is a direct measurement of ξ,
-so no observer is needed on the nominal benchmark.
+so no observer is needed on the nominal benchmark. ``NMPCSettings(offset_free=True)``
+instead estimates integrating disturbances on the heat balance and on the position
+output (:mod:`~mpc.nmpc.disturbance`) and predicts with them.
 
 Modules, in the order the data flows:
 
@@ -42,10 +44,12 @@ Modules, in the order the data flows:
 - :mod:`~mpc.nmpc.warmstart`: first guess, shift, the fallback Function;
 - :mod:`~mpc.nmpc.rti`, :mod:`~mpc.nmpc.nlpsol`: the solvers;
 - :mod:`~mpc.nmpc.problem`: :class:`NMPC` (one solve), :class:`NMPCPlan`;
+- :mod:`~mpc.nmpc.disturbance`: the offset-free NMPC's disturbance model and filter;
 - :mod:`~mpc.nmpc.controller`: :class:`NMPCController` (the stepped controller).
 """
 
-from .controller import NMPCController, bench_factory
+from .controller import NMPCController, bench_factory, bench_factory_offset_free
+from .disturbance import DisturbanceEstimator, detectability
 from .errors import NMPCError
 from .formulation import Formulation, NMPCLayout, NMPCSymbols, build_formulation
 from .grid import NodeGrid, graded_multiples
@@ -59,9 +63,11 @@ from .guides import (
 from .nlpsol import ACCEPTED_STATUS, gauss_newton_hessian
 from .problem import NMPC, NMPCPlan
 from .rti import RTISolver
-from .settings import SOLVERS, NMPCSettings
+from .settings import SOLVERS, DisturbanceSettings, NMPCSettings
 
 __all__ = ["NMPCSettings", "NMPC", "NMPCPlan", "NMPCController", "bench_factory",
+           "bench_factory_offset_free", "DisturbanceSettings", "DisturbanceEstimator",
+           "detectability",
            "SOLVERS", "ACCEPTED_STATUS", "NMPCError", "NMPCLayout", "NMPCSymbols",
            "Formulation", "build_formulation", "NodeGrid", "RTISolver",
            "cooling_time_constant", "curve_temperatures", "feedforward_function",

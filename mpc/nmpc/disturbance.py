@@ -264,8 +264,9 @@ def detectability(formulation: Formulation, state, voltage_V: float,
                   tolerance: float = 1e-6) -> dict:
     """PBH rank test at λ = 1 of the augmented model linearised at an operating point.
 
-    Two augmented systems with the outputs (T, position): the full one,
-    (T, ξ, d_a, d_y), and the filter's (T, d_a, d_y) with ξ a known input. The
+    Three augmented systems with the outputs (T, position): the full one,
+    (T, ξ, d_a, d_y); the filter's (T, d_a, d_y) with ξ a known input; and that of
+    ``output_disturbance=False``, (T, ξ, d_a) with ξ read from the position. The
     offset-free condition is ``rank [[I − A, −B_d], [C, C_d]] = n_x + n_d`` (the
     disturbances are detectable and distinguishable from the states in steady state).
 
@@ -286,6 +287,7 @@ def detectability(formulation: Formulation, state, voltage_V: float,
     dict
         ``full_rank``, ``full_size`` (4), ``full_smallest_singular_value``,
         ``filter_rank``, ``filter_size`` (3), ``filter_smallest_singular_value``,
+        ``heat_only_rank``, ``heat_only_size`` (3), ``heat_only_smallest_singular_value``,
         ``temperature_rate`` [°C per sample], ``martensite_rate`` [per sample].
     """
     flow = disturbance_flow(formulation)
@@ -304,10 +306,19 @@ def detectability(formulation: Formulation, state, voltage_V: float,
     keep = [0, 2, 3]  # the filter's states: ξ is an input, its row and column go
     pbh_filter = np.vstack([np.eye(3) - a[np.ix_(keep, keep)], c[:, keep]])
     moved = np.asarray(flow(point[:2], [u, 0.0])).ravel() - point[:2]
-    full = np.linalg.svd(pbh, compute_uv=False)
-    reduced = np.linalg.svd(pbh_filter, compute_uv=False)
-    return {"full_rank": int(np.sum(full > tolerance * full[0])), "full_size": 4,
-            "full_smallest_singular_value": float(full[-1]),
-            "filter_rank": int(np.sum(reduced > tolerance * reduced[0])), "filter_size": 3,
-            "filter_smallest_singular_value": float(reduced[-1]),
+    # output_disturbance=False: (T, ξ, d_a), ξ read from the position (no d_y).
+    heat_only = [0, 1, 2]
+    pbh_heat = np.vstack([np.eye(3) - a[np.ix_(heat_only, heat_only)], c[:, heat_only]])
+
+    def rank(matrix):
+        values = np.linalg.svd(matrix, compute_uv=False)
+        return int(np.sum(values > tolerance * values[0])), float(values[-1])
+
+    (full_rank, full_low), (filter_rank, filter_low) = rank(pbh), rank(pbh_filter)
+    heat_rank, heat_low = rank(pbh_heat)
+    return {"full_rank": full_rank, "full_size": 4, "full_smallest_singular_value": full_low,
+            "filter_rank": filter_rank, "filter_size": 3,
+            "filter_smallest_singular_value": filter_low,
+            "heat_only_rank": heat_rank, "heat_only_size": 3,
+            "heat_only_smallest_singular_value": heat_low,
             "temperature_rate": float(moved[0]), "martensite_rate": float(moved[1])}

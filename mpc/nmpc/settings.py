@@ -48,9 +48,9 @@ class DisturbanceSettings:
         Prior standard deviations of d_a [°C] and d_y [mm] (prior means 0).
     output_disturbance : bool
         True: the position-output disturbance d_y, ξ propagated by the model
-        (n_d = 2). False: ξ from the position sensor every sample (ξ = 1 −
-        position / stroke, as without ``offset_free``), the heat-balance
-        disturbance d_a alone (n_d = 1).
+        (n_d = 2). False (the default, by measurement: docs/nmpc.md): ξ from the
+        position sensor every sample (ξ = 1 − position / stroke, as without
+        ``offset_free``), the heat-balance disturbance d_a alone (n_d = 1).
     measurement_delay : int
         Samples by which the readings lag the plant (a sensor or bus delay the rig
         knows). The filter then compares each reading with its estimate of that
@@ -65,7 +65,7 @@ class DisturbanceSettings:
     output_process_noise: float = 0.2
     initial_ambient_std: float = 5.0
     initial_output_std: float = 0.5
-    output_disturbance: bool = True
+    output_disturbance: bool = False
     measurement_delay: int = 0
 
     def __post_init__(self):
