@@ -296,9 +296,11 @@ class NMPC:
         Parameters
         ----------
         state : array_like
-            (T [°C], ξ).
+            (T [°C], ξ); offset-free (``settings.offset_free``): (T, ξ, d_a [°C]),
+            the heat-balance disturbance held over the horizon.
         reference : array_like
-            Position reference [mm] at the N + 1 nodes (node 0 is now).
+            Position reference [mm] at the N + 1 nodes (node 0 is now); the
+            offset-free controller passes the reference minus its d_y.
         warm : array_like
             Warm start (see :meth:`initial_warm_start`).
 
