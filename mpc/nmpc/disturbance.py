@@ -1,32 +1,39 @@
 """The offset-free NMPC's disturbance model and its estimator (a Kalman filter on the model).
 
-Disturbance model (the standard offset-free MPC construction, two integrating
-disturbances for the two measured outputs, n_d = n_y = 2):
+Disturbance model (the standard offset-free MPC construction; docs/nmpc.md):
 
 - **d_a [°C], on the heat balance**: an offset of the ambient temperature,
   ``loss = h(T) A_s (T − T_amb − d_a)``, i.e. a heat input d_q = h(T) A_s d_a [W].
   It enters the model through θ, so the hysteresis sees the same Ṫ (the Duhem
   rate ξ̇ ∝ Ṫ); it absorbs a wrong convection (h0), a wrong ambient or power.
   Held constant over the horizon (an NLP parameter of the prediction).
-- **d_y [mm], on the position output**: ``position = 1e3 stroke (1 − ξ) + d_y``. It
-  absorbs what the hysteresis model gets wrong (μ±, σ±, the smoothed switch,
-  thermal expansion). The NMPC tracks ``r − d_y``.
+- **d_y [mm], on the position output** (``DisturbanceSettings.output_disturbance``):
+  ``position = 1e3 stroke (1 − ξ) + d_y``. It absorbs what the hysteresis model
+  gets wrong (μ±, σ±, the smoothed switch, thermal expansion). The NMPC tracks
+  ``r − d_y``.
 
-ξ is *not* corrected by the measurements: it is propagated by the prediction model
-from the estimated temperature history, without process noise. At a hold ξ and d_y
-both have eigenvalue 1 and reach the outputs only through the one combination
-``−1e3 stroke ξ + d_y``: the augmented system (T, ξ, d_a, d_y) is then not
-detectable (:func:`detectability`), and a filter correcting both would split the
-position error between them arbitrarily. The filter's own system (T, d_a, d_y)
-with the outputs (T, position) is detectable at every operating point (the PBH
-test at λ = 1 has full rank, checked on both branches by
-``tests/test_offset_free.py`` and :func:`detectability`), and in a steady state its
-innovations vanish, so the predicted outputs equal the measured ones and the NMPC's
-target r − d_y is the true position's r: no steady offset.
+At a hold ξ and d_y both have eigenvalue 1 and reach the outputs only through the
+one combination ``−1e3 stroke ξ + d_y``: the augmented system (T, ξ, d_a, d_y) is
+then not detectable (:func:`detectability`). So the filter corrects only one of
+them:
+
+- ``output_disturbance=False`` (the default): ξ is read from the position every
+  sample (as the plain NMPC does), d_y = 0; the filter's system (T, ξ, d_a) with
+  the outputs (T, position) is detectable (n_d = 1 ≤ n_y = 2);
+- ``output_disturbance=True``: ξ is propagated by the prediction model from the
+  estimated temperature history, without process noise or gain (an input of the
+  filter); the filter's system (T, d_a, d_y) is detectable (n_d = n_y = 2).
+
+Both have full PBH rank at λ = 1 at every operating point checked, on both branches
+(``tests/test_offset_free.py``, ``python experiments/offset_free.py
+--detectability``). In a steady state their innovations vanish, so the predicted
+outputs equal the measured ones and the NMPC's target is the true position's: no
+steady offset.
 
 Without a temperature reading (a NaN or missing ``temperature_C``) the filter skips
 the temperature row: T is then predicted open-loop with d_a frozen at its estimate
 (T's own mode is stable, so (T, d_y) stays detectable from the position alone).
+A sensor delay the rig knows is ``DisturbanceSettings.measurement_delay``.
 
 Why here and not in :mod:`sma_casadi.estimation`: the filter predicts with the
 NMPC's own prediction model (its switch width, its RK4 over the first interval,
@@ -132,8 +139,10 @@ class DisturbanceEstimator:
     """Kalman filter of the offset-free NMPC: (T, ξ, d_a, d_y) from the measured T and position.
 
     Each :meth:`update` predicts the last sample with the voltage the plant held
-    (the NMPC's model, d_a in its heat balance, ξ propagated without correction)
-    and corrects (T, d_a, d_y) with the readings (module docstring).
+    (the NMPC's model, d_a in its heat balance) and corrects T and d_a with the
+    temperature reading; ξ is then read from the position
+    (``output_disturbance=False``) or kept as the model predicted it while d_y is
+    corrected with the position reading (``True``); module docstring.
 
     Parameters
     ----------
