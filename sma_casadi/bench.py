@@ -38,6 +38,7 @@ CONTROLLERS = {
     "pid": "sma_casadi.bench:pid_factory",
     "cascade": "sma_casadi.bench:pid_factory",
     "nmpc": "mpc.nmpc:bench_factory",
+    "nmpc_of": "mpc.nmpc:bench_factory_offset_free",
     "oracle": "mpc.oracle:bench_factory",
     "cascade_selfsensing": "sma_casadi.estimation.selfsensing:bench_factory",
     "nmpc_selfsensing": "mpc.selfsensing:bench_factory",
