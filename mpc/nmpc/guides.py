@@ -50,10 +50,11 @@ def curve_temperatures(position_mm, params: Parameters, tlimit: float):
 
     The inverse of the erf curves with the logistic approximation
     Φ(z) ≈ 1/(1 + e^{−1.702 z}) of the Gaussian cdf; the guides and the feedforward
-    start need no precision (|ΔΦ| < 0.01). Not the exact inverse
-    (:func:`sma_casadi.hysteresis.curve_temperature`, ``erfinv``): the real-time
-    iteration JIT-compiles the residuals these enter (``compile_stages``), and
-    CasADi's JIT code calls an ``erfinv`` the C library does not have.
+    start need no precision (|ΔΦ| < 0.01). Not (yet) the exact inverse
+    :func:`sma_casadi.hysteresis.curve_temperature`: the JIT now links an ``erfinv``
+    (:mod:`sma_casadi.compile`'s libm prelude), but switching moves every NMPC figure
+    slightly (0.262 → 0.259 mm at 0.05 Hz, 0.0252 → 0.0252 mm at 0.5 Hz on ``paper``;
+    docs/nmpc.md) and waits for a re-run of the full benchmark.
 
     Parameters
     ----------
