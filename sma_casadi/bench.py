@@ -1,5 +1,15 @@
 """Reproducible controller benchmark: sinusoid tracking over a frequency sweep.
 
+:func:`run_benchmark` runs every controller at every frequency on every plant
+— the project's model (``plant_params``), a plug-in (``plant``, see
+:mod:`sma_casadi.plants`) or many drawn plants (:func:`run_monte_carlo`) — as
+small deterministic tasks (:mod:`sma_casadi.bench_tasks`) on the executor seam
+of :mod:`sma_casadi.parallel`: serially, on local processes or on a Dask
+cluster, with a JSON-lines checkpoint to resume from. The result is built from
+the tasks' records only, so serial, parallel and resumed runs give the same
+rows. The oracle (:data:`~sma_casadi.bench_tasks.ORACLES`) runs after the
+others, started from the best of their runs at the same frequency and plant.
+
 Controllers are named; :data:`CONTROLLERS` maps each name to the factory that
 builds it, imported only when used, so optional packages (``mpc``) plug in
 without the core depending on them. A factory is called as
@@ -10,79 +20,42 @@ without the core depending on them. A factory is called as
 
 from __future__ import annotations
 
-import importlib
 import math
+import os
 import platform
 import sys
-import time as _time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-import numpy as np
-
-from .closedloop import ClosedLoopResult, ClosedLoopSettings, run_closed_loop
-from .controllers import ControllerLimits, SymbolicController, make_pid_controller
+from .bench_tasks import (
+    CONTROLLERS,
+    ORACLES,
+    BenchPlant,
+    BenchRow,
+    BenchTask,
+    make_controller,
+    pid_factory,
+    run_bench_task,
+    run_from_record,
+    step_time_stats,
+    task_key,
+    task_seed,
+)
 from .data import write_json
 from .errors import InputError
 from .frames import bench_rows_frame
-from .model import ModelSettings
+from .parallel import SerialExecutor, TaskError, run_tasks
 from .parameters import Parameters
-from .reference import Sine
-from .stepsize import check_voltage, substeps_for
+from .stepsize import check_voltage
 
-__all__ = ["BenchSettings", "BenchRow", "BenchResult", "run_benchmark", "CONTROLLERS",
-           "make_controller", "trajectory_filename", "machine_info", "step_time_stats"]
+__all__ = ["BenchSettings", "BenchRow", "BenchResult", "run_benchmark", "run_monte_carlo",
+           "CONTROLLERS", "ORACLES", "make_controller", "pid_factory", "trajectory_filename",
+           "machine_info", "step_time_stats", "BenchPlant", "executor_workers",
+           "TIMING_NOTE"]
 
-#: controller name -> "module:factory"
-CONTROLLERS = {
-    "pid": "sma_casadi.bench:pid_factory",
-    "cascade": "sma_casadi.bench:pid_factory",
-    "nmpc": "mpc.nmpc:bench_factory",
-    "oracle": "mpc.oracle:bench_factory",
-    "cascade_selfsensing": "sma_casadi.estimation.selfsensing:bench_factory",
-    "nmpc_selfsensing": "mpc.selfsensing:bench_factory",
-}
-
-
-def pid_factory(name: str, model_params: Parameters, limits: ControllerLimits, gains=None):
-    """PID or cascade with the given gains, else the SIMC rule of :mod:`.tuning_rules`.
-
-    Parameters
-    ----------
-    name : {"pid", "cascade"}
-        The controller kind (:func:`~sma_casadi.controllers.make_pid_controller`).
-    model_params : Parameters
-        The model the default gains are computed on.
-    limits : ControllerLimits
-    gains : PIDGains or CascadeGains, optional
-        Default :func:`~sma_casadi.tuning_rules.default_gains`.
-    """
-    from .tuning_rules import default_gains
-
-    gains = gains if gains is not None else default_gains(name, model_params, limits)
-    return make_pid_controller(name, gains, limits)
-
-
-def make_controller(name: str, model_params: Parameters, limits: ControllerLimits, gains=None):
-    """Build a named controller (see :data:`CONTROLLERS`).
-
-    Parameters
-    ----------
-    name : str
-    model_params : Parameters
-        The model the controller is designed on (may differ from the plant).
-    limits : ControllerLimits
-    gains : PIDGains or CascadeGains, optional
-        For ``pid`` and ``cascade`` (and controllers built on them).
-    """
-    if name not in CONTROLLERS:
-        raise InputError(f"unknown controller {name!r}; available: {', '.join(CONTROLLERS)}")
-    module, _, factory = CONTROLLERS[name].partition(":")
-    try:
-        mod = importlib.import_module(module)
-    except ModuleNotFoundError:
-        raise InputError(f"controller {name!r} is not available in this installation") from None
-    return getattr(mod, factory)(name, model_params, limits, gains)
+#: Said under every bench table: step times compare only between tasks alone on a core.
+TIMING_NOTE = ("step times measured with {workers} worker(s) on {cores} core(s); they compare "
+               "only when each task ran alone on its core (--jobs 1, or --jobs ≤ the idle cores)")
 
 
 @dataclass(frozen=True)
@@ -121,44 +94,6 @@ class BenchSettings:
 
 
 @dataclass
-class BenchRow:
-    """One controller at one frequency (a BENCH.json row).
-
-    Attributes
-    ----------
-    controller : str
-    freq_hz : float
-    rmse_mm, max_abs_error_mm : float
-        Over the last full reference period.
-    max_temperature_C, energy_J : float
-        Over the whole run.
-    solve_time_ms : dict
-        ``{"median", "p99", "max"}`` of the controller's compute time per step [ms].
-    failures : int
-        Steps where the controller fell back (e.g. failed NMPC solves).
-    build_time_s : float
-        Time to build the controller (gain rule, solver construction) [s].
-    cold_solve_ms : float
-        The first step's compute time [ms] (a cold solver), also part of ``solve_time_ms``.
-    """
-
-    controller: str
-    freq_hz: float
-    rmse_mm: float
-    max_abs_error_mm: float
-    max_temperature_C: float
-    energy_J: float
-    solve_time_ms: dict
-    failures: int = 0
-    build_time_s: float = 0.0
-    cold_solve_ms: float = float("nan")
-
-    def to_dict(self) -> dict:
-        """The row as written to BENCH.json."""
-        return asdict(self)
-
-
-@dataclass
 class BenchResult:
     """Rows and the runs behind them.
 
@@ -167,21 +102,40 @@ class BenchResult:
     settings : BenchSettings
     rows : list of BenchRow
     runs : dict of (str, float) to ClosedLoopResult
+        Empty when the runs were not kept (``keep_runs=False``, Monte-Carlo).
+    workers : int
+        Worker processes that ran the tasks (BENCH.json ``settings.workers``): step
+        times compare only between runs that had a core each.
+    plant : dict or None
+        What the plant was when it is not the controllers' model
+        (``{"plugin": spec}`` or ``{"parameters": {...}}``); BENCH.json ``settings.plant``.
+    monte_carlo : dict or None
+        BENCH.json's ``monte_carlo`` section (:func:`run_monte_carlo`).
     """
 
     settings: BenchSettings
     rows: list
     runs: dict
+    workers: int = 1
+    plant: dict | None = None
+    monte_carlo: dict | None = None
 
     to_dataframe = bench_rows_frame
 
     def to_json(self) -> dict:
-        """BENCH.json content (design contract)."""
+        """BENCH.json content (design contract; ``workers``, ``plant`` and
+        ``monte_carlo`` added to it)."""
         settings = asdict(self.settings)
         settings["controllers"] = list(settings["controllers"])
         settings["freqs"] = list(settings["freqs"])
-        return {"settings": settings, "machine": machine_info(),
-                "rows": [r.to_dict() for r in self.rows]}
+        settings["workers"] = int(self.workers)
+        if self.plant is not None:
+            settings["plant"] = self.plant
+        record = {"settings": settings, "machine": machine_info(),
+                  "rows": [r.to_dict() for r in self.rows]}
+        if self.monte_carlo is not None:
+            record["monte_carlo"] = self.monte_carlo
+        return record
 
     def write(self, path) -> Path:
         """Write BENCH.json atomically.
@@ -193,14 +147,30 @@ class BenchResult:
         return write_json(path, self.to_json())
 
     def table(self) -> str:
-        """A Markdown table of the rows."""
-        lines = ["| controller | f [Hz] | RMSE [mm] | max err [mm] | max T [°C] | energy [J] |"
-                 " step median [ms] | p99 [ms] |", "|---|---|---|---|---|---|---|---|"]
-        for r in self.rows:
-            lines.append(f"| {r.controller} | {r.freq_hz:g} | {r.rmse_mm:.3f} | "
-                         f"{r.max_abs_error_mm:.3f} | {r.max_temperature_C:.1f} | "
-                         f"{r.energy_J:.2f} | {r.solve_time_ms['median']:.3f} | "
-                         f"{r.solve_time_ms['p99']:.3f} |")
+        """A Markdown table of the rows (of the Monte-Carlo summary when there is one).
+
+        Oracle rows whose Ipopt did not improve on their initial guess (or that
+        are no bound) have their ``note`` after the table; the last line says
+        how many workers measured the step times.
+        """
+        if self.monte_carlo is not None:
+            from .montecarlo import markdown_table
+
+            lines = [markdown_table(self.monte_carlo["summary"])]
+        else:
+            lines = ["| controller | f [Hz] | RMSE [mm] | max err [mm] | max T [°C] |"
+                     " energy [J] | step median [ms] | p99 [ms] |",
+                     "|---|---|---|---|---|---|---|---|"]
+            for r in self.rows:
+                lines.append(f"| {r.controller} | {r.freq_hz:g} | {r.rmse_mm:.3f} | "
+                             f"{r.max_abs_error_mm:.3f} | {r.max_temperature_C:.1f} | "
+                             f"{_number(r.energy_J, '.2f')} | "
+                             f"{_number(r.solve_time_ms['median'], '.3f')} | "
+                             f"{_number(r.solve_time_ms['p99'], '.3f')} |")
+            notes = [f"{r.controller} at {r.freq_hz:g} Hz: {r.extra['note']}" for r in self.rows
+                     if r.extra.get("note")]
+            lines += [""] + notes if notes else []
+        lines += ["", TIMING_NOTE.format(workers=self.workers, cores=os.cpu_count() or 1)]
         return "\n".join(lines)
 
     def write_trajectories(self, directory) -> list:
@@ -219,11 +189,19 @@ class BenchResult:
         Parameters
         ----------
         directory : str or Path
-            Receives ``tracking_<freq>.png`` and ``rmse_vs_frequency.png``.
+            Receives ``tracking_<freq>.png`` and ``rmse_vs_frequency.png``; a
+            Monte-Carlo result draws ``montecarlo.png`` instead
+            (:func:`sma_casadi.montecarlo.plot_summary`).
         """
         from .graphics import limit_line, new_figure, save_figure, series_styles
 
         directory = Path(directory)
+        if self.monte_carlo is not None:
+            from .montecarlo import plot_summary
+
+            path = directory / "montecarlo.png"
+            plot_summary([r.to_dict() for r in self.rows], self.settings.tmax, path)
+            return [path]
         paths = []
         for freq in self.settings.freqs:
             runs = [self.runs[(c, freq)] for c in self.settings.controllers]
@@ -276,30 +254,49 @@ def machine_info() -> dict:
     return {"cpu": cpu, "python": sys.version.split()[0], "casadi": casadi.__version__}
 
 
-def step_time_stats(seconds) -> dict:
-    """``{"median", "p99", "max"}`` in milliseconds.
+
+
+def _number(value, spec: str) -> str:
+    return "—" if value is None or not math.isfinite(value) else format(value, spec)
+
+
+def _finite(row: dict) -> dict:
+    """Non-finite numbers (a plug-in that reports no current: no energy) become null."""
+    out = {}
+    for key, value in row.items():
+        if isinstance(value, dict):
+            value = _finite(value)
+        elif isinstance(value, float) and not math.isfinite(value):
+            value = None
+        out[key] = value
+    return out
+
+
+def executor_workers(executor, jobs: int | None = None) -> int:
+    """How many tasks an executor runs at once.
 
     Parameters
     ----------
-    seconds : array_like
-        Durations [s].
+    executor : concurrent.futures.Executor or None
+        None or :class:`~sma_casadi.parallel.SerialExecutor`: 1; the Dask executor
+        of :func:`~sma_casadi.parallel.make_executor`: its cluster's worker threads.
+    jobs : int, optional
+        The process count a local pool was made with (``--jobs``).
+
+    Returns
+    -------
+    int
+        0 when it cannot be told.
     """
-    ms = np.asarray(seconds, dtype=float) * 1e3
-    if ms.size == 0:
-        return {"median": float("nan"), "p99": float("nan"), "max": float("nan")}
-    return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)),
-            "max": float(np.max(ms))}
-
-
-def _time_symbolic(controller: SymbolicController, run: ClosedLoopResult, samples: int):
-    """Time the controller's step function from Python on the run's own measurements."""
-    controller.reset([run.position[0], run.temperature[0]])
-    times = []
-    for k in range(min(samples, len(run.time))):
-        start = _time.perf_counter()
-        controller.step(run.time[k], [run.position[k], run.temperature[k]], [run.reference[k]])
-        times.append(_time.perf_counter() - start)
-    return times
+    if executor is None or isinstance(executor, SerialExecutor):
+        return 1
+    client = getattr(executor, "client", None)  # the Dask executor of make_executor
+    if client is not None:
+        try:
+            return max(1, sum(client.nthreads().values()))
+        except Exception:  # a cluster that cannot say: count it as unknown
+            return 0
+    return int(jobs or 0)
 
 
 def _gains_for(name: str, gains: dict | None):
@@ -309,66 +306,205 @@ def _gains_for(name: str, gains: dict | None):
     return gains.get(name, gains.get(name.removesuffix("_selfsensing")))
 
 
-def _plant_substeps(plant_params: Parameters, settings: BenchSettings) -> int | None:
-    """RK4 steps per sample of the plant: None (the model's ``max_step`` rule) unless vmax
-    needs shorter steps (:func:`sma_casadi.stepsize.substeps_for`)."""
-    max_step = ModelSettings().max_step
-    needed = substeps_for(plant_params, settings.sample_time, max_step, settings.vmax)
-    default = max(1, math.ceil(settings.sample_time / max_step - 1e-9))
-    return None if needed <= default else needed
+def _tasks(settings, plants, model_params, gains, keep_runs, guesses=None):
+    """The tasks of one stage: the others (guesses None) or the oracles (with guesses)."""
+    oracle_stage = guesses is not None
+    need_voltage = any(c in ORACLES for c in settings.controllers)
+    tasks = []
+    for name in settings.controllers:
+        if (name in ORACLES) != oracle_stage:
+            continue
+        for plant in plants:
+            for freq in settings.freqs:
+                controller_gains = _gains_for(name, gains)
+                key = task_key(name, freq, plant, (settings, model_params, controller_gains))
+                guess = guesses.get((plant.name, float(freq))) if oracle_stage else None
+                tasks.append(BenchTask(
+                    key=key, controller=name, freq_hz=float(freq), plant=plant,
+                    model_params=model_params, gains=controller_gains, settings=settings,
+                    seed=task_seed(key), keep_run=keep_runs,
+                    keep_voltage=need_voltage and not oracle_stage,
+                    guess_voltage=None if guess is None else tuple(guess[2]),
+                    guess_controller=None if guess is None else guess[1]))
+    return tasks
+
+
+def _best_runs(tasks, results) -> dict:
+    """``{(plant, freq): (rmse, controller, voltage)}``: the lowest-RMSE run of each."""
+    best = {}
+    for task, result in zip(tasks, results, strict=True):
+        rmse = result["row"]["rmse_mm"]
+        where = (task.plant.name, task.freq_hz)
+        if rmse is None or not math.isfinite(rmse):
+            continue
+        if where not in best or rmse < best[where][0]:
+            voltage = result["run"]["voltage"] if "run" in result else result["voltage"]
+            best[where] = (rmse, task.controller, voltage)
+    return best
+
+
+def _run_stage(tasks, executor, checkpoint, resume, show_progress):
+    try:
+        return run_tasks(tasks, run_bench_task, executor, checkpoint=checkpoint, resume=resume,
+                         progress=show_progress, desc="bench")
+    except TaskError as err:
+        first = err.failures[0]
+        if isinstance(first.exception, InputError):
+            raise first.exception from None
+        raise
 
 
 def run_benchmark(settings: BenchSettings, plant_params: Parameters,
                   model_params: Parameters | None = None, gains: dict | None = None,
-                  progress=print) -> BenchResult:
-    """Run every controller at every frequency.
+                  progress=print, *, plant=None, plants=None, executor=None,
+                  checkpoint=None, resume: bool = False, keep_runs: bool = True,
+                  show_progress: bool = False, plant_label: dict | None = None,
+                  workers: int | None = None) -> BenchResult:
+    """Run every controller at every frequency on every plant.
 
     Parameters
     ----------
     settings : BenchSettings
     plant_params : Parameters
-        The true plant.
+        The true plant: the project's model with these parameters (the oracle
+        knows them). With ``plant`` or ``plants`` it is only the default of
+        ``model_params``.
     model_params : Parameters, optional
-        What the controllers are designed on (default: the plant; differ for a
-        mismatch study).
+        What the controllers are designed on (default: ``plant_params``; differ
+        for a mismatch study).
     gains : dict of str to gains, optional
         Gains per controller name (e.g. from ``--gains GAINS.json``).
     progress : callable or None
-        Called with one line per finished run.
+        Called with one line per run, in row order, once all ran.
+    plant : callable, optional
+        A plant factory ``make(sample_time)`` (a plug-in, :func:`sma_casadi.plants.load_plant`,
+        or :func:`sma_casadi.plants.compose` of wrappers) run instead of the model
+        through :class:`~sma_casadi.plants.CheckedPlant`; the runs hold what it
+        reported. It must pickle for a process pool.
+    plants : sequence of BenchPlant or Parameters, optional
+        Several plants (Monte-Carlo, scenarios); Parameters become
+        ``BenchPlant(str(k), params, index=k)``. Rows of indexed plants get ``plant``.
+    executor : concurrent.futures.Executor, optional
+        :func:`sma_casadi.parallel.make_executor`'s; default serial, in this process.
+    checkpoint : str or Path, optional
+        JSON-lines file each finished task is appended to (it survives a crash).
+    resume : bool
+        Keep the tasks already in ``checkpoint`` (same key: same controller,
+        frequency, plant, settings, model and gains) and run only the others.
+    keep_runs : bool
+        Keep every run's signals in :attr:`BenchResult.runs` (for trajectories and
+        figures; they go through the checkpoint too).
+    show_progress : bool
+        A progress bar or per-task lines on stderr (:func:`sma_casadi.parallel.run_tasks`).
+    plant_label : dict, optional
+        What to record as BENCH.json ``settings.plant``.
+    workers : int, optional
+        Worker processes of ``executor`` (recorded; default: :func:`executor_workers`).
 
     Returns
     -------
     BenchResult
+        Rows in the order controllers × plants × frequencies, built from the
+        tasks' records only (identical whatever the executor, resumed or not).
+
+    Raises
+    ------
+    InputError
+        A plant's voltage check; a plug-in plant that misbehaved (one line).
     """
     model_params = model_params or plant_params
-    limits = ControllerLimits.for_parameters(model_params, sample_time=settings.sample_time,
-                                             vmax=settings.vmax, tmax=settings.tmax)
-    check_voltage(plant_params, settings.vmax, "vmax")
-    loop = ClosedLoopSettings(sample_time=settings.sample_time, duration=settings.duration,
-                              noise=dict(settings.noise), jit=settings.jit,
-                              substeps=_plant_substeps(plant_params, settings))
-    rows, runs = [], {}
-    for name in settings.controllers:
-        for freq in settings.freqs:
-            start = _time.perf_counter()
-            controller = make_controller(name, model_params, limits, _gains_for(name, gains))
-            build = _time.perf_counter() - start
-            run = run_closed_loop(controller, plant_params, Sine(freq), loop)
-            if run.solve_times is not None:
-                times = run.solve_times
-            else:
-                times = _time_symbolic(controller, run, settings.timing_samples)
-            m = run.metrics
-            row = BenchRow(controller=name, freq_hz=float(freq), rmse_mm=m.rmse_mm,
-                           max_abs_error_mm=m.max_abs_error_mm,
-                           max_temperature_C=m.max_temperature_C, energy_J=m.energy_J,
-                           solve_time_ms=step_time_stats(times), failures=run.failures,
-                           build_time_s=build, cold_solve_ms=float(times[0]) * 1e3)
-            rows.append(row)
-            runs[(name, float(freq))] = run
-            if progress:
-                progress(f"  {name:>20s} {freq:>7g} Hz  RMSE {m.rmse_mm:7.3f} mm  "
-                         f"max T {m.max_temperature_C:6.1f} °C  "
-                         f"step {row.solve_time_ms['median']:.3f} ms")
+    if plants is not None:
+        plants = [p if isinstance(p, BenchPlant) else BenchPlant(str(k), p, index=k)
+                  for k, p in enumerate(plants)]
+    elif plant is not None:
+        name = getattr(plant, "spec", None) or getattr(plant, "__name__", None) or "plant"
+        plants = [BenchPlant(str(name), None, plant)]
+    else:
+        plants = [BenchPlant("nominal", plant_params)]
+    if len({p.name for p in plants}) != len(plants):
+        raise InputError("run_benchmark: two plants have the same name")
+    for p in plants:
+        if p.params is not None and p.factory is None:
+            check_voltage(p.params, settings.vmax, "vmax")
     settings = replace(settings, freqs=tuple(float(f) for f in settings.freqs))
-    return BenchResult(settings=settings, rows=rows, runs=runs)
+    executor = executor or SerialExecutor()
+    first = _tasks(settings, plants, model_params, gains, keep_runs)
+    results = _run_stage(first, executor, checkpoint, resume, show_progress)
+    tasks = list(first)
+    if any(c in ORACLES for c in settings.controllers):
+        second = _tasks(settings, plants, model_params, gains, keep_runs,
+                        guesses=_best_runs(first, results))
+        # The oracles' records are appended to the same checkpoint: resume keeps stage 1.
+        results += _run_stage(second, executor, checkpoint, True, show_progress)
+        tasks += second
+    order = {(c, p.name, f): i for i, (c, p, f) in enumerate(
+        (c, p, f) for c in settings.controllers for p in plants for f in settings.freqs)}
+    done = sorted(zip(tasks, results, strict=True),
+                  key=lambda tr: order[(tr[0].controller, tr[0].plant.name, tr[0].freq_hz)])
+    rows, runs = [], {}
+    for task, result in done:
+        row = BenchRow.from_dict(_finite(result["row"]))
+        rows.append(row)
+        if keep_runs and "run" in result:
+            key = (task.controller, task.freq_hz)
+            runs[key if len(plants) == 1 else (*key, task.plant.name)] = run_from_record(
+                result["run"])
+        if progress:
+            t = row.solve_time_ms
+            where = f" plant {task.plant.name:>4s}" if len(plants) > 1 else ""
+            progress(f"  {row.controller:>20s} {row.freq_hz:>7g} Hz{where}  RMSE "
+                     f"{row.rmse_mm:7.3f} mm  max T {row.max_temperature_C:6.1f} °C  "
+                     f"step {_number(t['median'], '.3f')} ms")
+    return BenchResult(settings=settings, rows=rows, runs=runs,
+                       workers=executor_workers(executor, workers), plant=plant_label)
+
+
+def run_monte_carlo(settings: BenchSettings, params: Parameters, spreads, n: int,
+                    seed: int = 0, model_params: Parameters | None = None,
+                    gains: dict | None = None, **options) -> BenchResult:
+    """Every controller on ``n`` plants drawn around ``params`` (Latin hypercube).
+
+    Parameters
+    ----------
+    settings : BenchSettings
+    params : Parameters
+        The centre of the draw (the nominal plant).
+    spreads : list of Spread or str
+        :func:`sma_casadi.montecarlo.parse_spread`'s, or its text
+        (``h0=10%,mu_plus=2``).
+    n : int
+        Plants.
+    seed : int
+        Sampling seed (:func:`sma_casadi.montecarlo.draw_plants`).
+    model_params : Parameters, optional
+        The controllers' model (default ``params``: every controller keeps the nominal model).
+    gains : dict, optional
+    **options
+        Keyword arguments of :func:`run_benchmark` (``executor``, ``checkpoint``,
+        ``resume``, ``show_progress``, ``progress``); runs are not kept.
+
+    Returns
+    -------
+    BenchResult
+        Rows per plant (``plant`` = its number) and ``monte_carlo``: ``plants``,
+        ``seed``, ``spreads`` (name, half-width, relative), ``drawn`` (each plant's
+        spread parameters), ``tmax`` and ``summary``
+        (:func:`sma_casadi.montecarlo.summarize_rows`: RMSE and peak-temperature
+        percentiles 5/50/95, overheated fraction per controller and frequency).
+    """
+    from .montecarlo import draw_plants, parse_spread, summarize_rows
+
+    if isinstance(spreads, str):
+        spreads = parse_spread(spreads)
+    drawn = draw_plants(params, spreads, n, seed)
+    options.pop("keep_runs", None)
+    result = run_benchmark(settings, params, model_params or params, gains, plants=drawn,
+                           keep_runs=False, **options)
+    rows = [r.to_dict() for r in result.rows]
+    result.monte_carlo = {
+        "plants": int(n), "seed": int(seed),
+        "spreads": [{"name": s.name, "half_width": s.half_width, "relative": s.relative}
+                    for s in spreads],
+        "drawn": [{s.name: getattr(p, s.name) for s in spreads} for p in drawn],
+        "tmax": settings.tmax, "summary": summarize_rows(rows, settings.tmax)}
+    return result

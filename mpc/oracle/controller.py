@@ -157,7 +157,8 @@ class OracleController:
         return float(self.solution.voltage[k])
 
 
-def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits, gains=None):
+def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits, gains=None,
+                  guess_voltage=None, reference=None):
     """Bench registry entry (``oracle``): see :class:`OracleController`.
 
     Parameters
@@ -169,5 +170,11 @@ def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits,
     limits : ControllerLimits
     gains : None
         Unused (the registry's common signature).
+    guess_voltage : array_like, optional
+        The initial guess: the bench passes the best run at the same frequency
+        and plant (default: the SIMC cascade's run).
+    reference : Sine, optional
+        The run's reference (default: recognised from the run's samples).
     """
-    return OracleController(model_params, limits, name=name)
+    return OracleController(model_params, limits, reference=reference,
+                            guess_voltage=guess_voltage, name=name)

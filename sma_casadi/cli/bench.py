@@ -1,13 +1,26 @@
-"""``sma-casadi bench``: controllers on sinusoid tracking, BENCH.json and trajectories."""
+"""``sma-casadi bench``: controllers on sinusoid tracking, BENCH.json and trajectories.
+
+The runs (controllers × frequencies × plants) are tasks on the executor seam
+(:mod:`sma_casadi.parallel`): ``--jobs N`` local processes (default one per
+core), ``--scheduler tcp://HOST:PORT`` a Dask cluster. Each finished task is
+appended to a JSON-lines checkpoint (``--checkpoint FILE``, default
+``OUT.jsonl`` next to ``--out``), which is *not* an output of the transaction:
+it survives a crash or an interruption, and ``--resume`` reruns only the tasks
+it does not hold. The default checkpoint is deleted once the outputs are
+written; one named with ``--checkpoint`` is kept.
+"""
 
 from __future__ import annotations
 
+import os
 import sys
+from pathlib import Path
 
 from ..errors import InputError
 from .options import (
     add_limit_options,
     check_work,
+    integer,
     limits_from_args,
     number,
     parameters_from_args,
@@ -23,6 +36,13 @@ examples:
   sma-casadi bench --controllers pid,cascade,nmpc --freqs 0.05,0.5 --out bench.json \\
       --trajectories traj --plot-dir figures
   sma-casadi bench --controllers cascade --gains gains_cascade.json --freqs 0.2 --out b.json
+  sma-casadi bench --controllers cascade,nmpc --plant rig.py:make --out rig.json
+  sma-casadi bench --controllers cascade,nmpc --plant-params wire_fit.toml --out mismatch.json
+  sma-casadi bench --controllers nmpc,oracle --freqs 0.5 --duration 6 --out bound.json
+  sma-casadi bench --controllers pid,cascade,nmpc --freqs 0.05,0.1,0.2,0.5,1 \\
+      --monte-carlo 100 --spread h0=10%,mu_plus=2,sigma_plus=20% --seed 1 --out mc.json
+  sma-casadi bench ... --jobs 2 --checkpoint run.jsonl      # interrupted? add --resume
+  sma-casadi bench ... --scheduler tcp://10.0.0.5:8786      # or SMA_CASADI_SCHEDULER
 """
 
 
@@ -52,9 +72,33 @@ def configure(parser):
     parser.add_argument("--jit", action="store_true",
                         help="compile PID/cascade simulations with the C compiler")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    plant = parser.add_argument_group("plant (default: the controllers' model)")
+    plant.add_argument("--plant", metavar="FILE.py:FACTORY",
+                       help="a plant plug-in make(sample_time), or package.module:FACTORY "
+                       "(docs/plants.md); trajectories hold what it reported")
+    plant.add_argument("--plant-params", metavar="FILE",
+                       help="the project's model as the plant, with these parameters "
+                       "(names missing there: the controllers' --preset/--params)")
+    mc = parser.add_argument_group("Monte-Carlo robustness")
+    mc.add_argument("--monte-carlo", type=integer(1), metavar="N",
+                    help="run every controller on N plants drawn around the plant")
+    mc.add_argument("--spread", metavar="NAME=X%|NAME=X,...",
+                    help="half-widths of the draw (X%% relative, X absolute)")
+    mc.add_argument("--seed", type=integer(0), default=0, help="sampling seed")
+    sweep = parser.add_argument_group("execution")
+    sweep.add_argument("--jobs", type=integer(1), metavar="N",
+                       help=f"local worker processes (default: the cores, {os.cpu_count()})")
+    sweep.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                       help="a Dask scheduler (default: $SMA_CASADI_SCHEDULER); "
+                       "pip install sma-casadi[distributed]")
+    sweep.add_argument("--checkpoint", metavar="FILE.jsonl",
+                       help="JSON-lines record of finished runs (default OUT.jsonl, "
+                       "deleted after success); survives a crash")
+    sweep.add_argument("--resume", action="store_true",
+                       help="skip the runs already in the checkpoint")
 
 
-def _check_runs(args, controllers, freqs) -> None:
+def _check_runs(args, controllers, freqs, plants: int = 1) -> None:
     from ..reference import Sine
 
     nyquist = 0.5 / args.sample_time
@@ -75,8 +119,9 @@ def _check_runs(args, controllers, freqs) -> None:
         check_work(samples, f"{what} at --sample-time {args.sample_time:g} s",
                    "raise the frequency, lower --duration or raise --sample-time")
         total += samples * len(controllers)
-    check_work(total, f"{len(controllers)} controller(s) × {len(freqs)} frequencies",
-               "run fewer controllers or frequencies")
+    if plants == 1:
+        check_work(total, f"{len(controllers)} controller(s) × {len(freqs)} frequencies",
+                   "run fewer controllers or frequencies")
 
 
 def _gains(args, controllers) -> dict:
@@ -95,6 +140,61 @@ def _gains(args, controllers) -> dict:
     return gains
 
 
+def _check_combinations(args) -> None:
+    if args.plant and args.plant_params:
+        raise InputError("--plant and --plant-params: give one plant")
+    if args.monte_carlo is not None:
+        if args.plant:
+            raise InputError("--monte-carlo draws the project's model: not with --plant")
+        if not args.spread:
+            raise InputError("--monte-carlo: give --spread NAME=X%|NAME=X,... "
+                             "(e.g. h0=10%,mu_plus=2)")
+        if args.trajectories:
+            raise InputError("--trajectories: not with --monte-carlo (one file per plant "
+                             "and run); use --plot-dir for the summary figure")
+    elif args.spread:
+        raise InputError("--spread: only with --monte-carlo N")
+
+
+def _plant(args, params, controllers):
+    """``(plant_params, plant_factory, label)`` of --plant / --plant-params."""
+    from ..parameters import load_parameters
+    from ..plants import load_plant
+    from ..stepsize import check_voltage
+
+    if args.plant:
+        required = ["position_mm", "temperature_C"]
+        if any(c.endswith("_selfsensing") for c in controllers):
+            required = ["position_mm", "current_A"]
+        return params, load_plant(args.plant, required), {"plugin": args.plant}
+    if args.plant_params:
+        plant = load_parameters(args.plant_params, base=params).validate()
+        check_voltage(plant, args.vmax, "--vmax")
+        return plant, None, {"parameters_file": args.plant_params,
+                             "parameters": plant.to_dict()}
+    return params, None, None
+
+
+def _checkpoint(args) -> tuple[Path, bool]:
+    """The checkpoint's path and whether the user named it (kept after success)."""
+    if args.checkpoint:
+        path = Path(args.checkpoint)
+        if path.resolve() == Path(args.out).resolve():
+            raise InputError(f"--checkpoint {path}: the same file as --out")
+        return path, True
+    return Path(f"{args.out}.jsonl"), False
+
+
+def _monte_carlo_outputs(outputs, args, plot_dir):
+    """Where the Monte-Carlo table and figure go: --plot-dir, else next to --out."""
+    if plot_dir is not None:
+        return plot_dir / "montecarlo.md", None
+    out = Path(args.out)
+    stem = out.name[:-len(out.suffix)] if out.suffix else out.name
+    return (outputs.file(out.with_name(f"{stem}_montecarlo.md"), "--out"),
+            outputs.file(out.with_name(f"{stem}_montecarlo.png"), "--out"))
+
+
 def run(args) -> int:
     """Run ``bench``.
 
@@ -108,7 +208,9 @@ def run(args) -> int:
     int
         Exit status (0).
     """
-    from ..bench import CONTROLLERS, BenchSettings, run_benchmark
+    from ..bench import CONTROLLERS, BenchSettings, run_benchmark, run_monte_carlo
+    from ..montecarlo import parse_spread
+    from ..parallel import make_executor
 
     params = parameters_from_args(args)
     controllers = parse_list(args.controllers, str, "--controllers")
@@ -118,26 +220,68 @@ def run(args) -> int:
                              f"available: {', '.join(CONTROLLERS)}")
     freqs = parse_list(args.freqs, number(0, lo_open=True, unit="Hz"), "--freqs")
     limits = limits_from_args(args, params)
-    _check_runs(args, controllers, freqs)
-    with Outputs({"--gains": args.gains, "--params": args.params}) as outputs:
+    _check_combinations(args)
+    spreads = parse_spread(args.spread) if args.monte_carlo is not None else None
+    _check_runs(args, controllers, freqs, args.monte_carlo or 1)
+    checkpoint, named = _checkpoint(args)
+    inputs = {"--gains": args.gains, "--params": args.params,
+              "--plant-params": args.plant_params}
+    with Outputs(inputs) as outputs:
         gains = _gains(args, controllers)
+        plant_params, plant, label = _plant(args, params, controllers)
+        if spreads is not None:
+            from ..montecarlo import draw_plants
+
+            draw_plants(plant_params, spreads, args.monte_carlo, args.seed)  # checks the draw
         out = outputs.file(args.out, "--out")
         trajectories = (outputs.directory(args.trajectories, "--trajectories")
                         if args.trajectories else None)
         plot_dir = outputs.directory(args.plot_dir, "--plot-dir") if args.plot_dir else None
+        mc_files = _monte_carlo_outputs(outputs, args, plot_dir) if spreads else None
         settings = BenchSettings(controllers=tuple(controllers), freqs=tuple(freqs),
                                  sample_time=limits.sample_time, vmax=limits.vmax,
                                  tmax=limits.tmax, duration=args.duration, jit=args.jit)
+        executor = make_executor(args.jobs, args.scheduler)
+        fresh = not (args.resume and checkpoint.exists())
         if not args.quiet:
-            print(f"bench: {len(controllers)} controller(s) × {len(freqs)} frequencies")
-        result = run_benchmark(settings, params, gains=gains,
-                               progress=None if args.quiet else print)
+            what = (f" × {args.monte_carlo} plants" if spreads else "")
+            print(f"bench: {len(controllers)} controller(s) × {len(freqs)} frequencies{what}",
+                  flush=True)
+        options = dict(executor=executor, checkpoint=checkpoint, resume=args.resume,
+                       show_progress=not args.quiet, progress=None,
+                       workers=args.jobs or os.cpu_count() or 1)
+        try:
+            with executor:
+                if spreads is not None:
+                    result = run_monte_carlo(settings, plant_params, spreads, args.monte_carlo,
+                                             args.seed, model_params=params, gains=gains,
+                                             **options)
+                    result.plant = label
+                else:
+                    result = run_benchmark(settings, plant_params, params, gains, plant=plant,
+                                           keep_runs=bool(trajectories or plot_dir),
+                                           plant_label=label, **options)
+        except InputError:
+            if fresh and not named:  # a bad plant: nothing of this run is worth keeping
+                checkpoint.unlink(missing_ok=True)
+            raise
         if trajectories is not None:
             result.write_trajectories(trajectories)
-        if plot_dir is not None:
-            result.plot(plot_dir)
+        if plot_dir is not None or mc_files is not None:
+            if mc_files is not None and mc_files[1] is not None:
+                from ..montecarlo import plot_summary
+
+                plot_summary([r.to_dict() for r in result.rows], settings.tmax, mc_files[1])
+            if plot_dir is not None:
+                result.plot(plot_dir)
+        if mc_files is not None:
+            mc_files[0].write_text(f"# Monte-Carlo bench: {args.monte_carlo} plants, "
+                                   f"--spread {args.spread}, --seed {args.seed}\n\n"
+                                   f"{result.table()}\n", encoding="utf-8")
         result.write(out)
         outputs.commit()
+    if not named:
+        checkpoint.unlink(missing_ok=True)
     print(result.table())
     print(f"-> {args.out}")
     sys.stdout.flush()
