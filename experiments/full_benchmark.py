@@ -1,25 +1,46 @@
 """The full controller benchmark: PID, cascade (default and tuned), NMPC and the oracle.
 
-    python experiments/full_benchmark.py                    # everything (~2.5 h in one process)
+    python experiments/full_benchmark.py                    # everything, --jobs = the cores
+    python experiments/full_benchmark.py --jobs 2 --resume  # after an interruption
     python experiments/full_benchmark.py --quick            # 3 frequencies, paper, no mismatch
     python experiments/full_benchmark.py --gains-dir out/tuned --out-dir out/full_benchmark
-    python experiments/full_benchmark.py --presets paper --out-dir out/fb_paper &  # ~75 min each
-    python experiments/full_benchmark.py --presets flexinol_381um --out-dir out/fb_thick
-    python experiments/full_benchmark.py --merge out/fb_paper out/fb_thick  # -> out/full_benchmark
+    python experiments/full_benchmark.py --scheduler tcp://10.0.0.5:8786   # a Dask cluster
 
 For each preset (``paper``, ``flexinol_381um``) and frequency, every controller
 tracks 4 + 3 sin(2π f t) mm from the cold start (Ts = 10 ms, 0–10 V, tmax 90 °C,
 two periods or ≥ 20 s, metrics over the last period). Tuned ``pid`` / ``cascade``
 rows appear when ``<gains-dir>/<preset>_<controller>.json`` or
-``<gains-dir>/<controller>.json`` (GAINS.json) exists. The mismatch run gives
-the plant h0 ±10 % and μ± + 2 °C while the controllers keep the nominal model
-at ``--mismatch-freqs`` (with ``--mismatch-oracle`` also the oracle, which knows
-the true plant: it is the limit, not a controller). The oracle starts from the
-best run of the same scenario and tracks the optimised part of the run (the
-lead-in before the window and the window); ``oracle_window`` minimises the
-window's error alone (``OracleSettings.lead_weight = 0``), a bound on the
-metric itself as far as Ipopt finds it, which exploits the window's start (see
-:mod:`mpc.oracle`).
+``<gains-dir>/<controller>.json`` (GAINS.json) exists.
+
+Mismatch scenarios, the controllers keeping the nominal model:
+
+- ``h0+10%,mu+2C`` and ``h0-10%,mu+2C``: the project's model as plant with
+  h0 ±10 % and μ± + 2 °C, at ``--mismatch-freqs``;
+- ``h0+15%,mu+3C,sigma*1.3,TE,delay1`` and ``h0-15%,mu-3C,sigma*1.3,TE,delay1``
+  (issue 15): h0 ±15 %, μ± ±3 °C, σ± × 1.3, plus thermal expansion of the wire
+  (:class:`~sma_casadi.plants.ThermalExpansion`, ``--expansion`` 1e-5 /K on the
+  wire's length) and a one-sample sensor delay (:class:`~sma_casadi.plants.Delayed`),
+  at ``--structural-freqs`` (default every frequency). These plants are run
+  through :func:`~sma_casadi.plants.run_with_plant`: rows hold what the plant
+  reported (the delayed, expanded position and the delayed temperature, whose
+  maximum is the true one's but for the last sample).
+
+With ``--mismatch-oracle`` the oracle runs on the mismatched plants too (it knows
+the plant's parameters — not its delay and expansion, so those rows are no
+bound and say so). The oracle starts from the best run of the same scenario and
+frequency and tracks the optimised part of the run (the lead-in before the
+window and the window); ``oracle_window`` minimises the window's error alone
+(``lead_weight = 0``), a bound on the metric itself as far as Ipopt finds it,
+which exploits the window's start (see :mod:`mpc.oracle`).
+
+The runs are tasks of :func:`sma_casadi.bench.run_benchmark` on the executor
+seam (``--jobs N`` local processes, default the cores; ``--scheduler``); each
+finished run is appended to ``<out-dir>/full_benchmark.jsonl`` as it completes,
+so a crash loses only the runs in flight and ``--resume`` reruns only the
+others. Step times are comparable only between runs that had a core each
+(``--jobs`` ≤ idle cores); the worker count is in the JSON's settings. The old
+recipe (one process per preset with ``&``, then ``--merge``) is not needed any
+more; ``--merge`` still concatenates such per-preset directories.
 
 Writes ``<out-dir>/full_benchmark.json`` (BENCH.json rows plus ``preset``,
 ``scenario``, ``cold_solve_ms``), ``full_benchmark.md`` and
@@ -30,21 +51,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
-from mpc.nmpc import NMPCController
-from mpc.oracle import OracleController, settings_for_period
-from sma_casadi.bench import machine_info, pid_factory, step_time_stats
-from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
-from sma_casadi.controllers import ControllerLimits, load_gains
+from sma_casadi.bench import BenchPlant, BenchSettings, machine_info, run_benchmark
+from sma_casadi.controllers import load_gains
 from sma_casadi.data import atomic_write_text
+from sma_casadi.errors import InputError
 from sma_casadi.graphics import _pyplot, save_figure
+from sma_casadi.parallel import make_executor
 from sma_casadi.parameters import preset
-from sma_casadi.reference import Sine
+from sma_casadi.plants import Delayed, ThermalExpansion, compose, layer, model_plant
 
 FREQS = (0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0)
 QUICK_FREQS = (0.2, 1.0, 2.0)
@@ -66,55 +86,49 @@ def tuned_gains(gains_dir, preset_name):
     return found
 
 
-def build(name, model_params, plant_params, limits, gains, freq, guess=None):
-    """A controller by benchmark name (the oracle knows the true plant and the run,
-    and starts from ``guess``, the best controller's voltage on the same run)."""
-    if name == "nmpc":
-        return NMPCController(model_params, limits)
-    if name in ("oracle", "oracle_window"):
-        # oracle_window: only the window's error counts (lead_weight 0), the bound on
-        # the metric itself, which exploits the window's start (mpc/oracle.py).
-        settings = settings_for_period(Sine(freq).period, plant_params,
-                                       0.0 if name == "oracle_window" else 1.0)
-        return OracleController(plant_params, limits, settings, reference=Sine(freq),
-                                guess_voltage=guess)
-    kind = name.removesuffix("_tuned")
-    return pid_factory(kind, model_params, limits, gains.get(name))
+#: Labels of the benchmark that are not registry names, and their options.
+KINDS = {"pid_tuned": "pid", "cascade_tuned": "cascade", "oracle_window": "oracle"}
+OPTIONS = {"oracle_window": {"lead_weight": 0.0}}
+ORACLE_LABELS = ("oracle", "oracle_window")
 
 
-def run_one(name, model_params, plant_params, limits, gains, freq, guess=None):
-    """One run: a row dict (BENCH.json keys plus cold solve) and the result."""
-    start = time.perf_counter()
-    controller = build(name, model_params, plant_params, limits, gains, freq, guess)
-    build_time = time.perf_counter() - start
-    controller.name = name
-    run = run_closed_loop(controller, plant_params, Sine(freq), ClosedLoopSettings())
-    if run.solve_times is not None:
-        times = run.solve_times[1:]
-        cold = float(run.solve_times[0] * 1e3)
-    else:  # symbolic PID: time the step function from Python
-        controller.reset([run.position[0], run.temperature[0]])
-        times = []
-        for k in range(min(2000, run.time.size)):
-            t0 = time.perf_counter()
-            controller.step(run.time[k], [run.position[k], run.temperature[k]],
-                            [run.reference[k]])
-            times.append(time.perf_counter() - t0)
-        cold = float("nan")
-    m = run.metrics
-    row = {"controller": name, "freq_hz": float(freq), **m.to_dict(),
-           "solve_time_ms": step_time_stats(times), "failures": int(run.failures),
-           "build_time_s": build_time, "cold_solve_ms": cold}
-    if name.startswith("oracle"):
-        solution = controller.solution
-        row.update(oracle_status=solution.status, oracle_improved=solution.improved,
-                   oracle_guess_rmse_mm=solution.guess_rmse_mm,
-                   oracle_solve_time_s=controller.solve_time)
-    return row, run
+def scenarios(nominal, mismatch: bool, structural: bool, expansion: float) -> dict:
+    """``{name: BenchPlant}`` of the runs on one preset (see the module docstring)."""
+    out = {"nominal": BenchPlant("nominal", nominal)}
+    if mismatch:
+        shift = {"mu_plus": nominal.mu_plus + 2, "mu_minus": nominal.mu_minus + 2}
+        for name, scale in (("h0+10%,mu+2C", 1.1), ("h0-10%,mu+2C", 0.9)):
+            out[name] = BenchPlant(name, nominal.replace(h0=scale * nominal.h0, **shift))
+    if structural:
+        for sign in (+1, -1):
+            name = f"h0{'+-'[sign < 0]}15%,mu{'+-'[sign < 0]}3C,sigma*1.3,TE,delay1"
+            params = nominal.replace(h0=(1 + 0.15 * sign) * nominal.h0,
+                                     mu_plus=nominal.mu_plus + 3 * sign,
+                                     mu_minus=nominal.mu_minus + 3 * sign,
+                                     sigma_plus=1.3 * nominal.sigma_plus,
+                                     sigma_minus=1.3 * nominal.sigma_minus).validate()
+            factory = compose(model_plant(params),
+                              layer(ThermalExpansion, coefficient=expansion,
+                                    length=params.wire_length,
+                                    ambient=params.ambient_temperature),
+                              layer(Delayed, samples=1))
+            out[name] = BenchPlant(name, params, factory)
+    return out
 
 
-def markdown(rows):
-    """The rows as a Markdown table."""
+def _legacy_fields(row: dict) -> dict:
+    """The oracle fields under their earlier names too (full_benchmark.json kept them)."""
+    if "improved" in row:
+        row.update(oracle_improved=row["improved"], oracle_guess_rmse_mm=row["guess_rmse_mm"])
+    return row
+
+
+def _fmt(value, spec):
+    return "—" if value is None else format(value, spec)
+
+
+def markdown(rows, workers=None):
+    """The rows as a Markdown table, the oracle rows' notes and the worker count."""
     lines = ["| preset | scenario | controller | f [Hz] | RMSE [mm] | max err [mm] | max T [°C] |"
              " energy [J] | step median [ms] | p99 [ms] | failures |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -122,8 +136,15 @@ def markdown(rows):
         t = r["solve_time_ms"]
         lines.append(f"| {r['preset']} | {r['scenario']} | {r['controller']} | {r['freq_hz']:g} |"
                      f" {r['rmse_mm']:.3f} | {r['max_abs_error_mm']:.3f} |"
-                     f" {r['max_temperature_C']:.1f} | {r['energy_J']:.2f} | {t['median']:.3f} |"
-                     f" {t['p99']:.3f} | {r['failures']} |")
+                     f" {r['max_temperature_C']:.1f} | {_fmt(r['energy_J'], '.2f')} |"
+                     f" {_fmt(t['median'], '.3f')} | {_fmt(t['p99'], '.3f')} | {r['failures']} |")
+    notes = [f"- {r['preset']} {r['scenario']} {r['controller']} {r['freq_hz']:g} Hz: {r['note']}"
+             for r in rows if r.get("note")]
+    if notes:
+        lines += ["", *notes]
+    if workers is not None:
+        lines += ["", f"Step times measured with {workers} worker process(es) on "
+                  f"{os.cpu_count()} core(s): comparable only when each run had a core to itself."]
     return "\n".join(lines) + "\n"
 
 
@@ -158,7 +179,8 @@ def write(record, out_dir):
     out_dir = Path(out_dir)
     rows = record["rows"]
     atomic_write_text(out_dir / "full_benchmark.json", json.dumps(record, indent=2) + "\n")
-    atomic_write_text(out_dir / "full_benchmark.md", markdown(rows))
+    atomic_write_text(out_dir / "full_benchmark.md",
+                      markdown(rows, record["settings"].get("workers")))
     for preset_name in record["settings"]["presets"]:
         plot(rows, preset_name, out_dir / f"rmse_vs_frequency_{preset_name}.png")
 
@@ -191,13 +213,27 @@ def main(argv=None):
     parser.add_argument("--presets", default="paper,flexinol_381um")
     parser.add_argument("--freqs", help="comma-separated [Hz] (default: the nine of the issue)")
     parser.add_argument("--controllers", default="pid,cascade,nmpc,oracle,oracle_window")
+    parser.add_argument("--duration", type=float,
+                        help="per run [s] (default two periods, ≥ 20 s; shorter for a check)")
     parser.add_argument("--quick", action="store_true",
                         help="paper only, 0.2/1/2 Hz, no mismatch run")
     parser.add_argument("--no-mismatch", action="store_true")
     parser.add_argument("--mismatch-freqs", default="0.05,0.2,0.5,1,2",
-                        help="frequencies of the mismatch runs [Hz] (the slow ones take long)")
+                        help="frequencies of the h0 ±10 %% runs [Hz]")
+    parser.add_argument("--no-structural", action="store_true",
+                        help="leave out the issue-15 plants (±15 %%, ±3 °C, σ×1.3, "
+                        "expansion, delay)")
+    parser.add_argument("--structural-freqs",
+                        help="frequencies of the issue-15 plants [Hz] (default: all of --freqs)")
+    parser.add_argument("--expansion", type=float, default=1e-5,
+                        help="thermal expansion of the issue-15 plants [1/K]")
     parser.add_argument("--mismatch-oracle", action="store_true",
                         help="also solve the oracle on the mismatched plants (slow)")
+    parser.add_argument("--jobs", type=int, help="local worker processes (default: the cores)")
+    parser.add_argument("--scheduler", help="a Dask scheduler tcp://HOST:PORT")
+    parser.add_argument("--resume", action="store_true",
+                        help="skip the runs already in <out-dir>/full_benchmark.jsonl")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
     parser.add_argument("--merge", nargs="+", metavar="DIR",
                         help="only merge the full_benchmark.json of these directories "
                              "(runs of other presets) into --out-dir")
@@ -209,46 +245,62 @@ def main(argv=None):
         QUICK_FREQS if args.quick else FREQS)
     presets = ["paper"] if args.quick else args.presets.split(",")
     mismatch = not (args.quick or args.no_mismatch)
+    structural = mismatch and not args.no_structural
+    mismatch_freqs = tuple(f for f in (float(x) for x in args.mismatch_freqs.split(","))
+                           if f in freqs)
+    structural_freqs = freqs if not args.structural_freqs else tuple(
+        f for f in (float(x) for x in args.structural_freqs.split(",")) if f in freqs)
+    try:
+        executor = make_executor(args.jobs, args.scheduler)
+    except InputError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    workers = args.jobs or os.cpu_count() or 1
+    checkpoint = out_dir / "full_benchmark.jsonl"
+    resume = args.resume
     rows = []
-    for preset_name in presets:
-        nominal = preset(preset_name)
-        limits = ControllerLimits.for_parameters(nominal)
-        gains = tuned_gains(args.gains_dir, preset_name)
-        names = args.controllers.split(",")
-        names += [g for g in gains if g.removesuffix("_tuned") in names]
-        scenarios = {"nominal": nominal}
-        if mismatch:
-            shift = {"mu_plus": nominal.mu_plus + 2, "mu_minus": nominal.mu_minus + 2}
-            scenarios["h0+10%,mu+2C"] = nominal.replace(h0=1.1 * nominal.h0, **shift)
-            scenarios["h0-10%,mu+2C"] = nominal.replace(h0=0.9 * nominal.h0, **shift)
-        # Every controller runs before the oracle, whose initial guess is the best run
-        # (lowest RMSE) of this scenario and frequency.
-        names = sorted(names, key=lambda n: n.startswith("oracle"))
-        for scenario, plant in scenarios.items():
-            guesses = {}
-            run_freqs = freqs if scenario == "nominal" else tuple(
-                f for f in (float(x) for x in args.mismatch_freqs.split(",")) if f in freqs)
-            for name in names:
-                if (name.startswith("oracle") and scenario != "nominal"
-                        and not args.mismatch_oracle):
+    with executor:
+        for preset_name in presets:
+            nominal = preset(preset_name)
+            gains = tuned_gains(args.gains_dir, preset_name)
+            names = args.controllers.split(",")
+            names += [g for g in gains if g.removesuffix("_tuned") in names]
+            # Every controller runs before the oracles, whose initial guess is the best run
+            # (lowest RMSE) of the same scenario and frequency (run_benchmark's second stage).
+            names = sorted(names, key=lambda n: n in ORACLE_LABELS)
+            for scenario, plant in scenarios(nominal, mismatch, structural,
+                                             args.expansion).items():
+                run_freqs = (freqs if scenario == "nominal" else
+                             structural_freqs if plant.factory is not None else mismatch_freqs)
+                controllers = tuple(n for n in names if scenario == "nominal"
+                                    or args.mismatch_oracle or n not in ORACLE_LABELS)
+                if not run_freqs or not controllers:
                     continue
-                for freq in run_freqs:
-                    row, run = run_one(name, nominal, plant, limits, gains, freq,
-                                       guesses.get(freq, (None, None))[1])
-                    best = guesses.get(freq)
-                    if not name.startswith("oracle") and (best is None
-                                                          or row["rmse_mm"] < best[0]):
-                        guesses[freq] = (row["rmse_mm"], run.voltage)
-                    row = {"preset": preset_name, "scenario": scenario, **row}
+                settings = BenchSettings(controllers=controllers, freqs=run_freqs,
+                                         duration=args.duration)
+                result = run_benchmark(settings, nominal, nominal, gains, progress=None,
+                                       plants=[plant], executor=executor,
+                                       checkpoint=checkpoint, resume=resume,
+                                       keep_runs=False, show_progress=not args.quiet,
+                                       workers=workers, kinds=KINDS, options=OPTIONS)
+                resume = True  # later scenarios append to the same checkpoint
+                for row in result.rows:
+                    row = _legacy_fields({"preset": preset_name, "scenario": scenario,
+                                          **row.to_dict()})
                     rows.append(row)
                     t = row["solve_time_ms"]
-                    print(f"{preset_name:>15s} {scenario:>13s} {name:>14s} {freq:6g} Hz  RMSE "
-                          f"{row['rmse_mm']:7.3f} mm  max T {row['max_temperature_C']:6.1f} °C  "
-                          f"step {t['median']:.3f}/{t['p99']:.3f} ms  failures "
-                          f"{row['failures']}", flush=True)
+                    if not args.quiet:
+                        print(f"{preset_name:>15s} {scenario:>13s} {row['controller']:>14s} "
+                              f"{row['freq_hz']:6g} Hz  RMSE {row['rmse_mm']:7.3f} mm  max T "
+                              f"{row['max_temperature_C']:6.1f} °C  step "
+                              f"{_fmt(t['median'], '.3f')}/{_fmt(t['p99'], '.3f')} ms  "
+                              f"failures {row['failures']}", flush=True)
     record = {"settings": {"freqs": list(freqs), "presets": presets, "sample_time": 0.01,
-                           "vmax": 10.0, "tmax": 90.0, "mismatch": mismatch,
-                           "mismatch_freqs": args.mismatch_freqs},
+                           "vmax": 10.0, "tmax": 90.0, "duration": args.duration,
+                           "mismatch": mismatch, "mismatch_freqs": args.mismatch_freqs,
+                           "structural": structural, "structural_freqs": list(structural_freqs),
+                           "expansion_per_K": args.expansion, "workers": workers,
+                           "scheduler": args.scheduler},
               "machine": machine_info(), "rows": rows}
     write(record, out_dir)
     nmpc = [r for r in rows if r["controller"] == "nmpc"]
@@ -256,7 +308,8 @@ def main(argv=None):
         median = np.median([r["solve_time_ms"]["median"] for r in nmpc])
         worst = max(r["solve_time_ms"]["p99"] for r in nmpc)
         print(f"NMPC step median over runs {median:.3f} ms, worst p99 {worst:.3f} ms")
-    print(f"wrote {out_dir}/full_benchmark.json, .md and rmse_vs_frequency_*.png")
+    print(f"wrote {out_dir}/full_benchmark.json, .md and rmse_vs_frequency_*.png "
+          f"(runs in {checkpoint})")
     return 0
 
 

@@ -306,18 +306,21 @@ def _gains_for(name: str, gains: dict | None):
     return gains.get(name, gains.get(name.removesuffix("_selfsensing")))
 
 
-def _tasks(settings, plants, model_params, gains, keep_runs, guesses=None):
+def _tasks(settings, plants, model_params, gains, keep_runs, kinds, options, guesses=None):
     """The tasks of one stage: the others (guesses None) or the oracles (with guesses)."""
     oracle_stage = guesses is not None
-    need_voltage = any(c in ORACLES for c in settings.controllers)
+    need_voltage = any(kinds.get(c, c) in ORACLES for c in settings.controllers)
     tasks = []
     for name in settings.controllers:
-        if (name in ORACLES) != oracle_stage:
+        kind = kinds.get(name, name)
+        if (kind in ORACLES) != oracle_stage:
             continue
+        extra = tuple(sorted((options or {}).get(name, {}).items()))
         for plant in plants:
             for freq in settings.freqs:
                 controller_gains = _gains_for(name, gains)
-                key = task_key(name, freq, plant, (settings, model_params, controller_gains))
+                key = task_key(name, freq, plant, (settings, model_params, controller_gains,
+                                                   kind, extra))
                 guess = guesses.get((plant.name, float(freq))) if oracle_stage else None
                 tasks.append(BenchTask(
                     key=key, controller=name, freq_hz=float(freq), plant=plant,
@@ -325,7 +328,8 @@ def _tasks(settings, plants, model_params, gains, keep_runs, guesses=None):
                     seed=task_seed(key), keep_run=keep_runs,
                     keep_voltage=need_voltage and not oracle_stage,
                     guess_voltage=None if guess is None else tuple(guess[2]),
-                    guess_controller=None if guess is None else guess[1]))
+                    guess_controller=None if guess is None else guess[1],
+                    kind=None if kind == name else kind, options=extra))
     return tasks
 
 
@@ -359,7 +363,8 @@ def run_benchmark(settings: BenchSettings, plant_params: Parameters,
                   progress=print, *, plant=None, plants=None, executor=None,
                   checkpoint=None, resume: bool = False, keep_runs: bool = True,
                   show_progress: bool = False, plant_label: dict | None = None,
-                  workers: int | None = None) -> BenchResult:
+                  workers: int | None = None, kinds: dict | None = None,
+                  options: dict | None = None) -> BenchResult:
     """Run every controller at every frequency on every plant.
 
     Parameters
@@ -400,6 +405,13 @@ def run_benchmark(settings: BenchSettings, plant_params: Parameters,
         What to record as BENCH.json ``settings.plant``.
     workers : int, optional
         Worker processes of ``executor`` (recorded; default: :func:`executor_workers`).
+    kinds : dict of str to str, optional
+        Controller labels of ``settings.controllers`` that are not registry names,
+        mapped to theirs (``{"cascade_tuned": "cascade", "oracle_window": "oracle"}``);
+        ``gains`` are looked up by label.
+    options : dict of str to dict, optional
+        Extra keyword arguments of a label's factory (``{"oracle_window":
+        {"lead_weight": 0.0}}``).
 
     Returns
     -------
@@ -428,11 +440,12 @@ def run_benchmark(settings: BenchSettings, plant_params: Parameters,
             check_voltage(p.params, settings.vmax, "vmax")
     settings = replace(settings, freqs=tuple(float(f) for f in settings.freqs))
     executor = executor or SerialExecutor()
-    first = _tasks(settings, plants, model_params, gains, keep_runs)
+    kinds = kinds or {}
+    first = _tasks(settings, plants, model_params, gains, keep_runs, kinds, options)
     results = _run_stage(first, executor, checkpoint, resume, show_progress)
     tasks = list(first)
-    if any(c in ORACLES for c in settings.controllers):
-        second = _tasks(settings, plants, model_params, gains, keep_runs,
+    if any(kinds.get(c, c) in ORACLES for c in settings.controllers):
+        second = _tasks(settings, plants, model_params, gains, keep_runs, kinds, options,
                         guesses=_best_runs(first, results))
         # The oracles' records are appended to the same checkpoint: resume keeps stage 1.
         results += _run_stage(second, executor, checkpoint, True, show_progress)

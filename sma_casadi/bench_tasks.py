@@ -237,6 +237,11 @@ class BenchTask:
         An oracle's initial guess.
     guess_controller : str, optional
         Whose run the guess is.
+    kind : str, optional
+        The registry name (:data:`CONTROLLERS`) when ``controller`` is a label of
+        its own (``cascade_tuned``, ``oracle_window``); default ``controller``.
+    options : tuple of (str, object)
+        Extra keyword arguments of the factory (e.g. ``(("lead_weight", 0.0),)``).
     """
 
     key: str
@@ -251,6 +256,13 @@ class BenchTask:
     keep_voltage: bool = False
     guess_voltage: tuple | None = None
     guess_controller: str | None = None
+    kind: str | None = None
+    options: tuple = ()
+
+    @property
+    def registered(self) -> str:
+        """The registry name of the controller (``kind`` or ``controller``)."""
+        return self.kind or self.controller
 
 
 def task_key(controller: str, freq_hz: float, plant: BenchPlant, digest_of) -> str:
@@ -357,14 +369,15 @@ def _limits(task: BenchTask) -> ControllerLimits:
 
 
 def _build(task: BenchTask, limits: ControllerLimits):
-    if task.controller in ORACLES:
+    context = dict(task.options)
+    if task.registered in ORACLES:
         # The oracle knows the true plant when it is the project's model.
         known = task.plant.params if task.plant.params is not None else task.model_params
-        context = {"guess_voltage": (None if task.guess_voltage is None
-                                     else np.asarray(task.guess_voltage, dtype=float)),
-                   "reference": Sine(task.freq_hz)}
-        return make_controller(task.controller, known, limits, task.gains, **context)
-    return make_controller(task.controller, task.model_params, limits, task.gains)
+        context.update(guess_voltage=(None if task.guess_voltage is None
+                                      else np.asarray(task.guess_voltage, dtype=float)),
+                       reference=Sine(task.freq_hz))
+        return make_controller(task.registered, known, limits, task.gains, **context)
+    return make_controller(task.registered, task.model_params, limits, task.gains, **context)
 
 
 def _run(task: BenchTask, controller) -> ClosedLoopResult:
@@ -390,6 +403,9 @@ def _oracle_fields(task: BenchTask, controller, rmse: float) -> dict:
     if task.plant.params is None:
         fields["note"] = ("the oracle optimised the controllers' model, not the plug-in "
                           "plant: no bound")
+    elif task.plant.factory is not None:
+        fields["note"] = ("the oracle optimised the plant's model parameters without the "
+                          "plant's wrappers (delay, expansion, ...): no bound")
     elif not solution.improved:
         fields["note"] = f"Ipopt did not improve on the {task.guess_controller or 'guess'} run"
     return fields
@@ -433,7 +449,7 @@ def run_bench_task(task: BenchTask) -> dict:
                    build_time_s=build, cold_solve_ms=float(times[0]) * 1e3).to_dict()
     if task.plant.index is not None:
         row["plant"] = task.plant.index
-    if task.controller in ORACLES:
+    if task.registered in ORACLES:
         row.update(_oracle_fields(task, controller, m.rmse_mm))
     result = {"row": row}
     if task.keep_run:

@@ -158,7 +158,7 @@ class OracleController:
 
 
 def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits, gains=None,
-                  guess_voltage=None, reference=None):
+                  guess_voltage=None, reference=None, lead_weight=None):
     """Bench registry entry (``oracle``): see :class:`OracleController`.
 
     Parameters
@@ -175,6 +175,14 @@ def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits,
         and plant (default: the SIMC cascade's run).
     reference : Sine, optional
         The run's reference (default: recognised from the run's samples).
+    lead_weight : float, optional
+        :func:`settings_for_period`'s (0: the full benchmark's ``oracle_window``);
+        needs ``reference``. Default: its default.
     """
-    return OracleController(model_params, limits, reference=reference,
+    settings = None
+    if lead_weight is not None:
+        if reference is None:
+            raise InputError("oracle: lead_weight needs the run's reference")
+        settings = settings_for_period(reference.period, model_params, lead_weight)
+    return OracleController(model_params, limits, settings=settings, reference=reference,
                             guess_voltage=guess_voltage, name=name)
