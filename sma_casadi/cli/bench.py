@@ -195,6 +195,18 @@ def _monte_carlo_outputs(outputs, args, plot_dir):
             outputs.file(out.with_name(f"{stem}_montecarlo.png"), "--out"))
 
 
+def _stop_workers(executor) -> None:
+    """On an error or a signal, end this command's pool now instead of waiting for the
+    tasks in flight (their runs are lost; the checkpoint keeps the finished ones)."""
+    import concurrent.futures
+    import multiprocessing
+
+    if isinstance(executor, concurrent.futures.ProcessPoolExecutor):
+        executor.shutdown(wait=False, cancel_futures=True)
+        for child in multiprocessing.active_children():
+            child.terminate()
+
+
 def run(args) -> int:
     """Run ``bench``.
 
@@ -252,15 +264,20 @@ def run(args) -> int:
                        workers=args.jobs or os.cpu_count() or 1)
         try:
             with executor:
-                if spreads is not None:
-                    result = run_monte_carlo(settings, plant_params, spreads, args.monte_carlo,
-                                             args.seed, model_params=params, gains=gains,
-                                             **options)
-                    result.plant = label
-                else:
-                    result = run_benchmark(settings, plant_params, params, gains, plant=plant,
-                                           keep_runs=bool(trajectories or plot_dir),
-                                           plant_label=label, **options)
+                try:
+                    if spreads is not None:
+                        result = run_monte_carlo(settings, plant_params, spreads,
+                                                 args.monte_carlo, args.seed,
+                                                 model_params=params, gains=gains, **options)
+                        result.plant = label
+                    else:
+                        result = run_benchmark(settings, plant_params, params, gains,
+                                               plant=plant,
+                                               keep_runs=bool(trajectories or plot_dir),
+                                               plant_label=label, **options)
+                except BaseException:
+                    _stop_workers(executor)
+                    raise
         except InputError:
             if fresh and not named:  # a bad plant: nothing of this run is worth keeping
                 checkpoint.unlink(missing_ok=True)
