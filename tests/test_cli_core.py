@@ -203,3 +203,24 @@ def test_unwritable_outputs(tmp_path, capsys):
     assert_bad_input(capsys, [bench_out], "bench", "--controllers", "pid", "--freqs", "0.2",
                      "--duration", "1", "--out", bench_out, "--trajectories", blocker / "traj",
                      "--quiet", words="cannot write")
+
+
+def test_bench_help_shows_the_sweep_options(capsys):
+    with pytest.raises(SystemExit) as done:
+        main(["bench", "--help"])
+    assert done.value.code == 0
+    text = capsys.readouterr().out
+    for option in ("--plant", "--plant-params", "--monte-carlo", "--spread", "--seed",
+                   "--jobs", "--scheduler", "--checkpoint", "--resume", "--quiet"):
+        assert option in text, option
+    assert "--monte-carlo 100 --spread" in text          # an example in the epilog
+
+
+def test_bench_records_the_worker_count(tmp_path, capsys):
+    out = tmp_path / "B.json"
+    status, stdout, err = run_cli(capsys, "bench", "--controllers", "pid", "--freqs", "0.5",
+                                  "--duration", "2", "--out", out, "--quiet", "--jobs", "1")
+    assert status == 0, err
+    assert json.loads(out.read_text())["settings"]["workers"] == 1
+    assert "1 worker(s)" in stdout and "alone on its core" in stdout
+    assert not (tmp_path / "B.json.jsonl").exists()
