@@ -174,14 +174,20 @@ class BenchResult:
         return "\n".join(lines)
 
     def write_trajectories(self, directory) -> list:
-        """Write ``DIR/<controller>_<freq>.csv`` for every run.
+        """Write ``DIR/<controller>_<freq>.csv`` for every run
+        (``<controller>_<freq>_<plant>.csv`` when there are several plants).
 
         Parameters
         ----------
         directory : str or Path
         """
-        return [run.to_csv(Path(directory) / trajectory_filename(name, freq))
-                for (name, freq), run in self.runs.items()]
+        paths = []
+        for key, run in self.runs.items():
+            name = trajectory_filename(*key[:2])
+            if len(key) == 3:
+                name = f"{name[:-4]}_{key[2]}.csv"
+            paths.append(run.to_csv(Path(directory) / name))
+        return paths
 
     def plot(self, directory) -> list:
         """Per-frequency tracking figures and RMSE against frequency, as PNGs.
@@ -190,13 +196,13 @@ class BenchResult:
         ----------
         directory : str or Path
             Receives ``tracking_<freq>.png`` and ``rmse_vs_frequency.png``; a
-            Monte-Carlo result draws ``montecarlo.png`` instead
+            result with several plants draws ``montecarlo.png`` instead
             (:func:`sma_casadi.montecarlo.plot_summary`).
         """
         from .graphics import limit_line, new_figure, save_figure, series_styles
 
         directory = Path(directory)
-        if self.monte_carlo is not None:
+        if self.monte_carlo is not None or any("plant" in r.extra for r in self.rows):
             from .montecarlo import plot_summary
 
             path = directory / "montecarlo.png"
@@ -388,7 +394,8 @@ def run_benchmark(settings: BenchSettings, plant_params: Parameters,
         reported. It must pickle for a process pool.
     plants : sequence of BenchPlant or Parameters, optional
         Several plants (Monte-Carlo, scenarios); Parameters become
-        ``BenchPlant(str(k), params, index=k)``. Rows of indexed plants get ``plant``.
+        ``BenchPlant(str(k), params, index=k)``. With several plants each row gets
+        ``plant``: the plant's index, else its name.
     executor : concurrent.futures.Executor, optional
         :func:`sma_casadi.parallel.make_executor`'s; default serial, in this process.
     checkpoint : str or Path, optional
@@ -457,6 +464,8 @@ def run_benchmark(settings: BenchSettings, plant_params: Parameters,
     rows, runs = [], {}
     for task, result in done:
         row = BenchRow.from_dict(_finite(result["row"]))
+        if len(plants) > 1:
+            row.extra.setdefault("plant", task.plant.name)
         rows.append(row)
         if keep_runs and "run" in result:
             key = (task.controller, task.freq_hz)

@@ -252,3 +252,23 @@ def test_oracle_is_no_worse_than_the_nmpc(tmp_path, capsys):
     else:
         assert "did not improve" in oracle["note"]
         assert oracle["rmse_mm"] <= rows["nmpc"]["rmse_mm"] + 1e-9
+
+
+def test_several_named_plants_in_one_sweep(tmp_path):
+    from sma_casadi.bench import BenchPlant
+    from sma_casadi.plants import Delayed, compose, layer, model_plant
+
+    shifted = PARAMS.replace(h0=0.9 * PARAMS.h0)
+    plants = [BenchPlant("nominal", PARAMS),
+              BenchPlant("delayed", shifted, compose(model_plant(shifted),
+                                                     layer(Delayed, samples=1)))]
+    settings = BenchSettings(controllers=("cascade",), freqs=(0.5,), duration=2.0,
+                             timing_samples=20)
+    result = run_benchmark(settings, PARAMS, progress=None, plants=plants)
+    assert [r.to_dict()["plant"] for r in result.rows] == ["nominal", "delayed"]
+    assert result.rows[0].rmse_mm != result.rows[1].rmse_mm
+    names = sorted(p.name for p in result.write_trajectories(tmp_path))
+    assert names == ["cascade_0.5_delayed.csv", "cascade_0.5_nominal.csv"]
+    # The delayed plant's trajectory is what it reported: the position one sample late.
+    delayed = np.genfromtxt(tmp_path / "cascade_0.5_delayed.csv", delimiter=",", names=True)
+    assert delayed["position_mm"][0] == delayed["position_mm"][1]
