@@ -325,8 +325,10 @@ def _tasks(settings, plants, model_params, gains, keep_runs, kinds, options, gue
         for plant in plants:
             for freq in settings.freqs:
                 controller_gains = _gains_for(name, gains)
+                # What the record holds is part of the key too: a resume with
+                # --trajectories must not reuse records without the run's signals.
                 key = task_key(name, freq, plant, (settings, model_params, controller_gains,
-                                                   kind, extra))
+                                                   kind, extra, keep_runs, need_voltage))
                 guess = guesses.get((plant.name, float(freq))) if oracle_stage else None
                 tasks.append(BenchTask(
                     key=key, controller=name, freq_hz=float(freq), plant=plant,

@@ -392,7 +392,7 @@ def _run(task: BenchTask, controller) -> ClosedLoopResult:
     return run_closed_loop(controller, plant.params, Sine(task.freq_hz), loop)
 
 
-def _oracle_fields(task: BenchTask, controller, rmse: float) -> dict:
+def _oracle_fields(task: BenchTask, controller) -> dict:
     solution = getattr(controller, "solution", None)
     if solution is None:
         return {}
@@ -450,7 +450,7 @@ def run_bench_task(task: BenchTask) -> dict:
     if task.plant.index is not None:
         row["plant"] = task.plant.index
     if task.registered in ORACLES:
-        row.update(_oracle_fields(task, controller, m.rmse_mm))
+        row.update(_oracle_fields(task, controller))
     result = {"row": row}
     if task.keep_run:
         result["run"] = run_to_record(run)
