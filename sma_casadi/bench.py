@@ -327,8 +327,10 @@ def _tasks(settings, plants, model_params, gains, keep_runs, kinds, options, gue
                 controller_gains = _gains_for(name, gains)
                 # What the record holds is part of the key too: a resume with
                 # --trajectories must not reuse records without the run's signals.
-                key = task_key(name, freq, plant, (settings, model_params, controller_gains,
-                                                   kind, extra, keep_runs, need_voltage))
+                defines = (settings, model_params, controller_gains, kind, extra)
+                if keep_runs or need_voltage:
+                    defines += ((keep_runs, need_voltage),)
+                key = task_key(name, freq, plant, defines)
                 guess = guesses.get((plant.name, float(freq))) if oracle_stage else None
                 tasks.append(BenchTask(
                     key=key, controller=name, freq_hz=float(freq), plant=plant,
