@@ -50,8 +50,9 @@ def thermal_time_constant(params: Parameters) -> float:
     >>> 0.1 < thermal_time_constant(preset("paper")) < 2.0
     True
     """
-    loss = float(params.convection(params.ambient_temperature)) * params.surface_area
-    return params.heat_capacity / loss if loss > 0 else math.inf
+    if not float(params.convection(params.ambient_temperature)) * params.surface_area > 0:
+        return math.inf
+    return params.thermal_time_constant(params.ambient_temperature)
 
 
 def auto_max_step(params: Parameters, times, voltages) -> float:
