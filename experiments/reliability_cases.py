@@ -264,7 +264,11 @@ def run_case(case: Case, scratch: Path) -> dict:
     if non_finite:
         problems.append("non-finite output: " + ", ".join(non_finite))
     if case.expect != 0 and proc.returncode != 0:
-        new = [k for k in after if k not in before and not k.startswith("sma_casadi_jit_")]
+        # bench's JSON-lines checkpoint (OUT.jsonl) is kept on an interruption on
+        # purpose, so that --resume can continue (docs/sweeps.md): not an output.
+        interrupted = proc.returncode in (129, 130, 143)
+        new = [k for k in after if k not in before and not k.startswith("sma_casadi_jit_")
+               and not (interrupted and k.endswith(".json.jsonl"))]
         if new:
             problems.append("new files on failure: " + ", ".join(new))
     if case.words and case.words not in err:

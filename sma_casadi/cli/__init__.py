@@ -16,6 +16,7 @@ file is changed.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 import warnings
 
@@ -23,7 +24,8 @@ from ..errors import InputError
 from . import signals
 from .options import Parser, add_parameter_options, parameters_from_args
 
-__all__ = ["main", "build_parser", "COMMANDS", "add_parameter_options", "parameters_from_args"]
+__all__ = ["main", "console_main", "build_parser", "COMMANDS", "add_parameter_options",
+           "parameters_from_args"]
 
 #: subcommand -> (module, one-line help)
 COMMANDS = {
@@ -145,5 +147,29 @@ def main(argv=None) -> int:
         warnings.formatwarning = original_format
 
 
+def console_main() -> int:
+    """The console script: :func:`main`, and after an interruption nothing more on stderr.
+
+    After Ctrl-C or SIGTERM the outputs are already rolled back and the one line
+    (``interrupted`` / ``terminated``) printed; what remains is the interpreter's
+    shutdown, where the threads of a killed worker pool (``--jobs``) may still print
+    a traceback of a write to a closed pipe. The standard streams are flushed and
+    then pointed at the null device, so that noise cannot follow the one line.
+
+    Returns
+    -------
+    int
+        :func:`main`'s exit status.
+    """
+    status = main()
+    if status in (130, 129, 143):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+    return status
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console_main())
