@@ -73,6 +73,27 @@ def test_an_alias_through_a_link_is_refused(tmp_path, capsys, log):
     assert_refused(capsys, "simulate", "--input", log, "--out", link, words="is also an input")
 
 
+PLUGIN = """from sma_casadi import preset
+from sma_casadi.plants import ModelPlant
+
+
+def make(sample_time):
+    return ModelPlant(preset("paper"), sample_time)
+"""
+
+
+@pytest.mark.parametrize("option", ["--out", "--checkpoint"])
+def test_bench_never_writes_onto_its_plant_plugin(tmp_path, capsys, option):
+    plugin = tmp_path / "plant.py"
+    plugin.write_text(PLUGIN)
+    out = tmp_path / "b.json"
+    argv = ["bench", "--controllers", "pid", "--freqs", "0.5", "--duration", "2",
+            "--plant", f"{plugin}:make", "--jobs", "1"]
+    argv += ["--out", plugin] if option == "--out" else ["--out", out, "--checkpoint", plugin]
+    assert_refused(capsys, *argv, words="is also an input (--plant")
+    assert plugin.read_text() == PLUGIN and not out.exists()
+
+
 def test_two_outputs_on_one_path_are_refused(tmp_path, capsys):
     out = tmp_path / "x"
     out.write_text(OLD)

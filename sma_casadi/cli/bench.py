@@ -236,9 +236,12 @@ def run(args) -> int:
     spreads = parse_spread(args.spread) if args.monte_carlo is not None else None
     _check_runs(args, controllers, freqs, args.monte_carlo or 1)
     checkpoint, named = _checkpoint(args)
+    from ..plants import plant_source_file
+
     inputs = {"--gains": args.gains, "--params": args.params,
-              "--plant-params": args.plant_params}
+              "--plant-params": args.plant_params, "--plant": plant_source_file(args.plant)}
     with Outputs(inputs) as outputs:
+        outputs.check_not_input(checkpoint, "--checkpoint")
         gains = _gains(args, controllers)
         plant_params, plant, label = _plant(args, params, controllers)
         if spreads is not None:

@@ -157,13 +157,40 @@ class Outputs:
 
     # ------------------------------------------------------------------ registration
 
-    def _check_target(self, target: Path, option: str, directory: bool) -> Path:
+    def check_not_input(self, target, option: str) -> Path:
+        """Refuse a path that is one of the inputs (same resolved path or same inode).
+
+        Used for every registered output, and by a command for a file it writes outside
+        the transaction (``bench``'s checkpoint).
+
+        Parameters
+        ----------
+        target : path-like
+            The path the command will write.
+        option : str
+            The option naming it (for the message).
+
+        Returns
+        -------
+        Path
+            The resolved path.
+
+        Raises
+        ------
+        OutputError
+            One line naming both options.
+        """
         resolved = Path(os.path.realpath(target))
         identity = _identity(resolved)
         for in_option, given, in_resolved, in_identity in self._input_ids:
             if resolved == in_resolved or (identity is not None and identity == in_identity):
                 raise OutputError(f"{option} {target}: is also an input ({in_option} {given});"
                                   " choose another output path")
+        return resolved
+
+    def _check_target(self, target: Path, option: str, directory: bool) -> Path:
+        resolved = self.check_not_input(target, option)
+        identity = _identity(resolved)
         for other in self._outputs:
             same = (resolved == other.target
                     or (identity is not None and identity == _identity(other.target)))

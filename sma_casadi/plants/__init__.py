@@ -21,7 +21,7 @@ run
 """
 
 from .base import MEASUREMENT_KEYS, CheckedPlant, Plant, PlantError, PlantFactory
-from .loader import PluginFactory, load_plant
+from .loader import PluginFactory, load_plant, plant_source_file
 from .run import run_with_plant
 from .simulated import SWITCHES, ModelPlant, model_plant
 from .wrappers import Delayed, Noisy, Quantised, ThermalExpansion, compose, layer
@@ -29,4 +29,4 @@ from .wrappers import Delayed, Noisy, Quantised, ThermalExpansion, compose, laye
 __all__ = ["MEASUREMENT_KEYS", "Plant", "PlantFactory", "PlantError", "CheckedPlant",
            "ModelPlant", "model_plant", "SWITCHES", "Delayed", "Noisy", "Quantised",
            "ThermalExpansion", "compose", "layer", "load_plant", "PluginFactory",
-           "run_with_plant"]
+           "run_with_plant", "plant_source_file"]

@@ -10,7 +10,7 @@ from pathlib import Path
 from ..errors import InputError
 from .base import CheckedPlant, PlantError
 
-__all__ = ["load_plant", "PluginFactory"]
+__all__ = ["load_plant", "PluginFactory", "plant_source_file"]
 
 
 def _split(spec: str) -> tuple[str, str]:
@@ -20,6 +20,25 @@ def _split(spec: str) -> tuple[str, str]:
     if not source or not attribute.isidentifier():
         raise InputError(f"plant {spec!r}: expected FILE.py:FACTORY or package.module:FACTORY")
     return source, attribute
+
+
+def plant_source_file(spec) -> Path | None:
+    """The plug-in file of a ``FILE.py:FACTORY`` spec (None for ``package.module:FACTORY``
+    or no spec): an input of the command, which no output may overwrite.
+
+    Parameters
+    ----------
+    spec : str or None
+        The ``--plant`` value.
+
+    Returns
+    -------
+    Path or None
+    """
+    if not spec:
+        return None
+    source, _ = _split(spec)
+    return Path(source) if source.endswith(".py") else None
 
 
 def _one_line(err: BaseException) -> str:
