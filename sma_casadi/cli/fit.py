@@ -11,6 +11,7 @@ from .options import (
     add_iteration_option,
     check_log,
     integer,
+    notice_ignored_columns,
     number,
     parameters_from_args,
     parse_assignments,
@@ -226,9 +227,7 @@ def run(args) -> int:
                                                   [lg.voltage for lg in logs + held_out])
         for log in logs + held_out:
             check_log(log, max_step)
-            if log.ignored_columns and not args.quiet:
-                print(f"notice: {log.path}: ignored column(s) {', '.join(log.ignored_columns)}",
-                      file=sys.stderr)
+            notice_ignored_columns(log, args.quiet)
         fit_names = {lg.name for lg in logs}
         result = fit(logs, estimate, base=base,
                      settings=replace(settings, initial_temperatures={

@@ -12,12 +12,17 @@ heated from cold); without either at the ambient, fully martensitic.
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 
 from ..errors import InputError
-from .options import MAX_VOLTAGE, check_log, check_work, number, parameters_from_args
+from .options import (
+    MAX_VOLTAGE,
+    check_log,
+    check_work,
+    notice_ignored_columns,
+    number,
+    parameters_from_args,
+)
 from .outputs import Outputs
 
 #: Packages imported when this subcommand is configured or run.
@@ -142,9 +147,7 @@ def _profile(args, max_step):
 
     if args.input:
         log = read_log(args.input, supply=args.supply)
-        if log.ignored_columns:
-            print(f"notice: {log.path}: ignored column(s) {', '.join(log.ignored_columns)}",
-                  file=sys.stderr)
+        notice_ignored_columns(log)
         check_log(log, max_step)
         return log.time, log.voltage, log
     if args.duration is None:
