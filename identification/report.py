@@ -53,6 +53,9 @@ class ResidualReport:
         ``{"n", "k", "log_likelihood", "aic", "bic"}``.
     warnings : list of str
         Structured-residual warnings (one line each).
+    residuals : ndarray or None
+        The unweighted residuals at the optimum these figures come from
+        (:meth:`FitProblem.raw_residuals`), kept so that nothing simulates the logs again.
     """
 
     diagnostics: list[SeriesDiagnostic]
@@ -61,6 +64,7 @@ class ResidualReport:
     experiment_rmse: list
     information_criteria: dict
     warnings: list = field(default_factory=list)
+    residuals: np.ndarray | None = None
 
     @property
     def structured(self) -> bool:
@@ -200,7 +204,7 @@ def residual_report(problem, u, sigma: dict, jacobian, estimated_sigma: int) -> 
     diag = np.diag(cov) if cov.shape == (p, p) else np.full(p, np.nan)
     std_u = np.sqrt(np.where(diag >= 0, diag, np.nan))
     robust = std_u[:n_z] * np.asarray(problem.scale)
-    return ResidualReport(diagnostics=diagnostics, robust_std=robust,
+    return ResidualReport(residuals=r, diagnostics=diagnostics, robust_std=robust,
                           robust_nuisance_std=std_u[n_z:],
                           experiment_rmse=experiment_rmse(problem, r),
                           information_criteria=information_criteria(problem, r, sigma,

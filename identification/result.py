@@ -132,7 +132,9 @@ class FitResult:
             self.std = dict(zip(self.estimate, uncertainty.std.tolist(), strict=True))
             self.at_bound = dict(zip(self.estimate, at_bound, strict=True))
             self.warnings = list(uncertainty.warnings)
-            self.rmse = problem.channel_rmse(problem.raw_residuals(self.u))
+            residuals = (report.residuals if report is not None and report.residuals is not None
+                         else problem.raw_residuals(self.u))
+            self.rmse = problem.channel_rmse(residuals)
             off_std = uncertainty.offset_std
             self.offsets = {}
             for k, ((name, channel), value) in enumerate(problem.offsets(self.u).items()):
@@ -326,9 +328,7 @@ class FitResult:
                                    for k, v in self.uncertainty.weak_direction.items()}},
             "experiments": [{"name": e.name, "samples": len(e.time),
                              "channels": list(e.measured),
-                             "initial_temperature_C": (e.initial_temperature
-                                                       if e.initial_temperature is not None
-                                                       else None)}
+                             "initial_temperature_C": e.initial_temperature}
                             for e in self.problem.experiments],
         }
         t0_used = self.problem.initial_temperature_report(self.u)
