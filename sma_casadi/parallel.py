@@ -22,7 +22,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import InputError
+from .errors import InputError, one_line
 
 __all__ = ["SerialExecutor", "make_executor", "run_tasks", "task_key", "worker_cache",
            "read_checkpoint", "TaskFailure", "TaskError", "SCHEDULER_ENV"]
@@ -225,11 +225,6 @@ class TaskError(RuntimeError):
                          f"{failures[0].error}")
 
 
-def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split())
-    return f"{type(err).__name__}: {text}" if text else type(err).__name__
-
-
 def _plain(value):
     if hasattr(value, "tolist"):  # numpy scalars and arrays
         return value.tolist()
@@ -430,7 +425,7 @@ def run_tasks(tasks: Iterable, fn: Callable, executor: cf.Executor | None = None
 
     def fail(index: int, err: BaseException) -> None:
         k = keys[index]
-        failures[k] = TaskFailure(k, _one_line(err), err)
+        failures[k] = TaskFailure(k, one_line(err), err)
         store.write({"key": k, "error": failures[k].error})
         bar.update(k, f"FAILED ({failures[k].error})")
 

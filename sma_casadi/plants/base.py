@@ -12,7 +12,7 @@ import math
 from collections.abc import Callable, Mapping
 from typing import Protocol, runtime_checkable
 
-from ..errors import InputError
+from ..errors import InputError, one_line
 
 __all__ = ["MEASUREMENT_KEYS", "Plant", "PlantFactory", "PlantError", "CheckedPlant",
            "check_plant_object"]
@@ -73,11 +73,6 @@ class PlantError(InputError):
     """A plant plug-in misbehaved (raised, non-finite value, missing key); one line."""
 
 
-def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split())
-    return f"{type(err).__name__}: {text}" if text else type(err).__name__
-
-
 def check_plant_object(plant, name: str):
     """Check that an object has callable ``reset`` and ``step`` methods.
 
@@ -135,7 +130,7 @@ class CheckedPlant:
             raise
         except Exception as err:
             raise PlantError(f"plant {self.name}: sample {self.sample}: {what} raised "
-                             f"{_one_line(err)}") from err
+                             f"{one_line(err)}") from err
         if not isinstance(measurement, Mapping):
             raise PlantError(f"plant {self.name}: sample {self.sample}: {what} returned a "
                              f"{type(measurement).__name__}, not a dict of measurements")

@@ -7,7 +7,7 @@ import importlib.util
 import sys
 from pathlib import Path
 
-from ..errors import InputError
+from ..errors import InputError, one_line
 from .base import CheckedPlant, PlantError
 
 __all__ = ["load_plant", "PluginFactory", "plant_source_file"]
@@ -41,10 +41,6 @@ def plant_source_file(spec) -> Path | None:
     return Path(source) if source.endswith(".py") else None
 
 
-def _one_line(err: BaseException) -> str:
-    return f"{type(err).__name__}: {' '.join(str(err).split())}"
-
-
 def _load_module(spec: str, source: str):
     if source.endswith(".py"):
         path = Path(source)
@@ -60,14 +56,14 @@ def _load_module(spec: str, source: str):
             module_spec.loader.exec_module(module)
         except Exception as err:
             del sys.modules[name]
-            raise InputError(f"plant {spec}: importing {source} raised {_one_line(err)}") from err
+            raise InputError(f"plant {spec}: importing {source} raised {one_line(err)}") from err
         return module
     try:
         return importlib.import_module(source)
     except ModuleNotFoundError as err:
         raise InputError(f"plant {spec}: no module {err.name or source}") from err
     except Exception as err:
-        raise InputError(f"plant {spec}: importing {source} raised {_one_line(err)}") from err
+        raise InputError(f"plant {spec}: importing {source} raised {one_line(err)}") from err
 
 
 def _resolve(spec: str):
@@ -132,7 +128,7 @@ class PluginFactory:
         try:
             plant = self._factory(sample_time)
         except Exception as err:
-            raise PlantError(f"plant {self.spec}: the factory raised {_one_line(err)}") from err
+            raise PlantError(f"plant {self.spec}: the factory raised {one_line(err)}") from err
         return CheckedPlant(plant, self.spec, self.required)
 
 
