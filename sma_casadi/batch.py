@@ -31,7 +31,6 @@ and plant.
 from __future__ import annotations
 
 import copy
-import math
 from dataclasses import dataclass, replace
 from functools import lru_cache
 
@@ -443,10 +442,10 @@ def _common_substeps(plants, settings: ClosedLoopSettings, vmax: float,
                      model: SMAModel) -> int | None:
     """The RK4 steps per sample every plant allows at vmax (the bench's rule for one
     plant, taken over the batch): ``settings.substeps`` unless a plant needs more."""
-    from .stepsize import check_voltage, substeps_for
+    from .stepsize import check_voltage, step_count, substeps_for
 
     max_step = model.settings.max_step
-    default = settings.substeps or max(1, math.ceil(settings.sample_time / max_step - 1e-9))
+    default = settings.substeps or step_count(settings.sample_time, max_step)
     needed = default
     for plant in plants:
         check_voltage(plant, vmax, "vmax")

@@ -37,7 +37,7 @@ from .model import ModelSettings
 from .parameters import Parameters
 from .plants import run_with_plant
 from .reference import Sine
-from .stepsize import substeps_for
+from .stepsize import step_count, substeps_for
 
 __all__ = ["CONTROLLERS", "ORACLES", "pid_factory", "make_controller", "step_time_stats",
            "BenchRow", "BenchPlant", "BenchTask", "run_bench_task", "run_to_record",
@@ -305,7 +305,7 @@ def _plant_substeps(plant_params: Parameters, settings) -> int | None:
     needs shorter steps (:func:`sma_casadi.stepsize.substeps_for`)."""
     max_step = ModelSettings().max_step
     needed = substeps_for(plant_params, settings.sample_time, max_step, settings.vmax)
-    default = max(1, math.ceil(settings.sample_time / max_step - 1e-9))
+    default = step_count(settings.sample_time, max_step)
     return None if needed <= default else needed
 
 

@@ -14,6 +14,7 @@ import casadi as ca
 
 from .hysteresis import major_curves, martensite_rate, stress_shift
 from .parameters import Parameters
+from .stepsize import step_count
 from .thermal import heat_loss
 
 __all__ = ["ModelSettings", "SMAModel", "OUTPUT_NAMES", "STATE_NAMES", "WIRE_TERMS"]
@@ -359,7 +360,7 @@ class SMAModel:
         -------
         casadi.Function
         """
-        n = substeps or max(1, math.ceil(sample_time / self.settings.max_step - 1e-9))
+        n = substeps or step_count(sample_time, self.settings.max_step)
         x = ca.SX.sym("x", self.n_states)
         v = ca.SX.sym("v")
         theta = ca.SX.sym("theta", self.n_parameters)

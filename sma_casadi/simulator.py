@@ -12,7 +12,7 @@ from .frames import DataFrameMixin
 from .limits import check_work
 from .model import OUTPUT_NAMES, ModelSettings, SMAModel
 from .parameters import Parameters
-from .stepsize import check_voltage, interval_steps
+from .stepsize import check_voltage, interval_steps, step_count
 
 __all__ = ["SimulationResult", "simulate", "step_profile", "parse_steps", "refine_grid"]
 
@@ -108,7 +108,7 @@ def refine_grid(time: np.ndarray, max_step: float):
     """
     dt = np.diff(np.asarray(time, dtype=float))
     with np.errstate(divide="ignore", over="ignore", invalid="ignore"):   # refused below
-        counts = np.maximum(1.0, np.ceil(dt / max_step - 1e-9))
+        counts = step_count(dt, max_step)
     check_work(float(counts.sum()), f"{dt.sum():.3g} s at RK4 steps down to "
                f"{np.min(max_step):.3g} s", "shorten the run, lower the voltage or check the "
                "wire's parameters")

@@ -30,7 +30,7 @@ from .limits import check_work
 from .parameters import Parameters
 
 __all__ = ["MAX_TEMPERATURE", "steady_temperature", "max_voltage", "check_voltage",
-           "step_bound", "substeps_for", "interval_steps"]
+           "step_bound", "step_count", "substeps_for", "interval_steps"]
 
 #: Hottest temperature the model is integrated to [°C]; NiTi melts at about 1310 °C.
 MAX_TEMPERATURE = 1300.0
@@ -183,6 +183,35 @@ def step_bound(params: Parameters, voltage: float, start_temperature: float | No
     return min(bounds)
 
 
+def step_count(length, max_step):
+    """RK4 steps of at most ``max_step`` over ``length``: ``max(1, ceil(length / max_step))``.
+
+    The one rule every integrator here uses (the model's discrete step, the plants,
+    the open-loop grid, the batch and bench defaults, the NMPC's transcription); a
+    1e-9 slack on the ratio keeps ``ceil(0.01 / 0.001)`` at 10 despite rounding.
+
+    Parameters
+    ----------
+    length : float or array_like
+        Interval length(s) [s].
+    max_step : float or array_like
+        Longest step [s] (one per interval, or one for all).
+
+    Returns
+    -------
+    int or ndarray
+        An int for a scalar length; a float array of counts otherwise (``inf`` where a
+        degenerate step would need unboundedly many, for the caller's work check).
+
+    Examples
+    --------
+    >>> step_count(0.01, 0.001), step_count(0.0, 0.001)
+    (10, 1)
+    """
+    counts = np.maximum(1.0, np.ceil(np.asarray(length, dtype=float) / max_step - 1e-9))
+    return int(counts) if counts.ndim == 0 else counts
+
+
 def substeps_for(params: Parameters, sample_time: float, max_step: float, voltage: float,
                  start_temperature: float | None = None) -> int:
     """RK4 steps per sample: ``ceil(sample_time / min(max_step, step_bound(...)))``.
@@ -217,7 +246,7 @@ def substeps_for(params: Parameters, sample_time: float, max_step: float, voltag
     check_work(steps, f"one {sample_time:g} s sample at the RK4 step the wire's rates allow "
                f"({step:.3g} s at {voltage:g} V)", "lower the voltage or check the wire's "
                "parameters (heat capacity, convection)")
-    return max(1, math.ceil(steps - 1e-9))
+    return step_count(sample_time, step)
 
 
 def interval_steps(params: Parameters, voltage, max_step: float,

@@ -12,12 +12,13 @@ a block shift and structure-exploiting solvers (``fatrop``) see the OCP structur
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
+
+from sma_casadi.stepsize import step_count
 
 __all__ = ["Discretisation", "Transcription", "MultipleShooting", "DirectCollocation"]
 
@@ -148,7 +149,7 @@ class MultipleShooting:
 
         flows = []
         for length in (float(t) for t in intervals):
-            steps = max(1, math.ceil(length / self.max_step - 1e-9))
+            steps = step_count(length, self.max_step)
             if self.max_substeps:
                 steps = min(steps, self.max_substeps)
             flows.append((integrator(steps), length))

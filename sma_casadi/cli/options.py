@@ -171,8 +171,9 @@ def integration_steps(time, max_step: float) -> float:
     -------
     float
     """
-    dt = np.diff(np.asarray(time, dtype=float))
-    return float(np.maximum(1.0, np.ceil(dt / max_step - 1e-9)).sum())
+    from ..stepsize import step_count
+
+    return float(step_count(np.diff(np.asarray(time, dtype=float)), max_step).sum())
 
 
 def check_log(log, max_step: float) -> None:

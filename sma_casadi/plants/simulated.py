@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import functools
-import math
 
 import casadi as ca
 import numpy as np
 
 from ..model import OUTPUT_NAMES, ModelSettings, SMAModel
 from ..parameters import Parameters
+from ..stepsize import step_count
 
 __all__ = ["ModelPlant", "model_plant", "SWITCHES"]
 
@@ -54,7 +54,7 @@ def _step_function(settings: ModelSettings | None, sample_time: float, substeps:
     model = _model(settings)
     if switch == "smooth":
         return model.discrete_step(sample_time, substeps)
-    n = substeps or max(1, math.ceil(sample_time / model.settings.max_step - 1e-9))
+    n = substeps or step_count(sample_time, model.settings.max_step)
     return _exact_step(model, sample_time, n)
 
 
