@@ -50,6 +50,7 @@ from .errors import InputError
 from .model import ModelSettings, SMAModel
 from .parameters import Parameters
 from .reference import Sine
+from .stepping import metrics_window, metrics_window_mask, noise_streams
 
 __all__ = ["KERNELS", "BatchOptions", "run_closed_loop_batch", "batch_metrics",
            "monte_carlo_rows", "batch_step_function"]
@@ -180,9 +181,8 @@ class _Batch:
         self.n = int(round(duration / ts))
         self.time = np.arange(self.n) * ts
         self.reference = np.asarray(reference(self.time), dtype=float)
-        self.window = min(reference.period, duration)
-        mask = self.time >= self.time[-1] + ts - self.window - 1e-9
-        self.window_start = int(np.argmax(mask))
+        self.window = metrics_window(reference, duration)
+        self.window_start = int(np.argmax(metrics_window_mask(self.time, ts, self.window)))
         self.theta = np.column_stack([p.to_vector() for p in self.plants])
         self.gains = np.repeat(np.asarray(controller.gain_vector, dtype=float)[:, None],
                                len(plants), axis=1)
@@ -191,12 +191,9 @@ class _Batch:
         self.z0 = np.column_stack([self._initial(j) for j in range(len(plants))])
 
     def _streams_of(self, seed):
-        """Two generators: position noise, and temperature noise drawn after all the
-        position noise (the order of ``run_closed_loop``'s draws)."""
-        position = np.random.default_rng(seed)
-        temperature = np.random.default_rng(seed)
-        temperature.normal(0.0, self.settings.noise.get("position_mm", 0.0), self.n)
-        return position, temperature
+        """Two generators, position and temperature noise, in ``run_closed_loop``'s order."""
+        streams = noise_streams(self.settings.noise, seed, self.n)
+        return streams["position_mm"], streams["temperature_C"]
 
     def _initial(self, j):
         x0 = list(self.settings.initial_state or self.model.initial_state(self.plants[j]))

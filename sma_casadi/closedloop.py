@@ -10,7 +10,6 @@ same plant step function.
 
 from __future__ import annotations
 
-import time as _time
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -24,6 +23,13 @@ from .frames import DataFrameMixin
 from .model import ModelSettings, SMAModel
 from .parameters import Parameters
 from .protocols import SteppedController, as_stepped_controller
+from .stepping import (
+    NOISE_CHANNELS,
+    metrics_window,
+    metrics_window_mask,
+    noise_streams,
+    step_controller,
+)
 
 __all__ = ["ClosedLoopSettings", "ClosedLoopResult", "Metrics", "run_closed_loop",
            "closed_loop_function", "TRAJECTORY_COLUMNS"]
@@ -131,7 +137,7 @@ class ClosedLoopResult(DataFrameMixin):
     def metrics(self) -> Metrics:
         """Tracking metrics (see :class:`Metrics`)."""
         sample_time = self.time[1] - self.time[0] if len(self.time) > 1 else self.metrics_window
-        window = self.time >= self.time[-1] + sample_time - self.metrics_window - 1e-9
+        window = metrics_window_mask(self.time, sample_time, self.metrics_window)
         error = self.error[window]
         power = self.voltage * self.current
         return Metrics(rmse_mm=float(np.sqrt(np.mean(error**2))),
@@ -281,9 +287,9 @@ def _run_chunked(step, z0, reference, noise, gains, theta):
 
 
 def _noise(settings: ClosedLoopSettings, n: int) -> dict[str, np.ndarray]:
-    rng = np.random.default_rng(settings.seed)
-    return {name: rng.normal(0.0, settings.noise.get(name, 0.0), n)
-            for name in ("position_mm", "temperature_C", "current_A")}
+    streams = noise_streams(settings.noise, settings.seed, n)
+    return {name: streams[name].normal(0.0, settings.noise.get(name, 0.0), n)
+            for name in NOISE_CHANNELS}
 
 
 def run_closed_loop(controller, params: Parameters, reference,
@@ -324,7 +330,7 @@ def run_closed_loop(controller, params: Parameters, reference,
     noise = _noise(settings, n)
     theta = params.to_vector()
     x0 = list(settings.initial_state or model.initial_state(params))
-    window = min(reference.period, duration)
+    window = metrics_window(reference, duration)
     controller = as_stepped_controller(controller)
     if isinstance(controller, SymbolicController):
         step = closed_loop_function(controller.step_function, ts, settings.substeps,
@@ -356,30 +362,22 @@ def _step_from_python(controller: SteppedController, model, params, reference, t
     ts = settings.sample_time
     theta = params.to_vector()
     plant = model.discrete_step(ts, settings.substeps)
-    preview = int(controller.preview_length)
     n = len(time)
     states = np.empty((2, n))
-    voltage = np.empty(n)
-    solve_times = np.empty(n)
-    x = np.asarray(x0, dtype=float)
-    previous_voltage = 0.0
-    controller.prepare(time, ref)
-    for k in range(n):
+    state = {"x": np.asarray(x0, dtype=float)}
+
+    def measure(k, x, voltage):
         states[:, k] = x
-        y = np.asarray(model.outputs(x, previous_voltage, theta)).ravel()
-        sample = {"position_mm": y[_POSITION] + noise["position_mm"][k],
-                  "temperature_C": y[_TEMPERATURE] + noise["temperature_C"][k],
-                  "current_A": y[3] + noise["current_A"][k], "voltage_V": previous_voltage}
-        if k == 0:
-            controller.reset(sample, time[0])
-        horizon = ref[k:k + preview]
-        if len(horizon) < preview:
-            horizon = np.asarray(reference(time[k] + ts * np.arange(preview)), dtype=float)
-        start = _time.perf_counter()
-        v = float(controller.step(time[k], sample, horizon))
-        solve_times[k] = _time.perf_counter() - start
-        voltage[k] = v
-        previous_voltage = v
-        x = np.asarray(plant(x, v, theta)).ravel()
+        y = np.asarray(model.outputs(x, voltage, theta)).ravel()
+        return {"position_mm": y[_POSITION] + noise["position_mm"][k],
+                "temperature_C": y[_TEMPERATURE] + noise["temperature_C"][k],
+                "current_A": y[3] + noise["current_A"][k]}
+
+    def advance(k, v):
+        state["x"] = np.asarray(plant(state["x"], v, theta)).ravel()
+        return measure(k + 1, state["x"], v) if k + 1 < n else {}
+
+    first = measure(0, state["x"], 0.0)
+    voltage, solve_times = step_controller(controller, time, ts, ref, reference, first, advance)
     inner = controller.inner_references
     return states, voltage, inner, solve_times, int(controller.failures)

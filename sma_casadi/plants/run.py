@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import time as _time
-
 import numpy as np
 
 from ..closedloop import ClosedLoopResult
 from ..errors import InputError
+from ..stepping import metrics_window, step_controller
 from .base import CheckedPlant
 
 __all__ = ["run_with_plant"]
@@ -79,28 +78,14 @@ def run_with_plant(controller, plant_factory, reference, sample_time: float,
     raw = plant_factory(sample_time)
     plant = raw if isinstance(raw, CheckedPlant) else CheckedPlant(
         raw, name or type(raw).__name__, required)
-    preview = int(getattr(controller, "preview_length", 1))
-    if hasattr(controller, "prepare"):
-        controller.prepare(time, ref)
     measured = [plant.reset()]
-    voltage = np.empty(n)
-    solve_times = np.empty(n)
-    previous_voltage = 0.0
-    for k in range(n):
-        sample = dict(measured[k], voltage_V=previous_voltage)
-        if k == 0:
-            controller.reset(sample, time[0])
-        horizon = ref[k:k + preview]
-        if len(horizon) < preview:
-            horizon = np.asarray(reference(time[k] + sample_time * np.arange(preview)),
-                                 dtype=float)
-        start = _time.perf_counter()
-        v = float(controller.step(time[k], sample, horizon))
-        solve_times[k] = _time.perf_counter() - start
-        v = min(max(v, 0.0), float(vmax))
-        voltage[k] = v
-        previous_voltage = v
+
+    def advance(k, v):
         measured.append(plant.step(v))
+        return measured[-1]
+
+    voltage, solve_times = step_controller(controller, time, sample_time, ref, reference,
+                                           measured[0], advance, clip=(0.0, float(vmax)))
     rows = measured[:n]
     inner = getattr(controller, "inner_references", None)
     inner = np.full(n, np.nan) if inner is None else np.asarray(inner, dtype=float)
@@ -110,5 +95,5 @@ def run_with_plant(controller, plant_factory, reference, sample_time: float,
                             martensite_fraction=np.full(n, np.nan),
                             current=_column(measured[1:], "current_A"),
                             inner_reference=inner, solve_times=solve_times,
-                            metrics_window=min(reference.period, duration),
+                            metrics_window=metrics_window(reference, duration),
                             failures=int(getattr(controller, "failures", 0)))
