@@ -7,7 +7,6 @@ autotuning and NMPC call these functions with symbolic sub-vectors of θ.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -16,6 +15,7 @@ from .hysteresis import major_curves, martensite_rate, stress_shift
 from .parameters import Parameters
 from .stepsize import step_count
 from .thermal import heat_loss
+from .wire import martensite_length, resistance
 
 __all__ = ["ModelSettings", "SMAModel", "OUTPUT_NAMES", "STATE_NAMES", "WIRE_TERMS"]
 
@@ -155,7 +155,7 @@ class SMAModel:
         casadi.SX or float
             l_M [m].
         """
-        return p["surface_area"] ** 2 / (4.0 * math.pi * p["volume"])
+        return martensite_length(p["surface_area"], p["volume"])
 
     @classmethod
     def position_mm(cls, x, p):
@@ -223,10 +223,8 @@ class SMAModel:
         casadi.SX or casadi.DM
         """
         p = self.unpack(theta)
-        xi = x[1]
-        resistivity = xi * p["rho_martensite"] + (1 - xi) * p["rho_austenite"]
-        length = self.wire_length(p) - p["stroke"] * (1 - xi)
-        return resistivity * length**2 / p["volume"]
+        return resistance(x[1], p["rho_martensite"], p["rho_austenite"], self.wire_length(p),
+                          p["stroke"], p["volume"])
 
     def holding_voltage_squared(self, temperature, xi, params: Parameters):
         """Squared voltage that holds the wire at a temperature in steady state, v² = loss·R.

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from .errors import InputError
 from .thermal import convection, heat_loss
+from .wire import martensite_length
 
 __all__ = [
     "Parameters",
@@ -122,7 +123,7 @@ class Parameters:
     @property
     def wire_length(self) -> float:
         """Martensite wire length l_M = A_s² / (4 π V) [m] (cylinder of that area and volume)."""
-        return self.surface_area**2 / (4.0 * math.pi * self.volume)
+        return martensite_length(self.surface_area, self.volume)
 
     @property
     def wire_diameter(self) -> float:

@@ -28,6 +28,7 @@ import numpy as np
 from .errors import InputError
 from .limits import check_work
 from .parameters import Parameters
+from .wire import resistance
 
 __all__ = ["MAX_TEMPERATURE", "steady_temperature", "max_voltage", "check_voltage",
            "step_bound", "step_count", "substeps_for", "interval_steps"]
@@ -39,14 +40,8 @@ MAX_TEMPERATURE = 1300.0
 def _min_resistance(params: Parameters) -> float:
     """Smallest resistance over ξ ∈ [0, 1] [Ω] (R is quadratic in ξ: ends suffice
     unless the vertex lies inside, checked on a fine grid)."""
-    length_m = params.wire_length
-    best = math.inf
-    for k in range(101):
-        xi = k / 100
-        rho = xi * params.rho_martensite + (1 - xi) * params.rho_austenite
-        length = length_m - params.stroke * (1 - xi)
-        best = min(best, rho * length**2 / params.volume)
-    return best
+    return min(resistance(k / 100, params.rho_martensite, params.rho_austenite,
+                          params.wire_length, params.stroke, params.volume) for k in range(101))
 
 
 def steady_temperature(params: Parameters, voltage: float) -> float:
