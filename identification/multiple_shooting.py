@@ -18,6 +18,7 @@ import math
 import casadi as ca
 import numpy as np
 
+from sma_casadi.data import finite_or_none
 from sma_casadi.model import OUTPUT_NAMES
 from sma_casadi.optim import gauss_newton_hessian
 
@@ -49,15 +50,9 @@ def _build(problem, segment: float, sigma: dict):
             if e.time[k] - e.time[cuts[-1]] >= segment - 1e-12 and k < n - 1:
                 cuts.append(k)
         cuts.append(n - 1)
-        slot = problem.t0_slots[i]
-        if slot is not None:
-            t0_sym = u[n_z + len(problem.offset_keys) + slot]
-            xa0 = fun["initial"](z, scale, base, t0_sym, 1.0)
-        else:
-            given = problem.t0_given[i]
-            t0 = given[0] if given is not None else e.initial_temperature
-            xa0 = fun["initial"](z, scale, base, 0.0 if t0 is None else t0,
-                                 0.0 if t0 is None else 1.0)
+        t0, _ = problem.initial_temperature_used(i, u)
+        xa0 = fun["initial"](z, scale, base, 0.0 if t0 is None else t0,
+                             0.0 if t0 is None else 1.0)
         x_start = xa0[:2]
         # node guesses from a simulation at the start values
         sim = problem.outputs(u_ref, i)
@@ -180,6 +175,6 @@ def solve_multiple_shooting(problem, settings) -> FitSolution:
     cost = cost if math.isfinite(cost) else math.nan
     return FitSolution(status, message, u, cost, total_iterations, sigma, jac_w, starts=1,
                        reached_best=1, start_costs=[cost],
-                       start_runs=[{"start": 1, "cost": cost if math.isfinite(cost) else None,
+                       start_runs=[{"start": 1, "cost": finite_or_none(cost),
                                     "iterations": total_iterations, "status": status,
                                     "message": message}])

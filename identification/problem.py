@@ -240,10 +240,51 @@ class FitProblem:
         float
             T0 [°C].
         """
-        if self.t0_given[index] is not None:
-            return self.t0_given[index][0]
-        t0 = self.experiments[index].initial_temperature
+        t0, _ = self.fixed_initial_temperature(index)
         return self.base.ambient_temperature if t0 is None else t0
+
+    def fixed_initial_temperature(self, index: int) -> tuple:
+        """T0 of an experiment when it is not estimated, and where it comes from.
+
+        The one order of the rule: given (option or the log's comment), else the
+        first measured temperature, else ``(None, "ambient")`` (the model's ambient,
+        estimated or not, is then T0).
+
+        Parameters
+        ----------
+        index : int
+            Experiment index.
+
+        Returns
+        -------
+        (float or None, str)
+            Source ``given``, ``comment``, ``first sample`` or ``ambient``.
+        """
+        if self.t0_given[index] is not None:
+            return self.t0_given[index]
+        t0 = self.experiments[index].initial_temperature
+        return (None, "ambient") if t0 is None else (t0, "first sample")
+
+    def initial_temperature_used(self, index: int, u=None) -> tuple:
+        """T0 of an experiment in the fit: its unknown when estimated, else the fixed rule.
+
+        Parameters
+        ----------
+        index : int
+            Experiment index.
+        u : ndarray or casadi.MX, optional
+            Unknowns (needed when this experiment's T0 is estimated; symbolic allowed).
+
+        Returns
+        -------
+        (float or casadi.MX or None, str)
+            Value (None: the model's ambient) and source (``estimated`` or as
+            :meth:`fixed_initial_temperature`).
+        """
+        slot = self.t0_slots[index]
+        if slot is None:
+            return self.fixed_initial_temperature(index)
+        return u[self.n_z + len(self.offset_keys) + slot], "estimated"
 
     def initial_start(self) -> np.ndarray:
         """Start values of the T0 unknowns (the first experiment's guess of each, in bounds).
@@ -299,17 +340,10 @@ class FitProblem:
         -------
         list of (float, str)
         """
-        first = self.n_z + len(self.offset_keys)
         out = []
-        for i, e in enumerate(self.experiments):
-            if self.t0_slots[i] is not None:
-                out.append((float(u[first + self.t0_slots[i]]), "estimated"))
-            elif self.t0_given[i] is not None:
-                out.append(self.t0_given[i])
-            elif e.initial_temperature is not None:
-                out.append((e.initial_temperature, "first sample"))
-            else:
-                out.append((float(self.base.ambient_temperature), "ambient"))
+        for i in range(len(self.experiments)):
+            t0, source = self.initial_temperature_used(i, u)
+            out.append((float(self.base.ambient_temperature if t0 is None else t0), source))
         return out
 
     def initial_state_warnings(self, u) -> list[str]:
@@ -428,12 +462,8 @@ class FitProblem:
         return (np.asarray(u[: self.n_z], float), self.scale, self.base_vector)
 
     def _initial(self, e: ExperimentData, z, scale, base, u=None):
-        index = self.experiments.index(e)
-        t0 = e.initial_temperature
-        if self.t0_given[index] is not None:
-            t0 = self.t0_given[index][0]
-        if self.t0_slots[index] is not None:
-            t0 = float(u[self.n_z + len(self.offset_keys) + self.t0_slots[index]])
+        t0, source = self.initial_temperature_used(self.experiments.index(e), u)
+        t0 = float(t0) if source == "estimated" else t0
         return np.asarray(self.functions["initial"](z, scale, base, 0.0 if t0 is None else t0,
                                                     0.0 if t0 is None else 1.0)).ravel()
 

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sma_casadi.data import finite_or_none
+
 from .inputs import FitInputError
 from .single_shooting import solve
 
@@ -46,9 +48,7 @@ class ProfileResult:
 
     def to_dict(self) -> dict:
         """JSON-ready dictionary."""
-        def num(x):
-            return float(x) if x is not None and math.isfinite(x) else None
-
+        num = finite_or_none
         return {"values": [float(v) for v in self.values],
                 "delta_chi2": [num(d) for d in self.delta_chi2],
                 "optimum": num(self.optimum), "std": num(self.std),

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sma_casadi.data import write_json
+from sma_casadi.data import finite_or_none, write_json
 from sma_casadi.frames import parameter_frame
 from sma_casadi.model import OUTPUT_NAMES
 from sma_casadi.parameters import Parameters, save_parameters
@@ -20,12 +20,7 @@ from .uncertainty import at_bound, fisher_uncertainty
 __all__ = ["FitResult", "CHANNEL_LABELS"]
 
 
-def _num(x):
-    """JSON-safe float: non-finite becomes ``None``."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
+_num = finite_or_none
 
 
 def _robust(entry: dict, source: dict) -> dict:

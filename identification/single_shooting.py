@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import math
 
+from sma_casadi.data import finite_or_none
+
 from .lm import SolverResult, levenberg_marquardt
 from .multistart import start_points
 from .noise import estimated_sigma, initial_sigma, weighted_residuals
@@ -77,7 +79,7 @@ def solve_single_shooting(problem, settings) -> FitSolution:
             settings.report(f"start {k + 1}/{len(starts)}")
         runs.append(solve(problem, u0, sigma0, settings, label=label))
     ok = [r for r in runs if r.status != "failed" and math.isfinite(r.cost)]
-    start_runs = [{"start": k + 1, "cost": r.cost if math.isfinite(r.cost) else None,
+    start_runs = [{"start": k + 1, "cost": finite_or_none(r.cost),
                    "iterations": int(r.iterations), "status": r.status, "message": r.message}
                   for k, r in enumerate(runs)]
     if not ok:
@@ -87,7 +89,7 @@ def solve_single_shooting(problem, settings) -> FitSolution:
     best = min(ok, key=lambda r: r.cost)
     tol = settings.start_tolerance * max(1.0, abs(best.cost))
     reached = sum(1 for r in ok if r.cost <= best.cost + tol)
-    start_costs = [r.cost if math.isfinite(r.cost) else None for r in runs]
+    start_costs = [finite_or_none(r.cost) for r in runs]
     sigma = sigma0
     result = best
     iterations = best.iterations

@@ -17,12 +17,11 @@ ambient.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from sma_casadi.data import load_logs
+from sma_casadi.data import finite_or_none, load_logs
 from sma_casadi.hysteresis import austenite_curve
 from sma_casadi.model import SMAModel
 from sma_casadi.simulator import simulate
@@ -100,7 +99,7 @@ class ValidationResult:
         for name, chans in self.rmse.items():
             out[name] = {}
             for c, v in chans.items():
-                entry = {"rmse": float(v) if math.isfinite(v) else None}
+                entry = {"rmse": finite_or_none(v)}
                 if c in self.offsets.get(name, {}):
                     entry["offset"] = self.offsets[name][c]
                     entry["offset_source"] = self.offset_source[name][c]

@@ -536,6 +536,28 @@ def write_json(path: str | Path, document) -> Path:
     return atomic_write_text(path, json.dumps(document, indent=2, allow_nan=False) + "\n")
 
 
+def finite_or_none(value) -> float | None:
+    """A number for a JSON document: ``float(value)``, or None when it is None, NaN or ±inf.
+
+    Parameters
+    ----------
+    value : float or None
+
+    Returns
+    -------
+    float or None
+
+    Examples
+    --------
+    >>> finite_or_none(2), finite_or_none(float("nan")), finite_or_none(None)
+    (2.0, None, None)
+    """
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
 def non_finite_key(document) -> str | None:
     """Where a JSON-like document holds NaN or ±infinity (``"rows[0].rmse_mm"``), or None.
 
