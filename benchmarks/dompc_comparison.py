@@ -7,7 +7,11 @@ Both controllers predict with the same wire model (:func:`sma_casadi.interop.to_
 for do-mpc; the NMPC's own prediction, with the same switch smoothing), over the same
 horizon of ``N`` uniform intervals of one sample time, transcribed by Radau collocation
 (degree 3, one element per interval), solved by Ipopt with MUMPS and warm-started from
-the previous solution at every sample. Each runs in closed loop on the plant
+the previous solution at every sample. A third run, ``nmpc_rti``, is the project's
+default NMPC (the real-time iteration: RK4 multiple shooting, one Gauss–Newton step and
+a ``daqp`` QP per sample) on the same horizon of N intervals of one sample time — the
+controller a user runs, which is what the ratio ``ratio_do_mpc_over_nmpc_rti`` compares
+with do-mpc's collocation + Ipopt. Each runs in closed loop on the plant
 (:func:`sma_casadi.closedloop.run_closed_loop`, 4 + 3 sin(2π f t) mm from the cold start)
 and the harness times every controller call (``time.perf_counter``); the first, cold
 call is reported apart. The JSON holds, for both, the step time median / p99 / max
@@ -33,6 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import time as _time
 import warnings
 
@@ -45,7 +50,7 @@ from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits
 from sma_casadi.data import atomic_write_text
 from sma_casadi.interop import to_dompc_model
-from sma_casadi.model import ModelSettings, SMAModel
+from sma_casadi.model import SMAModel
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
 
@@ -77,8 +82,7 @@ class DoMPCController:
         self.params, self.limits, self.settings = params, limits, settings
         self.stroke_mm = 1e3 * params.stroke
         start = _time.perf_counter()
-        model = to_dompc_model(params, SMAModel(ModelSettings(
-            switch_smoothing=settings.switch_smoothing)), setup=False)
+        model = to_dompc_model(params, SMAModel(settings.model), setup=False)
         model.set_variable("_tvp", "reference_mm")
         model.setup()
         mpc = do_mpc.controller.MPC(model)
@@ -215,9 +219,11 @@ def main(argv=None):
                             transcription=DirectCollocation(degree=3, scheme="radau"),
                             solver="ipopt", max_iter=IPOPT["max_iter"],
                             tolerance=IPOPT["tol"])
+    rti = NMPCSettings(horizon=args.horizon, interval=args.sample_time, grid="uniform")
     loop = ClosedLoopSettings(sample_time=args.sample_time, duration=args.duration)
     results = {}
     for name, build in [("nmpc", lambda: NMPCController(params, limits, settings)),
+                        ("nmpc_rti", lambda: NMPCController(params, limits, rti)),
                         ("do_mpc", lambda: DoMPCController(params, limits, settings))]:
         start = _time.perf_counter()
         controller = build()
@@ -228,19 +234,26 @@ def main(argv=None):
               f"{results[name]['solve_time_ms']['median']:.2f} ms, p99 "
               f"{results[name]['solve_time_ms']['p99']:.2f} ms, failures "
               f"{results[name]['failures']}")
-    ours, theirs = results["nmpc"], results["do_mpc"]
-    ratio = {"step_median": theirs["solve_time_ms"]["median"] / ours["solve_time_ms"]["median"],
-             "step_p99": theirs["solve_time_ms"]["p99"] / ours["solve_time_ms"]["p99"],
-             "rmse": theirs["rmse_mm"] / ours["rmse_mm"]}
-    print(f"do-mpc / nmpc: step median ×{ratio['step_median']:.2f}, p99 "
-          f"×{ratio['step_p99']:.2f}, RMSE ×{ratio['rmse']:.2f}")
+    theirs = results["do_mpc"]
+    ratios = {}
+    for ours_name in ("nmpc", "nmpc_rti"):
+        ours = results[ours_name]
+        ratios[ours_name] = {
+            "step_median": theirs["solve_time_ms"]["median"] / ours["solve_time_ms"]["median"],
+            "step_p99": theirs["solve_time_ms"]["p99"] / ours["solve_time_ms"]["p99"],
+            "rmse": theirs["rmse_mm"] / ours["rmse_mm"]}
+        print(f"do-mpc / {ours_name}: step median ×{ratios[ours_name]['step_median']:.2f}, "
+              f"p99 ×{ratios[ours_name]['step_p99']:.2f}, RMSE ×{ratios[ours_name]['rmse']:.2f}")
+    ratio = ratios["nmpc"]
     doc = {"benchmark": "dompc_comparison",
            "settings": {"preset": args.preset, "freq_hz": args.freq,
                         "duration_s": args.duration, "sample_time_s": args.sample_time,
                         "horizon": args.horizon, "grid": "uniform",
                         "transcription": "radau collocation, degree 3, 1 element/interval",
                         "ipopt": IPOPT},
-           "machine": machine_info(), **results, "ratio_do_mpc_over_nmpc": ratio}
+           "machine": {**machine_info(), "load_average": list(os.getloadavg())},
+           **results, "ratio_do_mpc_over_nmpc": ratio,
+           "ratio_do_mpc_over_nmpc_rti": ratios["nmpc_rti"]}
     atomic_write_text(args.out, json.dumps(doc, indent=2) + "\n")
     print(f"wrote {args.out}")
 

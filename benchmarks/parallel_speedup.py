@@ -75,14 +75,14 @@ def timed(tasks, executor, progress):
     return time.perf_counter() - start, rows
 
 
-def main():
+def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--tasks", type=int, default=12)
     parser.add_argument("--duration", type=float, default=60.0)
     parser.add_argument("--out", default="out/bench_parallel_speedup.json")
     parser.add_argument("--quiet", action="store_true")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     tasks = sweep_tasks(args.tasks, args.duration)
     load_before = os.getloadavg()
     serial_s, serial_rows = timed(tasks, SerialExecutor(), not args.quiet)

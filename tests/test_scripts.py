@@ -1,0 +1,46 @@
+"""The benchmark and experiment scripts still import and parse, and the do-mpc one runs.
+
+A script that only runs by hand rots silently when the package it drives changes
+(``benchmarks/dompc_comparison.py`` read an NMPC setting that had moved); these
+checks catch that without running the long measurements.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPTS = sorted([*ROOT.glob("benchmarks/*.py"), *ROOT.glob("experiments/*.py")])
+
+
+def _load(path: Path):
+    spec = importlib.util.spec_from_file_location(f"script_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("path", SCRIPTS, ids=[f"{p.parent.name}/{p.name}" for p in SCRIPTS])
+def test_script_imports_and_prints_its_help(path, capsys):
+    module = _load(path)
+    with pytest.raises(SystemExit) as exit_info:
+        module.main(["--help"])
+    assert exit_info.value.code == 0
+    assert "usage" in capsys.readouterr().out
+
+
+def test_dompc_comparison_runs_all_three_controllers(tmp_path):
+    pytest.importorskip("do_mpc")
+    module = _load(ROOT / "benchmarks" / "dompc_comparison.py")
+    out = tmp_path / "dompc.json"
+    module.main(["--duration", "0.2", "--horizon", "3", "--out", str(out)])
+    doc = json.loads(out.read_text())
+    for name in ("nmpc", "nmpc_rti", "do_mpc"):
+        assert doc[name]["solve_time_ms"]["median"] > 0
+    assert doc["ratio_do_mpc_over_nmpc_rti"]["step_median"] > 0
