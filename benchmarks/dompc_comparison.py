@@ -23,11 +23,7 @@ its own (DESIGN.md: position error, power-rate term, hysteresis guides, soft
 temperature limit, in u = (v/vmax)²); do-mpc the position error squared with the same
 weight, a small penalty on the voltage change, v in [0, vmax] and the same soft
 temperature limit. The RMSE says how well each problem tracks; the step time what
-each costs. Measured with the defaults (paper wire, 0.5 Hz, 6 s, Ts = 50 ms, N = 20,
-on a loaded machine): NMPC RMSE 0.038 mm, step median 26 ms, p99 159 ms; do-mpc
-0.74 mm, 168 ms, 350 ms, 54 of 120 solves at Ipopt's iteration limit: without the
-NMPC's hysteresis guides the position error is flat in the voltage wherever the
-wire is outside its transformation band, the case the guides exist for (docs/nmpc.md).
+each costs. Measured figures: docs/interop.md.
 do-mpc is an optional dependency of this benchmark only
 (``pip install sma-casadi[interop]``). Timings depend on the machine's load.
 """
