@@ -182,6 +182,39 @@ class SMAModel:
                 * cls.wire_length(p) * (x[0] - p["ambient_temperature"]))
 
     @classmethod
+    def martensite_from_position(cls, position_mm, temperature, p):
+        """Martensite fraction that a position reading means at a temperature [–].
+
+        The inverse of :meth:`position_mm` in ξ: ξ = 1 − (x + 1e3·α·l·(T − T_e)) /
+        (1e3·stroke), not clipped (a reading outside the stroke gives ξ outside
+        [0, 1]; callers clip). With α = 0 it is exactly 1 − x / (1e3·stroke).
+
+        Parameters
+        ----------
+        position_mm : float or casadi.SX
+            Position (contraction) [mm].
+        temperature : float or casadi.SX
+            T [°C] (matters only with ``thermal_expansion``).
+        p : dict
+            Named parameters, as :meth:`unpack` returns them.
+
+        Returns
+        -------
+        float or casadi.SX
+
+        Examples
+        --------
+        >>> from sma_casadi.parameters import preset
+        >>> p = SMAModel.unpack(preset("paper").replace(thermal_expansion=1e-5).to_vector())
+        >>> x = SMAModel.position_mm((70.0, 0.25), p)
+        >>> round(float(SMAModel.martensite_from_position(x, 70.0, p)), 12)
+        0.25
+        """
+        expansion = 1e3 * p["thermal_expansion"] * cls.wire_length(p) * (
+            temperature - p["ambient_temperature"])
+        return 1.0 - (position_mm + expansion) / (1e3 * p["stroke"])
+
+    @classmethod
     def stress_shift(cls, x, p):
         """Clausius–Clapeyron shift of μ± under the bias load, and its partial derivatives.
 

@@ -185,3 +185,20 @@ def test_selfsensing_cascade_tracks_close_to_sensor_cascade():
     # the result reports the true plant, not the estimate
     est = controller.estimates()
     assert not np.allclose(est.position, selfsensing.position)
+
+
+def test_estimated_position_includes_thermal_expansion():
+    wire = PARAMS.replace(thermal_expansion=1e-5)
+    voltage = np.r_[np.zeros(10), np.full(190, 6.0)]
+    truth = simulate(wire, np.arange(200) * DT, voltage)
+    ekf = ExtendedKalmanFilter(wire)
+    ekf.reset()
+    for k in range(len(voltage)):
+        ekf.predict(voltage[k], DT)
+        ekf.update(voltage[k], voltage[k] / truth.resistance[k])
+    p = SMAModel.unpack(wire.to_vector())
+    expected = float(SMAModel.position_mm([ekf.temperature, ekf.martensite_fraction], p))
+    assert ekf.position_mm == pytest.approx(expected, abs=1e-12)
+    without = 1e3 * wire.stroke * (1 - ekf.martensite_fraction)
+    assert abs(ekf.position_mm - without) > 0.05          # the expansion is in it (hot wire)
+    assert ekf.std["position_mm"] > 0

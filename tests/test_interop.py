@@ -19,7 +19,7 @@ from sma_casadi.estimator import estimate_signals
 from sma_casadi.frames import optional_import
 from sma_casadi.interop import linearize, log_from_dataframe, operating_point, to_control
 from sma_casadi.interop.python_control import BranchModel
-from sma_casadi.model import ModelSettings
+from sma_casadi.model import OUTPUT_NAMES, ModelSettings
 from sma_casadi.reference import Sine
 from sma_casadi.simulator import step_profile
 from sma_casadi.tuning_rules import default_controller
@@ -304,3 +304,21 @@ def test_dompc_simulator_matches_simulate():
     # this profile, 7e-6 mm the worst over 4.5–24 V steps; a wrong term shows at > 1e-2 mm.
     assert np.max(np.abs(position - sim.position)) < 1e-5
     assert np.max(np.abs(states[:, 0] - sim.temperature)) < 1e-4
+
+
+def test_operating_point_honours_thermal_expansion_and_the_load():
+    wire = PAPER.replace(thermal_expansion=1e-5, bias_force=2.0, clausius_clapeyron=1e-7)
+    state, voltage = operating_point(wire, 4.0, "heating")
+    plain, _ = operating_point(PAPER, 4.0, "heating")
+    model = SMAModel()
+    outputs = np.asarray(model.outputs(state, voltage, wire.to_vector())).ravel()
+    assert outputs[OUTPUT_NAMES.index("position_mm")] == pytest.approx(4.0, abs=1e-9)
+    x_next = model.discrete_step(0.02)(state, voltage, wire.to_vector())
+    assert abs(float(x_next[0]) - state[0]) < 1e-9            # still an equilibrium
+    stress_shift = wire.clausius_clapeyron * wire.wire_stress(4e-3)
+    assert state[0] - plain[0] == pytest.approx(stress_shift, rel=0.05)   # the load's shift
+    # the expanded hot wire must transform further to read the same contraction
+    expansion_mm = 1e3 * wire.thermal_expansion * wire.wire_length * (
+        state[0] - wire.ambient_temperature)
+    assert state[1] == pytest.approx(1 - (4.0 + expansion_mm) / (1e3 * wire.stroke), abs=1e-12)
+    assert state[1] < plain[1]

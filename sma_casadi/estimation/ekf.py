@@ -293,13 +293,22 @@ class ExtendedKalmanFilter:
 
     @property
     def position_mm(self) -> float:
-        """Estimated position (contraction) [mm]."""
-        return 1e3 * self.params.stroke * (1.0 - self.state[1])
+        """Estimated position (contraction) [mm] (:meth:`SMAModel.position_mm`, thermal
+        expansion included when the parameters have it)."""
+        return float(SMAModel.position_mm(self.state, SMAModel.unpack(self.params.to_vector())))
 
     @property
     def std(self) -> dict[str, float]:
-        """Standard deviations of temperature [°C], martensite fraction and position [mm]."""
+        """Standard deviations of temperature [°C], martensite fraction and position [mm].
+
+        The position's is propagated through the position's gradient in (T, ξ),
+        (−1e3·α·l, −1e3·stroke): with α = 0 it is 1e3·stroke·std(ξ).
+        """
         var = np.maximum(np.diag(self.covariance), 0.0)
         xi_std = math.sqrt(var[1])
+        p = self.params
+        gradient = np.array([-1e3 * p.thermal_expansion * p.wire_length, -1e3 * p.stroke])
+        position_var = float(gradient @ self.covariance @ gradient) if p.thermal_expansion \
+            else (1e3 * p.stroke * xi_std) ** 2
         return {"temperature_C": math.sqrt(var[0]), "martensite_fraction": xi_std,
-                "position_mm": 1e3 * self.params.stroke * xi_std}
+                "position_mm": math.sqrt(max(position_var, 0.0))}

@@ -133,17 +133,27 @@ def operating_point(params: Parameters, position_mm: float, branch: str = "heati
     Returns
     -------
     (state, voltage) : (list of float, float)
-        ``[T [°C], ξ]`` with ξ = 1 − position/stroke and T on the branch's
-        curve, and the voltage [V] whose heating balances the convective loss there.
+        ``[T [°C], ξ]`` with T on the branch's curve (shifted by the bias load's
+        Clausius–Clapeyron term when the parameters have one) and ξ the fraction the
+        position means at T (:meth:`SMAModel.martensite_from_position`: 1 −
+        position/stroke without thermal expansion), and the voltage [V] whose heating
+        balances the convective loss there.
     """
     _branch_weight(branch)
     model = model or SMAModel()
-    xi = 1.0 - position_mm / (1e3 * params.stroke)
-    if not 0.0 < xi < 1.0:
-        raise ValueError(f"position {position_mm} mm outside (0, {1e3 * params.stroke:g}) mm")
     mu, sigma = ((params.mu_plus, params.sigma_plus) if branch == "heating"
                  else (params.mu_minus, params.sigma_minus))
-    temperature = float(curve_temperature(xi, mu, sigma))
+    p = SMAModel.unpack(params.to_vector())
+    temperature = mu
+    for _ in range(100):  # a fixed point only with thermal expansion (ξ then depends on T)
+        xi = float(SMAModel.martensite_from_position(position_mm, temperature, p))
+        if not 0.0 < xi < 1.0:
+            raise ValueError(f"position {position_mm} mm outside (0, {1e3 * params.stroke:g}) mm"
+                             f" at {temperature:.4g} °C")
+        shift = float(SMAModel.stress_shift([temperature, xi], p)[0])
+        previous, temperature = temperature, float(curve_temperature(xi, mu + shift, sigma))
+        if abs(temperature - previous) <= 1e-12 * max(1.0, abs(temperature)):
+            break
     resistance = float(model.outputs([temperature, xi], 0.0, params.to_vector())[
         OUTPUT_NAMES.index("resistance_ohm")])
     loss = float(params.heat_loss(temperature))
