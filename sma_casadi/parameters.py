@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 from .errors import InputError
+from .hysteresis import austenite_curve
 from .thermal import convection, heat_loss
 from .wire import martensite_length
 
@@ -330,9 +331,8 @@ class Parameters:
 
     def _band_inversion(self, temperature: float) -> float:
         """ξ_C − ξ_H = h+(T) − h−(T) where positive (the band is inverted there), else 0."""
-        def h(mu, sigma):
-            return 0.5 * (1.0 + math.erf((temperature - mu) / (sigma * math.sqrt(2.0))))
-        return max(h(self.mu_plus, self.sigma_plus) - h(self.mu_minus, self.sigma_minus), 0.0)
+        return max(float(austenite_curve(temperature, self.mu_plus, self.sigma_plus))
+                   - float(austenite_curve(temperature, self.mu_minus, self.sigma_minus)), 0.0)
 
 
 def wire_geometry(diameter: float, length: float) -> dict[str, float]:
