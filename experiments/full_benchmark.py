@@ -297,7 +297,7 @@ def main(argv=None):
                               f"failures {row['failures']}", flush=True)
     record = {"settings": {"freqs": list(freqs), "presets": presets, "sample_time": 0.01,
                            "vmax": 10.0, "tmax": 90.0, "duration": args.duration,
-                           "mismatch": mismatch, "mismatch_freqs": args.mismatch_freqs,
+                           "mismatch": mismatch, "mismatch_freqs": list(mismatch_freqs),
                            "structural": structural, "structural_freqs": list(structural_freqs),
                            "expansion_per_K": args.expansion, "workers": workers,
                            "scheduler": args.scheduler},

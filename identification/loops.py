@@ -239,6 +239,8 @@ class LoopFitResult:
         Correlation matrix of the estimates.
     names : list of str
         Estimated names, in order.
+    warnings : list of str
+        One line per estimate the loops do not constrain (:func:`loop_warnings`).
     """
 
     status: str
@@ -251,6 +253,7 @@ class LoopFitResult:
     wall_time_s: float
     correlation: np.ndarray
     names: list
+    warnings: list = field(default_factory=list)
 
     def predicted(self, loop: QuasiStaticLoop, temperature=None, heating=None) -> np.ndarray:
         """The fitted signal of one loop at its points (or at given temperatures).
@@ -293,7 +296,8 @@ class LoopFitResult:
                 "correlation": {"names": list(self.names),
                                 "matrix": np.round(self.correlation, 12).tolist()},
                 "channels": {channel: {"rmse": rmse, "sigma": rmse}},
-                "kind": "quasi_static_loops", "loops": self.nuisance}
+                "kind": "quasi_static_loops", "loops": self.nuisance,
+                "warnings": list(self.warnings)}
 
     def summary(self) -> str:
         """A short text table of the estimates and each file's RMSE.
@@ -311,6 +315,7 @@ class LoopFitResult:
             stress = "" if extra["stress_MPa"] is None else f", {extra['stress_MPa']:g} MPa"
             lines.append(f"loop {name}{stress}: amplitude {extra['amplitude']:.4g}, "
                          f"rmse {extra['rmse']:.3g}")
+        lines.extend(f"warning: {w}" for w in self.warnings)
         return "\n".join(lines)
 
     def plot(self, path=None):
@@ -513,5 +518,55 @@ def fit_loops(loops, estimate, base: Parameters, max_iterations: int = 200,
         nuisance[loop.name]["rmse"] = float(np.sqrt(np.mean(error**2)))
         cost += 0.5 * float(error @ error)
     result.cost = cost
+    result.warnings = loop_warnings(estimates, loops, params.clausius_clapeyron)
     result.wall_time_s = _time.perf_counter() - started
     return result
+
+
+def loop_warnings(estimates: dict, loops, clausius_clapeyron: float = 0.0) -> list[str]:
+    """Estimates of a loop fit that the loops do not constrain.
+
+    A transformation temperature μ± outside the loops' temperature range (at every
+    loop's stress, μ± + dT/dσ·σ), or a temperature parameter (μ±, σ±) whose std
+    exceeds the range itself, means the
+    signal barely transforms over the points (a loop that never reaches the
+    band, or the wrong column): the number is the optimiser's, not the wire's.
+
+    Parameters
+    ----------
+    estimates : dict
+        ``{name: {"value", "std", ...}}`` as :attr:`LoopFitResult.parameters`.
+    loops : sequence of QuasiStaticLoop
+        The data.
+    clausius_clapeyron : float
+        dT/dσ [K/Pa] that shifts μ± at each loop's ``stress_mpa``.
+
+    Returns
+    -------
+    list of str
+
+    Examples
+    --------
+    >>> class Loop:
+    ...     temperature, stress_mpa = np.array([20.0, 60.0]), None
+    >>> (warning,) = loop_warnings({"mu_plus": {"value": 150.0, "std": 1.0}}, [Loop()])
+    >>> warning.split(":")[0]
+    "mu_plus = 150 °C lies outside the loops' temperatures 20–60 °C"
+    """
+    low = min(float(np.min(loop.temperature)) for loop in loops)
+    high = max(float(np.max(loop.temperature)) for loop in loops)
+    span = high - low
+    out = []
+    for name, entry in estimates.items():
+        if name not in LOOP_PARAMETERS[:4]:
+            continue
+        value, std = entry["value"], entry["std"]
+        shifted = [value + clausius_clapeyron * 1e6 * (loop.stress_mpa or 0.0) for loop in loops]
+        if name.startswith("mu_") and not any(low <= mu <= high for mu in shifted):
+            out.append(f"{name} = {value:.4g} °C lies outside the loops' temperatures "
+                       f"{low:.4g}–{high:.4g} °C: the loops do not constrain it "
+                       "(do they transform?)")
+        elif not (math.isfinite(std) and std <= span):
+            out.append(f"{name}: std {std:.3g} °C exceeds the loops' temperature span "
+                       f"{span:.4g} °C: the loops do not constrain it")
+    return out

@@ -56,6 +56,20 @@ def test_the_major_curves_are_recovered_from_one_loop(tmp_path):
         assert abs(entry["value"] - truth) <= 4 * entry["std"] + 1e-3 * truth, (name, entry)
         assert abs(entry["value"] - truth) < 0.01 * truth
     assert result.to_json()["channels"]["strain"]["rmse"] < 4e-5
+    assert result.warnings == [] and result.to_json()["warnings"] == []
+
+
+def test_a_loop_that_never_transforms_is_flagged(tmp_path):
+    path = tmp_path / "cold.csv"
+    temperature = np.concatenate([np.linspace(20, 45, 60), np.linspace(45, 20, 60)[1:]])
+    rng = np.random.default_rng(3)
+    strain = 0.001 + 2e-5 * rng.standard_normal(len(temperature))   # no transformation
+    path.write_text("temperature_C,strain\n" + "".join(
+        f"{t:.4f},{e:.8g}\n" for t, e in zip(temperature, strain, strict=True)))
+    result = fit_loops([read_loop(path)], list(TRUTH), preset("flexinol_381um"))
+    assert result.warnings, result.summary()
+    assert any("do not constrain" in w for w in result.warnings)
+    assert "warning:" in result.summary()
 
 
 def test_loops_at_several_stresses_give_the_clausius_clapeyron_coefficient(tmp_path):
