@@ -83,9 +83,12 @@ def test_spec_bakes_in_horizon_limits_and_node_layout(controller, code):
 def test_generated_source_calls_daqp_without_allocating_itself(code):
     source = code.files["casadi_source"].read_text()
     assert code.libraries == ("daqp",)
-    assert "#include <daqp/api.h>" in source and "setup_daqp(" in source
+    assert "#include <daqp/api.h>" in source and "daqp_solve(" in source
     assert "sqpmethod" not in source and "qrqp" not in source  # not the old variant
     assert not re.search(r"\b(malloc|calloc|realloc)\s*\(", source)
+    # daqp's setup into static arrays instead of its mallocs, and nothing freed
+    assert "flag = setup_daqp(" not in source and "free_daqp_workspace(" not in source
+    assert source.count("sma_nmpc_casadi_daqp_setup_static(&d->daqp") == 1
     # a daqp failure does not abort the step (Python's error_on_fail=False)
     assert source.count("rti_qp failures are not fatal") == 1
     rule = code.files["makefile_rule"].read_text()
@@ -154,9 +157,8 @@ def test_compiled_nmpc_matches_the_python_controller(run, code):
     np.testing.assert_allclose(compiled.voltage, voltages, rtol=0, atol=1e-6)
 
 
-@needs_compiler
-def test_daqp_frees_in_every_step_what_it_allocates(code, tmp_path):
-    """What allocates: daqp's setup_daqp, every step; all of it is freed before returning."""
+def _allocations_per_step(code, tmp_path, steps=20):
+    """(mallocs, frees, status) over ``steps`` NMPC steps after init, counted in C."""
     counter = tmp_path / "count.c"
     counter.write_text("""#include <stdio.h>
 #include <stdlib.h>
@@ -172,12 +174,12 @@ int main(void) {
     for (i = 0; i < SMA_NMPC_PREVIEW; ++i) r[i] = 5.0;
     sma_nmpc_init(&memory, y);
     counting = 1;
-    for (i = 0; i < 20; ++i) sma_nmpc_step(&memory, y, r);
+    for (i = 0; i < STEPS; ++i) { sma_nmpc_step(&memory, y, r); y[1] += 2.0; }
     counting = 0;
     printf("%ld %ld %d\\n", allocated, freed, memory.status);
     return 0;
 }
-""")
+""".replace("STEPS", str(steps)))
     includes, links = library_flags(code.libraries)
     executable = tmp_path / "count"
     built = subprocess.run([find_c_compiler(), "-O0", *includes, f"-I{code.directory}",
@@ -186,8 +188,27 @@ int main(void) {
                             "-Wl,--wrap=malloc,--wrap=free"], capture_output=True, text=True)
     if built.returncode != 0:
         pytest.skip(f"the linker has no --wrap: {built.stderr.strip()[:200]}")
-    allocated, freed, status = map(int, subprocess.run(
-        [str(executable)], capture_output=True, text=True, check=True).stdout.split())
+    return tuple(map(int, subprocess.run(
+        [str(executable)], capture_output=True, text=True, check=True).stdout.split()))
+
+
+@needs_compiler
+def test_nmpc_step_allocates_nothing(code, tmp_path):
+    """daqp's workspace is static (mpc.codegen.patch.static_daqp_workspace): no malloc."""
+    allocated, freed, status = _allocations_per_step(code, tmp_path)
+    assert status == 0
+    assert allocated == 0 and freed == 0
+
+
+@needs_compiler
+def test_unpatched_daqp_allocates_in_every_step(controller, tmp_path):
+    """Without the patch (CasADi's own call) daqp mallocs and frees in every step:
+    what the counter above would see."""
+    code = generate_c_code(nmpc_spec(controller.problem), tmp_path / "unpatched",
+                           CodegenSettings(static_qp_workspace=False))
+    source = code.files["casadi_source"].read_text()
+    assert "flag = setup_daqp(" in source and "daqp_setup_static" not in source
+    allocated, freed, status = _allocations_per_step(code, tmp_path)
     assert status == 0
     assert allocated > 0 and allocated % 20 == 0  # the same allocations every step
     assert freed == allocated
@@ -200,7 +221,7 @@ def test_cli_writes_nmpc_sources(tmp_path, capsys):
     names = {p.name for p in out.iterdir()}
     assert names == {"sma_nmpc.h", "sma_nmpc.c", "sma_nmpc_casadi.c", "sma_nmpc_casadi.h"}
     assert "#define SMA_NMPC_HORIZON_NODES 4" in (out / "sma_nmpc.h").read_text()
-    assert "setup_daqp(" in (out / "sma_nmpc_casadi.c").read_text()
+    assert "daqp_setup_static(" in (out / "sma_nmpc_casadi.c").read_text()
     sqp = tmp_path / "sqp"
     assert main(["codegen", "--controller", "nmpc", "--solver", "sqp", "--out", str(sqp),
                  "--horizon", "2", "--max-iter", "2", "--no-harness"]) == 0

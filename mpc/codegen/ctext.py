@@ -21,7 +21,7 @@ from .build import EXTERNAL_LIBRARIES, casadi_package_dir
 from .spec import CControllerSpec
 
 __all__ = ["c_number", "header_text", "source_text", "harness_text", "makefile_rule_text",
-           "makefile_text", "libm_extra_text", "LIBM_GAPS"]
+           "makefile_text", "libm_extra_text", "daqp_static_text", "LIBM_GAPS"]
 
 
 
@@ -52,7 +52,10 @@ def c_number(value) -> str:
     return text if any(c in text for c in ".en") else text + ".0"
 
 
-def _allocation_doc(libraries) -> str:
+def _allocation_doc(libraries, static_qp_workspace: bool = True) -> str:
+    if "daqp" in libraries and static_qp_workspace:
+        return ("No dynamic allocation, the daqp QP solver included: its workspace is\n"
+                " * in static arrays of P_casadi.c (see docs/codegen.md).")
     if "daqp" in libraries:
         return ("No dynamic allocation in this code, but the daqp QP solver it links\n"
                 " * (setup_daqp / free_daqp_workspace) mallocs its workspace in every step and\n"
@@ -70,7 +73,8 @@ def _names(spec: CControllerSpec, prefix: str) -> dict:
             "indent": " " * (len(prefix) + 13)}
 
 
-def header_text(spec: CControllerSpec, prefix: str, libraries=()) -> str:
+def header_text(spec: CControllerSpec, prefix: str, libraries=(),
+                static_qp_workspace: bool = True) -> str:
     """``P.h``: the documented API, the baked-in constants and the memory struct.
 
     Parameters
@@ -80,6 +84,8 @@ def header_text(spec: CControllerSpec, prefix: str, libraries=()) -> str:
         The C prefix ``P``.
     libraries : sequence of str
         External libraries the generated code links (they change the allocation note).
+    static_qp_workspace : bool
+        Whether daqp's workspace is static (:func:`mpc.codegen.patch.static_daqp_workspace`).
 
     Returns
     -------
@@ -96,7 +102,7 @@ def header_text(spec: CControllerSpec, prefix: str, libraries=()) -> str:
     return _fill("header.h", **_names(spec, prefix), description=spec.description,
                  kind=spec.kind, casadi_version=ca.__version__,
                  measurement_doc=spec.measurement_doc, reference_doc=spec.reference_doc,
-                 allocation_doc=_allocation_doc(libraries), defines=defines,
+                 allocation_doc=_allocation_doc(libraries, static_qp_workspace), defines=defines,
                  n_memory=spec.n_memory, n_measurement=spec.n_measurement,
                  preview=spec.preview, memory_doc=spec.memory_doc, inner_field=inner,
                  init_doc=f": {spec.init_doc}" if spec.init_doc else "")
@@ -193,3 +199,22 @@ def libm_extra_text(name: str, missing) -> str:
     return _fill("libm_extra.h", name=name, missing=", ".join(missing),
                  guard=f"{name.upper()}_LIBM_EXTRA_H",
                  body="\n".join(libm_gap_source(f) for f in missing))
+
+
+def daqp_static_text(prefix: str, n: int, m: int) -> str:
+    """The static-workspace replacement of daqp's ``setup_daqp`` for one QP size.
+
+    Parameters
+    ----------
+    prefix : str
+        Prefix of its static symbols (``P_casadi``).
+    n, m : int
+        QP variables and constraints (simple bounds included: ``m = n + rows of A``).
+
+    Returns
+    -------
+    str
+        C text defining ``<prefix>_daqp_setup_static`` (``templates/daqp_static.c``).
+    """
+    return _fill("daqp_static.c", prefix=prefix, PREFIX=prefix.upper(), n=int(n), m=int(m),
+                 casadi_version=ca.__version__)

@@ -37,11 +37,16 @@ class CodegenSettings:
         single-precision FPU, at the cost of ~1e-7 relative rounding.
     harness : bool
         Also write the example harness, ``P.mk`` and the ``Makefile``.
+    static_qp_workspace : bool
+        NMPC: daqp's workspace in static arrays, no allocation in the step
+        (:func:`mpc.codegen.patch.static_daqp_workspace`); False keeps CasADi's call,
+        which mallocs and frees it in every step (for comparison).
     """
 
     prefix: str | None = None
     real_type: str = "double"
     harness: bool = True
+    static_qp_workspace: bool = True
 
 
 @dataclass(frozen=True)
@@ -139,7 +144,7 @@ def generate_c_code(spec: CControllerSpec, directory, settings: CodegenSettings 
     settings = settings or CodegenSettings()
     prefix = _check_settings(settings, spec.kind)
     directory = Path(directory)
-    texts = casadi_sources(spec, prefix, settings.real_type)
+    texts = casadi_sources(spec, prefix, settings.real_type, settings.static_qp_workspace)
     libraries = linked_libraries(texts[f"{prefix}_casadi.c"])
     if "daqp" in libraries and settings.real_type != "double":
         # CasADi hands its casadi_real buffers to daqp as c_float*: with float they
@@ -149,7 +154,7 @@ def generate_c_code(spec: CControllerSpec, directory, settings: CodegenSettings 
     roles = {"casadi_source": f"{prefix}_casadi.c", "casadi_header": f"{prefix}_casadi.h"}
     if f"{prefix}_casadi_libm_extra.h" in texts:
         roles["libm_extra"] = f"{prefix}_casadi_libm_extra.h"
-    texts[f"{prefix}.h"] = header_text(spec, prefix, libraries)
+    texts[f"{prefix}.h"] = header_text(spec, prefix, libraries, settings.static_qp_workspace)
     texts[f"{prefix}.c"] = source_text(spec, prefix)
     roles.update(header=f"{prefix}.h", source=f"{prefix}.c")
     if settings.harness:

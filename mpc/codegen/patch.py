@@ -6,6 +6,8 @@
 - drops the early error return after the calls of :attr:`CControllerSpec.nonfatal_calls`
   (:func:`nonfatal`), because the Python controller carries on after a failed QP and
   the C must do the same arithmetic;
+- gives daqp (the NMPC's QP solver) a static workspace (:func:`static_daqp_workspace`):
+  CasADi's QP call mallocs and frees daqp's workspace in every step;
 - when CasADi's code calls a function the C library lacks (:data:`~mpc.codegen.ctext.LIBM_GAPS`,
   e.g. ``erfinv``), generates again with an include of ``P_casadi_libm_extra.h``, which
   supplies it as CasADi computes it (CasADi emits the bare call and expects libm to
@@ -26,10 +28,10 @@ from pathlib import Path
 
 import casadi as ca
 
-from .ctext import LIBM_GAPS, libm_extra_text
+from .ctext import LIBM_GAPS, daqp_static_text, libm_extra_text
 from .spec import CControllerSpec
 
-__all__ = ["casadi_sources", "nonfatal"]
+__all__ = ["casadi_sources", "nonfatal", "static_daqp_workspace"]
 
 
 def _renamed(function: ca.Function, name: str) -> ca.Function:
@@ -39,7 +41,8 @@ def _renamed(function: ca.Function, name: str) -> ca.Function:
                        function.name_out())
 
 
-def casadi_sources(spec: CControllerSpec, prefix: str, real_type: str) -> dict[str, str]:
+def casadi_sources(spec: CControllerSpec, prefix: str, real_type: str,
+                   static_qp_workspace: bool = True) -> dict[str, str]:
     """CasADi's C of the spec's ``step`` and ``init``, patched, by file name.
 
     Parameters
@@ -50,6 +53,9 @@ def casadi_sources(spec: CControllerSpec, prefix: str, real_type: str) -> dict[s
         needed, ``P_casadi_libm_extra.h``.
     real_type : {"double", "float"}
         CasADi's ``casadi_real``.
+    static_qp_workspace : bool
+        Patch a daqp QP call to its static workspace (:func:`static_daqp_workspace`);
+        False keeps CasADi's malloc/free in every step (for comparison).
 
     Returns
     -------
@@ -74,6 +80,8 @@ def casadi_sources(spec: CControllerSpec, prefix: str, real_type: str) -> dict[s
             source = Path(scratch, f"{name}.c").read_text()
             for call in spec.nonfatal_calls:
                 source = nonfatal(source, call)
+            if static_qp_workspace and "#include <daqp/api.h>" in source:
+                source = static_daqp_workspace(source, name)
             return {f"{name}.c": source, f"{name}.h": Path(scratch, f"{name}.h").read_text()}
 
     texts = generate()
@@ -127,3 +135,58 @@ def nonfatal(source: str, function_name: str) -> str:
     if calls == 0:
         raise RuntimeError(f"generated C: no call of {function_name!r} ({symbol}) found")
     return patched
+
+
+_DAQP_SETUP = "  flag = setup_daqp(&d->daqp,&d->work,&(d->res.setup_time));\n"
+_DAQP_FREE = ("  d->work.settings = 0;\n  free_daqp_workspace(&d->work);\n"
+              "  free_daqp_ldp(&d->work);\n")
+
+
+def static_daqp_workspace(source: str, prefix: str) -> str:
+    """``source`` with daqp's workspace in static arrays instead of malloc/free per step.
+
+    CasADi's runtime for daqp (``casadi_daqp_solve``) calls ``setup_daqp`` in every
+    solve, which mallocs the workspace (16 arrays: iterates, LDLᵀ factors, working
+    set, the LDP's M, d, R⁻¹, v, scaling and constraint states), and
+    ``free_daqp_workspace`` / ``free_daqp_ldp`` before it returns. The patch calls
+    ``<prefix>_daqp_setup_static`` instead (``templates/daqp_static.c``: the same
+    steps of ``setup_daqp`` in the same order, into static arrays sized for this QP)
+    and drops the two frees. Every solve still starts from a freshly set-up
+    workspace, so the C does the arithmetic CasADi's Python plugin does (the tests
+    compare them bit for bit) and allocates nothing.
+
+    Parameters
+    ----------
+    source : str
+        CasADi-generated C with one daqp QP (the RTI's ``rti_qp``).
+    prefix : str
+        Prefix of the static symbols (``P_casadi``).
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    RuntimeError
+        CasADi's daqp runtime does not look as expected (another CasADi version), or
+        the source has more than one daqp QP (the arrays are sized for one).
+    """
+    sizes = re.findall(r"/\* \w+:\(h\[(\d+)x(\d+)\],g\[\d+\],a\[(\d+)x(\d+)\],[^\n]*\*/\n"
+                       r"static int casadi_f\d+\([^\n]*\n  struct casadi_daqp_data\* d=", source)
+    if len(sizes) != 1 or source.count(_DAQP_SETUP) != 1 or source.count(_DAQP_FREE) != 1:
+        raise RuntimeError("generated C: CasADi's daqp call is not the one "
+                           "static_daqp_workspace knows (one QP, setup_daqp ... free_daqp_ldp)")
+    n, n_cols, rows, a_cols = map(int, sizes[0])
+    if n != n_cols or (rows and a_cols != n):
+        raise RuntimeError(f"generated C: unexpected daqp QP sizes {sizes[0]}")
+    definition = re.search(r"^int casadi_daqp_solve\(", source, flags=re.MULTILINE)
+    if definition is None:
+        raise RuntimeError("generated C: casadi_daqp_solve not found")
+    source = (source[:definition.start()] + daqp_static_text(prefix, n, n + rows)
+              + source[definition.start():])
+    source = source.replace(_DAQP_SETUP, f"  flag = {prefix}_daqp_setup_static("
+                            "&d->daqp,&d->work,&(d->res.setup_time)); /* sma-casadi: "
+                            "static workspace */\n")
+    return source.replace(_DAQP_FREE, "  d->work.settings = 0;\n  /* sma-casadi: the "
+                          "workspace is static, nothing to free */\n")

@@ -353,11 +353,9 @@ class NMPC:
                           iterations=int(stats.get("iter_count", -1))), solution
 
     def _solve_rti(self, state, reference, warm):
-        _, warm_next, solution, residual, step_length = self.solver(
-            state, np.asarray(reference, float), warm)
-        solution = np.asarray(solution).ravel()
-        warm_next = np.asarray(warm_next).ravel()
-        residual = float(residual)
+        # The step on preallocated buffers (RTIStepBuffer: no DM conversions).
+        _, warm_next, solution, residual, step_length = self.rti.evaluate(
+            state, reference, warm)
         w = solution[:self.n_w]
         success = step_succeeded(solution, residual)
         u = np.clip((w if success else warm)[self.layout.power], 0.0, 1.0)

@@ -48,8 +48,8 @@ from .errors import NMPCError
 from .formulation import Formulation
 from .guides import feedforward_function
 
-__all__ = ["RTISolver", "build_rti", "rti_step_function", "stage_functions", "step_succeeded",
-           "QP_RESIDUAL_TOLERANCE", "QP_OPTIONS"]
+__all__ = ["RTISolver", "RTIStepBuffer", "build_rti", "rti_step_function", "stage_functions",
+           "step_succeeded", "QP_RESIDUAL_TOLERANCE", "QP_OPTIONS"]
 
 #: A step whose QP optimality residual (relative to the gradient) exceeds this is a
 #: failed solve (the QP solver hit its iteration limit or a singular KKT system).
@@ -84,10 +84,94 @@ class RTISolver:
     direction : casadi.Function
         ``rti_direction(state, reference, warm) -> (w_bar, dw)``: the linearisation
         point (a simulation of the chosen start) and the full QP step in w.
+    qp : casadi.Function
+        The QP solver the step calls (``ca.conic``, ``settings.qp_solver``).
+    qp_inputs : casadi.Function
+        ``rti_qp_inputs(state, reference, warm) -> (h, g, a, lba, uba, lbx, ubx, x0,
+        lam_x0, lam_a0)``: the condensed QP the step hands to :attr:`qp` (for
+        profiling the QP alone, ``benchmarks/nmpc_step_profile.py``).
+    evaluate : RTIStepBuffer
+        :attr:`step` evaluated on preallocated buffers: what
+        :meth:`mpc.nmpc.NMPC.solve` calls every sample.
     """
 
     step: ca.Function
     direction: ca.Function
+    qp: ca.Function
+    qp_inputs: ca.Function
+    evaluate: RTIStepBuffer
+
+
+class RTIStepBuffer:
+    """The RTI step evaluated on preallocated numpy buffers (CasADi's ``FunctionBuffer``).
+
+    ``step(state, reference, warm)`` through the ordinary call converts every
+    numpy argument to a ``DM``, allocates the outputs and converts the sparse
+    ``warm_next`` and ``solution`` back to numpy: about 0.07 ms of a 0.5 ms step
+    (docs/nmpc.md, "Where a step's time goes"). Here one flat Function (the step
+    inlined, its outputs densified and stacked: the same arithmetic) is bound once
+    to numpy arrays, and each call copies the inputs in and evaluates in place.
+
+    Not reentrant (one buffer per step Function; the project's parallel executor
+    uses processes). The buffer is rebuilt after unpickling.
+
+    Parameters
+    ----------
+    step : casadi.Function
+        :attr:`RTISolver.step`.
+    """
+
+    def __init__(self, step: ca.Function):
+        self.step = step
+        self._buffers = None
+
+    def __getstate__(self):
+        return {"step": self.step, "_buffers": None}
+
+    def _bind(self):
+        step = self.step
+        symbols = step.mx_in()
+        voltage, warm_next, solution, residual, length = step.call(symbols, True, False)
+        flat = ca.Function("rti_step_flat", symbols, [ca.vertcat(
+            voltage, ca.densify(warm_next), ca.densify(solution), residual, length)])
+        inputs = [np.zeros(step.nnz_in(i)) for i in range(step.n_in())]
+        output = np.zeros(flat.nnz_out(0))
+        buffer, evaluate = flat.buffer()
+        for i, array in enumerate(inputs):
+            buffer.set_arg(i, memoryview(array))
+        buffer.set_res(0, memoryview(output))
+        n = step.size1_out(1)
+        views = (output[1:1 + n], output[1 + n:1 + 2 * n])
+        self._buffers = (buffer, evaluate, inputs, output, views)
+        return self._buffers
+
+    def __call__(self, state, reference, warm):
+        """One step: the outputs of :attr:`RTISolver.step`, as numpy.
+
+        Parameters
+        ----------
+        state, reference, warm : array_like
+            As :attr:`RTISolver.step` takes them.
+
+        Returns
+        -------
+        voltage : float
+        warm_next, solution : ndarray
+            Fresh copies (dense, length ``n_warm``).
+        qp_residual, step_length : float
+        """
+        buffer, evaluate, inputs, output, (warm_next, solution) = (
+            self._buffers or self._bind())
+        inputs[0][:] = state
+        inputs[1][:] = reference
+        inputs[2][:] = warm
+        evaluate()
+        if buffer.ret() != 0:  # not seen: the QP's failures are not errors; be safe
+            out = self.step(*inputs)
+            return (float(out[0]), np.asarray(ca.densify(out[1])).ravel(),
+                    np.asarray(ca.densify(out[2])).ravel(), float(out[3]), float(out[4]))
+        return (float(output[0]), warm_next.copy(), solution.copy(), float(output[-2]),
+                float(output[-1]))
 
 
 def step_succeeded(solution, qp_residual: float) -> bool:
@@ -352,12 +436,14 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
     a_in = ca.mtimes(a_path, z)
     lb_in = ca.DM(layout.lbg[inequality]) - g_in
     ub_in = ca.DM(layout.ubg[inequality]) - g_in
-    result = qp(h=hessian, g=gradient, a=a_in, lba=lb_in, uba=ub_in,
-                lbx=ca.DM(layout.lbx[free]) - w_bar_free,
-                ubx=ca.DM(layout.ubx[free]) - w_bar_free, x0=ca.DM.zeros(n_f),
-                lam_x0=warm_lam_x[free.tolist()] if s.dual_warm_start else ca.DM.zeros(n_f),
-                lam_a0=warm_lam_g[inequality.tolist()] if s.dual_warm_start
-                else ca.DM.zeros(inequality.size))
+    qp_arguments = dict(
+        h=hessian, g=gradient, a=a_in, lba=lb_in, uba=ub_in,
+        lbx=ca.DM(layout.lbx[free]) - w_bar_free, ubx=ca.DM(layout.ubx[free]) - w_bar_free,
+        x0=ca.DM.zeros(n_f),
+        lam_x0=warm_lam_x[free.tolist()] if s.dual_warm_start else ca.DM.zeros(n_f),
+        lam_a0=warm_lam_g[inequality.tolist()] if s.dual_warm_start
+        else ca.DM.zeros(inequality.size))
+    result = qp(**qp_arguments)
     d_free, lam_free, lam_in = result["x"], result["lam_x"], result["lam_a"]
 
     # ---- check the QP, line search, shift.
@@ -386,10 +472,14 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
     direction = ca.Function(
         "rti_direction", [state, reference, warm], [w_bar, ca.mtimes(z, d_free)],
         ["state", "reference", "warm"], ["w_bar", "dw"])
+    qp_inputs = ca.Function(
+        "rti_qp_inputs", [state, reference, warm], list(qp_arguments.values()),
+        ["state", "reference", "warm"], list(qp_arguments))
     step = ca.Function("rti_step", [state, reference, warm], [
         formulation.limits.vmax * ca.sqrt(u0),
         ca.vertcat(ca.mtimes(mw, w_new), ca.mtimes(mw, lam_x), ca.mtimes(mg, lam_g), u0),
         ca.vertcat(w_new, lam_x, lam_g, u0), qp_residual, step_length],
         ["state", "reference", "warm"],
         ["voltage", "warm_next", "solution", "qp_residual", "step_length"])
-    return RTISolver(step=step, direction=direction)
+    return RTISolver(step=step, direction=direction, qp=qp, qp_inputs=qp_inputs,
+                     evaluate=RTIStepBuffer(step))
