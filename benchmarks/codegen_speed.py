@@ -16,7 +16,15 @@ mm at a 10 ms sample time:
 - the code size is the bytes of the controller's C sources and of the object files
   (and their ``.text`` section where ``size`` exists; nmpc: plus daqp's library);
 - the build time is the harness compile (controller sources included) with ``--flags``;
-- ``max_abs_voltage_difference`` checks that the compiled and Python voltages agree.
+- ``max_abs_voltage_difference`` checks that the compiled and Python voltages agree;
+- the C step against the sample period (10 ms): ``compiled_fraction_of_sample_period``
+  (the mean step) and ``compiled_worst_fraction_of_sample_period`` (the slowest single
+  step of the replays, each step timed on its own inside the C program; also
+  ``compiled_p99_step_us``);
+- nmpc: the C with daqp's static workspace (the default, no allocation) and CasADi's
+  own QP call (``CodegenSettings(static_qp_workspace=False)``, malloc/free in every
+  step) are both built and timed alternately ``--ab-repeats`` times (A/B/A/B), with
+  the load average before each run (``nmpc_daqp_ab``).
 
 Timings on a shared machine are provisional; re-run on a quiet one.
 """
@@ -35,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from mpc.codegen import (
+    CodegenSettings,
     build_harness,
     controller_spec,
     find_c_compiler,
@@ -81,12 +90,49 @@ def object_sizes(code, compiler, flags, scratch: Path) -> dict:
 
 
 def compiled_time(executable, measurements, references, min_time: float):
-    """Mean compiled time per step [s], with repeats chosen to last ≥ ``min_time``."""
+    """The voltages, the mean compiled time per step [s] (repeats chosen to last
+    ≥ ``min_time``), the steps timed, the slowest single step and the p99 [s]."""
     probe = run_harness(executable, measurements, references, repeats=2)
     per_pass = probe.time_per_step_s * len(measurements)
     repeats = max(2, int(np.ceil(min_time / max(per_pass, 1e-9))))
     timed = run_harness(executable, measurements, references, repeats=repeats)
-    return probe.voltage, timed.time_per_step_s, timed.steps_timed
+    return (probe.voltage, timed.time_per_step_s, timed.steps_timed, timed.worst_step_s,
+            timed.p99_step_s)
+
+
+def _load() -> list[float]:
+    try:
+        return [float(v) for v in Path("/proc/loadavg").read_text().split()[:3]]
+    except OSError:
+        return []
+
+
+def daqp_ab(spec, scratch: Path, compiler, flags, measurements, references, python_voltage,
+            min_time: float, repeats: int) -> dict:
+    """The NMPC's C with daqp's static workspace (B, the default) and with CasADi's own
+    QP call (A, malloc/free every step), timed alternately A/B/A/B."""
+    executables = {}
+    for label, static in (("casadi_call", False), ("static_workspace", True)):
+        code = generate_c_code(spec, scratch / f"nmpc_{label}",
+                               CodegenSettings(static_qp_workspace=static))
+        executables[label] = build_harness(code, compiler, flags)
+    runs = []
+    for r in range(repeats):
+        for label, executable in executables.items():
+            load = _load()
+            voltage, per_step, steps, worst, p99 = compiled_time(
+                executable, measurements, references, min_time)
+            runs.append({"variant": label, "repeat": r, "loadavg_before": load,
+                         "compiled_step_us": per_step * 1e6, "steps_timed": steps,
+                         "worst_step_us": worst * 1e6 if worst else None,
+                         "p99_step_us": p99 * 1e6 if p99 else None,
+                         "max_abs_voltage_difference": float(np.max(np.abs(
+                             voltage - python_voltage)))})
+            print(f"nmpc C, {label} #{r}: {per_step * 1e6:.1f} µs/step, worst "
+                  f"{(worst or float('nan')) * 1e6:.1f} µs (load {load})", flush=True)
+    means = {label: float(np.mean([x["compiled_step_us"] for x in runs
+                                   if x["variant"] == label])) for label in executables}
+    return {"runs": runs, "mean_step_us": means}
 
 
 def python_step_times(controller, measurements, references):
@@ -177,6 +223,9 @@ def main(argv=None) -> int:
     parser.add_argument("--flags", default="-O2", help="C compiler flags (space-separated)")
     parser.add_argument("--min-time", type=float, default=0.5,
                         help="compiled timing runs at least this long [s]")
+    parser.add_argument("--ab-repeats", type=int, default=2,
+                        help="nmpc: A/B runs of the C with and without daqp's static "
+                             "workspace (0: skip)")
     args = parser.parse_args(argv)
     compiler = find_c_compiler()
     if compiler is None:
@@ -202,25 +251,38 @@ def main(argv=None) -> int:
             start = time.perf_counter()
             executable = build_harness(code, compiler, flags)
             build_s = time.perf_counter() - start
-            voltage, per_step, steps = compiled_time(executable, measurements, references,
-                                                     args.min_time)
+            voltage, per_step, steps, worst, p99 = compiled_time(
+                executable, measurements, references, args.min_time)
             python_ms = extra["python_step_ms"]["median"]
+            period = limits.sample_time
             row = {"controller": kind, "steps": len(measurements),
                    "compiled_step_us": per_step * 1e6, "compiled_steps_timed": steps,
+                   "compiled_worst_step_us": worst * 1e6 if worst else None,
+                   "compiled_p99_step_us": p99 * 1e6 if p99 else None,
+                   "compiled_fraction_of_sample_period": per_step / period,
+                   "compiled_worst_fraction_of_sample_period":
+                       worst / period if worst else None,
                    **extra, "speedup_vs_python_median": python_ms * 1e-3 / per_step,
                    "source_bytes": code.source_bytes,
                    **object_sizes(code, compiler, flags, scratch), "build_s": build_s,
                    "max_abs_voltage_difference": float(np.max(np.abs(voltage
                                                                      - python_voltage)))}
+            if kind == "nmpc" and args.ab_repeats > 0:
+                row["nmpc_daqp_ab"] = daqp_ab(spec, scratch, compiler, flags, measurements,
+                                              references, python_voltage, args.min_time,
+                                              args.ab_repeats)
             rows.append(row)
-            print(f"{kind}: C {row['compiled_step_us']:.3f} µs/step, Python "
+            print(f"{kind}: C {row['compiled_step_us']:.3f} µs/step (worst "
+                  f"{(worst or float('nan')) * 1e6:.3f} µs, "
+                  f"{100 * row['compiled_worst_fraction_of_sample_period']:.2f} % of "
+                  f"{1e3 * period:g} ms), Python "
                   f"{python_ms * 1e3:.1f} µs/step (median), {row['object_bytes']} object "
                   f"bytes, |ΔV| ≤ {row['max_abs_voltage_difference']:.2e}", flush=True)
     record = {"settings": {"freq_hz": args.freq, "duration_s": args.duration,
                            "nmpc_duration_s": args.nmpc_duration, "flags": list(flags),
                            "compiler": compiler, "sample_time_s": limits.sample_time,
                            "preset": "paper"},
-              "machine": machine_info(), "rows": rows}
+              "machine": machine_info(), "loadavg_end": _load(), "rows": rows}
     atomic_write_text(args.out, json.dumps(record, indent=2) + "\n")
     print(f"-> {args.out}")
     return 0

@@ -157,11 +157,16 @@ class HarnessRun:
         Mean wall time of one compiled step, when timed (``repeats > 1``).
     steps_timed : int
         Steps behind ``time_per_step_s``.
+    worst_step_s, p99_step_s : float or None
+        The slowest single step and the 99th percentile of ``repeats`` more replays,
+        each step timed on its own (clock reads included), when timed.
     """
 
     voltage: np.ndarray
     time_per_step_s: float | None = None
     steps_timed: int = 0
+    worst_step_s: float | None = None
+    p99_step_s: float | None = None
 
     def plot(self, time=None, others=None, path=None, title=None):
         """The voltages, with ``others`` (e.g. Python's) overlaid, and the differences.
@@ -203,7 +208,8 @@ def run_harness(executable, measurements, references, repeats: int = 1,
         ``measurements[0]`` also initialises the controller.
     references : array_like, shape (n,) or (n, preview)
     repeats : int
-        > 1: also time ``repeats`` replays of the trajectory inside the C program.
+        > 1: also time ``repeats`` replays of the trajectory inside the C program
+        (the mean step), and ``repeats`` more step by step (the worst step).
     timeout : float
         [s].
 
@@ -219,6 +225,9 @@ def run_harness(executable, measurements, references, repeats: int = 1,
         raise CompilerError(f"{executable} exited with {done.returncode}: {done.stderr.strip()}")
     voltage = np.array([float(line) for line in done.stdout.split()])
     timed = re.search(r"time_per_step_ns (\S+) steps (\d+)", done.stderr)
+    worst = re.search(r"worst_step_ns (\S+) p99_step_ns (\S+)", done.stderr)
     if timed:
-        return HarnessRun(voltage, float(timed.group(1)) * 1e-9, int(timed.group(2)))
+        return HarnessRun(voltage, float(timed.group(1)) * 1e-9, int(timed.group(2)),
+                          *((float(worst.group(1)) * 1e-9, float(worst.group(2)) * 1e-9)
+                            if worst else (None, None)))
     return HarnessRun(voltage)

@@ -123,10 +123,11 @@ class RTIStepBuffer:
 
     def __init__(self, step: ca.Function):
         self.step = step
+        self._flat = None
         self._buffers = None
 
     def __getstate__(self):
-        return {"step": self.step, "_buffers": None}
+        return {"step": self.step, "_flat": None, "_buffers": None}
 
     def _bind(self):
         step = self.step
@@ -142,6 +143,8 @@ class RTIStepBuffer:
         buffer.set_res(0, memoryview(output))
         n = step.size1_out(1)
         views = (output[1:1 + n], output[1 + n:1 + 2 * n])
+        # the FunctionBuffer must outlive ``evaluate`` (which holds a raw pointer to it)
+        self._flat = flat
         self._buffers = (buffer, evaluate, inputs, output, views)
         return self._buffers
 

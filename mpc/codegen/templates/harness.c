@@ -6,7 +6,10 @@
  *     measurement[0..${last_measurement}]  reference[0..${last_reference}]
  * Initialises the controller with the first measurement, steps through the file and
  * prints one voltage per line (%.17g). With REPEATS > 1 it then replays the whole
- * trajectory REPEATS times and prints "time_per_step_ns <t> steps <n>" to stderr.
+ * trajectory REPEATS times and prints "time_per_step_ns <t> steps <n>" to stderr, then
+ * replays it REPEATS times more timing every step on its own and prints
+ * "worst_step_ns <t> p99_step_ns <t>" (the slowest single step and the 99th
+ * percentile, clock reads included).
  * (The harness reads the file with malloc; the controller itself never allocates.)
  */
 #define _POSIX_C_SOURCE 199309L
@@ -18,6 +21,11 @@
 
 #define COLUMNS (${PREFIX}_N_MEASUREMENT + ${PREFIX}_PREVIEW)
 
+static int ascending(const void *a, const void *b) {
+    const double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
 static double seconds(void) {
     struct timespec t;
     clock_gettime(CLOCK_MONOTONIC, &t);
@@ -26,7 +34,7 @@ static double seconds(void) {
 
 int main(int argc, char **argv) {
     FILE *file;
-    double *rows = NULL, *grown, checksum = 0.0, start;
+    double *rows = NULL, *grown, *step_times, checksum = 0.0, start, step_start;
     size_t n = 0, capacity = 0, k;
     long repeats = argc > 2 ? atol(argv[2]) : 1, r;
     int column;
@@ -89,6 +97,25 @@ int main(int argc, char **argv) {
         fprintf(stderr, "time_per_step_ns %.3f steps %lu checksum %.6g\n",
                 1e9 * (seconds() - start) / ((double)repeats * (double)n),
                 (unsigned long)(repeats * n), checksum);
+        step_times = malloc((size_t)repeats * n * sizeof *step_times);
+        if (!step_times) {
+            fprintf(stderr, "out of memory\n");
+            return 2;
+        }
+        for (r = 0; r < repeats; ++r) {
+            ${prefix}_init(&memory, rows);
+            for (k = 0; k < n; ++k) {
+                const double *row = rows + k * COLUMNS;
+                step_start = seconds();
+                checksum += ${prefix}_step(&memory, row, ${reference});
+                step_times[(size_t)r * n + k] = seconds() - step_start;
+            }
+        }
+        qsort(step_times, (size_t)repeats * n, sizeof *step_times, ascending);
+        fprintf(stderr, "worst_step_ns %.1f p99_step_ns %.1f checksum %.6g\n",
+                1e9 * step_times[(size_t)repeats * n - 1],
+                1e9 * step_times[(size_t)(0.99 * (double)(repeats * n - 1))], checksum);
+        free(step_times);
     }
     free(rows);
     return 0;
