@@ -35,6 +35,7 @@ CONFIGS = {
     "rti-full-step": {"line_search": False},
     "rti-graded-grid": {"grid": "graded"},
     "rti-qpoases": {"qp_solver": "qpoases"},
+    "rti-qrqp": {"qp_solver": "qrqp"},
     "rti-no-dual-warm": {"dual_warm_start": False},
     "sqp-qrqp-1iter": {"solver": "sqp-qrqp", "max_iter": 1},
     "sqp-qrqp-3iter": {"solver": "sqp-qrqp", "max_iter": 3},

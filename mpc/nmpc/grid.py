@@ -8,6 +8,7 @@ geometrically (:func:`graded_multiples`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -132,12 +133,27 @@ class NodeGrid:
             N + 1 node references [mm].
         """
         preview = np.asarray(preview, dtype=float).ravel()
-        last = preview.size - 1
-        half = self.half_widths
-        low = np.clip(self.node_samples - half, 0, last)
-        high = np.clip(self.node_samples + half, 0, last)
-        total = np.concatenate([[0.0], np.cumsum(preview)])
-        return (total[high + 1] - total[low]) / (high - low + 1)
+        low, end, count = self._windows(preview.size)
+        total = np.empty(preview.size + 1)
+        total[0] = 0.0
+        np.cumsum(preview, out=total[1:])
+        return (total[end] - total[low]) / count
+
+    @cached_property
+    def _window_cache(self) -> dict:
+        return {}
+
+    def _windows(self, size: int):
+        # Each node's window in a preview of ``size`` samples (computed once per size:
+        # the step calls node_reference every sample).
+        windows = self._window_cache.get(size)
+        if windows is None:
+            last = size - 1
+            half = self.half_widths
+            low = np.clip(self.node_samples - half, 0, last)
+            high = np.clip(self.node_samples + half, 0, last)
+            windows = self._window_cache[size] = (low, high + 1, high - low + 1)
+        return windows
 
 
 def _read_only(array) -> np.ndarray:

@@ -358,7 +358,8 @@ class NMPC:
             state, reference, warm)
         w = solution[:self.n_w]
         success = step_succeeded(solution, residual)
-        u = np.clip((w if success else warm)[self.layout.power], 0.0, 1.0)
+        # np.minimum(np.maximum(...)) is np.clip's arithmetic without its overhead
+        u = np.minimum(np.maximum((w if success else warm)[self.layout.power], 0.0), 1.0)
         solution[-1] = u[0]
         status = "QP_Solved" if success else f"QP_Failed (residual {residual:.2g})"
         return self._plan(w, u, success=success, status=status, iterations=1,
