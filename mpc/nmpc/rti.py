@@ -49,7 +49,7 @@ from .formulation import Formulation
 from .guides import feedforward_function
 
 __all__ = ["RTISolver", "RTIStepBuffer", "build_rti", "rti_step_function", "stage_functions",
-           "step_succeeded", "QP_RESIDUAL_TOLERANCE", "QP_OPTIONS"]
+           "linearisation_functions", "step_succeeded", "QP_RESIDUAL_TOLERANCE", "QP_OPTIONS"]
 
 #: A step whose QP optimality residual (relative to the gradient) exceeds this is a
 #: failed solve (the QP solver hit its iteration limit or a singular KKT system).
@@ -202,7 +202,7 @@ def _selection(rows: int, placement) -> ca.DM:
                                      list(range(len(placement)))), 1.0)
 
 
-def stage_functions(formulation: Formulation):
+def stage_functions(formulation: Formulation, with_jacobians: bool = True):
     """Per interval: ``(flow, h)`` and ``(stage, h)``, ``flow(x, u, h) -> x⁺`` and
     ``stage(x, u, h, r⁺) -> (x⁺, A, B)``.
 
@@ -221,6 +221,8 @@ def stage_functions(formulation: Formulation):
     formulation : Formulation
         Provides the shooting flows, the branch flows, the stroke and the settings
         (``branch_jacobians``, ``compile_stages``, ``model.switch_smoothing``).
+    with_jacobians : bool
+        False: build (and compile) the flows only; ``with_jacobian`` is None.
 
     Returns
     -------
@@ -244,29 +246,79 @@ def stage_functions(formulation: Formulation):
         if integrator.name() in made:
             continue
         x_next = integrator(x, inputs, h)
-        warming = x_next[0] - x[0]
-        towards = ca.if_else(r_next > stroke_mm * (1 - x[1]), 1.0, 0.0)
-        heating = ca.if_else(ca.fabs(warming) > switch_width * h,
-                             ca.if_else(warming > 0, 1.0, 0.0), towards)
-        if s.branch_jacobians:
-            # One integration on the chosen branch (the weight a constant of it).
-            weight = ca.SX.sym("weight")
-            end = branch[k][0](x, ca.vertcat(inputs, weight), h)
-            jacobians = ca.Function("branch_jacobians", [x, u, h, weight, d],
-                                    [ca.jacobian(end, x), ca.jacobian(end, u)])
-            a_k, b_k = jacobians(x, u, h, heating, d)
-        else:  # the smoothed switch's own Jacobian (for comparison)
-            a_k, b_k = ca.jacobian(x_next, x), ca.jacobian(x_next, u)
         extra = [d] if s.offset_free else []
         value = ca.Function(f"rti_flow_{k}", [x, u, h, *extra], [x_next], {"cse": True})
-        stage = ca.Function(f"rti_stage_{k}", [x, u, h, r_next, *extra], [x_next, a_k, b_k],
-                            {"cse": True})
+        stage = None
+        if with_jacobians:
+            a_k, b_k = _jacobians(s, branch[k][0], integrator, x, x_next, u, d, h, r_next,
+                                  switch_width, stroke_mm)
+            stage = ca.Function(f"rti_stage_{k}", [x, u, h, r_next, *extra],
+                                [x_next, a_k, b_k], {"cse": True})
         if s.compile_stages:
-            value, stage = compiled(value), compiled(stage)
+            value = compiled(value)
+            stage = compiled(stage) if stage is not None else None
         made[integrator.name()] = (value, stage)
     plain = [(made[integrator.name()][0], length) for integrator, length in flows]
-    with_jacobian = [(made[integrator.name()][1], length) for integrator, length in flows]
+    with_jacobian = ([(made[integrator.name()][1], length) for integrator, length in flows]
+                     if with_jacobians else None)
     return plain, with_jacobian
+
+
+def _jacobians(s, branch_flow, integrator, x, x_next, u, d, h, r_next, switch_width,
+               stroke_mm):
+    """(A, B) of one interval (:func:`stage_functions`); ``x_next`` (the smoothed
+    model's end state, an expression or a symbol) only chooses the branch."""
+    inputs = ca.vertcat(u, d)
+    warming = x_next[0] - x[0]
+    towards = ca.if_else(r_next > stroke_mm * (1 - x[1]), 1.0, 0.0)
+    heating = ca.if_else(ca.fabs(warming) > switch_width * h,
+                         ca.if_else(warming > 0, 1.0, 0.0), towards)
+    if s.branch_jacobians:
+        # One integration on the chosen branch (the weight a constant of it).
+        weight = ca.SX.sym("weight")
+        end = branch_flow(x, ca.vertcat(inputs, weight), h)
+        jacobians = ca.Function("branch_jacobians", [x, u, h, weight, d],
+                                [ca.jacobian(end, x), ca.jacobian(end, u)])
+        return jacobians(x, u, h, heating, d)
+    # the smoothed switch's own Jacobian (for comparison)
+    smoothed = integrator(x, inputs, h)
+    return ca.jacobian(smoothed, x), ca.jacobian(smoothed, u)
+
+
+def linearisation_functions(formulation: Formulation):
+    """Per interval ``(jacobian, h)``, ``jacobian(x, x⁺, u, h, r⁺) -> (A, B)``: the
+    one-sided Jacobians of :func:`stage_functions` with the end state ``x⁺`` given
+    (the step has simulated it already), so the smoothed flow is not integrated again.
+
+    With ``settings.offset_free`` the disturbance d_a is a last argument.
+
+    Parameters
+    ----------
+    formulation : Formulation
+
+    Returns
+    -------
+    list of (casadi.Function, float)
+    """
+    s = formulation.settings
+    flows = formulation.symbols.discretisation.flows
+    branch = formulation.symbols.branch_flows
+    switch_width = 2 * formulation.model.settings.switch_smoothing
+    stroke_mm = 1e3 * formulation.params.stroke
+    x, x_next = ca.SX.sym("x", 2), ca.SX.sym("x_next", 2)
+    u, h, r_next = ca.SX.sym("u"), ca.SX.sym("h"), ca.SX.sym("r_next")
+    d = ca.SX.sym("ambient_offset", 1 if s.offset_free else 0)
+    made = {}
+    for k, (integrator, _) in enumerate(flows):
+        if integrator.name() in made:
+            continue
+        a_k, b_k = _jacobians(s, branch[k][0], integrator, x, x_next, u, d, h, r_next,
+                              switch_width, stroke_mm)
+        extra = [d] if s.offset_free else []
+        jacobian = ca.Function(f"rti_linearise_{k}", [x, x_next, u, h, r_next, *extra],
+                               [a_k, b_k], {"cse": True})
+        made[integrator.name()] = compiled(jacobian) if s.compile_stages else jacobian
+    return [(made[integrator.name()], length) for integrator, length in flows]
 
 
 def rti_step_function(formulation: Formulation, shift) -> ca.Function:
@@ -335,7 +387,12 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
         raise NMPCError("rti: the temperature limit must be linear in the NLP variables")
     if s.compile_stages:
         residuals, merit = compiled(residuals), compiled(merit)
-    flow, flow_jac = stage_functions(formulation)
+    # With competing starts the chosen one is simulated already: its linearisation
+    # takes the simulated end states (linearisation_functions), else the stages
+    # integrate and linearise together.
+    starts_compete = bool(s.line_search and (s.coast_fractions or s.feedforward_start))
+    flow, flow_jac = stage_functions(formulation, with_jacobians=not starts_compete)
+    linearise = linearisation_functions(formulation) if starts_compete else None
 
     # Layout: w = P_x X + P_u u + P_s s, X the stacked node states (2(N + 1)).
     node_rows = np.ravel(np.column_stack([layout.temperature, layout.martensite]))
@@ -396,7 +453,7 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
 
     # ---- start, simulate, linearise, condense.
     u_bar = ca.fmin(ca.fmax(warm[layout.power.tolist()], 0), 1)
-    if s.line_search and (s.coast_fractions or s.feedforward_start):
+    if starts_compete:
         # Also start with the power cut over the first part of the horizon: holding
         # at the top of a reversal is a local minimum of the plan (the wire moves
         # only after ~26 °C of cooling, which no small step shows). And from the
@@ -413,13 +470,29 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
         candidates = ([ca.vertcat(ca.DM.zeros(m), u_bar[m:]) for m in cut] + bases[1:]
                       + [ca.vertcat(ca.DM.zeros(m), b[m:]) for b in bases[1:] for m in cut])
         starts = ca.horzcat(u_bar, *candidates)
-        start_merit = merit.map(starts.shape[1])(simulate(starts, mapped=True), parameters)
-        u_bar, _ = best_of(starts[:, 1:], start_merit[1:], u_bar, start_merit[0])
+        start_w = simulate(starts, mapped=True)
+        start_merit = merit.map(starts.shape[1])(start_w, parameters)
+        # The chosen start and its simulation (the linearisation point's node states:
+        # the linearisation below need not integrate the smoothed flow again).
+        chosen, _ = best_of(ca.vertcat(starts[:, 1:], start_w[:, 1:]), start_merit[1:],
+                            ca.vertcat(u_bar, start_w[:, 0]), start_merit[0])
+        u_bar, w_start = chosen[:n], chosen[n:]
+        simulated = [x0] + [w_start[node_rows[2 * k:2 * k + 2].tolist()]
+                            for k in range(1, n + 1)]
+    else:
+        simulated = None
     nodes, sensitivity = [x0], ca.MX.zeros(2, n)
     sensitivities = [sensitivity]
     for k in range(n):
-        stage, length = flow_jac[k]
-        x_next, a_k, b_k = stage(nodes[-1], u_bar[k], length, reference[k + 1], *disturbance)
+        if simulated is not None:
+            jacobian, length = linearise[k]
+            x_next = simulated[k + 1]
+            a_k, b_k = jacobian(nodes[-1], x_next, u_bar[k], length, reference[k + 1],
+                                *disturbance)
+        else:
+            stage, length = flow_jac[k]
+            x_next, a_k, b_k = stage(nodes[-1], u_bar[k], length, reference[k + 1],
+                                     *disturbance)
         nodes.append(x_next)
         unit = np.zeros((1, n))
         unit[0, k] = 1.0
