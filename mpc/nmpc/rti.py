@@ -481,7 +481,7 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
                             for k in range(1, n + 1)]
     else:
         simulated = None
-    nodes, sensitivity = [x0], ca.MX.zeros(2, n)
+    nodes, sensitivity = [x0], ca.MX(2, n)
     sensitivities = [sensitivity]
     for k in range(n):
         if simulated is not None:
@@ -494,9 +494,10 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
             x_next, a_k, b_k = stage(nodes[-1], u_bar[k], length, reference[k + 1],
                                      *disturbance)
         nodes.append(x_next)
-        unit = np.zeros((1, n))
-        unit[0, k] = 1.0
-        sensitivity = ca.mtimes(a_k, sensitivity) + ca.mtimes(b_k, ca.DM(unit))
+        # structurally sparse: x_{k+1} depends on u_0..u_k only, so the products of
+        # the condensing skip the zeros above the diagonal
+        unit = ca.DM(ca.Sparsity.triplet(1, n, [0], [k]), 1.0)
+        sensitivity = ca.mtimes(a_k, sensitivity) + ca.mtimes(b_k, unit)
         sensitivities.append(sensitivity)
     w_bar = nlp_vector(nodes, u_bar)
     # dw = Z d, d in free order; the slacks' own sensitivity is the identity.
