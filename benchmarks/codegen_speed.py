@@ -10,9 +10,11 @@ mm at a 10 ms sample time:
   replays a closed-loop trajectory; the compiled time per step is the mean over
   ``repeats`` replays timed inside the C program (repeats chosen for ≥ ``--min-time`` s);
 - the Python time per step is ``controller.step`` called from Python on the same
-  measurements (pid, cascade), and for nmpc (the real-time iteration, daqp) both the
-  default ``NMPC.step_function`` called from Python and ``NMPCController.step``,
-  replayed on the closed-loop samples;
+  measurements (pid, cascade), and for nmpc (the real-time iteration, daqp) the
+  default ``NMPC.step_function`` called from Python (``python_step_ms``), the same on
+  preallocated buffers (``RTISolver.evaluate``, ``python_step_buffer_ms``) and
+  ``NMPCController.step`` (``python_controller_step_ms``), replayed on the
+  closed-loop samples;
 - the code size is the bytes of the controller's C sources and of the object files
   (and their ``.text`` section where ``size`` exists; nmpc: plus daqp's library);
 - the build time is the harness compile (controller sources included) with ``--flags``;
@@ -188,14 +190,19 @@ def nmpc_case(params, limits, freq, duration, horizon):
           "default (compiled-stage) Python controller ...", flush=True)
     default = NMPCController(params, limits, settings)
     step = default.problem.step_function
-    step_times, controller_times, default_voltages = [], [], []
+    evaluate = default.problem.rti.evaluate  # the step on preallocated buffers
+    step_times, controller_times, default_voltages, buffer_times = [], [], [], []
     for _ in range(2):  # the first pass warms caches up and is discarded
         step_times.clear(), controller_times.clear(), default_voltages.clear()
+        buffer_times.clear()
         default.reset(samples[0])
         warm = default.problem.initial_warm_start(
             default.problem.model_state(samples[0]["temperature_C"], samples[0]["position_mm"]))
         for sample, preview, node in zip(samples, previews, nodes, strict=True):
             state = default.problem.model_state(sample["temperature_C"], sample["position_mm"])
+            start = time.perf_counter()
+            evaluate(state, node, warm)
+            buffer_times.append(time.perf_counter() - start)
             start = time.perf_counter()
             warm = step(state, node, warm)[1]
             step_times.append(time.perf_counter() - start)
@@ -204,6 +211,7 @@ def nmpc_case(params, limits, freq, duration, horizon):
             controller_times.append(time.perf_counter() - start)
     extra = {"python_step_ms": step_time_stats(np.array(step_times)),
              "python_controller_step_ms": step_time_stats(np.array(controller_times)),
+             "python_step_buffer_ms": step_time_stats(np.array(buffer_times)),
              "python_default_vs_plain_max_abs_voltage_difference":
                  float(np.max(np.abs(np.array(default_voltages) - np.array(voltages)))),
              "fallbacks": plain.failures, "horizon": settings.horizon,

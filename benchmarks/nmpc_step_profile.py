@@ -17,9 +17,9 @@ turn (so that every piece sees the same machine load):
   linearisation, condensing: ``RTISolver.qp_inputs``) on buffers;
 - ``qp``: the QP alone (``RTISolver.qp``, daqp through CasADi's plugin) on the
   recorded inputs, on buffers;
-- ``flow``, ``stage``, ``merit``: one call of each compiled stage Function on
-  buffers (the mean of ``BATCH`` calls, less that of an empty Function's call,
-  ``empty``), multiplied by the calls per step (``stage_calls``) into
+- ``flow``, ``stage`` (the linearisation's Jacobians), ``merit``: one call of each
+  compiled stage Function on buffers (the mean of ``BATCH`` calls, less that of an
+  empty Function's call, ``empty``), multiplied by the calls per step (``stage_calls``) into
   ``compiled_stage_functions``; the rest of ``step_buffer`` minus the QP is the
   interpreted MX glue (condensing products, selections, the VM).
 
@@ -80,7 +80,7 @@ def breakdown(freq: float, duration: float, passes: int) -> dict:
 
     from mpc.codegen import record_nmpc_run
     from mpc.nmpc import NMPCController, NMPCSettings
-    from mpc.nmpc.rti import stage_functions
+    from mpc.nmpc.rti import linearisation_functions, stage_functions
     from sma_casadi.bench import step_time_stats
     from sma_casadi.controllers import ControllerLimits
     from sma_casadi.parameters import preset
@@ -111,12 +111,14 @@ def breakdown(freq: float, duration: float, passes: int) -> dict:
     step = problem.step_function
     # the compiled stage Functions, one call each on buffers
     formulation = problem.formulation
-    plain, with_jacobian = stage_functions(formulation)
+    # (the default settings: competing starts, so the linearisation takes the
+    # simulated end states, linearisation_functions)
+    plain, _ = stage_functions(formulation, with_jacobians=False)
     flow, h = plain[-1]
-    stage = with_jacobian[-1][0]
+    linearise = linearisation_functions(formulation)[-1][0]
     x = np.array([60.0, 0.7])
     flow_call = _bound(flow, [x, [0.3], [h]])[0]
-    stage_call = _bound(stage, [x, [0.3], [h], [5.0]])[0]
+    stage_call = _bound(linearise, [x, x + [1.0, -0.01], [0.3], [h], [5.0]])[0]
     merit = None
     n = settings.horizon
     starts = (1 + len(settings.coast_fractions) + int(settings.feedforward_start)
