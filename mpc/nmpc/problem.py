@@ -353,9 +353,15 @@ class NMPC:
                           iterations=int(stats.get("iter_count", -1))), solution
 
     def _solve_rti(self, state, reference, warm):
-        # The step on preallocated buffers (RTIStepBuffer: no DM conversions).
-        _, warm_next, solution, residual, step_length = self.rti.evaluate(
-            state, reference, warm)
+        # The step on preallocated buffers (RTIStepBuffer: no DM conversions), unless
+        # ``solver`` was replaced.
+        solver = self.solver
+        call = self.rti.evaluate if solver is self.rti.step else solver
+        _, warm_next, solution, residual, step_length = call(
+            state, np.asarray(reference, float), warm)
+        solution = np.asarray(solution, dtype=float).ravel()
+        warm_next = np.asarray(warm_next, dtype=float).ravel()
+        residual = float(residual)
         w = solution[:self.n_w]
         success = step_succeeded(solution, residual)
         # np.minimum(np.maximum(...)) is np.clip's arithmetic without its overhead
