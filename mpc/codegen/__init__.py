@@ -14,7 +14,8 @@ directory holds:
     The API to call from firmware: ``P_memory``, ``P_init(&memory, measurement)``,
     ``P_step(&memory, measurement, reference) -> voltage``. Static work arrays, no
     dynamic allocation; PID and cascade need nothing beyond libm, the NMPC links the
-    daqp QP solver (:data:`EXTERNAL_LIBRARIES`; daqp itself mallocs in each step).
+    daqp QP solver (:data:`EXTERNAL_LIBRARIES`), its workspace in static arrays
+    (:func:`~mpc.codegen.patch.static_daqp_workspace`): no allocation in the step.
 ``P_harness.c``, ``P.mk``, ``Makefile``
     An example program (``make`` builds ``P_harness``) that reads a trajectory of
     measurements and references, prints the voltages and optionally times the steps.
