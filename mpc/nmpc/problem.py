@@ -353,14 +353,19 @@ class NMPC:
                           iterations=int(stats.get("iter_count", -1))), solution
 
     def _solve_rti(self, state, reference, warm):
-        _, warm_next, solution, residual, step_length = self.solver(
+        # The step on preallocated buffers (RTIStepBuffer: no DM conversions), unless
+        # ``solver`` was replaced.
+        solver = self.solver
+        call = self.rti.evaluate if solver is self.rti.step else solver
+        _, warm_next, solution, residual, step_length = call(
             state, np.asarray(reference, float), warm)
-        solution = np.asarray(solution).ravel()
-        warm_next = np.asarray(warm_next).ravel()
+        solution = np.asarray(solution, dtype=float).ravel()
+        warm_next = np.asarray(warm_next, dtype=float).ravel()
         residual = float(residual)
         w = solution[:self.n_w]
         success = step_succeeded(solution, residual)
-        u = np.clip((w if success else warm)[self.layout.power], 0.0, 1.0)
+        # np.minimum(np.maximum(...)) is np.clip's arithmetic without its overhead
+        u = np.minimum(np.maximum((w if success else warm)[self.layout.power], 0.0), 1.0)
         solution[-1] = u[0]
         status = "QP_Solved" if success else f"QP_Failed (residual {residual:.2g})"
         return self._plan(w, u, success=success, status=status, iterations=1,
