@@ -12,6 +12,10 @@ integrated autocorrelation time of the residuals in samples. This module
   residuals and Jacobian of the fit, the rows of each log in time order (the
   channels of one sample next to each other), blocks ≥ 5τ long: it equals the
   Fisher covariance for white residuals and widens with their structure;
+* fits a Gaussian-process model discrepancy per channel
+  (:func:`~identification.discrepancy.discrepancy_covariance`, REML at the optimum) and
+  gives the covariance of the estimate under it — the interval that can widen for a
+  bias, not only for correlated noise;
 * reports the train RMSE per log and channel and the Gaussian information criteria.
 
 The information criteria use the Gaussian log-likelihood with the reported σ per
@@ -29,9 +33,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .diagnostics import SeriesDiagnostic, block_sandwich_covariance, residual_diagnostics
+from .discrepancy import DiscrepancyResult, DiscrepancySettings, discrepancy_covariance
 
-__all__ = ["ResidualReport", "residual_report", "information_criteria", "experiment_rmse",
-           "structured_warnings"]
+__all__ = ["ResidualReport", "residual_report", "discrepancy_report", "information_criteria",
+           "experiment_rmse", "structured_warnings"]
 
 
 @dataclass
@@ -56,6 +61,11 @@ class ResidualReport:
     residuals : ndarray or None
         The unweighted residuals at the optimum these figures come from
         (:meth:`FitProblem.raw_residuals`), kept so that nothing simulates the logs again.
+    discrepancy_std, discrepancy_gls_std : ndarray or None
+        Std of each estimated parameter under the fitted Gaussian-process discrepancy
+        (:mod:`identification.discrepancy`): of the reported estimate, and of the GLS one.
+    discrepancy : DiscrepancyResult or None
+        The fitted hyperparameters (s, ℓ, σ) per channel and both covariances.
     """
 
     diagnostics: list[SeriesDiagnostic]
@@ -65,6 +75,9 @@ class ResidualReport:
     information_criteria: dict
     warnings: list = field(default_factory=list)
     residuals: np.ndarray | None = None
+    discrepancy_std: np.ndarray | None = None
+    discrepancy_gls_std: np.ndarray | None = None
+    discrepancy: DiscrepancyResult | None = None
 
     @property
     def structured(self) -> bool:
@@ -169,6 +182,46 @@ def structured_warnings(diagnostics: list[SeriesDiagnostic], limit: int = 3) -> 
     return out
 
 
+def _std(cov: np.ndarray, p: int) -> np.ndarray:
+    """Square roots of a covariance's diagonal (NaN where negative or malformed)."""
+    diag = np.diag(cov) if cov.shape == (p, p) else np.full(p, np.nan)
+    return np.sqrt(np.where(diag >= 0, diag, np.nan))
+
+
+def discrepancy_report(problem, u, sigma: dict, jacobian, r=None,
+                       settings: DiscrepancySettings | None = None) -> DiscrepancyResult:
+    """The Gaussian-process discrepancy covariance of a fit (all unknowns, weighted units).
+
+    Parameters
+    ----------
+    problem : FitProblem
+        The problem solved.
+    u : ndarray
+        Unknowns at the optimum.
+    sigma : dict of str to float
+        Noise σ per channel of the weights.
+    jacobian : ndarray
+        Weighted residual Jacobian at ``u`` with ``sigma``.
+    r : ndarray, optional
+        Unweighted residuals at ``u`` (default: computed).
+    settings : DiscrepancySettings, optional
+        Kernel and approximation (default Matérn-3/2).
+
+    Returns
+    -------
+    DiscrepancyResult
+        Covariances of the scaled unknowns ``u``; s and σ in channel units.
+    """
+    r = problem.raw_residuals(u) if r is None else r
+    rw = r * problem.weights(sigma)
+    series = []
+    for i, channel, sl in problem.layout:
+        e = problem.experiments[i]
+        series.append((channel, e.time[e.measured[channel][0]], rw[sl], jacobian[sl]))
+    return discrepancy_covariance(series, settings,
+                                  scales={c: float(sigma[c]) for c in problem.channels})
+
+
 def residual_report(problem, u, sigma: dict, jacobian, estimated_sigma: int) -> ResidualReport:
     """Diagnose the residuals of a fit and compute its block-sandwich uncertainty.
 
@@ -201,10 +254,15 @@ def residual_report(problem, u, sigma: dict, jacobian, estimated_sigma: int) -> 
     with np.errstate(all="ignore"):
         cov = block_sandwich_covariance([jacobian[rows] for rows in keep],
                                         [rw[rows] for rows in keep])
-    diag = np.diag(cov) if cov.shape == (p, p) else np.full(p, np.nan)
-    std_u = np.sqrt(np.where(diag >= 0, diag, np.nan))
+    std_u = _std(cov, p)
     robust = std_u[:n_z] * np.asarray(problem.scale)
+    scale = np.asarray(problem.scale)
+    with np.errstate(all="ignore"):
+        disc = discrepancy_report(problem, u, sigma, jacobian, r)
     return ResidualReport(residuals=r, diagnostics=diagnostics, robust_std=robust,
+                          discrepancy=disc,
+                          discrepancy_std=_std(disc.covariance, p)[:n_z] * scale,
+                          discrepancy_gls_std=_std(disc.covariance_gls, p)[:n_z] * scale,
                           robust_nuisance_std=std_u[n_z:],
                           experiment_rmse=experiment_rmse(problem, r),
                           information_criteria=information_criteria(problem, r, sigma,

@@ -12,6 +12,7 @@ from sma_casadi.frames import parameter_frame
 from sma_casadi.model import OUTPUT_NAMES
 from sma_casadi.parameters import Parameters, save_parameters
 
+from .discrepancy import discrepancy_json, discrepancy_lines
 from .plots import CHANNEL_LABELS, plot_measured_vs_model
 from .report import ResidualReport, residual_report
 from .solution import FitSolution
@@ -74,6 +75,9 @@ class FitResult:
     std_robust : dict of str to float
         Block-sandwich std per estimated parameter (honest when the residuals are
         structured; :mod:`identification.report`).
+    std_discrepancy, std_discrepancy_gls : dict of str to float
+        Std per estimated parameter under the fitted Gaussian-process model discrepancy
+        (:mod:`identification.discrepancy`): of the reported estimate, and of the GLS one.
     report : ResidualReport or None
         Residual diagnostics, robust std, RMSE per log, information criteria.
     uncertainty : Uncertainty
@@ -154,11 +158,16 @@ class FitResult:
             self.offsets = {}
             self.initial_temperatures = {}
         self.std_robust = dict.fromkeys(self.estimate, math.nan)
+        self.std_discrepancy = dict.fromkeys(self.estimate, math.nan)
+        self.std_discrepancy_gls = dict.fromkeys(self.estimate, math.nan)
         if report is not None:
             for j, n in enumerate(self.estimate):
                 # a direction the Fisher information cannot resolve has no robust std either
                 if math.isfinite(self.std[n]):
                     self.std_robust[n] = float(report.robust_std[j])
+                    if report.discrepancy_std is not None:
+                        self.std_discrepancy[n] = float(report.discrepancy_std[j])
+                        self.std_discrepancy_gls[n] = float(report.discrepancy_gls_std[j])
             self.warnings = list(report.warnings) + self.warnings
             n_off = len(problem.offset_keys)
             rob = report.robust_nuisance_std
@@ -261,11 +270,19 @@ class FitResult:
 
     def ci95_robust(self) -> dict:
         """95 % intervals ``value ± 1.96 std_robust`` (``None`` where not available)."""
+        return self._interval(self.std_robust)
+
+    def ci95_discrepancy(self) -> dict:
+        """95 % intervals ``value ± 1.96 std_discrepancy`` (``None`` where not available)."""
+        return self._interval(self.std_discrepancy)
+
+    def _interval(self, std: dict) -> dict:
+        """``value ± 1.96 std`` per estimated parameter (``None`` for a non-finite std)."""
         from .uncertainty import Z95
 
         out = {}
         for n in self.estimate:
-            s = self.std_robust[n]
+            s = std[n]
             v = self.values[n]
             out[n] = [v - Z95 * s, v + Z95 * s] if math.isfinite(s) else None
         return out
@@ -277,7 +294,10 @@ class FitResult:
         fixed, correlation, channels``. Added: ``message`` (the solver's reason),
         ``warnings``, ``offsets`` (per experiment), ``starts``, ``identifiability``,
         ``experiments`` and, when computed, ``validation`` and ``profiles``; then
-        per parameter ``std_robust`` and ``ci95_robust`` (block sandwich), per
+        per parameter ``std_robust`` and ``ci95_robust`` (block sandwich),
+        ``std_discrepancy``, ``ci95_discrepancy`` and ``std_discrepancy_gls``
+        (Gaussian-process model discrepancy, with its fitted s, ℓ, σ per channel under
+        ``discrepancy``), per
         experiment ``rmse`` (train, per channel) and the initial temperature used,
         ``residuals`` (whiteness per log and channel), ``information_criteria``,
         ``starts["runs"]`` (every start's cost, iterations, status and reason) and
@@ -287,12 +307,17 @@ class FitResult:
         """
         ci = self.ci95()
         ci_r = self.ci95_robust()
+        ci_d = self.ci95_discrepancy()
         params = {n: {"value": _num(self.values[n]), "std": _num(self.std[n]),
                       "ci95": None if ci[n] is None else [_num(ci[n][0]), _num(ci[n][1])],
                       "at_bound": bool(self.at_bound[n]),
                       "std_robust": _num(self.std_robust[n]),
                       "ci95_robust": None if ci_r[n] is None else [_num(ci_r[n][0]),
-                                                                   _num(ci_r[n][1])]}
+                                                                   _num(ci_r[n][1])],
+                      "std_discrepancy": _num(self.std_discrepancy[n]),
+                      "ci95_discrepancy": None if ci_d[n] is None else [_num(ci_d[n][0]),
+                                                                        _num(ci_d[n][1])],
+                      "std_discrepancy_gls": _num(self.std_discrepancy_gls[n])}
                   for n in self.estimate}
         fixed = {n: float(v) for n, v in self.problem.base.to_dict().items()
                  if n not in self.estimate}
@@ -341,6 +366,8 @@ class FitResult:
             doc["residuals"] = [d.to_dict() for d in self.report.diagnostics]
             doc["information_criteria"] = {k: _num(v) if isinstance(v, float) else v
                                            for k, v in self.report.information_criteria.items()}
+            if self.report.discrepancy is not None:
+                doc["discrepancy"] = discrepancy_json(self.report.discrepancy)
         doc["max_step_s"] = float(self.problem.max_step)
         if self.validation is not None:
             doc["validation"] = self.validation.to_dict()
@@ -393,11 +420,12 @@ class FitResult:
             return f"{x:.3g}" if math.isfinite(x) else "n/a"
 
         lines.append(f"{'parameter':<20}{'start':>14}{'value':>14}{'± std':>12}"
-                     f"{'± robust':>12}")
+                     f"{'± robust':>12}{'± discr.':>12}")
         for n in self.estimate:
             flag = "  at bound" if self.at_bound[n] else ""
             lines.append(f"{n:<20}{self.start[n]:>14.6g}{self.values[n]:>14.6g}"
-                         f"{fmt(self.std[n]):>12}{fmt(self.std_robust[n]):>12}{flag}")
+                         f"{fmt(self.std[n]):>12}{fmt(self.std_robust[n]):>12}"
+                         f"{fmt(self.std_discrepancy[n]):>12}{flag}")
         for c in self.problem.channels:
             if c in self.rmse:
                 lines.append(f"channel {c}: rmse {self.rmse[c]:.4g}, sigma {self.sigma[c]:.4g}")
@@ -414,6 +442,8 @@ class FitResult:
             lines.append(f"RK4 step {1e3 * self.problem.max_step:.3g} ms"
                          + (" (automatic: min(sample time, τ/20, stability bound))"
                             if self.problem.settings.automatic_step else ""))
+            if self.report.discrepancy is not None:
+                lines += discrepancy_lines(self.report.discrepancy)
             ic = self.report.information_criteria
             lines.append(f"information criteria (n {ic['n']}, k {ic['k']}): AIC {ic['aic']:.6g},"
                          f" BIC {ic['bic']:.6g} (comparable only between fits of the same data)")

@@ -1,0 +1,153 @@
+"""Gaussian-process model-discrepancy covariance: white → Fisher, covers a smooth discrepancy."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from identification import fit
+from identification.discrepancy import (
+    KERNELS,
+    DiscrepancySettings,
+    discrepancy_covariance,
+    kernel_matrix,
+)
+from identification.synthetic import steps_profile, synthetic_log, write_synthetic_logs
+from sma_casadi.data import write_csv
+from sma_casadi.errors import InputError
+from sma_casadi.parameters import Parameters
+
+ROOT = Path(__file__).resolve().parent.parent
+TRUTH = Parameters().replace(h0=50.0, mu_plus=75.0, sigma_plus=4.0, mu_minus=45.0,
+                             sigma_minus=3.5)
+START = TRUTH.replace(h0=44.0, mu_plus=72.0)
+
+
+def _design(n, dt=0.01):
+    t = np.arange(n) * dt
+    return t, np.c_[np.ones(n), np.sin(2 * np.pi * t / (n * dt)), t - t.mean()]
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_white_residuals_of_two_logs_give_back_the_fisher_covariance(kernel):
+    """Two logs, an offset each and two shared sensitivities, white least-squares residuals."""
+    rng = np.random.default_rng(7)
+    n = 500
+    t, shared = _design(n)
+    zero, one = np.zeros((n, 1)), np.ones((n, 1))
+    jac = np.vstack([np.c_[one, zero, shared[:, 1:]], np.c_[zero, one, shared[:, 1:]]])
+    y = 0.5 * rng.standard_normal(2 * n)
+    theta, *_ = np.linalg.lstsq(jac, y, rcond=None)
+    r = y - jac @ theta
+    fisher = float(r @ r) / (2 * n - 4) * np.linalg.inv(jac.T @ jac)
+    res = discrepancy_covariance([("x", t, r[:n], jac[:n]), ("x", t, r[n:], jac[n:])],
+                                 DiscrepancySettings(kernel=kernel))
+    assert res.channels[0].s == 0.0 and not res.channels[0].significant
+    for cov in (res.covariance, res.covariance_gls):
+        ratio = np.sqrt(np.diag(cov) / np.diag(fisher))
+        assert np.all(np.abs(ratio - 1.0) < 0.05), ratio
+
+
+def test_white_least_squares_residuals_reml_reduces_to_fisher():
+    rng = np.random.default_rng(11)
+    t, jac = _design(800)
+    y = jac @ [1.0, 0.3, -0.2] + 0.5 * rng.standard_normal(800)
+    theta, *_ = np.linalg.lstsq(jac, y, rcond=None)
+    r = y - jac @ theta
+    fisher = float(r @ r) / (800 - 3) * np.linalg.inv(jac.T @ jac)
+    res = discrepancy_covariance([("x", t, r, jac)], scales={"x": 2.0})
+    ratio = np.sqrt(np.diag(res.covariance) / np.diag(fisher))
+    assert np.all(np.abs(ratio - 1.0) < 0.05), ratio
+    assert abs(res.channels[0].sigma - 2.0 * 0.5) < 0.05      # reported in channel units
+
+
+def test_linear_model_with_a_smooth_discrepancy_fisher_undercovers_the_new_one_covers():
+    """y = a + b·sin + c·t + δ + ε, δ a Matérn-3/2 draw 6× the noise: coverage of b, c."""
+    rng = np.random.default_rng(2)
+    n = 200
+    t, jac = _design(n, dt=0.02)
+    chol = np.linalg.cholesky(0.3 ** 2 * kernel_matrix(t, 0.4) + 1e-12 * np.eye(n))
+    truth = np.array([1.0, 0.3, -0.2])
+    hits = {"fisher": 0, "discrepancy": 0}
+    trials = 0
+    seeds = 16
+    for _ in range(seeds):
+        y = jac @ truth + chol @ rng.standard_normal(n) + 0.05 * rng.standard_normal(n)
+        theta, *_ = np.linalg.lstsq(jac, y, rcond=None)
+        r = y - jac @ theta
+        fisher = float(r @ r) / (n - 3) * np.linalg.inv(jac.T @ jac)
+        res = discrepancy_covariance([("x", t, r, jac)], DiscrepancySettings(lengths=8))
+        for name, cov in (("fisher", fisher), ("discrepancy", res.covariance)):
+            std = np.sqrt(np.diag(cov))[1:]
+            hits[name] += int(np.sum(np.abs(theta[1:] - truth[1:]) < 1.96 * std))
+        trials += 2
+    assert hits["fisher"] / trials < 0.6
+    assert hits["discrepancy"] / trials >= 0.8
+    assert hits["discrepancy"] >= hits["fisher"] + 0.3 * trials
+
+
+@pytest.fixture(scope="module")
+def white_fit(tmp_path_factory):
+    out = tmp_path_factory.mktemp("discrepancy_logs")
+    logs = [str(p) for p in write_synthetic_logs(TRUTH, out, kinds=("steps", "prbs"), seed=3,
+                                                 duration=5.0, dt=0.02)]
+    return fit(logs, ["h0", "mu_plus"], base=START)
+
+
+def test_fit_json_has_the_discrepancy_keys_finite(white_fit):
+    doc = white_fit.to_json()
+    for entry in doc["parameters"].values():
+        for key in ("std_discrepancy", "std_discrepancy_gls"):
+            assert entry[key] is not None and math.isfinite(entry[key]) and entry[key] > 0
+        lo, hi = entry["ci95_discrepancy"]
+        assert lo < entry["value"] < hi
+        assert 0.5 < entry["std_discrepancy"] / entry["std"] < 3.0
+    disc = doc["discrepancy"]
+    assert disc["kernel"] == "matern32" and disc["restricted"] is True
+    assert "Gaussian-process" in disc["assumes"]
+    assert {c["channel"] for c in disc["channels"]} == {"temperature_C", "position_mm"}
+    for c in disc["channels"]:
+        assert all(math.isfinite(c[k]) and c[k] >= 0 for k in ("s", "length_s", "sigma"))
+    text = white_fit.summary()
+    assert "± discr." in text and "discrepancy position_mm: s" in text
+
+
+def test_a_smooth_lobe_the_model_lacks_widens_the_discrepancy_std(tmp_path):
+    time, voltage = steps_profile(duration=8.0, dt=0.02)
+    cols, comments = synthetic_log(TRUTH, time, voltage, seed=1, channels=("position_mm",))
+    cols["position_mm"] = cols["position_mm"] + 0.3 * np.sin(2 * np.pi * time / 2.5)
+    write_csv(tmp_path / "lobes.csv", cols, comments)
+    result = fit([str(tmp_path / "lobes.csv")], ["h0", "mu_plus"], base=START)
+    ch = result.report.discrepancy.channels[0]
+    assert ch.s > 3 * ch.sigma and 0.1 < ch.length < 5.0
+    for n in ("h0", "mu_plus"):
+        assert result.std_discrepancy[n] > 2 * result.std[n]
+
+
+@pytest.mark.parametrize("kwargs", [{"kernel": "rbf"}, {"max_block": 3}, {"lengths": 1},
+                                    {"sweeps": 0}])
+def test_bad_settings_are_one_line_input_errors(kwargs):
+    with pytest.raises(InputError) as err:
+        DiscrepancySettings(**kwargs)
+    assert "\n" not in str(err.value) and str(next(iter(kwargs))) in str(err.value)
+
+
+def test_kernel_matrix_rejects_a_bad_length_or_kind():
+    with pytest.raises(InputError):
+        kernel_matrix([0.0, 1.0], 0.0)
+    with pytest.raises(InputError):
+        kernel_matrix([0.0, 1.0], 1.0, "gauss")
+
+
+def test_coverage_script_rejects_an_unknown_kernel(tmp_path):
+    out = tmp_path / "cov.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "coverage.py"),
+                           "--kernels", "gauss", "--out", str(out)],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2 and "unknown kernel(s) gauss" in proc.stderr
+    assert not out.exists()
