@@ -267,10 +267,13 @@ def main(argv=None) -> int:
                  "train_rmse_mm": result.rmse["position_mm"], "parameters": {}}
         for name in result.estimate:
             value, std = result.values[name], result.std[name]
+            disc = result.std_discrepancy[name]
             entry["parameters"][name] = {
                 "value": value, "std": std, "truth": truth[name],
                 "error_in_std": (value - truth[name]) / std if std and math.isfinite(std)
-                else None}
+                else None, "std_robust": result.std_robust[name], "std_discrepancy": disc,
+                "error_in_std_discrepancy": (value - truth[name]) / disc
+                if disc and math.isfinite(disc) else None}
         entry["heldout_rmse_mm"] = {k: v["rmse_mm"] for k, v in held[label].items()}
         entry["heldout_rmse_max_mm"] = max(entry["heldout_rmse_mm"].values())
         entry["heldout_rmse_mean_mm"] = float(np.mean(list(entry["heldout_rmse_mm"].values())))
@@ -281,8 +284,11 @@ def main(argv=None) -> int:
               f"{entry['heldout_rmse_mean_mm']:.3f})")
         for name, p in entry["parameters"].items():
             err = p["error_in_std"]
+            err_d = p["error_in_std_discrepancy"]
             print(f"  {name:<18} {p['value']:>12.5g} ± {p['std']:.3g}   truth {p['truth']:.5g}"
-                  + ("" if err is None else f"   ({err:+.1f} std)"))
+                  + ("" if err is None else f"   ({err:+.1f} std)")
+                  + f"   ± discr. {p['std_discrepancy']:.3g}"
+                  + ("" if err_d is None else f" ({err_d:+.1f})"))
     (out_dir / "rig_results.json").write_text(json.dumps(report, indent=2) + "\n")
     print(f"wrote {out_dir}/rig_results.json")
     if args.figures:

@@ -252,7 +252,7 @@ def _eigen(t: np.ndarray, length: float, kind: str, cache: dict):
 class _Channel:
     """One channel's blocks, rotated into each candidate ℓ's eigenbasis."""
 
-    def __init__(self, name, pieces, settings):
+    def __init__(self, name, pieces, settings, cache: dict):
         self.name = name
         self.settings = settings
         self.pieces = []          # (t, r, J) per block
@@ -267,7 +267,7 @@ class _Channel:
         span = max((float(p[0][-1] - p[0][0]) for p in self.pieces), default=step)
         self.grid = np.geomspace(2.0 * step, max(2.0 * span, 4.0 * step), settings.lengths)
         self._rotated: dict = {}
-        self._cache: dict = {}
+        self._cache = cache        # eigendecompositions, shared by channels on one grid
 
     def rotated(self, length: float):
         """(λ, r̃, J̃, J) stacked over the blocks for kernel length ``length``."""
@@ -283,13 +283,17 @@ class _Channel:
         return self._rotated[length]
 
     def terms(self, length: float, s2: float, n2: float):
-        """log|K|, rᵀK⁻¹r, g = JᵀK⁻¹r, A = JᵀK⁻¹J and M = JᵀKJ of this channel."""
+        """log|K|, rᵀK⁻¹r, g = JᵀK⁻¹r and A = JᵀK⁻¹J of this channel."""
         lam, rt, jt = self.rotated(length)
         d = s2 * lam + n2
         w = 1.0 / d
         jw = jt * w[:, None]
-        return (float(np.sum(np.log(d))), float(rt @ (rt * w)), jw.T @ rt, jw.T @ jt,
-                (jt * d[:, None]).T @ jt)
+        return (float(np.sum(np.log(d))), float(rt @ (rt * w)), jw.T @ rt, jw.T @ jt)
+
+    def meat(self, length: float, s2: float, n2: float) -> np.ndarray:
+        """M = JᵀKJ of this channel (the variance of its score under the model)."""
+        lam, _, jt = self.rotated(length)
+        return (jt * (s2 * lam + n2)[:, None]).T @ jt
 
 
 def _logdet_quad(a: np.ndarray, g: np.ndarray) -> tuple[float, float]:
@@ -388,7 +392,8 @@ def discrepancy_covariance(series, settings: DiscrepancySettings | None = None,
         grouped.setdefault(str(channel), []).append((t[keep], r[keep], jac[keep]))
     if p is None:
         raise InputError("discrepancy_covariance: no residual series with 2 or more samples")
-    channels = [_Channel(name, pieces, settings) for name, pieces in grouped.items()]
+    cache: dict = {}
+    channels = [_Channel(name, pieces, settings, cache) for name, pieces in grouped.items()]
     # state per channel: [length, log s², log σ²]; start white (s² small, σ² = mean r²)
     state = [[c.grid[len(c.grid) // 2], math.log(1e-3 * c.variance), math.log(c.variance)]
              for c in channels]
@@ -410,7 +415,7 @@ def discrepancy_covariance(series, settings: DiscrepancySettings | None = None,
         return [float(np.clip(x[0], lo, hi)), float(np.clip(x[1], lo + 10.0, hi))]
 
     best = total(terms)
-    for _ in range(int(settings.sweeps)):
+    for sweep in range(int(settings.sweeps) if len(channels) > 1 else 1):
         for k, ch in enumerate(channels):
             def objective(x, length, k=k, ch=ch):
                 lx = clipped(ch, x)
@@ -419,7 +424,11 @@ def discrepancy_covariance(series, settings: DiscrepancySettings | None = None,
                 return total(parts)
 
             candidates = []
-            for length in ch.grid:
+            grid = ch.grid
+            if sweep:        # later sweeps: the neighbourhood of the current length
+                i = int(np.argmin(np.abs(np.log(grid / state[k][0]))))
+                grid = grid[max(i - 2, 0): i + 3]
+            for length in grid:
                 starts = [state[k][1:], [math.log(0.5 * ch.variance)] * 2]
                 runs = [_nelder_mead(lambda x, length=length: objective(x, length), x0)
                         for x0 in starts]
@@ -427,7 +436,7 @@ def discrepancy_covariance(series, settings: DiscrepancySettings | None = None,
                 candidates.append((fx, float(length), clipped(ch, x)))
             candidates.sort(key=lambda c: c[0])
             fx, length, x = candidates[0]
-            refined = _refine_length(ch, candidates, objective)
+            refined = _refine_length(grid, candidates, objective)
             if refined is not None and refined[0] < fx:
                 fx, length, x = refined
             if fx <= best + 1e-12 * abs(best):
@@ -452,7 +461,7 @@ def discrepancy_covariance(series, settings: DiscrepancySettings | None = None,
             best = total(terms)
     b = sum(np.vstack([pc[2] for pc in ch.pieces]).T @ np.vstack([pc[2] for pc in ch.pieces])
             for ch in channels)
-    meat = sum(x[4] for x in terms)
+    meat = sum(ch.meat(*_hyper(st)) for ch, st in zip(channels, state, strict=True))
     a = sum(x[3] for x in terms)
     binv = _inverse(b)
     cov = binv @ meat @ binv
@@ -475,9 +484,9 @@ def _hyper(state) -> tuple[float, float, float]:
     return float(state[0]), math.exp(state[1]), math.exp(state[2])
 
 
-def _refine_length(ch, candidates, objective):
+def _refine_length(grid, candidates, objective):
     """One parabolic step in log ℓ through the best grid point and its neighbours."""
-    grid = list(ch.grid)
+    grid = list(grid)
     best_length = candidates[0][1]
     i = int(np.argmin(np.abs(np.asarray(grid) - best_length)))
     if i == 0 or i == len(grid) - 1:

@@ -61,11 +61,10 @@ class ResidualReport:
     residuals : ndarray or None
         The unweighted residuals at the optimum these figures come from
         (:meth:`FitProblem.raw_residuals`), kept so that nothing simulates the logs again.
-    discrepancy_std, discrepancy_gls_std : ndarray or None
-        Std of each estimated parameter under the fitted Gaussian-process discrepancy
-        (:mod:`identification.discrepancy`): of the reported estimate, and of the GLS one.
-    discrepancy : DiscrepancyResult or None
-        The fitted hyperparameters (s, ℓ, σ) per channel and both covariances.
+    discrepancy_source : tuple or None
+        ``(problem, u, sigma, jacobian)`` of the fit: the Gaussian-process discrepancy
+        (:attr:`discrepancy`) is computed from them on first use, so that a fit whose
+        caller never asks for it does not pay for it.
     """
 
     diagnostics: list[SeriesDiagnostic]
@@ -75,9 +74,41 @@ class ResidualReport:
     information_criteria: dict
     warnings: list = field(default_factory=list)
     residuals: np.ndarray | None = None
-    discrepancy_std: np.ndarray | None = None
-    discrepancy_gls_std: np.ndarray | None = None
-    discrepancy: DiscrepancyResult | None = None
+    discrepancy_source: tuple | None = None
+    _discrepancy: DiscrepancyResult | None = field(default=None, repr=False)
+
+    @property
+    def discrepancy(self) -> DiscrepancyResult | None:
+        """The fitted discrepancy (s, ℓ, σ per channel, covariances of the unknowns ``u``).
+
+        Computed on first use (:func:`discrepancy_report`), then kept; ``None`` without
+        ``discrepancy_source``.
+        """
+        if self._discrepancy is None and self.discrepancy_source is not None:
+            problem, u, sigma, jacobian = self.discrepancy_source
+            with np.errstate(all="ignore"):
+                self._discrepancy = discrepancy_report(problem, u, sigma, jacobian,
+                                                       self.residuals)
+        return self._discrepancy
+
+    def _discrepancy_std(self, gls: bool) -> np.ndarray | None:
+        """Std of each estimated parameter (physical units) under the discrepancy."""
+        disc = self.discrepancy
+        if disc is None:
+            return None
+        problem = self.discrepancy_source[0]
+        cov = disc.covariance_gls if gls else disc.covariance
+        return _std(cov, problem.n_unknowns)[: problem.n_z] * np.asarray(problem.scale)
+
+    @property
+    def discrepancy_std(self) -> np.ndarray | None:
+        """Std of each estimated parameter under the discrepancy (of the reported estimate)."""
+        return self._discrepancy_std(gls=False)
+
+    @property
+    def discrepancy_gls_std(self) -> np.ndarray | None:
+        """The same for the GLS estimate."""
+        return self._discrepancy_std(gls=True)
 
     @property
     def structured(self) -> bool:
@@ -256,13 +287,8 @@ def residual_report(problem, u, sigma: dict, jacobian, estimated_sigma: int) -> 
                                         [rw[rows] for rows in keep])
     std_u = _std(cov, p)
     robust = std_u[:n_z] * np.asarray(problem.scale)
-    scale = np.asarray(problem.scale)
-    with np.errstate(all="ignore"):
-        disc = discrepancy_report(problem, u, sigma, jacobian, r)
     return ResidualReport(residuals=r, diagnostics=diagnostics, robust_std=robust,
-                          discrepancy=disc,
-                          discrepancy_std=_std(disc.covariance, p)[:n_z] * scale,
-                          discrepancy_gls_std=_std(disc.covariance_gls, p)[:n_z] * scale,
+                          discrepancy_source=(problem, u, dict(sigma), jacobian),
                           robust_nuisance_std=std_u[n_z:],
                           experiment_rmse=experiment_rmse(problem, r),
                           information_criteria=information_criteria(problem, r, sigma,

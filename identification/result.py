@@ -158,16 +158,11 @@ class FitResult:
             self.offsets = {}
             self.initial_temperatures = {}
         self.std_robust = dict.fromkeys(self.estimate, math.nan)
-        self.std_discrepancy = dict.fromkeys(self.estimate, math.nan)
-        self.std_discrepancy_gls = dict.fromkeys(self.estimate, math.nan)
         if report is not None:
             for j, n in enumerate(self.estimate):
                 # a direction the Fisher information cannot resolve has no robust std either
                 if math.isfinite(self.std[n]):
                     self.std_robust[n] = float(report.robust_std[j])
-                    if report.discrepancy_std is not None:
-                        self.std_discrepancy[n] = float(report.discrepancy_std[j])
-                        self.std_discrepancy_gls[n] = float(report.discrepancy_gls_std[j])
             self.warnings = list(report.warnings) + self.warnings
             n_off = len(problem.offset_keys)
             rob = report.robust_nuisance_std
@@ -249,6 +244,31 @@ class FitResult:
                     "runs": list(runs or [])}, wall_time)
 
     # -------------------------------------------------------------------------------------
+    def _discrepancy_dict(self, gls: bool) -> dict:
+        """Per estimated parameter, its discrepancy std (NaN where Fisher's is)."""
+        out = dict.fromkeys(self.estimate, math.nan)
+        std = (None if self.report is None
+               else self.report.discrepancy_gls_std if gls else self.report.discrepancy_std)
+        if std is not None:
+            for j, n in enumerate(self.estimate):
+                if math.isfinite(self.std[n]):
+                    out[n] = float(std[j])
+        return out
+
+    @property
+    def std_discrepancy(self) -> dict:
+        """Std per estimated parameter under the Gaussian-process model discrepancy.
+
+        Of the reported estimate (:mod:`identification.discrepancy`); computed on first
+        use (a few seconds for long logs), NaN without a residual report.
+        """
+        return self._discrepancy_dict(gls=False)
+
+    @property
+    def std_discrepancy_gls(self) -> dict:
+        """The same for the GLS estimate (for comparison)."""
+        return self._discrepancy_dict(gls=True)
+
     @property
     def ok(self) -> bool:
         """True unless the solver failed."""
