@@ -15,8 +15,8 @@ other kernels, computed afterwards from the fit (``ci95_discrepancy_<kernel>``) 
 show how much the answer depends on that choice, and ``ci95_discrepancy_untested``
 is the default kernel without the likelihood-ratio test (every fitted s kept). For
 every interval the mean width relative to Fisher is reported per parameter. A control
-run with no model error
-(α = 0 in the truth) shows what the same intervals do when the model is right.
+run with no model error (α = 0 in the truth) shows what the same intervals do when
+the model is right (its T0 is still the first, noisy, temperature sample).
 
 Run (≈ 5 min; one BLAS thread keeps the dense eigendecompositions fast on a shared
 machine)::
@@ -24,7 +24,8 @@ machine)::
     OMP_NUM_THREADS=1 python experiments/coverage.py --seeds 20 \
         --kernels exponential,se --out out/coverage/coverage.json
 
-Goal (issue 14): ≥ 90 % of seeds covered.
+Goal (issue 14): ≥ 90 % of seeds covered. Measured figures: docs/identification.md,
+"Coverage under model error".
 """
 
 from __future__ import annotations

@@ -75,7 +75,7 @@ class ResidualReport:
     warnings: list = field(default_factory=list)
     residuals: np.ndarray | None = None
     discrepancy_source: tuple | None = None
-    _discrepancy: DiscrepancyResult | None = field(default=None, repr=False)
+    _discrepancy: DiscrepancyResult | None = field(default=None, init=False, repr=False)
 
     @property
     def discrepancy(self) -> DiscrepancyResult | None:

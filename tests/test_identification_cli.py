@@ -39,7 +39,8 @@ def test_fit_writes_fit_json_plot_and_params(logs, tmp_path, capsys):
     assert doc["status"] == "converged"
     assert set(doc["parameters"]) == {"h0", "mu_plus"}
     for entry in doc["parameters"].values():
-        assert set(entry) == {"value", "std", "ci95", "at_bound", "std_robust", "ci95_robust"}
+        assert set(entry) == {"value", "std", "ci95", "at_bound", "std_robust", "ci95_robust",
+                              "std_discrepancy", "ci95_discrepancy", "std_discrepancy_gls"}
         assert entry["ci95"][0] < entry["value"] < entry["ci95"][1]
     assert set(doc["fixed"]) == set(Parameters.names()) - {"h0", "mu_plus"}
     assert doc["correlation"]["names"] == ["h0", "mu_plus"]
