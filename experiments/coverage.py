@@ -13,16 +13,21 @@ REML) and ``ci95_discrepancy_gls`` (the GLS covariance under the same discrepanc
 centred on the reported estimate). ``--kernels`` adds the discrepancy interval with
 other kernels, computed afterwards from the fit (``ci95_discrepancy_<kernel>``) to
 show how much the answer depends on that choice, and ``ci95_discrepancy_untested``
-is the default kernel without the likelihood-ratio test (every fitted s kept). For
+is the default kernel without the likelihood-ratio test (every fitted s kept).
+``--temperature-variant`` adds ``ci95_discrepancy_temperature``: an exploratory
+variant, not in FIT.json, where δ is a Gaussian process in the *model's
+temperature* instead of time, one function shared by the logs (Kennedy–O'Hagan's
+discrepancy as a function of the model's input/state; dense, all samples of a
+channel in one block). For
 every interval the mean width relative to Fisher is reported per parameter. A control
 run with no model error (α = 0 in the truth) shows what the same intervals do when
 the model is right (its T0 is still the first, noisy, temperature sample).
 
-Run (≈ 5 min; one BLAS thread keeps the dense eigendecompositions fast on a shared
-machine)::
+Run (≈ 5 min, ≈ 15 min with ``--temperature-variant``; one BLAS thread keeps the
+dense eigendecompositions fast on a shared machine)::
 
     OMP_NUM_THREADS=1 python experiments/coverage.py --seeds 20 \
-        --kernels exponential,se --out out/coverage/coverage.json
+        --kernels exponential,se --temperature-variant --out out/coverage/coverage.json
 
 Goal (issue 14): ≥ 90 % of seeds covered. Measured figures: docs/identification.md,
 "Coverage under model error".
@@ -37,10 +42,16 @@ import tempfile
 import time as _time
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from identification import fit  # noqa: E402
-from identification.discrepancy import KERNELS, DiscrepancySettings  # noqa: E402
+from identification.discrepancy import (  # noqa: E402
+    KERNELS,
+    DiscrepancySettings,
+    discrepancy_covariance,
+)
 from identification.report import discrepancy_report  # noqa: E402
 from identification.synthetic import write_synthetic_logs  # noqa: E402
 from sma_casadi.parameters import preset  # noqa: E402
@@ -80,7 +91,37 @@ def extra_kernel_std(result, kernel: str, test_level: float = 0.05) -> dict:
             for n, d, s in zip(ESTIMATE, diag, problem.scale, strict=True)}
 
 
-def one_seed(truth, seed: int, work: Path, kernels=()) -> dict:
+def temperature_discrepancy_std(result) -> dict:
+    """Discrepancy std with δ a Gaussian process in the model's temperature, shared by logs.
+
+    Parameters
+    ----------
+    result : FitResult
+        A converged fit.
+
+    Returns
+    -------
+    dict of str to float
+    """
+    problem = result.problem
+    r, jac = problem.raw_residuals(result.u, jacobian=True)
+    w = problem.weights(result.sigma)
+    rw, jw = r * w, jac * w[:, None]
+    states = [p["states"]["temperature_C"] for p in result.predictions()]
+    by_channel: dict = {}
+    for i, channel, sl in problem.layout:
+        idx = problem.experiments[i].measured[channel][0]
+        by_channel.setdefault(channel, []).append((states[i][idx], rw[sl], jw[sl]))
+    series = [(c, np.concatenate([x[0] for x in parts]), np.concatenate([x[1] for x in parts]),
+               np.vstack([x[2] for x in parts])) for c, parts in by_channel.items()]
+    block = max(len(s[1]) for s in series)
+    disc = discrepancy_covariance(series, DiscrepancySettings(max_block=block))
+    diag = disc.covariance.diagonal()[: problem.n_z]
+    return {n: float(d ** 0.5 * s) if d >= 0 else float("nan")
+            for n, d, s in zip(ESTIMATE, diag, problem.scale, strict=True)}
+
+
+def one_seed(truth, seed: int, work: Path, kernels=(), temperature: bool = False) -> dict:
     """Fit one noise draw and say which intervals cover the truth.
 
     Parameters
@@ -93,6 +134,8 @@ def one_seed(truth, seed: int, work: Path, kernels=()) -> dict:
         Scratch directory of the logs.
     kernels : sequence of str
         Extra discrepancy kernels (``ci95_discrepancy_<kernel>``).
+    temperature : bool
+        Also the temperature-coordinate variant (``ci95_discrepancy_temperature``).
 
     Returns
     -------
@@ -112,12 +155,15 @@ def one_seed(truth, seed: int, work: Path, kernels=()) -> dict:
             entries[n][f"std_discrepancy_{kernel}"] = std
     for n, std in extra_kernel_std(result, DiscrepancySettings().kernel, 0.0).items():
         entries[n]["std_discrepancy_untested"] = std
+    if temperature:
+        for n, std in temperature_discrepancy_std(result).items():
+            entries[n]["std_discrepancy_temperature"] = std
     out = {"status": result.status, "discrepancy": doc.get("discrepancy")}
     for name in ESTIMATE:
         entry = entries[name]
         row = {"value": entry["value"], "std": entry["std"]}
         target = getattr(truth, name)
-        for key, std_key in intervals(kernels).items():
+        for key, std_key in intervals(kernels, temperature).items():
             std = entry.get(std_key)
             ok = std is not None and entry["value"] is not None and std == std
             interval = [entry["value"] - Z95 * std, entry["value"] + Z95 * std] if ok else None
@@ -129,13 +175,15 @@ def one_seed(truth, seed: int, work: Path, kernels=()) -> dict:
     return out
 
 
-def intervals(kernels=()) -> dict:
+def intervals(kernels=(), temperature: bool = False) -> dict:
     """The intervals measured: :data:`INTERVALS` plus one per extra kernel.
 
     Parameters
     ----------
     kernels : sequence of str
         Extra discrepancy kernels.
+    temperature : bool
+        Whether the temperature-coordinate variant is measured.
 
     Returns
     -------
@@ -144,6 +192,8 @@ def intervals(kernels=()) -> dict:
     """
     out = dict(INTERVALS, ci95_discrepancy_untested="std_discrepancy_untested")
     out.update({f"ci95_discrepancy_{k}": f"std_discrepancy_{k}" for k in kernels})
+    if temperature:
+        out["ci95_discrepancy_temperature"] = "std_discrepancy_temperature"
     return out
 
 
@@ -175,7 +225,7 @@ def bias_in_std(rows, name: str, truth: float) -> dict:
             "spread_in_fisher_std": spread / mean_std}
 
 
-def coverage(rows, kernels=()) -> dict:
+def coverage(rows, kernels=(), temperature: bool = False) -> dict:
     """Fraction of seeds covered per parameter and interval (None when not reported).
 
     Parameters
@@ -184,6 +234,8 @@ def coverage(rows, kernels=()) -> dict:
         :func:`one_seed` results.
     kernels : sequence of str
         Extra discrepancy kernels.
+    temperature : bool
+        Whether the temperature-coordinate variant is measured.
 
     Returns
     -------
@@ -191,7 +243,7 @@ def coverage(rows, kernels=()) -> dict:
         ``{interval: {name: fraction or None, "all": fraction of (seed, name) pairs}}``.
     """
     out = {}
-    for key in intervals(kernels):
+    for key in intervals(kernels, temperature):
         per, pooled = {}, []
         for name in ESTIMATE:
             flags = [r[name][f"covered_{key}"] for r in rows]
@@ -203,7 +255,7 @@ def coverage(rows, kernels=()) -> dict:
     return out
 
 
-def widths(rows, kernels=()) -> dict:
+def widths(rows, kernels=(), temperature: bool = False) -> dict:
     """Mean width of each interval relative to Fisher, per parameter.
 
     Parameters
@@ -212,6 +264,8 @@ def widths(rows, kernels=()) -> dict:
         :func:`one_seed` results.
     kernels : sequence of str
         Extra discrepancy kernels.
+    temperature : bool
+        Whether the temperature-coordinate variant is measured.
 
     Returns
     -------
@@ -219,7 +273,7 @@ def widths(rows, kernels=()) -> dict:
         ``{interval: {name: mean std / Fisher std or None}}``.
     """
     out = {}
-    for key in intervals(kernels):
+    for key in intervals(kernels, temperature):
         per = {}
         for name in ESTIMATE:
             w = [r[name][f"width_{key}"] for r in rows if r[name][f"width_{key}"] is not None]
@@ -268,6 +322,8 @@ def main(argv=None) -> int:
                         help="skip the control run without model error")
     parser.add_argument("--kernels", type=kernel_list, default=(),
                         help="extra discrepancy kernels to compare, e.g. exponential,se")
+    parser.add_argument("--temperature-variant", action="store_true",
+                        help="also δ as a process in the model's temperature (exploratory)")
     args = parser.parse_args(argv)
     cases = {"model_error": TRUTH.replace(thermal_expansion=ALPHA)}
     if not args.no_control:
@@ -277,10 +333,10 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as scratch:
         for label, truth in cases.items():
             started = _time.perf_counter()
-            rows = [one_seed(truth, seed, Path(scratch) / label, args.kernels)
-                    for seed in range(args.seeds)]
-            cov = coverage(rows, args.kernels)
-            width = widths(rows, args.kernels)
+            rows = [one_seed(truth, seed, Path(scratch) / label, args.kernels,
+                             args.temperature_variant) for seed in range(args.seeds)]
+            cov = coverage(rows, args.kernels, args.temperature_variant)
+            width = widths(rows, args.kernels, args.temperature_variant)
             bias = {n: bias_in_std(rows, n, getattr(truth, n)) for n in ESTIMATE}
             report["cases"][label] = {"coverage": cov, "width_vs_fisher": width, "bias": bias,
                                       "seeds": rows,

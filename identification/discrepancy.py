@@ -262,9 +262,10 @@ class _Channel:
         self.samples = sum(len(p[1]) for p in self.pieces)
         r_all = np.concatenate([p[1] for p in self.pieces])
         self.variance = max(float(np.mean(r_all ** 2)), 1e-300)
-        steps = [float(np.median(np.diff(p[0]))) for p in self.pieces if len(p[0]) > 1]
+        steps = [float(np.median(np.diff(np.unique(p[0])))) for p in self.pieces
+                 if len(np.unique(p[0])) > 1]
         step = min(steps) if steps else 1.0
-        span = max((float(p[0][-1] - p[0][0]) for p in self.pieces), default=step)
+        span = max((float(np.ptp(p[0])) for p in self.pieces), default=step)
         self.grid = np.geomspace(2.0 * step, max(2.0 * span, 4.0 * step), settings.lengths)
         self._rotated: dict = {}
         self._cache = cache        # eigendecompositions, shared by channels on one grid
