@@ -32,7 +32,16 @@ different logs and of different channels are independent. Then
     above). It is reported for comparison, not centred on its own estimate.
 
   Both equal σ²(JᵀJ)⁻¹ — the Fisher covariance — when s → 0 (white residuals), and both
-  grow when J has directions that look like the discrepancy.
+  grow when J has directions that look like the discrepancy;
+* a likelihood-ratio test keeps a channel's δ only when it raises 2 log L by more
+  than −2 ln(``test_level``) (5.99, the χ²₂ quantile at 0.05): otherwise s = 0, so a
+  chance fluctuation of white residuals does not pass for a discrepancy.
+
+The coordinate of the kernel is whatever ``times`` the caller passes: sample times
+(the default use, :func:`identification.report.discrepancy_report`) or, e.g., the
+model's temperature of every sample with the logs of a channel concatenated into
+one series (δ a function of the state shared by the logs; see
+``experiments/coverage.py --temperature-variant``).
 
 Approximations (documented in docs/identification.md): each series (log, channel) is
 cut into contiguous blocks of at most ``max_block`` samples and the correlation across
@@ -354,8 +363,9 @@ def discrepancy_covariance(series, settings: DiscrepancySettings | None = None,
     Parameters
     ----------
     series : iterable of tuple
-        ``(channel, times, residuals, jacobian)`` per log and channel: times [s]
-        increasing, residuals (n,) and Jacobian rows (n, p) in the same (weighted)
+        ``(channel, times, residuals, jacobian)`` per log and channel: times the
+        kernel's coordinate (sample times [s]; or another, e.g. the model's
+        temperature), residuals (n,) and Jacobian rows (n, p) in the same (weighted)
         units the estimate's Fisher covariance uses (residual/σ). Non-finite residuals
         are dropped.
     settings : DiscrepancySettings, optional
