@@ -12,6 +12,10 @@ integrated autocorrelation time of the residuals in samples. This module
   residuals and Jacobian of the fit, the rows of each log in time order (the
   channels of one sample next to each other), blocks ≥ 5τ long: it equals the
   Fisher covariance for white residuals and widens with their structure;
+* fits a Gaussian-process model discrepancy per channel
+  (:func:`~identification.discrepancy.discrepancy_covariance`, REML at the optimum) and
+  gives the covariance of the estimate under it — the interval that can widen for a
+  bias, not only for correlated noise;
 * reports the train RMSE per log and channel and the Gaussian information criteria.
 
 The information criteria use the Gaussian log-likelihood with the reported σ per
@@ -29,9 +33,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .diagnostics import SeriesDiagnostic, block_sandwich_covariance, residual_diagnostics
+from .discrepancy import DiscrepancyResult, DiscrepancySettings, discrepancy_covariance
 
-__all__ = ["ResidualReport", "residual_report", "information_criteria", "experiment_rmse",
-           "structured_warnings"]
+__all__ = ["ResidualReport", "residual_report", "discrepancy_report", "information_criteria",
+           "experiment_rmse", "structured_warnings"]
 
 
 @dataclass
@@ -56,6 +61,10 @@ class ResidualReport:
     residuals : ndarray or None
         The unweighted residuals at the optimum these figures come from
         (:meth:`FitProblem.raw_residuals`), kept so that nothing simulates the logs again.
+    discrepancy_source : tuple or None
+        ``(problem, u, sigma, jacobian)`` of the fit: the Gaussian-process discrepancy
+        (:attr:`discrepancy`) is computed from them on first use, so that a fit whose
+        caller never asks for it does not pay for it.
     """
 
     diagnostics: list[SeriesDiagnostic]
@@ -65,6 +74,41 @@ class ResidualReport:
     information_criteria: dict
     warnings: list = field(default_factory=list)
     residuals: np.ndarray | None = None
+    discrepancy_source: tuple | None = None
+    _discrepancy: DiscrepancyResult | None = field(default=None, init=False, repr=False)
+
+    @property
+    def discrepancy(self) -> DiscrepancyResult | None:
+        """The fitted discrepancy (s, ℓ, σ per channel, covariances of the unknowns ``u``).
+
+        Computed on first use (:func:`discrepancy_report`), then kept; ``None`` without
+        ``discrepancy_source``.
+        """
+        if self._discrepancy is None and self.discrepancy_source is not None:
+            problem, u, sigma, jacobian = self.discrepancy_source
+            with np.errstate(all="ignore"):
+                self._discrepancy = discrepancy_report(problem, u, sigma, jacobian,
+                                                       self.residuals)
+        return self._discrepancy
+
+    def _discrepancy_std(self, gls: bool) -> np.ndarray | None:
+        """Std of each estimated parameter (physical units) under the discrepancy."""
+        disc = self.discrepancy
+        if disc is None:
+            return None
+        problem = self.discrepancy_source[0]
+        cov = disc.covariance_gls if gls else disc.covariance
+        return _std(cov, problem.n_unknowns)[: problem.n_z] * np.asarray(problem.scale)
+
+    @property
+    def discrepancy_std(self) -> np.ndarray | None:
+        """Std of each estimated parameter under the discrepancy (of the reported estimate)."""
+        return self._discrepancy_std(gls=False)
+
+    @property
+    def discrepancy_gls_std(self) -> np.ndarray | None:
+        """The same for the GLS estimate."""
+        return self._discrepancy_std(gls=True)
 
     @property
     def structured(self) -> bool:
@@ -169,6 +213,46 @@ def structured_warnings(diagnostics: list[SeriesDiagnostic], limit: int = 3) -> 
     return out
 
 
+def _std(cov: np.ndarray, p: int) -> np.ndarray:
+    """Square roots of a covariance's diagonal (NaN where negative or malformed)."""
+    diag = np.diag(cov) if cov.shape == (p, p) else np.full(p, np.nan)
+    return np.sqrt(np.where(diag >= 0, diag, np.nan))
+
+
+def discrepancy_report(problem, u, sigma: dict, jacobian, r=None,
+                       settings: DiscrepancySettings | None = None) -> DiscrepancyResult:
+    """The Gaussian-process discrepancy covariance of a fit (all unknowns, weighted units).
+
+    Parameters
+    ----------
+    problem : FitProblem
+        The problem solved.
+    u : ndarray
+        Unknowns at the optimum.
+    sigma : dict of str to float
+        Noise σ per channel of the weights.
+    jacobian : ndarray
+        Weighted residual Jacobian at ``u`` with ``sigma``.
+    r : ndarray, optional
+        Unweighted residuals at ``u`` (default: computed).
+    settings : DiscrepancySettings, optional
+        Kernel and approximation (default Matérn-3/2).
+
+    Returns
+    -------
+    DiscrepancyResult
+        Covariances of the scaled unknowns ``u``; s and σ in channel units.
+    """
+    r = problem.raw_residuals(u) if r is None else r
+    rw = r * problem.weights(sigma)
+    series = []
+    for i, channel, sl in problem.layout:
+        e = problem.experiments[i]
+        series.append((channel, e.time[e.measured[channel][0]], rw[sl], jacobian[sl]))
+    return discrepancy_covariance(series, settings,
+                                  scales={c: float(sigma[c]) for c in problem.channels})
+
+
 def residual_report(problem, u, sigma: dict, jacobian, estimated_sigma: int) -> ResidualReport:
     """Diagnose the residuals of a fit and compute its block-sandwich uncertainty.
 
@@ -201,10 +285,10 @@ def residual_report(problem, u, sigma: dict, jacobian, estimated_sigma: int) -> 
     with np.errstate(all="ignore"):
         cov = block_sandwich_covariance([jacobian[rows] for rows in keep],
                                         [rw[rows] for rows in keep])
-    diag = np.diag(cov) if cov.shape == (p, p) else np.full(p, np.nan)
-    std_u = np.sqrt(np.where(diag >= 0, diag, np.nan))
+    std_u = _std(cov, p)
     robust = std_u[:n_z] * np.asarray(problem.scale)
     return ResidualReport(residuals=r, diagnostics=diagnostics, robust_std=robust,
+                          discrepancy_source=(problem, u, dict(sigma), jacobian),
                           robust_nuisance_std=std_u[n_z:],
                           experiment_rmse=experiment_rmse(problem, r),
                           information_criteria=information_criteria(problem, r, sigma,
