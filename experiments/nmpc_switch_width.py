@@ -1,30 +1,60 @@
-"""The NMPC's nominal tracking against the width ε of its prediction's hysteresis switch.
+"""The NMPC's nominal tracking of slow and fast sines: switch widths, settings, the tuned cascade.
 
-Issue 15's offset-free work found that the NMPC's loss to the tuned cascade on slow
-sines (0.005–0.02 Hz on ``paper``) is not an offset but the smoothed switch of the
-prediction model (ε = 0.2 °C/s mixes the heating branch into slow cooling). This
-script measures the plain NMPC (default settings except ε) on the nominal plant at
-each frequency, for several ε, and writes JSON and a Markdown table.
+Issue 15's goal: the NMPC no worse than the cascade tuned at 0.2 Hz at every
+frequency 0.005–2 Hz. This script runs the plain NMPC (default settings except
+``--set`` and the prediction's switch width ε) on the nominal plant at each
+frequency, for each ε (and, with ``--gains-dir``, the tuned cascade
+``<gains-dir>/<preset>_cascade.json`` from ``sma-casadi tune --preset P --controller
+cascade --reference sine:0.2 --out G.json``), and writes JSON and a Markdown
+table (RMSE over the last period [mm], max temperature [°C]). Every run tracks
+4 + 3 sin(2π f t) mm from the cold start (Ts = 10 ms, two periods or ≥ 20 s).
 
 Run::
 
     python experiments/nmpc_switch_width.py --preset paper --eps 0.2,0.05 \\
         --out out/nmpc_switch_width_paper.json
+    python experiments/nmpc_switch_width.py --preset paper --eps 0.2 \\
+        --set branch_constraints=False --gains-dir out/tuned --out out/slow_paper_before.json
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
+import dataclasses
 import json
 import time as _time
 from pathlib import Path
 
 from mpc.nmpc import NMPCController, NMPCSettings
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
-from sma_casadi.controllers import ControllerLimits
+from sma_casadi.controllers import ControllerLimits, load_gains, make_pid_controller
 from sma_casadi.model import ModelSettings
 from sma_casadi.parameters import preset
+from sma_casadi.protocols import as_stepped_controller
 from sma_casadi.reference import Sine
+
+
+def _overrides(parser, items) -> dict:
+    """NMPCSettings fields from ``NAME=VALUE`` (VALUE a Python literal)."""
+    fields = {f.name for f in dataclasses.fields(NMPCSettings)}
+    overrides = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        if name not in fields:
+            parser.error(f"--set {item!r}: {name!r} is not an NMPCSettings field")
+        try:
+            overrides[name] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            parser.error(f"--set {item!r}: the value must be a Python literal")
+    return overrides
+
+
+def _row(label, run, start) -> dict:
+    m = run.metrics
+    return {"controller": label, "freq_hz": None, "rmse_mm": m.rmse_mm,
+            "max_abs_error_mm": m.max_abs_error_mm, "max_temperature_C": m.max_temperature_C,
+            "failures": run.failures, "wall_time_s": _time.perf_counter() - start}
 
 
 def main(argv=None) -> int:
@@ -44,33 +74,44 @@ def main(argv=None) -> int:
     parser.add_argument("--preset", default="paper")
     parser.add_argument("--eps", default="0.2,0.05", help="switch widths [°C/s]")
     parser.add_argument("--freqs", default="0.005,0.01,0.02,0.05,0.1,0.2,0.5,1,2")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="an NMPCSettings field for every NMPC run (repeatable)")
+    parser.add_argument("--gains-dir", default=None,
+                        help="directory with <preset>_cascade.json: add the tuned cascade")
     parser.add_argument("--out", default="out/nmpc_switch_width.json")
     args = parser.parse_args(argv)
+    overrides = _overrides(parser, args.set)
     params = preset(args.preset)
     limits = ControllerLimits.for_parameters(params)
-    rows = []
+    freqs = [float(f) for f in args.freqs.split(",")]
+    controllers = []
     for eps in (float(e) for e in args.eps.split(",")):
-        settings = NMPCSettings(model=ModelSettings(switch_smoothing=eps))
-        controller = NMPCController(params, limits, settings)
-        for freq in (float(f) for f in args.freqs.split(",")):
+        settings = NMPCSettings(**{**overrides, "model": ModelSettings(switch_smoothing=eps)})
+        controllers.append((f"nmpc eps {eps:g}", NMPCController(params, limits, settings)))
+    if args.gains_dir:
+        kind, gains = load_gains(Path(args.gains_dir) / f"{args.preset}_cascade.json")
+        controllers.append(("cascade_tuned",
+                            as_stepped_controller(make_pid_controller(kind, gains, limits))))
+    rows = []
+    for label, controller in controllers:
+        for freq in freqs:
             start = _time.perf_counter()
             run = run_closed_loop(controller, params, Sine(freq), ClosedLoopSettings())
-            m = run.metrics
-            rows.append({"eps": eps, "freq_hz": freq, "rmse_mm": m.rmse_mm,
-                         "max_temperature_C": m.max_temperature_C, "failures": run.failures,
-                         "wall_time_s": _time.perf_counter() - start})
-            print(f"eps {eps:g}  {freq:g} Hz  RMSE {m.rmse_mm:.4f} mm  "
-                  f"max T {m.max_temperature_C:.1f} °C  failures {run.failures}", flush=True)
+            rows.append({**_row(label, run, start), "freq_hz": freq})
+            r = rows[-1]
+            print(f"{label}  {freq:g} Hz  RMSE {r['rmse_mm']:.4f} mm  "
+                  f"max T {r['max_temperature_C']:.1f} °C  failures {r['failures']}  "
+                  f"{r['wall_time_s']:.1f} s", flush=True)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"preset": args.preset, "rows": rows}, indent=2) + "\n")
-    freqs = sorted({r["freq_hz"] for r in rows})
-    lines = ["| ε [°C/s] | " + " | ".join(f"{f:g} Hz" for f in freqs) + " |",
+    out.write_text(json.dumps({"preset": args.preset, "settings": args.set, "rows": rows},
+                              indent=2) + "\n")
+    lines = ["| controller | " + " | ".join(f"{f:g} Hz" for f in freqs) + " |",
              "|---|" + "---|" * len(freqs)]
-    for eps in dict.fromkeys(r["eps"] for r in rows):
-        cells = [f"{r['rmse_mm']:.3f}" for f in freqs for r in rows
-                 if r["eps"] == eps and r["freq_hz"] == f]
-        lines.append(f"| {eps:g} | " + " | ".join(cells) + " |")
+    for label, _ in controllers:
+        cells = [f"{r['rmse_mm']:.3f} ({r['max_temperature_C']:.1f})" for f in freqs
+                 for r in rows if r["controller"] == label and r["freq_hz"] == f]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

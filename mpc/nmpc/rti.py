@@ -117,7 +117,7 @@ def _selection(rows: int, placement) -> ca.DM:
 
 def stage_functions(formulation: Formulation):
     """Per interval: ``(flow, h)`` and ``(stage, h)``, ``flow(x, u, h) -> x⁺`` and
-    ``stage(x, u, h, r⁺) -> (x⁺, A, B)``.
+    ``stage(x, u, h, r⁺) -> (x⁺, A, B, heating)``.
 
     With ``settings.offset_free`` both take the heat-balance disturbance d_a as a
     last argument, ``flow(x, u, h, d)`` and ``stage(x, u, h, r⁺, d)``.
@@ -128,6 +128,8 @@ def stage_functions(formulation: Formulation):
     else the branch that brings the position towards the reference r⁺ at the
     interval's end. At a hold the smoothed switch averages the branches, and its
     Jacobian promises motion either way, which the hysteresis does not deliver.
+    ``heating`` is that choice (1: the heating branch, 0: cooling), which the
+    branch-constrained QP reads (``settings.branch_constraints``).
 
     Parameters
     ----------
@@ -172,14 +174,43 @@ def stage_functions(formulation: Formulation):
             a_k, b_k = ca.jacobian(x_next, x), ca.jacobian(x_next, u)
         extra = [d] if s.offset_free else []
         value = ca.Function(f"rti_flow_{k}", [x, u, h, *extra], [x_next], {"cse": True})
-        stage = ca.Function(f"rti_stage_{k}", [x, u, h, r_next, *extra], [x_next, a_k, b_k],
-                            {"cse": True})
+        stage = ca.Function(f"rti_stage_{k}", [x, u, h, r_next, *extra],
+                            [x_next, a_k, b_k, heating], {"cse": True})
         if s.compile_stages:
             value, stage = compiled(value), compiled(stage)
         made[integrator.name()] = (value, stage)
     plain = [(made[integrator.name()][0], length) for integrator, length in flows]
     with_jacobian = [(made[integrator.name()][1], length) for integrator, length in flows]
     return plain, with_jacobian
+
+
+def _branch_rows(nodes, sensitivities, heating, to_free):
+    """Rows (a, lba, uba) of the branch constraints on the QP step (free order).
+
+    Interval k keeps the sign of its temperature change on the branch its
+    Jacobians were taken on (``heating[k]``): ΔT_k = ΔT̄_k + δΔT_k ≥ min(ΔT̄_k, 0)
+    on the heating branch, ≤ max(ΔT̄_k, 0) on the cooling one, δΔT_k linear in the
+    step. Only there is a one-sided linearisation valid: on the cooling branch it
+    moves the wire back up when the plan warms again, which the hysteresis (the
+    heating branch flat there) does not do (docs/nmpc.md, "Slow references").
+    """
+    n = len(heating)
+    # δT_k = G_k[0, :] δu; the slacks do not enter.
+    rows = [ca.horzcat(g[0, :], ca.MX.zeros(1, n + 1)) for g in sensitivities]
+    delta = ca.vertcat(*[rows[k + 1] - rows[k] for k in range(n)])
+    change = ca.vertcat(*[nodes[k + 1][0] - nodes[k][0] for k in range(n)])
+    heats = ca.vertcat(*heating) > 0.5
+    return (ca.mtimes(delta, to_free), ca.if_else(heats, -ca.fmax(change, 0), -ca.inf),
+            ca.if_else(heats, ca.inf, -ca.fmin(change, 0)))
+
+
+def _qp_residual(hessian, gradient, a, lba, uba, d, lam_x, lam_a):
+    """Relative KKT residual of a QP solution (stationarity + violation)."""
+    stationarity = ca.mmax(ca.fabs(ca.mtimes(hessian, d) + gradient
+                                   + ca.mtimes(a.T, lam_a) + lam_x))
+    ad = ca.mtimes(a, d)
+    violation = ca.mmax(ca.vertcat(ca.fmax(lba - ad, 0), ca.fmax(ad - uba, 0)))
+    return (stationarity + violation) / (1 + ca.mmax(ca.fabs(gradient)))
 
 
 def rti_step_function(formulation: Formulation, shift) -> ca.Function:
@@ -267,6 +298,10 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
     qp = ca.conic("rti_qp", s.qp_solver, {"h": ca.Sparsity.dense(n_f, n_f),
                                           "a": ca.Sparsity.dense(inequality.size, n_f)},
                   {**QP_OPTIONS.get(s.qp_solver, {}), "error_on_fail": False})
+    if s.branch_constraints != "off" and s.line_search:
+        qp_branch = ca.conic("rti_qp_branch", s.qp_solver, {
+            "h": ca.Sparsity.dense(n_f, n_f), "a": ca.Sparsity.dense(inequality.size + n, n_f)},
+            {**QP_OPTIONS.get(s.qp_solver, {}), "error_on_fail": False})
 
     offset_free = s.offset_free
     state = ca.MX.sym("state", 3 if offset_free else 2)
@@ -329,11 +364,13 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
         start_merit = merit.map(starts.shape[1])(simulate(starts, mapped=True), parameters)
         u_bar, _ = best_of(starts[:, 1:], start_merit[1:], u_bar, start_merit[0])
     nodes, sensitivity = [x0], ca.MX.zeros(2, n)
-    sensitivities = [sensitivity]
+    sensitivities, heating = [sensitivity], []
     for k in range(n):
         stage, length = flow_jac[k]
-        x_next, a_k, b_k = stage(nodes[-1], u_bar[k], length, reference[k + 1], *disturbance)
+        x_next, a_k, b_k, heats = stage(nodes[-1], u_bar[k], length, reference[k + 1],
+                                        *disturbance)
         nodes.append(x_next)
+        heating.append(heats)
         unit = np.zeros((1, n))
         unit[0, k] = 1.0
         sensitivity = ca.mtimes(a_k, sensitivity) + ca.mtimes(b_k, ca.DM(unit))
@@ -352,30 +389,57 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
     a_in = ca.mtimes(a_path, z)
     lb_in = ca.DM(layout.lbg[inequality]) - g_in
     ub_in = ca.DM(layout.ubg[inequality]) - g_in
-    result = qp(h=hessian, g=gradient, a=a_in, lba=lb_in, uba=ub_in,
-                lbx=ca.DM(layout.lbx[free]) - w_bar_free,
-                ubx=ca.DM(layout.ubx[free]) - w_bar_free, x0=ca.DM.zeros(n_f),
-                lam_x0=warm_lam_x[free.tolist()] if s.dual_warm_start else ca.DM.zeros(n_f),
-                lam_a0=warm_lam_g[inequality.tolist()] if s.dual_warm_start
-                else ca.DM.zeros(inequality.size))
+    box = {"lbx": ca.DM(layout.lbx[free]) - w_bar_free,
+           "ubx": ca.DM(layout.ubx[free]) - w_bar_free, "x0": ca.DM.zeros(n_f),
+           "lam_x0": warm_lam_x[free.tolist()] if s.dual_warm_start else ca.DM.zeros(n_f)}
+    lam_a0 = (warm_lam_g[inequality.tolist()] if s.dual_warm_start
+              else ca.DM.zeros(inequality.size))
+    result = qp(h=hessian, g=gradient, a=a_in, lba=lb_in, uba=ub_in, lam_a0=lam_a0, **box)
     d_free, lam_free, lam_in = result["x"], result["lam_x"], result["lam_a"]
 
     # ---- check the QP, line search, shift.
-    stationarity = ca.mmax(ca.fabs(ca.mtimes(hessian, d_free) + gradient
-                                   + ca.mtimes(a_in.T, lam_in) + lam_free))
-    ad = ca.mtimes(a_in, d_free)
-    violation = ca.mmax(ca.vertcat(ca.fmax(lb_in - ad, 0), ca.fmax(ad - ub_in, 0)))
-    qp_residual = (stationarity + violation) / (1 + ca.mmax(ca.fabs(gradient)))
+    qp_residual = _qp_residual(hessian, gradient, a_in, lb_in, ub_in, d_free, lam_free, lam_in)
     du = ca.mtimes(place_u.T, ca.mtimes(z, d_free))
     if s.line_search:
         steps = tuple(s.step_lengths)
         lengths = ca.DM(steps).T
         trial_u = ca.fmin(ca.fmax(ca.repmat(u_bar, 1, lengths.numel())
                                   + ca.mtimes(du, lengths), 0), 1)
+        branch = s.branch_constraints != "off"
+        if branch:
+            # The same QP with each interval kept on the branch its Jacobians were
+            # taken on (valid there), its steps simulated with the free ones; used
+            # only if that QP solved.
+            a_b, lb_b, ub_b = _branch_rows(nodes, sensitivities, heating, to_free)
+            a_b, lb_b, ub_b = (ca.vertcat(a_in, a_b), ca.vertcat(lb_in, lb_b),
+                               ca.vertcat(ub_in, ub_b))
+            result_b = qp_branch(h=hessian, g=gradient, a=a_b, lba=lb_b, uba=ub_b,
+                                 lam_a0=ca.vertcat(lam_a0, ca.DM.zeros(n)), **box)
+            solved_b = _qp_residual(hessian, gradient, a_b, lb_b, ub_b, result_b["x"],
+                                    result_b["lam_x"], result_b["lam_a"]) \
+                <= QP_RESIDUAL_TOLERANCE
+            du_b = ca.mtimes(place_u.T, ca.mtimes(z, result_b["x"]))
+            trial_u = ca.horzcat(trial_u, ca.fmin(ca.fmax(
+                ca.repmat(u_bar, 1, lengths.numel()) + ca.mtimes(du_b, lengths), 0), 1))
         trial_w = simulate(trial_u, mapped=True)
-        trial_merit = merit.map(lengths.numel())(trial_w, parameters)
-        w_new, step_length = best_of(trial_w, trial_merit, w_bar, merit(w_bar, parameters),
-                                     steps)
+        trial_merit = merit.map(trial_u.shape[1])(trial_w, parameters)
+        start_merit = merit(w_bar, parameters)
+        if not branch:
+            w_new, step_length = best_of(trial_w, trial_merit, w_bar, start_merit, steps)
+        else:
+            m = len(steps)
+            branch_merit = ca.if_else(solved_b, trial_merit[:, m:], ca.DM.inf(1, m))
+            if s.branch_constraints == "compete":
+                w_new, step_length = best_of(trial_w, ca.horzcat(trial_merit[:, :m],
+                                                                 branch_merit),
+                                             w_bar, start_merit, steps + steps)
+            else:  # "fallback": the branch step only where the free one keeps the start
+                w_free, free_step = best_of(trial_w[:, :m], trial_merit[:, :m], w_bar,
+                                            start_merit, steps)
+                w_branch, branch_step = best_of(trial_w[:, m:], branch_merit, w_bar,
+                                                start_merit, steps)
+                w_new = ca.if_else(free_step > 0, w_free, w_branch)
+                step_length = ca.if_else(free_step > 0, free_step, branch_step)
     else:
         w_new = simulate(ca.fmin(ca.fmax(u_bar + du, 0), 1))
         step_length = ca.MX(1.0)

@@ -10,10 +10,13 @@ from sma_casadi.model import ModelSettings
 from .errors import NMPCError
 from .transcription import MultipleShooting, Transcription
 
-__all__ = ["NMPCSettings", "DisturbanceSettings", "SOLVERS", "check_settings"]
+__all__ = ["NMPCSettings", "DisturbanceSettings", "SOLVERS", "BRANCH_CONSTRAINTS", "check_settings"]
 
 #: Solver presets (``settings.solver`` picks one).
 SOLVERS = ("rti", "sqp-qrqp", "sqp-osqp", "ipopt", "fatrop")
+
+#: ``NMPCSettings.branch_constraints`` values.
+BRANCH_CONSTRAINTS = ("fallback", "compete", "off")
 
 
 def _prediction_model() -> ModelSettings:
@@ -188,6 +191,20 @@ class NMPCSettings:
         ``rti``: linearise each interval on the hysteresis branch it moves along
         (:func:`mpc.nmpc.rti.stage_functions`); False: the smoothed switch's
         Jacobian, which at a hold averages the branches (kept for comparison).
+    branch_constraints : {"fallback", "compete", "off"}
+        ``rti`` with the line search: a second QP, the same one with each
+        interval's temperature change kept on the hysteresis branch its Jacobians
+        were taken on (ΔT ≤ max(ΔT̄, 0) on the cooling branch, ≥ min(ΔT̄, 0) on the
+        heating one; :mod:`mpc.nmpc.rti`), where the one-sided linearisation is
+        valid. Across a branch switch it promises the wrong motion: on the
+        cooling branch it moves the wire back up when the plan warms again, which
+        the hysteresis does not do; on slow references (ΔT̄ of hundredths of a °C
+        per interval) every free step switches branches, the line search rejects
+        it and the wire sticks and slips (docs/nmpc.md, "Slow references").
+        ``fallback`` (the default): the branch QP's steps are tried where no free
+        step lowers the cost (else the start would be kept); ``compete``: both
+        sets of steps compete every sample (best on slow references, worse at
+        1 Hz); ``off``: the free QP alone (the behaviour before issue 15).
     line_search : bool
         ``rti``: backtrack along the Gauss–Newton direction on the nonlinear cost
         (``step_lengths``); False takes the full step.
@@ -237,6 +254,7 @@ class NMPCSettings:
     jit: bool = False
     compile_stages: bool = True
     branch_jacobians: bool = True
+    branch_constraints: str = "fallback"
     line_search: bool = True
     coast_fractions: tuple = (0.25,)
     feedforward_start: bool = True
@@ -254,8 +272,8 @@ def check_settings(settings: NMPCSettings) -> None:
     Raises
     ------
     NMPCError
-        An unknown solver or grid, or (``rti`` with the line search) step lengths
-        that are empty or outside (0, 1].
+        An unknown solver, grid or ``branch_constraints``, or (``rti`` with the
+        line search) step lengths that are empty or outside (0, 1].
     """
     s = settings
     if s.solver not in SOLVERS:
@@ -264,5 +282,8 @@ def check_settings(settings: NMPCSettings) -> None:
             s.step_lengths and all(0 < a <= 1 for a in s.step_lengths)):
         raise NMPCError(f"step_lengths must be a non-empty tuple of steps in (0, 1], "
                         f"not {s.step_lengths!r}")
+    if s.branch_constraints not in BRANCH_CONSTRAINTS:
+        raise NMPCError(f"branch_constraints must be one of {', '.join(BRANCH_CONSTRAINTS)}, "
+                        f"not {s.branch_constraints!r}")
     if s.grid not in ("uniform", "graded"):
         raise NMPCError(f"grid must be 'uniform' or 'graded', not {s.grid!r}")
