@@ -428,7 +428,11 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
             w_new, step_length = best_of(trial_w, trial_merit, w_bar, start_merit, steps)
         else:
             m = len(steps)
-            branch_merit = ca.if_else(solved_b, trial_merit[:, m:], ca.DM.inf(1, m))
+            # The branch step only on a slow reference: one that spans at most
+            # ``branch_span`` over the horizon (docs/nmpc.md, "Slow references").
+            slow = ca.mmax(reference) - ca.mmin(reference) <= s.branch_span
+            branch_merit = ca.if_else(ca.logic_and(solved_b, slow), trial_merit[:, m:],
+                                      ca.DM.inf(1, m))
             if s.branch_constraints == "compete":
                 w_new, step_length = best_of(trial_w, ca.horzcat(trial_merit[:, :m],
                                                                  branch_merit),

@@ -205,6 +205,15 @@ class NMPCSettings:
         step lowers the cost (else the start would be kept); ``compete``: both
         sets of steps compete every sample (best on slow references, worse at
         1 Hz); ``off``: the free QP alone (the behaviour before issue 15).
+        Either only on a slow reference (``branch_span``).
+    branch_span : float
+        [mm] The branch QP's steps are tried only when the node reference spans
+        at most this over the horizon (max − min): a reference that moves slowly
+        for the horizon, where the plan moves along one branch. Where it travels
+        more (a quarter of the 8 mm stroke by default, by measurement: above it,
+        on the thick wire at 0.2 Hz, the branch step left 1.70 mm against 1.67 mm),
+        the plan crosses reversals and the free step, which may move a branch
+        switch, is taken alone. ``inf``: always.
     line_search : bool
         ``rti``: backtrack along the Gauss–Newton direction on the nonlinear cost
         (``step_lengths``); False takes the full step.
@@ -255,6 +264,7 @@ class NMPCSettings:
     compile_stages: bool = True
     branch_jacobians: bool = True
     branch_constraints: str = "fallback"
+    branch_span: float = 2.0
     line_search: bool = True
     coast_fractions: tuple = (0.25,)
     feedforward_start: bool = True
@@ -285,5 +295,7 @@ def check_settings(settings: NMPCSettings) -> None:
     if s.branch_constraints not in BRANCH_CONSTRAINTS:
         raise NMPCError(f"branch_constraints must be one of {', '.join(BRANCH_CONSTRAINTS)}, "
                         f"not {s.branch_constraints!r}")
+    if not (isinstance(s.branch_span, int | float) and s.branch_span >= 0):
+        raise NMPCError(f"branch_span must be a number >= 0 [mm], not {s.branch_span!r}")
     if s.grid not in ("uniform", "graded"):
         raise NMPCError(f"grid must be 'uniform' or 'graded', not {s.grid!r}")
