@@ -17,7 +17,9 @@ preset. Scenarios (the plant):
 - ``params_low``, ``params_high``: the parameters of those two alone (no expansion,
   no delay), to tell the parametric from the structural mismatch.
 
-Controllers: ``nmpc`` (the default settings), ``nmpc_of`` (``offset_free=True``,
+Controllers: ``nmpc`` (the default settings), ``nmpc_branch`` and ``nmpc_of_branch``
+(``nmpc`` and ``nmpc_of`` with the branch-constrained step,
+``branch_constraints="fallback"``), ``nmpc_of`` (``offset_free=True``,
 told the rig's sensor delay: ``measurement_delay`` 1 in the mismatch scenarios),
 ``nmpc_of_unaware`` (not told), ``nmpc_of_output`` (the output disturbance d_y,
 ``output_disturbance=True``, told the delay), ``cascade_tuned``.
@@ -41,7 +43,8 @@ from pathlib import Path
 import numpy as np
 
 SCENARIOS = ("nominal", "mismatch_low", "mismatch_high", "params_low", "params_high")
-CONTROLLERS = ("nmpc", "nmpc_of", "nmpc_of_unaware", "nmpc_of_output", "cascade_tuned")
+CONTROLLERS = ("nmpc", "nmpc_branch", "nmpc_of", "nmpc_of_branch", "nmpc_of_unaware",
+               "nmpc_of_output", "cascade_tuned")
 EXPANSION = 1.1e-5  # NiTi, 1/K
 
 
@@ -78,16 +81,19 @@ def make_controller(name, params, limits, gains_dir, preset_name, delay=0):
     from sma_casadi.controllers import load_gains, make_pid_controller
     from sma_casadi.protocols import as_stepped_controller
 
-    if name == "nmpc":
-        return NMPCController(params, limits, NMPCSettings(), name=name)
+    # *_branch: with the branch-constrained step (branch_constraints="fallback",
+    # docs/nmpc.md "Slow references"; off by default).
+    free = {"branch_constraints": "fallback"} if name.endswith("_branch") else {}
+    if name in ("nmpc", "nmpc_branch"):
+        return NMPCController(params, limits, NMPCSettings(**free), name=name)
     if name.startswith("nmpc_of"):
         # nmpc_of: told the rig's sensor delay; nmpc_of_unaware: not told;
         # nmpc_of_output: the output disturbance d_y (ξ from the model), told the delay.
         disturbance = DisturbanceSettings(
             measurement_delay=0 if name == "nmpc_of_unaware" else delay,
             output_disturbance=name == "nmpc_of_output")
-        return NMPCController(params, limits,
-                              NMPCSettings(offset_free=True, disturbance=disturbance), name=name)
+        return NMPCController(params, limits, NMPCSettings(
+            offset_free=True, disturbance=disturbance, **free), name=name)
     path = Path(gains_dir or ".") / f"{preset_name}_cascade.json"
     if not path.is_file():
         return None

@@ -24,7 +24,14 @@ the slacks s. Every sample:
 3. **Line search** on the nonlinear merit φ along the QP direction: the steps
    ``settings.step_lengths`` are simulated together (each integrator mapped over
    them) and the one with the lowest φ is taken if it is below the start's, else
-   the start is kept. The applied plan's predicted cost never rises. (Backtracking
+   the start is kept. The applied plan's predicted cost never rises. With
+   ``branch_constraints="fallback"`` (an option, off by default) a second QP, the same one with
+   each interval's temperature change kept on the branch its Jacobians were
+   taken on (:func:`stage_functions`), gives a second set of steps, tried on a
+   slow reference where no free step lowers the cost: across a branch switch the
+   one-sided linearisation promises a motion the hysteresis does not make, and on
+   slow references every free step switches branches (docs/nmpc.md, "Slow
+   references"). (Backtracking
    one step at a time through short-circuiting ``if_else`` costs more than
    simulating all of them: CasADi evaluates the branches as nested Function calls.)
 4. **Shift** the accepted solution (primal and dual) by one sample.
@@ -117,7 +124,7 @@ def _selection(rows: int, placement) -> ca.DM:
 
 def stage_functions(formulation: Formulation):
     """Per interval: ``(flow, h)`` and ``(stage, h)``, ``flow(x, u, h) -> x⁺`` and
-    ``stage(x, u, h, r⁺) -> (x⁺, A, B, heating)``.
+    ``stage(x, u, h, r⁺) -> (x⁺, A, B[, heating])``.
 
     With ``settings.offset_free`` both take the heat-balance disturbance d_a as a
     last argument, ``flow(x, u, h, d)`` and ``stage(x, u, h, r⁺, d)``.
@@ -128,8 +135,8 @@ def stage_functions(formulation: Formulation):
     else the branch that brings the position towards the reference r⁺ at the
     interval's end. At a hold the smoothed switch averages the branches, and its
     Jacobian promises motion either way, which the hysteresis does not deliver.
-    ``heating`` is that choice (1: the heating branch, 0: cooling), which the
-    branch-constrained QP reads (``settings.branch_constraints``).
+    ``heating`` is that choice (1: the heating branch, 0: cooling), an output
+    only for the branch-constrained QP (``settings.branch_constraints`` not "off").
 
     Parameters
     ----------
@@ -174,8 +181,11 @@ def stage_functions(formulation: Formulation):
             a_k, b_k = ca.jacobian(x_next, x), ca.jacobian(x_next, u)
         extra = [d] if s.offset_free else []
         value = ca.Function(f"rti_flow_{k}", [x, u, h, *extra], [x_next], {"cse": True})
+        # The branch choice is an output only for the branch-constrained QP (without
+        # it the stage Function, and its generated C, are those before issue 15).
+        branch_out = [heating] if s.branch_constraints != "off" else []
         stage = ca.Function(f"rti_stage_{k}", [x, u, h, r_next, *extra],
-                            [x_next, a_k, b_k, heating], {"cse": True})
+                            [x_next, a_k, b_k, *branch_out], {"cse": True})
         if s.compile_stages:
             value, stage = compiled(value), compiled(stage)
         made[integrator.name()] = (value, stage)
@@ -367,10 +377,10 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
     sensitivities, heating = [sensitivity], []
     for k in range(n):
         stage, length = flow_jac[k]
-        x_next, a_k, b_k, heats = stage(nodes[-1], u_bar[k], length, reference[k + 1],
-                                        *disturbance)
+        x_next, a_k, b_k, *heats = stage(nodes[-1], u_bar[k], length, reference[k + 1],
+                                         *disturbance)
         nodes.append(x_next)
-        heating.append(heats)
+        heating += heats
         unit = np.zeros((1, n))
         unit[0, k] = 1.0
         sensitivity = ca.mtimes(a_k, sensitivity) + ca.mtimes(b_k, ca.DM(unit))

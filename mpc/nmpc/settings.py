@@ -201,11 +201,14 @@ class NMPCSettings:
         the hysteresis does not do; on slow references (ΔT̄ of hundredths of a °C
         per interval) every free step switches branches, the line search rejects
         it and the wire sticks and slips (docs/nmpc.md, "Slow references").
-        ``fallback`` (the default): the branch QP's steps are tried where no free
-        step lowers the cost (else the start would be kept); ``compete``: both
-        sets of steps compete every sample (best on slow references, worse at
-        1 Hz); ``off``: the free QP alone (the behaviour before issue 15).
-        Either only on a slow reference (``branch_span``).
+        ``fallback``: the branch QP's steps are tried where no free step lowers
+        the cost (else the start would be kept); ``compete``: both sets of steps
+        compete every sample; either only on a slow reference (``branch_span``).
+        ``off`` (the default): the free QP alone. Not the default by measurement
+        (docs/nmpc.md, "Slow references"): ``fallback`` tracks 0.005–0.05 Hz
+        sines 4–26× better on the nominal plant and helps the offset-free NMPC
+        under mismatch at 0.01–0.05 Hz, but makes the plain NMPC worse on a
+        mismatched plant (it holds a plan along a branch the wire is not on).
     branch_span : float
         [mm] The branch QP's steps are tried only when the node reference spans
         at most this over the horizon (max − min): a reference that moves slowly
@@ -263,7 +266,7 @@ class NMPCSettings:
     jit: bool = False
     compile_stages: bool = True
     branch_jacobians: bool = True
-    branch_constraints: str = "fallback"
+    branch_constraints: str = "off"
     branch_span: float = 2.0
     line_search: bool = True
     coast_fractions: tuple = (0.25,)
