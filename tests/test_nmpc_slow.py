@@ -20,6 +20,7 @@ def _run(mode):
     return controller, run
 
 
+@pytest.mark.slow
 def test_slow_sine_tracks_without_stick_slip():
     # 0.05 Hz on ``paper`` (20 s): without the branch step the free Gauss-Newton step
     # is rejected on the falling half, the wire holds, then slips (0.012 mm before
