@@ -49,6 +49,8 @@ CONTROLLERS = {
     "cascade": "sma_casadi.bench:pid_factory",
     "nmpc": "mpc.nmpc:bench_factory",
     "nmpc_of": "mpc.nmpc:bench_factory_offset_free",
+    "nmpc_branch": "mpc.nmpc:bench_factory",
+    "nmpc_of_branch": "mpc.nmpc:bench_factory",
     "oracle": "mpc.oracle:bench_factory",
     "cascade_selfsensing": "sma_casadi.estimation.selfsensing:bench_factory",
     "nmpc_selfsensing": "mpc.selfsensing:bench_factory",

@@ -42,3 +42,17 @@ def test_slow_sine_tracks_without_stick_slip():
 def test_unknown_branch_constraints_are_refused():
     with pytest.raises(NMPCError, match="branch_constraints"):
         NMPC(PARAMS, LIMITS, NMPCSettings(branch_constraints="always"))
+
+
+@pytest.mark.parametrize("name, offset_free, branch", [
+    ("nmpc", False, "off"), ("nmpc_of", True, "off"), ("nmpc_branch", False, "fallback"),
+    ("nmpc_of_branch", True, "fallback")])
+def test_bench_registry_variants_have_their_settings(name, offset_free, branch):
+    from sma_casadi.bench_tasks import CONTROLLERS, make_controller
+
+    assert name in CONTROLLERS
+    limits = ControllerLimits()
+    controller = make_controller(name, preset("paper"), limits)
+    settings = controller.problem.settings
+    assert (settings.offset_free, settings.branch_constraints) == (offset_free, branch)
+    assert controller.name == name

@@ -14,7 +14,7 @@ from .errors import NMPCError
 from .problem import NMPC
 from .settings import NMPCSettings
 
-__all__ = ["NMPCController", "bench_factory", "bench_factory_offset_free"]
+__all__ = ["NMPCController", "BENCH_VARIANTS", "bench_factory", "bench_factory_offset_free"]
 
 
 class NMPCController:
@@ -174,8 +174,21 @@ class NMPCController:
         return plan.voltage
 
 
+#: Bench registry names served by :func:`bench_factory` and the settings each changes.
+BENCH_VARIANTS = {
+    "nmpc": {},
+    "nmpc_of": {"offset_free": True},
+    "nmpc_branch": {"branch_constraints": "fallback"},
+    "nmpc_of_branch": {"offset_free": True, "branch_constraints": "fallback"},
+}
+
+
 def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits, gains=None):
-    """Bench registry entry (``nmpc``): the NMPC with default settings.
+    """Bench registry entry: the NMPC with the settings of :data:`BENCH_VARIANTS` [name].
+
+    ``nmpc`` (defaults), ``nmpc_of`` (``offset_free=True``), ``nmpc_branch``
+    (``branch_constraints="fallback"``, docs/nmpc.md "Slow references"),
+    ``nmpc_of_branch`` (both); any other name gets the defaults.
 
     Parameters
     ----------
@@ -192,7 +205,8 @@ def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits,
     -------
     NMPCController
     """
-    return NMPCController(model_params, limits, NMPCSettings(), name=name)
+    return NMPCController(model_params, limits, NMPCSettings(**BENCH_VARIANTS.get(name, {})),
+                          name=name)
 
 
 def bench_factory_offset_free(name: str, model_params: Parameters, limits: ControllerLimits,
