@@ -3,7 +3,7 @@
 A model that lacks a term leaves a *deterministic* residual — a bias of the estimate,
 not noise — and no interval that treats the residuals as (even correlated) noise of
 short memory can cover it. The calibration literature's answer is to model each
-measured channel's residual of each log as
+measured channel's residual of each log as::
 
     r(t) = δ(t) + ε(t),   δ ~ GP(0, s² k_ℓ),   ε ~ N(0, σ²) white,
 
@@ -16,23 +16,22 @@ different logs and of different channels are independent. Then
   absorbed the part of δ that its sensitivities J can reproduce (offsets absorb δ's
   mean, μ+ absorbs whatever looks like a shift of the heating curve), and REML is the
   likelihood of the residual contrasts orthogonal to J, so s² is not underestimated by
-  that absorbed part (plain ML on the residuals would be; ``restricted=False``):
+  that absorbed part (plain ML on the residuals would be; ``restricted=False``)::
 
       −2 log L_R = Σ_b [log|K_b| + r_bᵀK_b⁻¹r_b] + log|A| − gᵀA⁻¹g,
       A = Σ_b J_bᵀK_b⁻¹J_b,  g = Σ_b J_bᵀK_b⁻¹r_b,  K_b = s_c² k_ℓc + σ_c² I;
 
   the channels are coupled through A, g (one joint optimisation, channel by channel);
-* two covariances follow:
 
-  - ``covariance`` — of the **reported** (ordinary, weighted) least-squares estimate
-    when δ is such a process: B⁻¹ (Σ_b J_bᵀ K_b J_b) B⁻¹, B = Σ_b J_bᵀJ_b. This is the
-    one the interval ``ci95_discrepancy`` uses, since the point estimate is left alone;
-  - ``covariance_gls`` — the generalised-least-squares one (Σ_b J_bᵀK_b⁻¹J_b)⁻¹, the
-    covariance the GLS estimate would have (Gauss–Markov: never larger than the one
-    above). It is reported for comparison, not centred on its own estimate.
+* two covariances follow. ``covariance`` is that of the **reported** (ordinary,
+  weighted) least-squares estimate when δ is such a process: B⁻¹ (Σ_b J_bᵀ K_b J_b)
+  B⁻¹, B = Σ_b J_bᵀJ_b; the interval ``ci95_discrepancy`` uses it, since the point
+  estimate is left alone. ``covariance_gls`` is the generalised-least-squares one
+  (Σ_b J_bᵀK_b⁻¹J_b)⁻¹, the covariance the GLS estimate would have (Gauss–Markov:
+  never larger than the one above), reported for comparison, not centred on its own
+  estimate. Both equal σ²(JᵀJ)⁻¹ — the Fisher covariance — when s → 0 (white
+  residuals), and both grow when J has directions that look like the discrepancy;
 
-  Both equal σ²(JᵀJ)⁻¹ — the Fisher covariance — when s → 0 (white residuals), and both
-  grow when J has directions that look like the discrepancy;
 * a likelihood-ratio test keeps a channel's δ only when it raises 2 log L by more
   than −2 ln(``test_level``) (5.99, the χ²₂ quantile at 0.05): otherwise s = 0, so a
   chance fluctuation of white residuals does not pass for a discrepancy.
