@@ -56,3 +56,13 @@ def test_bench_registry_variants_have_their_settings(name, offset_free, branch):
     settings = controller.problem.settings
     assert (settings.offset_free, settings.branch_constraints) == (offset_free, branch)
     assert controller.name == name
+
+
+def test_codegen_refuses_the_branch_constrained_step():
+    from mpc.codegen import CodegenError
+    from mpc.codegen.nmpc_spec import nmpc_spec
+
+    nmpc = NMPC(preset("paper"), ControllerLimits(),
+                NMPCSettings(branch_constraints="fallback", compile_stages=False))
+    with pytest.raises(CodegenError, match="branch"):
+        nmpc_spec(nmpc)

@@ -69,3 +69,38 @@ def test_linearisation_with_the_end_state_given_equals_the_stage():
             a_given, b_given = jacobian(x, x_next, u, h, r_next)
             np.testing.assert_array_equal(np.asarray(a_given), np.asarray(a))
             np.testing.assert_array_equal(np.asarray(b_given), np.asarray(b))
+
+
+def test_solve_takes_column_vectors_and_dm_like_the_function():
+    problem = NMPC(PARAMS, LIMITS, FAST)
+    state, reference, warm = _states(problem, 1)[0]
+    flat = problem.rti.evaluate(state, reference, warm)
+    column = problem.rti.evaluate(state[:, None], reference[:, None], ca.DM(warm))
+    assert flat[0] == column[0]
+    np.testing.assert_array_equal(flat[1], column[1])
+
+
+def test_two_threads_on_one_buffer_get_their_own_results():
+    import threading
+
+    problem = NMPC(PARAMS, LIMITS, FAST)
+    triples = _states(problem, 4)
+    expected = [problem.rti.evaluate(*t)[1] for t in triples]
+    results, errors = {}, []
+
+    def work(i):
+        try:
+            for _ in range(30):
+                got = problem.rti.evaluate(*triples[i])[1]
+                if not np.array_equal(got, expected[i]):
+                    errors.append(i)
+            results[i] = True
+        except Exception as err:  # noqa: BLE001 - reported below
+            errors.append(repr(err))
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors and len(results) == 4

@@ -56,7 +56,8 @@ def nmpc_spec(nmpc, variant: str = "rti") -> CControllerSpec:
     InputError
         An unknown variant.
     CodegenError
-        An NMPC built with compiled stages (rti), or the offset-free NMPC.
+        An NMPC built with compiled stages (rti), the offset-free NMPC, or the
+        branch-constrained step.
     """
     if variant not in NMPC_VARIANTS:
         raise InputError(f"nmpc variant {variant!r}: expected one of {', '.join(NMPC_VARIANTS)}")
@@ -65,6 +66,12 @@ def nmpc_spec(nmpc, variant: str = "rti") -> CControllerSpec:
         raise CodegenError("nmpc code generation: the offset-free NMPC (NMPCSettings("
                            "offset_free=True)) cannot be generated as C yet; use "
                            "offset_free=False")
+    if getattr(nmpc.settings, "branch_constraints", "off") != "off":
+        # Its second QP (rti_qp_branch) is neither patched to a static workspace nor
+        # made non-fatal in the generated step.
+        raise CodegenError("nmpc code generation: the branch-constrained step (NMPCSettings("
+                           f"branch_constraints={nmpc.settings.branch_constraints!r})) cannot "
+                           "be generated as C yet; use branch_constraints='off'")
     stroke_mm = 1e3 * nmpc.params.stroke
     if variant == "rti":
         step, nonfatal = _rti_step(nmpc, stroke_mm), ("rti_qp",)

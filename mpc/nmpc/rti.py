@@ -44,6 +44,7 @@ per process); everything else is a small MX graph. The whole step is one CasADi
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import casadi as ca
@@ -119,8 +120,9 @@ class RTIStepBuffer:
     inlined, its outputs densified and stacked: the same arithmetic) is bound once
     to numpy arrays, and each call copies the inputs in and evaluates in place.
 
-    Not reentrant (one buffer per step Function; the project's parallel executor
-    uses processes). The buffer is rebuilt after unpickling.
+    One buffer per step Function, guarded by a lock: two threads sharing one NMPC
+    (e.g. a Dask worker with several threads and the executor's worker cache) take
+    turns instead of mixing their inputs. The buffer is rebuilt after unpickling.
 
     Parameters
     ----------
@@ -132,9 +134,14 @@ class RTIStepBuffer:
         self.step = step
         self._flat = None
         self._buffers = None
+        self._lock = threading.Lock()
 
     def __getstate__(self):
         return {"step": self.step, "_flat": None, "_buffers": None}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
 
     def _bind(self):
         step = self.step
@@ -170,18 +177,21 @@ class RTIStepBuffer:
             Fresh copies (dense, length ``n_warm``).
         qp_residual, step_length : float
         """
-        buffer, evaluate, inputs, output, (warm_next, solution) = (
-            self._buffers or self._bind())
-        inputs[0][:] = state
-        inputs[1][:] = reference
-        inputs[2][:] = warm
-        evaluate()
-        if buffer.ret() != 0:  # not seen: the QP's failures are not errors; be safe
-            out = self.step(*inputs)
-            return (float(out[0]), np.asarray(ca.densify(out[1])).ravel(),
-                    np.asarray(ca.densify(out[2])).ravel(), float(out[3]), float(out[4]))
-        return (float(output[0]), warm_next.copy(), solution.copy(), float(output[-2]),
-                float(output[-1]))
+        with self._lock:
+            buffer, evaluate, inputs, output, (warm_next, solution) = (
+                self._buffers or self._bind())
+            # any shape (column vectors, DM) of the right size, as the Function takes it
+            inputs[0][:] = np.ravel(np.asarray(state, dtype=float))
+            inputs[1][:] = np.ravel(np.asarray(reference, dtype=float))
+            inputs[2][:] = np.ravel(np.asarray(warm, dtype=float))
+            evaluate()
+            if buffer.ret() != 0:  # not seen: the QP's failures are not errors; be safe
+                out = self.step(*inputs)
+                return (float(out[0]), np.asarray(ca.densify(out[1])).ravel(),
+                        np.asarray(ca.densify(out[2])).ravel(), float(out[3]),
+                        float(out[4]))
+            return (float(output[0]), warm_next.copy(), solution.copy(), float(output[-2]),
+                    float(output[-1]))
 
 
 def step_succeeded(solution, qp_residual: float) -> bool:
