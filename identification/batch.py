@@ -19,6 +19,7 @@ import math
 from dataclasses import asdict, fields
 from pathlib import Path
 
+from sma_casadi.data import finite_or_none
 from sma_casadi.parameters import Parameters
 
 from .inputs import FitInputError
@@ -106,8 +107,7 @@ def group_tasks(groups: dict, estimate: list, base: Parameters, settings: FitSet
             for name, logs in groups.items()]
 
 
-def _num(x):
-    return None if x is None or not math.isfinite(float(x)) else float(x)
+_num = finite_or_none
 
 
 def fit_group(task: dict) -> dict:

@@ -61,6 +61,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sma_casadi.data import finite_or_none
 from sma_casadi.errors import InputError
 
 __all__ = ["KERNELS", "kernel_matrix", "DiscrepancySettings", "ChannelDiscrepancy",
@@ -530,7 +531,7 @@ def discrepancy_json(result: DiscrepancyResult) -> dict:
     st = result.settings
     return {"assumes": _assumption(st), "kernel": st.kernel, "max_block": int(st.max_block),
             "restricted": bool(st.restricted), "test_level": float(st.test_level),
-            "channels": [{k: (v if not isinstance(v, float) or math.isfinite(v) else None)
+            "channels": [{k: (finite_or_none(v) if isinstance(v, float) else v)
                           for k, v in c.to_dict().items()} for c in result.channels]}
 
 

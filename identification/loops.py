@@ -561,7 +561,8 @@ def loop_warnings(estimates: dict, loops, clausius_clapeyron: float = 0.0) -> li
         if name not in LOOP_PARAMETERS[:4]:
             continue
         value, std = entry["value"], entry["std"]
-        shifted = [value + clausius_clapeyron * 1e6 * (loop.stress_mpa or 0.0) for loop in loops]
+        shifted = [value + stress_shift((loop.stress_mpa or 0.0) * 1e6, clausius_clapeyron)
+                   for loop in loops]
         if name.startswith("mu_") and not any(low <= mu <= high for mu in shifted):
             out.append(f"{name} = {value:.4g} °C lies outside the loops' temperatures "
                        f"{low:.4g}–{high:.4g} °C: the loops do not constrain it "

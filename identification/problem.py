@@ -341,9 +341,15 @@ class FitProblem:
         list of (float, str)
         """
         out = []
+        ambient = None
         for i in range(len(self.experiments)):
             t0, source = self.initial_temperature_used(i, u)
-            out.append((float(self.base.ambient_temperature if t0 is None else t0), source))
+            if t0 is None:  # the model's ambient: the fitted one when it is estimated
+                ambient = ambient if ambient is not None else (
+                    self.parameters(u).ambient_temperature if "ambient_temperature"
+                    in self.estimate else self.base.ambient_temperature)
+                t0 = ambient
+            out.append((float(t0), source))
         return out
 
     def initial_state_warnings(self, u) -> list[str]:

@@ -48,7 +48,7 @@ CONTROLLERS = {
     "pid": "sma_casadi.bench:pid_factory",
     "cascade": "sma_casadi.bench:pid_factory",
     "nmpc": "mpc.nmpc:bench_factory",
-    "nmpc_of": "mpc.nmpc:bench_factory_offset_free",
+    "nmpc_of": "mpc.nmpc:bench_factory",
     "nmpc_branch": "mpc.nmpc:bench_factory",
     "nmpc_of_branch": "mpc.nmpc:bench_factory",
     "oracle": "mpc.oracle:bench_factory",

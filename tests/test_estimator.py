@@ -201,4 +201,11 @@ def test_estimated_position_includes_thermal_expansion():
     assert ekf.position_mm == pytest.approx(expected, abs=1e-12)
     without = 1e3 * wire.stroke * (1 - ekf.martensite_fraction)
     assert abs(ekf.position_mm - without) > 0.05          # the expansion is in it (hot wire)
-    assert ekf.std["position_mm"] > 0
+    # the std propagates the covariance through the position's gradient in (T, ξ)
+    h = 1e-6
+    grad = [(SMAModel.position_mm(np.add([ekf.temperature, ekf.martensite_fraction], d), p)
+             - SMAModel.position_mm(np.subtract([ekf.temperature, ekf.martensite_fraction], d),
+                                    p)) / (2 * h) for d in ([h, 0.0], [0.0, h])]
+    grad = np.asarray(grad, dtype=float)
+    expected_std = float(np.sqrt(grad @ ekf.covariance @ grad))
+    assert ekf.std["position_mm"] == pytest.approx(expected_std, rel=1e-6)

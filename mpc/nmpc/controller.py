@@ -7,6 +7,7 @@ import time as _time
 import numpy as np
 
 from sma_casadi.controllers import ControllerLimits
+from sma_casadi.errors import InputError
 from sma_casadi.parameters import Parameters
 
 from .disturbance import DisturbanceEstimator
@@ -188,7 +189,7 @@ def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits,
 
     ``nmpc`` (defaults), ``nmpc_of`` (``offset_free=True``), ``nmpc_branch``
     (``branch_constraints="fallback"``, docs/nmpc.md "Slow references"),
-    ``nmpc_of_branch`` (both); any other name gets the defaults.
+    ``nmpc_of_branch`` (both).
 
     Parameters
     ----------
@@ -204,8 +205,16 @@ def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits,
     Returns
     -------
     NMPCController
+
+    Raises
+    ------
+    InputError
+        A name that is not in :data:`BENCH_VARIANTS`.
     """
-    return NMPCController(model_params, limits, NMPCSettings(**BENCH_VARIANTS.get(name, {})),
+    if name not in BENCH_VARIANTS:
+        raise InputError(f"NMPC bench variant {name!r}: expected one of "
+                         f"{', '.join(BENCH_VARIANTS)}")
+    return NMPCController(model_params, limits, NMPCSettings(**BENCH_VARIANTS[name]),
                           name=name)
 
 
@@ -228,4 +237,5 @@ def bench_factory_offset_free(name: str, model_params: Parameters, limits: Contr
     -------
     NMPCController
     """
-    return NMPCController(model_params, limits, NMPCSettings(offset_free=True), name=name)
+    return NMPCController(model_params, limits, NMPCSettings(**BENCH_VARIANTS["nmpc_of"]),
+                          name=name)

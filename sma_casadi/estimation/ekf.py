@@ -123,6 +123,15 @@ def _filter_functions(model: SMAModel):
 _FUNCTIONS: dict[int, tuple] = {}
 
 
+@functools.lru_cache(maxsize=1)
+def _position_gradient() -> ca.Function:
+    """∂position/∂(T, ξ) of :meth:`SMAModel.position_mm` (the one formula), once."""
+    x = ca.SX.sym("x", 2)
+    theta = ca.SX.sym("theta", len(Parameters.names()))
+    position = SMAModel.position_mm(x, SMAModel.unpack(theta))
+    return ca.Function("position_gradient", [x, theta], [ca.jacobian(position, x)])
+
+
 def filter_model() -> SMAModel:
     """The model the filter predicts with: the default one, without clipping ξ to the band.
 
@@ -306,9 +315,11 @@ class ExtendedKalmanFilter:
         """
         var = np.maximum(np.diag(self.covariance), 0.0)
         xi_std = math.sqrt(var[1])
-        p = self.params
-        gradient = np.array([-1e3 * p.thermal_expansion * p.wire_length, -1e3 * p.stroke])
-        position_var = float(gradient @ self.covariance @ gradient) if p.thermal_expansion \
-            else (1e3 * p.stroke * xi_std) ** 2
+        if self.params.thermal_expansion:
+            gradient = np.asarray(_position_gradient()(self.state, self.params.to_vector()),
+                                  dtype=float).ravel()
+            position_var = float(gradient @ self.covariance @ gradient)
+        else:
+            position_var = (1e3 * self.params.stroke * xi_std) ** 2
         return {"temperature_C": math.sqrt(var[0]), "martensite_fraction": xi_std,
                 "position_mm": math.sqrt(max(position_var, 0.0))}
