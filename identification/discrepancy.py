@@ -99,6 +99,11 @@ def kernel_matrix(t, length: float, kind: str = "matern32") -> np.ndarray:
     ndarray
         (n, n), ones on the diagonal.
 
+    Raises
+    ------
+    InputError
+        An unknown kernel or a length that is not positive.
+
     Examples
     --------
     >>> k = kernel_matrix([0.0, 1.0], 1.0, "exponential")
@@ -377,6 +382,11 @@ def discrepancy_covariance(series, settings: DiscrepancySettings | None = None,
     Returns
     -------
     DiscrepancyResult
+
+    Raises
+    ------
+    InputError
+        No series with two or more finite residuals.
 
     Examples
     --------

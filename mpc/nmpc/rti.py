@@ -115,8 +115,8 @@ class RTIStepBuffer:
 
     ``step(state, reference, warm)`` through the ordinary call converts every
     numpy argument to a ``DM``, allocates the outputs and converts the sparse
-    ``warm_next`` and ``solution`` back to numpy: about 0.07 ms of a 0.5 ms step
-    (docs/nmpc.md, "Where a step's time goes"). Here one flat Function (the step
+    ``warm_next`` and ``solution`` back to numpy (docs/nmpc.md, "Where a step's
+    time goes"). Here one flat Function (the step
     inlined, its outputs densified and stacked: the same arithmetic) is bound once
     to numpy arrays, and each call copies the inputs in and evaluates in place.
 
@@ -241,7 +241,8 @@ def stage_functions(formulation: Formulation, with_jacobians: bool = True):
         Provides the shooting flows, the branch flows, the stroke and the settings
         (``branch_jacobians``, ``compile_stages``, ``model.switch_smoothing``).
     with_jacobians : bool
-        False: build (and compile) the flows only; ``with_jacobian`` is None.
+        False: build (and compile) the flows only; the returned ``with_jacobian`` is
+        None.
 
     Returns
     -------
@@ -319,6 +320,8 @@ def linearisation_functions(formulation: Formulation):
     Parameters
     ----------
     formulation : Formulation
+        Provides the branch flows, the stroke and the settings (as
+        :func:`stage_functions`).
 
     Returns
     -------

@@ -204,18 +204,16 @@ class NMPCSettings:
         ``fallback``: the branch QP's steps are tried where no free step lowers
         the cost (else the start would be kept); ``compete``: both sets of steps
         compete every sample; either only on a slow reference (``branch_span``).
-        ``off`` (the default): the free QP alone. Not the default by measurement
-        (docs/nmpc.md, "Slow references"): ``fallback`` tracks 0.005–0.05 Hz
-        sines 4–26× better on the nominal plant and helps the offset-free NMPC
-        under mismatch at 0.01–0.05 Hz, but makes the plain NMPC worse on a
-        mismatched plant (it holds a plan along a branch the wire is not on).
+        ``off`` (the default): the free QP alone. Not the default by measurement:
+        ``fallback`` tracks slow sines much better on the nominal plant and helps
+        the offset-free NMPC under mismatch, but makes the plain NMPC worse on a
+        mismatched plant (docs/nmpc.md, "Slow references").
     branch_span : float
         [mm] The branch QP's steps are tried only when the node reference spans
         at most this over the horizon (max − min): a reference that moves slowly
         for the horizon, where the plan moves along one branch. Where it travels
-        more (a quarter of the 8 mm stroke by default, by measurement: above it,
-        on the thick wire at 0.2 Hz, the branch step left 1.70 mm against 1.67 mm),
-        the plan crosses reversals and the free step, which may move a branch
+        more (a quarter of the 8 mm stroke by default, chosen by measurement,
+        docs/nmpc.md), the plan crosses reversals and the free step, which may move a branch
         switch, is taken alone. ``inf``: always.
     line_search : bool
         ``rti``: backtrack along the Gauss–Newton direction on the nonlinear cost
