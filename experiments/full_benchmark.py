@@ -149,27 +149,42 @@ def markdown(rows, workers=None):
 
 
 def plot(rows, preset_name, path):
-    """RMSE against frequency: one colour per controller, one line style per scenario."""
+    """RMSE against frequency: one panel per scenario, one colour per controller.
+
+    The nominal plant first, then each mismatch scenario; a controller keeps its
+    colour and marker in every panel, and one legend below names them.
+    """
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(8, 4.8))
     mine = [r for r in rows if r["preset"] == preset_name]
     controllers = list(dict.fromkeys(r["controller"] for r in mine))
     scenarios = list(dict.fromkeys(r["scenario"] for r in mine))
-    styles = ["o-", "x--", "+:", "s-."]
-    for i, name in enumerate(controllers):
-        for j, scenario in enumerate(scenarios):
+    columns = min(len(scenarios), 3)
+    lines = -(-len(scenarios) // columns)
+    fig, axes = plt.subplots(lines, columns, figsize=(4.2 * columns, 3.4 * lines + 0.9),
+                             squeeze=False, sharex=True, sharey=True)
+    markers = "osD^v<>px*h"
+    handles = {}
+    for ax, scenario in zip(axes.flat, scenarios, strict=False):
+        for i, name in enumerate(controllers):
             sel = [r for r in mine if r["scenario"] == scenario and r["controller"] == name]
             if not sel:
                 continue
-            ax.loglog([r["freq_hz"] for r in sel], [r["rmse_mm"] for r in sel],
-                      styles[j % len(styles)], color=f"C{i}", lw=2 if j == 0 else 1,
-                      alpha=1.0 if j == 0 else 0.6,
-                      label=name if j == 0 else f"{name} ({scenario})")
-    ax.set(xlabel="reference frequency [Hz]", ylabel="RMSE over the last period [mm]",
-           title=f"sinusoid tracking, {preset_name} (solid: nominal plant)")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    fig.tight_layout()
+            (line,) = ax.loglog([r["freq_hz"] for r in sel], [r["rmse_mm"] for r in sel],
+                                marker=markers[i % len(markers)], color=f"C{i % 10}",
+                                lw=1.6, ms=4, label=name)
+            handles.setdefault(name, line)
+        ax.set_title(scenario, fontsize=8)
+        ax.grid(True, which="both", alpha=0.3)
+    for ax in axes.flat[len(scenarios):]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("reference frequency [Hz]")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("RMSE, last period [mm]")
+    fig.suptitle(f"sinusoid tracking, {preset_name}")
+    fig.legend(list(handles.values()), list(handles), loc="lower center",
+               ncol=min(len(handles), 5), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.9 / (3.4 * lines + 0.9) + 0.02, 1, 1))
     save_figure(fig, path)
     plt.close(fig)
 
