@@ -21,20 +21,18 @@ the multiple shooting, ``switch_smoothing=E`` the prediction model's switch widt
 from __future__ import annotations
 
 import argparse
-import ast
 import itertools
 import json
-from dataclasses import fields, replace
+from dataclasses import replace
 
 import numpy as np
 
-from mpc.nmpc import NMPCController, NMPCSettings
-from mpc.transcription import MultipleShooting
+from mpc.nmpc import NMPCController, NMPCError, NMPCSettings
+from mpc.nmpc.settings import parse_overrides
 from sma_casadi.bench import machine_info
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits
 from sma_casadi.data import atomic_write_text
-from sma_casadi.model import ModelSettings
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
 
@@ -52,22 +50,10 @@ def main(argv=None):
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="an NMPCSettings field for every run (repeatable)")
     args = parser.parse_args(argv)
-    overrides = {}
-    known = {f.name for f in fields(NMPCSettings)} | {"max_substeps", "switch_smoothing"}
-    for item in args.set:
-        name, _, value = item.partition("=")
-        if name not in known:
-            parser.error(f"--set {item!r}: {name!r} is not an NMPCSettings field "
-                         f"(nor max_substeps)")
-        try:
-            value = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            parser.error(f"--set {item!r}: the value must be a Python literal")
-        if name == "max_substeps":
-            name, value = "transcription", MultipleShooting(max_substeps=value)
-        if name == "switch_smoothing":  # the prediction model's, NMPCSettings.model
-            name, value = "model", ModelSettings(switch_smoothing=value)
-        overrides[name] = value
+    try:
+        overrides = parse_overrides(args.set)
+    except NMPCError as err:
+        parser.error(str(err))
     params = preset(args.preset)
     limits = ControllerLimits.for_parameters(params)
     default = NMPCSettings(**overrides)

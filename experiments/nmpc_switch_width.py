@@ -14,40 +14,24 @@ Run::
     python experiments/nmpc_switch_width.py --preset paper --eps 0.2,0.05 \\
         --out out/nmpc_switch_width_paper.json
     python experiments/nmpc_switch_width.py --preset paper --eps 0.2 \\
-        --set branch_constraints=False --gains-dir out/tuned --out out/slow_paper_before.json
+        --set 'branch_constraints="off"' --gains-dir out/tuned --out out/slow_paper_before.json
 """
 
 from __future__ import annotations
 
 import argparse
-import ast
-import dataclasses
 import json
 import time as _time
 from pathlib import Path
 
-from mpc.nmpc import NMPCController, NMPCSettings
+from mpc.nmpc import NMPCController, NMPCError, NMPCSettings
+from mpc.nmpc.settings import parse_overrides
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits, load_gains, make_pid_controller
 from sma_casadi.model import ModelSettings
 from sma_casadi.parameters import preset
 from sma_casadi.protocols import as_stepped_controller
 from sma_casadi.reference import Sine
-
-
-def _overrides(parser, items) -> dict:
-    """NMPCSettings fields from ``NAME=VALUE`` (VALUE a Python literal)."""
-    fields = {f.name for f in dataclasses.fields(NMPCSettings)}
-    overrides = {}
-    for item in items:
-        name, _, value = item.partition("=")
-        if name not in fields:
-            parser.error(f"--set {item!r}: {name!r} is not an NMPCSettings field")
-        try:
-            overrides[name] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            parser.error(f"--set {item!r}: the value must be a Python literal")
-    return overrides
 
 
 def _row(label, run, start) -> dict:
@@ -80,7 +64,10 @@ def main(argv=None) -> int:
                         help="directory with <preset>_cascade.json: add the tuned cascade")
     parser.add_argument("--out", default="out/nmpc_switch_width.json")
     args = parser.parse_args(argv)
-    overrides = _overrides(parser, args.set)
+    try:
+        overrides = parse_overrides(args.set)
+    except NMPCError as err:
+        parser.error(str(err))
     params = preset(args.preset)
     limits = ControllerLimits.for_parameters(params)
     freqs = [float(f) for f in args.freqs.split(",")]

@@ -44,3 +44,23 @@ def test_dompc_comparison_runs_all_three_controllers(tmp_path):
     for name in ("nmpc", "nmpc_rti", "do_mpc"):
         assert doc[name]["solve_time_ms"]["median"] > 0
     assert doc["ratio_do_mpc_over_nmpc_rti"]["step_median"] > 0
+
+
+@pytest.mark.parametrize("script", ["nmpc_switch_width.py", "nmpc_robustness.py"])
+@pytest.mark.parametrize("item", ["branch_constraints=False", "bogus=1", "rate_weight=oops"])
+def test_a_bad_set_stops_before_any_run_with_one_line(script, item, tmp_path, capsys):
+    module = _load(ROOT / "experiments" / script)
+    out = tmp_path / "out.json"
+    with pytest.raises(SystemExit) as exit_info:
+        module.main(["--set", item, "--out", str(out)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert ": error: --set" in err[-1] and not out.exists()
+
+
+def test_parse_overrides_builds_the_aliases():
+    from mpc.nmpc.settings import parse_overrides
+
+    got = parse_overrides(["max_substeps=8", "switch_smoothing=0.05", 'solver="rti"'])
+    assert got["transcription"].max_substeps == 8
+    assert got["model"].switch_smoothing == 0.05 and got["solver"] == "rti"

@@ -10,7 +10,8 @@ from sma_casadi.model import ModelSettings
 from .errors import NMPCError
 from .transcription import MultipleShooting, Transcription
 
-__all__ = ["NMPCSettings", "DisturbanceSettings", "SOLVERS", "BRANCH_CONSTRAINTS", "check_settings"]
+__all__ = ["NMPCSettings", "DisturbanceSettings", "SOLVERS", "BRANCH_CONSTRAINTS", "check_settings",
+           "parse_overrides", "OVERRIDE_ALIASES"]
 
 #: Solver presets (``settings.solver`` picks one).
 SOLVERS = ("rti", "sqp-qrqp", "sqp-osqp", "ipopt", "fatrop")
@@ -300,3 +301,65 @@ def check_settings(settings: NMPCSettings) -> None:
         raise NMPCError(f"branch_span must be a number >= 0 [mm], not {s.branch_span!r}")
     if s.grid not in ("uniform", "graded"):
         raise NMPCError(f"grid must be 'uniform' or 'graded', not {s.grid!r}")
+
+
+#: ``--set`` names that are not fields themselves: name -> (field, builder).
+OVERRIDE_ALIASES = {
+    "max_substeps": ("transcription", lambda v: MultipleShooting(max_substeps=v)),
+    "switch_smoothing": ("model", lambda v: ModelSettings(switch_smoothing=v)),
+}
+
+
+def parse_overrides(items) -> dict:
+    """NMPCSettings fields from ``NAME=VALUE`` strings (the scripts' ``--set``), checked.
+
+    VALUE is a Python literal (``0.5``, ``True``, ``"fallback"``, ``(0.5, 0.25)``);
+    ``max_substeps`` and ``switch_smoothing`` set the transcription's and the
+    prediction model's (:data:`OVERRIDE_ALIASES`). The result is checked by
+    building the settings (:func:`check_settings`), so a bad value is refused
+    before any run starts.
+
+    Parameters
+    ----------
+    items : iterable of str
+
+    Returns
+    -------
+    dict
+        ``{field: value}`` for ``NMPCSettings(**...)``.
+
+    Raises
+    ------
+    NMPCError
+        One line naming the item: an unknown name, a value that is no literal, or
+        settings :func:`check_settings` refuses.
+
+    Examples
+    --------
+    >>> parse_overrides(['branch_constraints="fallback"', "switch_smoothing=0.05"])["model"]
+    ModelSettings(switch_smoothing=0.05, max_step=0.001, project_to_band=True, wire_terms=True)
+    """
+    import ast
+    from dataclasses import fields as _fields
+
+    known = {f.name for f in _fields(NMPCSettings)}
+    overrides = {}
+    for item in items:
+        name, _, text = item.partition("=")
+        if name not in known and name not in OVERRIDE_ALIASES:
+            raise NMPCError(f"--set {item!r}: {name!r} is not an NMPCSettings field (nor "
+                            f"{', '.join(OVERRIDE_ALIASES)})")
+        try:
+            value = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            raise NMPCError(f"--set {item!r}: the value must be a Python literal "
+                            "(strings in quotes)") from None
+        if name in OVERRIDE_ALIASES:
+            name, build = OVERRIDE_ALIASES[name]
+            value = build(value)
+        overrides[name] = value
+    try:
+        check_settings(NMPCSettings(**overrides))
+    except (NMPCError, TypeError, ValueError) as err:
+        raise NMPCError(f"--set {' '.join(items)}: {err}") from None
+    return overrides
