@@ -24,10 +24,9 @@ from .model import ModelSettings, SMAModel
 from .parameters import Parameters
 from .protocols import SteppedController, as_stepped_controller
 from .stepping import (
-    NOISE_CHANNELS,
     metrics_window,
     metrics_window_mask,
-    noise_streams,
+    noise_draws,
     step_controller,
 )
 
@@ -287,9 +286,7 @@ def _run_chunked(step, z0, reference, noise, gains, theta):
 
 
 def _noise(settings: ClosedLoopSettings, n: int) -> dict[str, np.ndarray]:
-    streams = noise_streams(settings.noise, settings.seed, n)
-    return {name: streams[name].normal(0.0, settings.noise.get(name, 0.0), n)
-            for name in NOISE_CHANNELS}
+    return noise_draws(settings.noise, settings.seed, n)
 
 
 def run_closed_loop(controller, params: Parameters, reference,

@@ -10,12 +10,13 @@ scoring window, shared by the single run, the batch runner and the metrics.
 
 from __future__ import annotations
 
+import copy
 import time as _time
 
 import numpy as np
 
-__all__ = ["NOISE_CHANNELS", "noise_streams", "metrics_window", "metrics_window_mask",
-           "step_controller"]
+__all__ = ["NOISE_CHANNELS", "noise_streams", "noise_draws", "metrics_window",
+           "metrics_window_mask", "step_controller"]
 
 #: Measurement channels in the order their noise is drawn from one seed.
 NOISE_CHANNELS = ("position_mm", "temperature_C", "current_A")
@@ -50,13 +51,31 @@ def noise_streams(noise: dict, seed: int, n: int) -> dict[str, np.random.Generat
     >>> bool(np.allclose(streams["temperature_C"].normal(0.0, 1.0, 3), one.normal(0.0, 1.0, 3)))
     True
     """
-    streams = {}
-    for i, name in enumerate(NOISE_CHANNELS):
-        rng = np.random.default_rng(seed)
-        for before in NOISE_CHANNELS[:i]:
-            rng.normal(0.0, noise.get(before, 0.0), n)  # consume the earlier channels' draws
-        streams[name] = rng
+    streams, rng = {}, np.random.default_rng(seed)
+    for name in NOISE_CHANNELS:
+        streams[name] = copy.deepcopy(rng)
+        if name != NOISE_CHANNELS[-1]:
+            rng.normal(0.0, noise.get(name, 0.0), n)  # step past this channel's draws
     return streams
+
+
+def noise_draws(noise: dict, seed: int, n: int) -> dict[str, np.ndarray]:
+    """All ``n`` draws of every channel, in :func:`noise_streams`' order (one pass).
+
+    Parameters
+    ----------
+    noise : dict of str to float
+        Standard deviation per channel (absent: 0).
+    seed : int
+    n : int
+
+    Returns
+    -------
+    dict of str to ndarray
+        Keyed by :data:`NOISE_CHANNELS`, ``n`` values each.
+    """
+    rng = np.random.default_rng(seed)
+    return {name: rng.normal(0.0, noise.get(name, 0.0), n) for name in NOISE_CHANNELS}
 
 
 def metrics_window(reference, duration: float) -> float:

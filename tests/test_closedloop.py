@@ -240,3 +240,17 @@ def test_plot_leaves_the_backend_and_keeps_one_colour_per_controller(tmp_path):
         plt.close(shown)
     finally:
         plt.switch_backend(before)
+
+
+def test_noise_streams_and_draws_give_the_same_numbers_in_chunks():
+    from sma_casadi.stepping import NOISE_CHANNELS, noise_draws, noise_streams
+
+    sigma = {"position_mm": 0.01, "temperature_C": 0.3, "current_A": 0.002}
+    whole = noise_draws(sigma, 7, 50)
+    streams = noise_streams(sigma, 7, 50)
+    for name in NOISE_CHANNELS:
+        chunks = [streams[name].normal(0.0, sigma[name], k) for k in (20, 30)]
+        np.testing.assert_array_equal(np.concatenate(chunks), whole[name])
+    one = np.random.default_rng(7)        # the order: all position, then temperature, then current
+    for name in NOISE_CHANNELS:
+        np.testing.assert_array_equal(one.normal(0.0, sigma[name], 50), whole[name])
