@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import ast
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 from sma_casadi.model import ModelSettings
 
@@ -339,10 +340,7 @@ def parse_overrides(items) -> dict:
     >>> parse_overrides(['branch_constraints="fallback"', "switch_smoothing=0.05"])["model"]
     ModelSettings(switch_smoothing=0.05, max_step=0.001, project_to_band=True, wire_terms=True)
     """
-    import ast
-    from dataclasses import fields as _fields
-
-    known = {f.name for f in _fields(NMPCSettings)}
+    known = {f.name for f in fields(NMPCSettings)}
     overrides = {}
     for item in items:
         name, _, text = item.partition("=")
