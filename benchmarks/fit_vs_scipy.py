@@ -15,7 +15,9 @@ finite-difference Jacobian) around
 Both run in the same process and run, one after the other, so the ratio is
 measured on one machine state. ``identification.fit`` runs with its defaults
 (the automatic RK4 step of :mod:`identification.stepchoice`, JIT when a compiler
-is found); its warm time (compiled functions cached) and cold time are reported.
+is found); reported: its warm time (second fit of this process), the first fit of a
+new process with the JIT's disk cache filled, and with it empty (the C compiled:
+once per machine).
 
 Accuracy is compared on the parameter error against the truth (in units of
 the reported std) and on the cost of both answers evaluated by the same model.
@@ -28,6 +30,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -154,6 +159,31 @@ def scipy_fit(logs, problem, method="rk45"):
             "simulations": n_sim[0], "status": int(sol.status), "message": sol.message}
 
 
+def _logs(samples: int, dt: float = 0.01):
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = write_synthetic_logs(TRUTH, tmp, duration=(samples - 1) * dt, dt=dt, seed=7)
+        return [read_log(p) for p in paths]
+
+
+def timed_fit(samples: int) -> float:
+    """Seconds of one ``fit`` of the benchmark's logs in this process (printed)."""
+    logs = _logs(samples)
+    t = time.perf_counter()
+    fit(logs, ESTIMATE, base=START, settings=FitSettings(sigma=SIGMA))
+    seconds = time.perf_counter() - t
+    print(seconds)
+    return seconds
+
+
+def fresh_process_fit(samples: int, tmpdir: str) -> float:
+    """Seconds of the first ``fit`` of a new Python process whose JIT cache is ``tmpdir``'s."""
+    code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); "
+            f"import fit_vs_scipy; fit_vs_scipy.timed_fit({samples})")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env={**os.environ, "TMPDIR": tmpdir}, check=True)
+    return float(done.stdout.split()[-1])
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/bench_fit_vs_scipy.json")
@@ -163,14 +193,15 @@ def main(argv=None):
                         help="comma-separated scipy baselines to run (rk45, lsoda)")
     args = parser.parse_args(argv)
     dt = 0.01
-    duration = (args.samples - 1) * dt
-    with tempfile.TemporaryDirectory() as tmp:
-        paths = write_synthetic_logs(TRUTH, tmp, duration=duration, dt=dt, seed=7)
-        logs = [read_log(p) for p in paths]
+    logs = _logs(args.samples, dt)
     settings = FitSettings(sigma=SIGMA)
+    # the first fit on a machine compiles the model's C; later processes load it
+    with tempfile.TemporaryDirectory() as cache:
+        ours_cold = fresh_process_fit(args.samples, cache)          # empty JIT cache
+        ours_new_process = fresh_process_fit(args.samples, cache)   # the cache filled
     t = time.perf_counter()
     ours = fit(logs, ESTIMATE, base=START, settings=settings)
-    ours_cold = time.perf_counter() - t
+    ours_first_here = time.perf_counter() - t
     t = time.perf_counter()
     ours = fit(logs, ESTIMATE, base=START, settings=settings)
     ours_warm = time.perf_counter() - t
@@ -187,12 +218,15 @@ def main(argv=None):
                 for n in ESTIMATE}
 
     rows = {"casadi_lm": {"wall_time_s": ours_warm, "wall_time_cold_s": ours_cold,
+                          "wall_time_new_process_s": ours_new_process,
+                          "wall_time_first_in_process_s": ours_first_here,
                           "iterations": ours.iterations, "status": ours.status,
                           "max_step_s": ours.problem.max_step,
                           "cost": model_cost(ours.values), "parameters": errors(ours.values),
                           "std": ours.std}}
-    print(f"identification.fit: {ours_warm:.2f} s (cold, incl. C compile: {ours_cold:.2f} s), "
-          f"{ours.iterations} iterations, cost {rows['casadi_lm']['cost']:.2f}")
+    print(f"identification.fit: {ours_warm:.2f} s warm; first fit of a new process "
+          f"{ours_new_process:.2f} s with the JIT cache filled, {ours_cold:.2f} s with it empty "
+          f"(incl. C compile); {ours.iterations} iterations, cost {rows['casadi_lm']['cost']:.2f}")
     baselines = [] if args.skip_scipy else [b.strip() for b in args.baselines.split(",")
                                             if b.strip()]
     speedups = {}
@@ -212,11 +246,18 @@ def main(argv=None):
         rows["speedup_cold"] = rows["scipy_least_squares_solve_ivp"]["wall_time_s"] / ours_cold
     if speedups:
         faster = min(speedups, key=speedups.get)
+        seconds = rows[("scipy_least_squares_solve_ivp" if faster == "rk45"
+                        else f"scipy_least_squares_{faster}")]["wall_time_s"]
+        ratios = {"warm": seconds / ours_warm, "new_process": seconds / ours_new_process,
+                  "cold": seconds / ours_cold}
         rows["speedup_vs_faster_baseline"] = {"baseline": faster, "ratio": speedups[faster],
-                                              "goal": 100.0,
-                                              "goal_met": bool(speedups[faster] >= 100.0)}
-        print(f"against the faster baseline ({faster}): {speedups[faster]:.1f}x "
-              f"({'goal ≥ 100x met' if speedups[faster] >= 100 else 'goal ≥ 100x MISSED'})")
+                                              "ratios": ratios, "goal": 100.0,
+                                              "goal_met": bool(speedups[faster] >= 100.0),
+                                              "goal_met_cold": bool(ratios["cold"] >= 100.0)}
+        print(f"against the faster baseline ({faster}): {ratios['warm']:.1f}x warm, "
+              f"{ratios['new_process']:.1f}x new process, {ratios['cold']:.1f}x cold "
+              f"(goal ≥ 100x: {', '.join(k for k, v in ratios.items() if v >= 100) or 'none'} "
+              "met)")
     worst = {k: max(abs(p["error_in_std"]) for p in v["parameters"].values())
              for k, v in rows.items() if isinstance(v, dict) and "parameters" in v}
     print("largest |error| / std:", {k: round(v, 2) for k, v in worst.items()})

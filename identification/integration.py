@@ -19,7 +19,7 @@ from dataclasses import replace
 import casadi as ca
 import numpy as np
 
-from sma_casadi.compile import jit_options
+from sma_casadi.compile import CompileError, compiled_many, find_c_compiler
 from sma_casadi.hysteresis import austenite_curve
 from sma_casadi.model import ModelSettings, SMAModel
 from sma_casadi.simulator import refine_grid
@@ -96,24 +96,23 @@ def model_functions(est_index: tuple[int, ...], model: ModelSettings, jit: bool 
         "output": ([x, *common], [y]),
         "initial": ([z, scale, base, t0, use_t0], [xa0]),
     }
-    options = jit_options() if jit in (None, True) else None
-    if jit is True and options is None:
-        warnings.warn("jit requested but no C compiler (gcc) found: running interpreted",
-                      stacklevel=3)
-    functions = {}
-    for name, (inputs, outputs) in specs.items():
-        built = None
-        if options is not None:
+    functions = {name: ca.Function(f"fit_{name}", inputs, outputs)
+                 for name, (inputs, outputs) in specs.items()}
+    if jit in (None, True):
+        if find_c_compiler() is None:
+            if jit is True:
+                warnings.warn("jit requested but no C compiler (gcc) found: running "
+                              "interpreted", stacklevel=3)
+        else:
             try:
-                built = ca.Function(f"fit_{name}", inputs, outputs, options)
-            except RuntimeError as err:
+                # one build of all five, in parallel, cached on disk across processes
+                functions = dict(zip(functions, compiled_many(list(functions.values()),
+                                                              cse=False), strict=True))
+            except CompileError as err:
                 # A compiler is there but failed (or was killed by a signal: the CLI's
                 # interrupt watcher raises KeyboardInterrupt right after). Say so.
-                reason = str(err).strip().splitlines()[-1] if str(err).strip() else "unknown"
-                warnings.warn(f"C compilation of the fit failed ({reason[:120]}): running "
+                warnings.warn(f"C compilation of the fit failed ({str(err)[:160]}): running "
                               "interpreted", stacklevel=3)
-                options = None
-        functions[name] = built or ca.Function(f"fit_{name}", inputs, outputs)
     _FUNCTION_CACHE[key] = functions
     return functions
 

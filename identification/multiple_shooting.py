@@ -23,6 +23,7 @@ from sma_casadi.model import OUTPUT_NAMES
 from sma_casadi.optim import gauss_newton_hessian
 
 from .inputs import FitInputError
+from .integration import model_functions
 from .noise import estimated_sigma, initial_sigma, weighted_residuals
 from .solution import FitSolution
 
@@ -34,7 +35,10 @@ def _build(problem, segment: float, sigma: dict):
     u = ca.MX.sym("u", problem.n_unknowns)
     z = u[:n_z]
     scale, base = problem.scale, problem.base_vector
-    fun = problem.functions
+    # CasADi differentiates these inside the NLP: the symbolic functions (the problem's
+    # own are compiled libraries, which carry no derivatives)
+    fun = model_functions(problem.est_index, problem.model_settings, False,
+                          problem.fit_initial)
     nodes_all, residuals, constraints, node_guess = [], [], [], []
     offsets_index = {key: n_z + k for k, key in enumerate(problem.offset_keys)}
     u_ref = problem.start_vector()

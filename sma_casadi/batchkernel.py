@@ -21,13 +21,11 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
-import os
-import subprocess
 from pathlib import Path
 
 import casadi as ca
 
-from .compile import find_c_compiler, jit_options
+from .compile import CompileError, build_libraries, find_c_compiler
 from .errors import InputError
 
 __all__ = ["KernelUnavailable", "PlantKernel", "generate_source", "plant_kernel",
@@ -284,24 +282,13 @@ def plant_kernel(step: ca.Function) -> PlantKernel:
     if key in _KERNELS:
         _BY_FUNCTION[step] = _KERNELS[key]
         return _KERNELS[key]
-    compiler = find_c_compiler()
-    if compiler is None:
+    if find_c_compiler() is None:
         raise KernelUnavailable("the vectorised batch kernel needs a C compiler (cc, gcc or "
                                 "clang); none found")
-    directory = Path(jit_options()["jit_options"]["directory"])
-    library = directory / f"sma_batch_{key}.so"
-    if not library.exists():
-        # per-process names, then an atomic rename: concurrent builds never mix
-        c_file = directory / f"sma_batch_{key}.{os.getpid()}.c"
-        c_file.write_text(source)
-        partial = c_file.with_suffix(".so")
-        command = [compiler, *COMPILER_FLAGS, str(c_file), "-o", str(partial), "-lmvec", "-lm"]
-        done = subprocess.run(command, capture_output=True, text=True)
-        c_file.unlink(missing_ok=True)
-        if done.returncode != 0:
-            first = (done.stderr.strip().splitlines() or ["(no message)"])[0]
-            raise KernelUnavailable(f"building the vectorised batch kernel failed: {first}")
-        os.replace(partial, library)
+    try:
+        [library] = build_libraries([("sma_batch", source)], COMPILER_FLAGS, ("-lmvec", "-lm"))
+    except CompileError as err:
+        raise KernelUnavailable(f"building the vectorised batch kernel failed: {err}") from None
     kernel = PlantKernel(library, "batch", step.size1_in(0), step.size1_in(3), step.size1_in(4))
     _KERNELS[key] = _BY_FUNCTION[step] = kernel
     return kernel

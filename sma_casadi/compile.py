@@ -10,20 +10,31 @@ reproduce CasADi's own numerics. The JIT includes them (``-include`` of a prelud
 header, :func:`libm_prelude`) so that JIT code calling ``erfinv`` links and gives the
 interpreted Function's values; code generation ships the same text
 (:func:`libm_gap_source`).
+
+Compiled code is cached on disk, keyed by a hash of the generated C, the flags and
+the compiler (:func:`build_libraries`): a Function that was compiled once on this
+machine loads from its shared library in a later process instead of being compiled
+again (measured: docs/identification.md, "Benchmarks"). The cache
+is the per-user private temporary directory (:func:`jit_directory`); set
+``SMA_CASADI_JIT_CACHE=off`` to compile afresh in every process.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
+import stat
+import subprocess
 import tempfile
+from collections.abc import Sequence
 from importlib.resources import files
 from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["find_c_compiler", "jit_options", "compiled", "LIBM_GAPS", "libm_gap_source",
-           "libm_prelude"]
+__all__ = ["find_c_compiler", "jit_options", "compiled", "compiled_many", "build_libraries",
+           "jit_directory", "CompileError", "LIBM_GAPS", "libm_gap_source", "libm_prelude"]
 
 #: Functions CasADi's generated C may call that the C library lacks, each with a C
 #: implementation in ``sma_casadi/csrc/<name>.c`` that reproduces CasADi's numerics (so C
@@ -36,6 +47,11 @@ LIBM_GAPS = ("erfinv",)
 _JIT_DIR: str | None = None
 _PRELUDE: str | None = None
 _COMPILED: dict = {}
+_COMPILER_ID: dict = {}
+
+
+class CompileError(RuntimeError):
+    """The C compiler failed (its first error line in the message) or was killed."""
 
 
 def find_c_compiler() -> str | None:
@@ -71,13 +87,135 @@ def libm_gap_source(name: str) -> str:
     return files(__package__).joinpath("csrc", f"{name}.c").read_text(encoding="utf-8")
 
 
-def _jit_directory() -> str:
+def _private(path: Path) -> bool:
+    """Whether ``path`` is a directory of this user that nobody else may write to."""
+    info = path.lstat()
+    return (stat.S_ISDIR(info.st_mode) and info.st_uid == os.getuid()
+            and not info.st_mode & (stat.S_IWGRP | stat.S_IWOTH))
+
+
+def jit_directory() -> str:
+    """The directory compiled code and its cache live in (one per user and process tree).
+
+    ``<tmp>/sma_casadi_jit_<uid>``, created private (mode 0700); if it exists but is
+    not this user's private directory (someone else made it, or it is writable by
+    others), a fresh private temporary directory is used instead, so that no library
+    another user could have placed there is ever loaded.
+
+    Returns
+    -------
+    str
+    """
     global _JIT_DIR
     if _JIT_DIR is None:
         path = Path(tempfile.gettempdir()) / f"sma_casadi_jit_{os.getuid()}"
         path.mkdir(mode=0o700, exist_ok=True)
+        if not _private(path):
+            path = Path(tempfile.mkdtemp(prefix="sma_casadi_jit_"))
         _JIT_DIR = str(path)
     return _JIT_DIR
+
+
+
+
+def _cache_enabled() -> bool:
+    return os.environ.get("SMA_CASADI_JIT_CACHE", "on").strip().lower() not in (
+        "0", "off", "no", "false")
+
+
+def _compiler_identity(compiler: str) -> str:
+    """The compiler's path and first ``--version`` line (part of every cache key)."""
+    if compiler not in _COMPILER_ID:
+        try:
+            done = subprocess.run([compiler, "--version"], capture_output=True, text=True,
+                                  timeout=30)
+            first = (done.stdout.strip().splitlines() or [""])[0]
+        except (OSError, subprocess.SubprocessError):
+            first = ""
+        _COMPILER_ID[compiler] = f"{compiler}|{first}"
+    return _COMPILER_ID[compiler]
+
+
+def build_libraries(sources: Sequence[tuple[str, str]], flags: Sequence[str],
+                    libraries: Sequence[str] = ("-lm",)) -> list[Path]:
+    """Shared libraries of C sources, built at most once per machine (cached on disk).
+
+    Each library is ``<jit_directory>/<stem>_<key>.so``, ``key`` a hash of the
+    source, the flags, the libraries and the compiler's identity; an existing one
+    is reused (unless ``SMA_CASADI_JIT_CACHE=off``). Missing ones are compiled in
+    parallel (as many compilers at once as there are cores), each into a file of
+    its own process and renamed into place when complete, so that concurrent
+    processes never load half a library; sources are removed after the build.
+
+    Parameters
+    ----------
+    sources : sequence of (str, str)
+        ``(stem, C source)`` pairs; the stem names the file (letters, digits, ``_``).
+    flags : sequence of str
+        Compiler flags (``-fPIC -shared`` are added).
+    libraries : sequence of str
+        Linker arguments after the source.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The libraries, in the order of ``sources``.
+
+    Raises
+    ------
+    CompileError
+        No C compiler, a compiler error (its first line in the message) or a compiler
+        killed by a signal (an interrupt: the caller's signal handler reports it).
+    """
+    compiler = find_c_compiler()
+    if compiler is None:
+        raise CompileError("no C compiler (cc, gcc or clang) found")
+    directory = Path(jit_directory())
+    identity = _compiler_identity(compiler)
+    flags = [*flags, "-fPIC", "-shared"]
+    paths, pending = [], []
+    for stem, source in sources:
+        key = hashlib.sha256("\0".join([source, *flags, *libraries, identity]).encode()
+                             ).hexdigest()[:20]
+        path = directory / f"{stem}_{key}.so"
+        paths.append(path)
+        if not (_cache_enabled() and path.is_file()):
+            pending.append((path, source))
+    running: list = []
+
+    def finish(entry) -> None:
+        process, c_file, partial, path = entry
+        _, err = process.communicate()
+        c_file.unlink(missing_ok=True)
+        if process.returncode != 0:
+            partial.unlink(missing_ok=True)
+            if process.returncode < 0:
+                raise CompileError(f"C compiler killed by signal {-process.returncode}")
+            first = (err.strip().splitlines() or ["(no message)"])[0]
+            raise CompileError(f"C compilation failed: {first[:200]}")
+        os.replace(partial, path)
+
+    jobs = max(1, os.cpu_count() or 1)
+    try:
+        for path, source in pending:
+            scratch = f"{path.stem}_{os.getpid()}"
+            c_file, partial = path.with_name(scratch + ".c"), path.with_name(scratch + ".so.part")
+            c_file.write_text(source, encoding="utf-8")
+            process = subprocess.Popen([compiler, *flags, str(c_file), "-o", str(partial),
+                                        *libraries], stdout=subprocess.DEVNULL,
+                                       stderr=subprocess.PIPE, text=True)
+            running.append((process, c_file, partial, path))
+            while len(running) >= jobs:
+                finish(running.pop(0))
+        while running:
+            finish(running.pop(0))
+    finally:   # an error or an interrupt: stop the other compilers, leave no scratch files
+        for process, c_file, partial, _ in running:
+            process.kill()
+            process.wait()
+            c_file.unlink(missing_ok=True)
+            partial.unlink(missing_ok=True)
+    return paths
 
 
 def libm_prelude() -> str:
@@ -99,7 +237,7 @@ def libm_prelude() -> str:
                 "#ifndef SMA_CASADI_LIBM_PRELUDE_H\n#define SMA_CASADI_LIBM_PRELUDE_H\n"
                 "#include <math.h>\n\n"
                 + "\n".join(libm_gap_source(name) for name in LIBM_GAPS) + "#endif\n")
-        path = Path(_jit_directory()) / "sma_casadi_libm_prelude.h"
+        path = Path(jit_directory()) / "sma_casadi_libm_prelude.h"
         if not path.is_file() or path.read_text(encoding="utf-8") != text:
             scratch = path.with_name(f".{path.name}.{os.getpid()}.tmp")
             scratch.write_text(text, encoding="utf-8")
@@ -130,12 +268,72 @@ def jit_options(flags: tuple[str, ...] = ("-O2",)) -> dict | None:
         return None
     return {"jit": True, "compiler": "shell",
             "jit_options": {"flags": [*flags, "-include", libm_prelude()],
-                            "directory": _jit_directory(), "verbose": False,
+                            "directory": jit_directory(), "verbose": False,
                             "compiler": compiler, "linker": compiler}}
 
 
+def _prepared(function: ca.Function, cse: bool) -> ca.Function:
+    """``function`` rebuilt with common-subexpression elimination (what is compiled)."""
+    if not cse:
+        return function
+    inputs = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
+    return ca.Function(function.name(), inputs, function.call(inputs), function.name_in(),
+                       function.name_out(), {"cse": True})
+
+
+def compiled_many(functions: Sequence[ca.Function], flags: tuple[str, ...] = ("-O2",),
+                  cse: bool = True) -> list[ca.Function]:
+    """Compiled copies of several Functions, built in parallel and cached on disk.
+
+    Each Function's C (CasADi's code generator, with :func:`libm_prelude` included
+    first) becomes a shared library through :func:`build_libraries` — compiled once
+    per machine, loaded in every later process — and is loaded with
+    ``casadi.external``; the copies are also cached per process by the Functions'
+    serialisation.
+
+    Parameters
+    ----------
+    functions : sequence of casadi.Function
+        SX or MX Functions whose operations can be code-generated, with distinct names.
+    flags : tuple of str
+        Compiler flags.
+    cse : bool
+        Compile the Function after common-subexpression elimination.
+
+    Returns
+    -------
+    list of casadi.Function
+        The compiled Functions, with the same names, inputs and outputs (numerically
+        the same as CasADi's own JIT of the same Function); ``functions`` themselves
+        when no C compiler is found.
+
+    Raises
+    ------
+    CompileError
+        The compiler failed or was killed (see :func:`build_libraries`).
+    """
+    if find_c_compiler() is None:
+        return list(functions)
+    keys = [(function.serialize(), tuple(flags), cse) for function in functions]
+    todo = [i for i, key in enumerate(keys) if key not in _COMPILED]
+    if todo:
+        prelude = Path(libm_prelude()).read_text(encoding="utf-8")
+        sources = []
+        for i in todo:
+            function = _prepared(functions[i], cse)
+            generator = ca.CodeGenerator(f"{function.name()}.c", {"with_header": False})
+            generator.add(function)
+            # the prelude's text leads the source (what ``-include`` does), so that the
+            # cache key covers it
+            sources.append((f"sma_{function.name()}", prelude + generator.dump()))
+        built = build_libraries(sources, flags)
+        for i, library in zip(todo, built, strict=True):
+            _COMPILED[keys[i]] = ca.external(functions[i].name(), str(library))
+    return [_COMPILED[key] for key in keys]
+
+
 def compiled(function: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
-    """A compiled copy of ``function`` (cached per process by its serialisation).
+    """A compiled copy of ``function`` (cached per process and on disk).
 
     Parameters
     ----------
@@ -147,16 +345,7 @@ def compiled(function: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Fun
     Returns
     -------
     casadi.Function
-        The compiled Function, with the same inputs and outputs; ``function`` itself
-        when no C compiler is found.
+        The compiled Function (:func:`compiled_many`), with the same inputs and
+        outputs; ``function`` itself when no C compiler is found.
     """
-    options = jit_options(flags)
-    if options is None:
-        return function
-    key = (function.serialize(), flags)
-    if key not in _COMPILED:
-        inputs = function.sx_in() if function.is_a("SXFunction") else function.mx_in()
-        _COMPILED[key] = ca.Function(function.name(), inputs, function.call(inputs),
-                                     function.name_in(), function.name_out(),
-                                     {**options, "cse": True})
-    return _COMPILED[key]
+    return compiled_many([function], flags)[0]

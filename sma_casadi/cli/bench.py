@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from ..errors import InputError
+from . import signals
 from .options import (
     add_limit_options,
     check_work,
@@ -201,6 +202,7 @@ def _stop_workers(executor) -> None:
     import concurrent.futures
     import multiprocessing
 
+    executor = signals.unguarded(executor)
     if isinstance(executor, concurrent.futures.ProcessPoolExecutor):
         executor.shutdown(wait=False, cancel_futures=True)
         for child in multiprocessing.active_children():
@@ -257,6 +259,7 @@ def run(args) -> int:
                                  sample_time=limits.sample_time, vmax=limits.vmax,
                                  tmax=limits.tmax, duration=args.duration, jit=args.jit)
         executor = make_executor(args.jobs, args.scheduler)
+        executor = signals.guarded_pool(executor)
         fresh = not (args.resume and checkpoint.exists())
         if not args.quiet:
             what = (f" × {args.monte_carlo} plants" if spreads else "")

@@ -25,7 +25,7 @@ import threading
 import time
 
 __all__ = ["Terminated", "HANDLED", "handling", "deferred", "check", "interrupt_received",
-           "interruption"]
+           "interruption", "guarded_pool", "unguarded"]
 
 
 class Terminated(KeyboardInterrupt):
@@ -104,6 +104,70 @@ def deferred():
         yield
     finally:
         _State.depth -= 1
+
+
+class _SpawnGuarded:
+    """A process pool whose ``submit`` holds signals back (:func:`deferred`).
+
+    ``submit`` starts the pool's workers; a Ctrl-C landing while a worker is being
+    started would leave a worker this process does not know of, which then finds
+    the pool's semaphore gone and prints a traceback after the command has exited.
+    Held back, the interrupt is raised right after the ``submit``, when every
+    started worker can be stopped.
+    """
+
+    def __init__(self, executor):
+        self.executor = executor
+
+    def submit(self, fn, /, *args, **kwargs):
+        with deferred():
+            future = self.executor.submit(fn, *args, **kwargs)
+        check()
+        return future
+
+    def __getattr__(self, name):
+        return getattr(self.executor, name)
+
+    def __enter__(self):
+        self.executor.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        return self.executor.__exit__(*exc)
+
+
+def guarded_pool(executor):
+    """``executor`` with its ``submit`` under :func:`deferred` if it is a process pool.
+
+    Parameters
+    ----------
+    executor : concurrent.futures.Executor
+
+    Returns
+    -------
+    concurrent.futures.Executor or _SpawnGuarded
+        A process pool wrapped (use :func:`unguarded` for the pool itself); any other
+        executor unchanged.
+    """
+    import concurrent.futures
+
+    if isinstance(executor, concurrent.futures.ProcessPoolExecutor):
+        return _SpawnGuarded(executor)
+    return executor
+
+
+def unguarded(executor):
+    """The executor :func:`guarded_pool` wrapped (``executor`` itself otherwise).
+
+    Parameters
+    ----------
+    executor : concurrent.futures.Executor or _SpawnGuarded
+
+    Returns
+    -------
+    concurrent.futures.Executor
+    """
+    return executor.executor if isinstance(executor, _SpawnGuarded) else executor
 
 
 def _watch(canary: subprocess.Popen, stopping: threading.Event) -> None:
