@@ -152,23 +152,23 @@ def test_guides_follow_the_direction_of_the_reference_across_a_reversal():
     from mpc.nmpc import guide_switches
 
     reference = ca.DM([4.5, 4.4, 3.0, 1.5, 1.0, 1.5, 3.0])  # node 0 = now
-    heat, cool = (np.ravel(ca.DM(v)) for v in guide_switches(reference, 4.5, 0.05))
+    heat, cool = (np.asarray(ca.DM(v)).ravel() for v in guide_switches(reference, 4.5, 0.05))
     np.testing.assert_array_equal(cool[1:], [1, 1, 1, 1, 0, 0])
     np.testing.assert_array_equal(heat[1:], [0, 0, 0, 0, 1, 1])
-    heat, cool = (np.ravel(ca.DM(v)) for v in guide_switches(reference, 4.5, 0.05,
+    heat, cool = (np.asarray(ca.DM(v)).ravel() for v in guide_switches(reference, 4.5, 0.05,
                                                               "measured"))
     np.testing.assert_array_equal(cool[1:], [1, 1, 1, 1, 1, 1])  # the wrong way
     assert not heat.any()
     # Node 1 compares with the measurement, beyond the deadband: far below the
     # reference (the cold start) it heats even where the reference falls.
-    heat, _ = (np.ravel(ca.DM(v)) for v in guide_switches(reference, 0.0, 0.05))
+    heat, _ = (np.asarray(ca.DM(v)).ravel() for v in guide_switches(reference, 0.0, 0.05))
     assert heat[1] == 1
-    heat, cool = (np.ravel(ca.DM(v)) for v in guide_switches(reference, 4.42, 0.05))
+    heat, cool = (np.asarray(ca.DM(v)).ravel() for v in guide_switches(reference, 4.42, 0.05))
     assert heat[1] == cool[1] == 0
     with pytest.raises(NMPCError, match="guide_rule"):
         guide_switches(reference, 4.5, 0.05, "nearest")
     # A held reference after a step keeps the step's guide at every node.
-    heat, cool = (np.ravel(ca.DM(v)) for v in guide_switches(ca.DM([6.0, 2, 2, 2]), 6.0, 0.05))
+    heat, cool = (np.asarray(ca.DM(v)).ravel() for v in guide_switches(ca.DM([6.0, 2, 2, 2]), 6.0, 0.05))
     np.testing.assert_array_equal(cool, [1, 1, 1, 1])
     assert not heat.any()
 
