@@ -24,7 +24,7 @@ import math
 import os
 import platform
 import sys
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 from .bench_tasks import (
@@ -91,6 +91,31 @@ class BenchSettings:
     noise: dict = field(default_factory=dict)
     timing_samples: int = 2000
     jit: bool = False
+
+    def task_fields(self) -> tuple:
+        """The settings that define each run: all but ``controllers`` and ``freqs``.
+
+        Those two only list the tasks; the task keys
+        (:func:`~sma_casadi.bench_tasks.task_key`) hash what this returns with the
+        controller, frequency, plant, model and gains of each task, so a sweep that
+        grows (another controller, another frequency) keeps the keys of the tasks it
+        had and ``resume`` reruns only the new ones.
+
+        Returns
+        -------
+        tuple of (str, object)
+            ``(name, value)`` per field, in field order; ``noise`` as sorted items.
+        """
+        return tuple((f.name, _frozen(getattr(self, f.name))) for f in fields(self)
+                     if f.name not in _LISTS_OF_TASKS)
+
+
+#: BenchSettings fields that list the tasks rather than define a run.
+_LISTS_OF_TASKS = ("controllers", "freqs")
+
+
+def _frozen(value):
+    return tuple(sorted(value.items())) if isinstance(value, dict) else value
 
 
 @dataclass
@@ -316,6 +341,7 @@ def _tasks(settings, plants, model_params, gains, keep_runs, kinds, options, gue
     """The tasks of one stage: the others (guesses None) or the oracles (with guesses)."""
     oracle_stage = guesses is not None
     need_voltage = any(kinds.get(c, c) in ORACLES for c in settings.controllers)
+    run_settings = settings.task_fields()
     tasks = []
     for name in settings.controllers:
         kind = kinds.get(name, name)
@@ -325,13 +351,18 @@ def _tasks(settings, plants, model_params, gains, keep_runs, kinds, options, gue
         for plant in plants:
             for freq in settings.freqs:
                 controller_gains = _gains_for(name, gains)
-                # What the record holds is part of the key too: a resume with
-                # --trajectories must not reuse records without the run's signals.
-                defines = (settings, model_params, controller_gains, kind, extra)
-                if keep_runs or need_voltage:
-                    defines += ((keep_runs, need_voltage),)
-                key = task_key(name, freq, plant, defines)
+                # Only what defines this run: not the other controllers or frequencies
+                # of the sweep, so a grown sweep keeps its finished tasks. What the
+                # record must hold (the run's signals, its voltage) is no part of the
+                # key: _serves checks it when a record is reused.
+                defines = (run_settings, model_params, controller_gains, kind, extra)
                 guess = guesses.get((plant.name, float(freq))) if oracle_stage else None
+                if oracle_stage:
+                    # An oracle starts from the best other run: a better one (a
+                    # controller added to the sweep) is another oracle task.
+                    defines += (("guess", None if guess is None
+                                 else (guess[1], tuple(guess[2]))),)
+                key = task_key(name, freq, plant, defines)
                 tasks.append(BenchTask(
                     key=key, controller=name, freq_hz=float(freq), plant=plant,
                     model_params=model_params, gains=controller_gains, settings=settings,
@@ -357,10 +388,22 @@ def _best_runs(tasks, results) -> dict:
     return best
 
 
+def _serves(task: BenchTask, result) -> bool:
+    """Whether a checkpointed record holds what ``task`` must return (its run's signals
+    for trajectories and figures, its voltage for an oracle's guess)."""
+    if not isinstance(result, dict) or "row" not in result:
+        return False
+    if task.keep_run:
+        return "run" in result
+    if task.keep_voltage:
+        return "run" in result or "voltage" in result
+    return True
+
+
 def _run_stage(tasks, executor, checkpoint, resume, show_progress):
     try:
         return run_tasks(tasks, run_bench_task, executor, checkpoint=checkpoint, resume=resume,
-                         progress=show_progress, desc="bench")
+                         progress=show_progress, desc="bench", reuse=_serves)
     except TaskError as err:
         first = err.failures[0]
         if isinstance(first.exception, InputError):
@@ -406,7 +449,11 @@ def run_benchmark(settings: BenchSettings, plant_params: Parameters,
         JSON-lines file each finished task is appended to (it survives a crash).
     resume : bool
         Keep the tasks already in ``checkpoint`` (same key: same controller,
-        frequency, plant, settings, model and gains) and run only the others.
+        frequency, plant, settings of the run, model and gains — whatever the other
+        controllers and frequencies of the sweep; an oracle also the same initial
+        guess) and run only the others. A record without what this run needs (the
+        run's signals with ``keep_runs``, the voltage when an oracle is benchmarked)
+        is run again.
     keep_runs : bool
         Keep every run's signals in :attr:`BenchResult.runs` (for trajectories and
         figures; they go through the checkpoint too).

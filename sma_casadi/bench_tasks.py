@@ -269,13 +269,20 @@ class BenchTask:
 
 
 def task_key(controller: str, freq_hz: float, plant: BenchPlant, digest_of) -> str:
-    """``controller@freqHz[/plant] #digest``; the digest covers the settings, model and gains.
+    """``controller@freqHz[/plant] #digest``; the digest covers what else defines the run.
+
+    Only what defines this one run goes in — the settings of the run
+    (:meth:`~sma_casadi.bench.BenchSettings.task_fields`), the controllers' model,
+    the gains, the plant, an oracle's initial guess — never the sweep's other
+    controllers or frequencies: a grown sweep keeps the keys of its finished tasks.
+    The noise seed is derived from the key (:func:`task_seed`).
 
     Parameters
     ----------
     controller : str
     freq_hz : float
     plant : BenchPlant
+        Its :meth:`~BenchPlant.fingerprint` is hashed.
     digest_of : tuple
         What else defines the run (its ``repr`` is hashed).
 

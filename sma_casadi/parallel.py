@@ -14,6 +14,7 @@ from __future__ import annotations
 import collections
 import concurrent.futures as cf
 import json
+import math
 import multiprocessing
 import os
 import sys
@@ -25,7 +26,8 @@ from pathlib import Path
 from .errors import InputError, one_line
 
 __all__ = ["SerialExecutor", "make_executor", "run_tasks", "task_key", "worker_cache",
-           "read_checkpoint", "TaskFailure", "TaskError", "SCHEDULER_ENV"]
+           "read_checkpoint", "encode_line", "decode_line", "TaskFailure", "TaskError",
+           "SCHEDULER_ENV"]
 
 #: Environment variable naming a Dask scheduler (``tcp://HOST:PORT``) when none is given.
 SCHEDULER_ENV = "SMA_CASADI_SCHEDULER"
@@ -233,8 +235,131 @@ def _plain(value):
 
 def _normalise(value):
     # A result read back from the checkpoint and one just computed must be the
-    # same object, so both go through JSON (floats round-trip exactly).
+    # same object, so both go through JSON (floats round-trip exactly, NaN and
+    # ±inf too: :func:`encode_line` notes them, :func:`decode_line` puts them back).
     return json.loads(json.dumps(value, default=_plain))
+
+
+_NON_FINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
+
+
+def _kind(value) -> str | None:
+    """``"NaN"``, ``"Infinity"`` or ``"-Infinity"`` for a non-finite float, else None."""
+    if not isinstance(value, float) or math.isfinite(value):
+        return None
+    return "NaN" if value != value else ("Infinity" if value > 0 else "-Infinity")
+
+
+def _pointer(parent: str, token) -> str:
+    return f"{parent}/{str(token).replace('~', '~0').replace('/', '~1')}"
+
+
+def _strict(value, pointer: str, notes: list):
+    """``value`` with its non-finite floats as None, their places appended to ``notes``."""
+    kind = _kind(value)
+    if kind is not None:
+        notes.append({"pointer": pointer, "value": kind})
+        return None
+    if isinstance(value, dict):
+        return {k: _strict(v, _pointer(pointer, k), notes) for k, v in value.items()}
+    if isinstance(value, list):
+        kinds = {_kind(v) for v in value} - {None}
+        if len(kinds) == 1 and not any(v is None for v in value):
+            # One note for the whole list (a signal that is NaN throughout): its nulls.
+            notes.append({"pointer": pointer, "value": kinds.pop()})
+            return [None if _kind(v) else _strict(v, _pointer(pointer, i), notes)
+                    for i, v in enumerate(value)]
+        return [_strict(v, _pointer(pointer, i), notes) for i, v in enumerate(value)]
+    return value
+
+
+def encode_line(record: dict) -> str:
+    """One checkpoint line, strict JSON: non-finite numbers of ``result`` written as null.
+
+    Where they were is noted in the line's ``nonfinite`` list, so that
+    :func:`decode_line` gives the same values back: ``{"pointer": P, "value": V}``
+    with ``P`` a JSON Pointer (RFC 6901) into ``result`` and ``V`` one of ``"NaN"``,
+    ``"Infinity"``, ``"-Infinity"``; a pointer to a list stands for every null of
+    that list, a pointer to a null for that null.
+
+    Parameters
+    ----------
+    record : dict
+        ``{"key": ..., "result": ...}`` or ``{"key": ..., "error": ...}``; the result
+        as JSON gives it back (dicts with string keys, lists, numbers, strings, None).
+
+    Returns
+    -------
+    str
+        The line, without its newline.
+    """
+    if "result" in record:
+        notes: list = []
+        record = dict(record, result=_strict(record["result"], "", notes))
+        if notes:
+            record["nonfinite"] = notes
+    return json.dumps(record, allow_nan=False)
+
+
+def _resolve(document, pointer: str):
+    """(parent, token) of a JSON Pointer into ``document``; (None, None) for the root."""
+    if pointer == "":
+        return None, None
+    tokens = [t.replace("~1", "/").replace("~0", "~") for t in pointer.split("/")[1:]]
+    parent = document
+    for token in tokens[:-1]:
+        parent = parent[int(token)] if isinstance(parent, list) else parent[token]
+    last = tokens[-1]
+    return parent, (int(last) if isinstance(parent, list) else last)
+
+
+def _restore(result, notes):
+    for note in notes:
+        value = _NON_FINITE[note["value"]]
+        parent, token = _resolve(result, note["pointer"])
+        target = result if parent is None else parent[token]
+        if isinstance(target, list):
+            target[:] = [value if v is None else v for v in target]
+        elif target is None:
+            if parent is None:
+                result = value
+            else:
+                parent[token] = value
+        else:
+            raise ValueError(f"nonfinite {note['pointer']!r} is neither null nor a list")
+    return result
+
+
+def decode_line(line: str) -> dict:
+    """A checkpoint line back as written: the non-finite numbers of its ``nonfinite`` notes
+    restored (:func:`encode_line`); ``nonfinite`` itself is removed.
+
+    Lines of earlier checkpoints, which hold the tokens ``NaN`` and ``Infinity``
+    instead, are read as they are.
+
+    Parameters
+    ----------
+    line : str
+
+    Returns
+    -------
+    dict or object
+        The record (whatever JSON value the line holds when it is not a record).
+
+    Raises
+    ------
+    ValueError
+        The line is not JSON (:class:`json.JSONDecodeError`), or its ``nonfinite``
+        notes do not fit its result.
+    """
+    record = json.loads(line)
+    if isinstance(record, dict) and "nonfinite" in record:
+        notes = record.pop("nonfinite")
+        try:
+            record["result"] = _restore(record["result"], notes)
+        except (KeyError, IndexError, TypeError, ValueError) as err:
+            raise ValueError(f"bad nonfinite notes: {err}") from None
+    return record
 
 
 def read_checkpoint(path) -> dict[str, object]:
@@ -248,8 +373,9 @@ def read_checkpoint(path) -> dict[str, object]:
     Returns
     -------
     dict of str to object
-        ``{key: result}`` for every line with a result; a truncated last line (a
-        crash while writing) is ignored, failure lines are skipped.
+        ``{key: result}`` for every line with a result (:func:`decode_line`: NaN and
+        ±inf where they were; the last line of a key wins); a truncated last line
+        (a crash while writing) is ignored, failure lines are skipped.
 
     Raises
     ------
@@ -265,12 +391,14 @@ def read_checkpoint(path) -> dict[str, object]:
         if not line.strip():
             continue
         try:
-            record = json.loads(line)
+            record = decode_line(line)
         except json.JSONDecodeError:
             if number == len(lines):
                 break
             raise InputError(f"{path}:{number}: not a JSON line; is this a checkpoint "
                              "of run_tasks?") from None
+        except ValueError as err:
+            raise InputError(f"{path}:{number}: {err}") from None
         if isinstance(record, dict) and "key" in record and "result" in record:
             done[str(record["key"])] = record["result"]
     return done
@@ -289,7 +417,7 @@ class _Checkpoint:
         temporary = self.path.with_name(self.path.name + ".tmp")
         with open(temporary, "w", encoding="utf-8") as stream:
             for key, result in self.done.items():
-                stream.write(json.dumps({"key": key, "result": result}) + "\n")
+                stream.write(encode_line({"key": key, "result": result}) + "\n")
             stream.flush()
             os.fsync(stream.fileno())
         os.replace(temporary, self.path)
@@ -298,7 +426,7 @@ class _Checkpoint:
     def write(self, record: dict):
         if self.path is None:
             return
-        self._stream.write(json.dumps(record) + "\n")
+        self._stream.write(encode_line(record) + "\n")
         self._stream.flush()
         os.fsync(self._stream.fileno())
 
@@ -345,11 +473,13 @@ class _Progress:
 def run_tasks(tasks: Iterable, fn: Callable, executor: cf.Executor | None = None,
               checkpoint=None, resume: bool = False, progress: bool = True,
               desc: str = "tasks", key: Callable[[object], str] = task_key,
-              retries: int = 1, raise_on_failure: bool = True, stream=None) -> list:
+              retries: int = 1, raise_on_failure: bool = True, stream=None,
+              reuse: Callable[[object, object], bool] | None = None) -> list:
     """Run ``fn(task)`` for every task on an executor; results in task order.
 
-    Each finished result is appended to the checkpoint as one JSON line
-    ``{"key": ..., "result": ...}`` (flushed and synced) as soon as it arrives,
+    Each finished result is appended to the checkpoint as one strict JSON line
+    ``{"key": ..., "result": ...}`` (:func:`encode_line`: NaN and ±inf written as
+    null and noted in ``nonfinite``; flushed and synced) as soon as it arrives,
     so a crash loses only the tasks still running. A task that raises is
     submitted again ``retries`` times, then reported: its line is
     ``{"key": ..., "error": ...}`` and it is never silently missing.
@@ -383,6 +513,11 @@ def run_tasks(tasks: Iterable, fn: Callable, executor: cf.Executor | None = None
         returns a :class:`TaskFailure` in place of each failed result.
     stream : file, optional
         Where progress goes (default ``sys.stderr``).
+    reuse : callable, optional
+        ``reuse(task, result) -> bool``: whether a result found in the checkpoint
+        under the task's key serves the task (e.g. holds what this run must return);
+        a task whose result does not is run again and its new line appended (the
+        last line of a key is the one read). Default: every result found is reused.
 
     Returns
     -------
@@ -406,7 +541,8 @@ def run_tasks(tasks: Iterable, fn: Callable, executor: cf.Executor | None = None
         raise InputError(f"{desc}: two tasks have the key {duplicate!r}")
     executor = executor or SerialExecutor()
     store = _Checkpoint(checkpoint, resume)
-    results = {k: store.done[k] for k in keys if k in store.done}
+    results = {k: store.done[k] for k, task in zip(keys, tasks, strict=True)
+               if k in store.done and (reuse is None or reuse(task, store.done[k]))}
     failures: dict[str, TaskFailure] = {}
     bar = _Progress(len(tasks), len(results), desc, progress, stream or sys.stderr)
     attempts: dict[str, int] = {}
