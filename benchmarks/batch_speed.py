@@ -24,7 +24,6 @@ warm-up run of 1 s simulated, and excluded from the factors.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 
@@ -32,7 +31,7 @@ from sma_casadi.batch import BatchOptions, batch_metrics, run_closed_loop_batch
 from sma_casadi.batchkernel import kernel_available
 from sma_casadi.bench import machine_info
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
-from sma_casadi.data import atomic_write_text
+from sma_casadi.data import atomic_write_text, json_text
 from sma_casadi.montecarlo import draw_plants, parse_spread
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
@@ -119,7 +118,7 @@ def main(argv=None):
         entry["best_per_core"] = best
         entry["goal_met"] = bool(best >= GOAL)
     record["goal_met"] = all(e["goal_met"] for e in record["controllers"].values())
-    atomic_write_text(args.out, json.dumps(record, indent=2) + "\n")
+    atomic_write_text(args.out, json_text(record, indent=2))
     print(f"goal {GOAL:.0f}× per core met: {record['goal_met']}  -> {args.out}")
 
 

@@ -13,7 +13,6 @@ it reports the best of ``--repeats`` wall times for 100 s of simulated time
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import time
 
@@ -21,7 +20,7 @@ import numpy as np
 
 from sma_casadi.bench import machine_info
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
-from sma_casadi.data import atomic_write_text
+from sma_casadi.data import atomic_write_text, json_text
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
 from sma_casadi.tuning_rules import default_controller
@@ -65,7 +64,7 @@ def main(argv=None):
         record["scaling"][str(duration)] = {"wall_s": best, "wall_per_simulated_s": best / duration}
         print(f"  {duration:7.0f} s simulated: {best * 1e3:8.1f} ms "
               f"({best / duration * 1e3:.3f} ms per simulated s)")
-    atomic_write_text(args.out, json.dumps(record, indent=2) + "\n")
+    atomic_write_text(args.out, json_text(record, indent=2))
     print(f"-> {args.out}")
 
 

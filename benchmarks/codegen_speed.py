@@ -34,7 +34,6 @@ Timings on a shared machine are provisional; re-run on a quiet one.
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import subprocess
 import sys
@@ -58,7 +57,7 @@ from mpc.codegen import (
 from sma_casadi.bench import machine_info, step_time_stats
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits
-from sma_casadi.data import atomic_write_text
+from sma_casadi.data import atomic_write_text, json_text
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
 from sma_casadi.tuning_rules import default_controller
@@ -291,7 +290,7 @@ def main(argv=None) -> int:
                            "compiler": compiler, "sample_time_s": limits.sample_time,
                            "preset": "paper"},
               "machine": machine_info(), "loadavg_end": _load(), "rows": rows}
-    atomic_write_text(args.out, json.dumps(record, indent=2) + "\n")
+    atomic_write_text(args.out, json_text(record, indent=2))
     print(f"-> {args.out}")
     return 0
 

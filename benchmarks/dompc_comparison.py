@@ -31,7 +31,6 @@ do-mpc is an optional dependency of this benchmark only
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import time as _time
@@ -44,7 +43,7 @@ from mpc.transcription import DirectCollocation
 from sma_casadi.bench import machine_info, step_time_stats
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits
-from sma_casadi.data import atomic_write_text
+from sma_casadi.data import atomic_write_text, json_text
 from sma_casadi.interop import to_dompc_model
 from sma_casadi.model import SMAModel
 from sma_casadi.parameters import preset
@@ -250,7 +249,7 @@ def main(argv=None):
            "machine": {**machine_info(), "load_average": list(os.getloadavg())},
            **results, "ratio_do_mpc_over_nmpc": ratio,
            "ratio_do_mpc_over_nmpc_rti": ratios["nmpc_rti"]}
-    atomic_write_text(args.out, json.dumps(doc, indent=2) + "\n")
+    atomic_write_text(args.out, json_text(doc, indent=2))
     print(f"wrote {args.out}")
 
 

@@ -17,13 +17,12 @@ Run: ``python benchmarks/fit_initial_temperature.py --out out/bench_fit_t0.json`
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 from pathlib import Path
 
 from identification import FitSettings, fit
 from identification.synthetic import PROFILES, synthetic_log
-from sma_casadi.data import atomic_write_text, write_csv
+from sma_casadi.data import atomic_write_text, json_text, write_csv
 from sma_casadi.parameters import Parameters
 
 TRUTH = Parameters().replace(h0=50.0, mu_plus=75.0, sigma_plus=4.0, mu_minus=45.0,
@@ -84,7 +83,7 @@ def main(argv=None):
                         "expansion_mm_per_K": EXPANSION_MM_PER_K,
                         "truth": {n: getattr(TRUTH, n) for n in ESTIMATE}},
            "results": rows}
-    atomic_write_text(Path(args.out), json.dumps(doc, indent=2, default=float) + "\n")
+    atomic_write_text(Path(args.out), json_text(doc, indent=2))
     print(f"wrote {args.out}")
 
 

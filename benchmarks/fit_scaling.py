@@ -104,14 +104,14 @@ def main(argv=None):
     print("log-log slopes (>= 3000 samples; 1 = linear):",
           {k: round(v, 2) for k, v in slopes.items()})
     from sma_casadi.bench import machine_info
-    from sma_casadi.data import atomic_write_text
+    from sma_casadi.data import atomic_write_text, json_text
 
     doc = {"settings": {"estimate": ESTIMATE, "dt_s": 0.01, "channels": ["temperature_C",
                                                                           "position_mm"],
                         "rk4_step_s": 0.001},
            "machine": machine_info(),
            "rows": rows, "loglog_slopes": slopes}
-    atomic_write_text(Path(args.out), json.dumps(doc, indent=2) + "\n")
+    atomic_write_text(Path(args.out), json_text(doc, indent=2))
     print(f"wrote {args.out}")
 
 

@@ -26,7 +26,6 @@ Run: ``.venv/bin/python benchmarks/fit_vs_scipy.py --out out/bench_fit_vs_scipy.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import tempfile
 import time
@@ -38,7 +37,7 @@ from identification import FitSettings, fit
 from identification.problem import FitProblem
 from identification.synthetic import write_synthetic_logs
 from sma_casadi.bench import machine_info
-from sma_casadi.data import atomic_write_text, read_log
+from sma_casadi.data import atomic_write_text, json_text, read_log
 from sma_casadi.parameters import Parameters
 
 TRUTH = Parameters().replace(h0=50.0, h2=0.0035, mu_plus=75.0, sigma_plus=4.0, mu_minus=45.0,
@@ -228,7 +227,7 @@ def main(argv=None):
                         "baselines": {m: DESCRIPTIONS[m] for m in baselines}},
            "machine": machine_info(),
            "results": rows, "max_abs_error_in_std": worst}
-    atomic_write_text(Path(args.out), json.dumps(doc, indent=2) + "\n")
+    atomic_write_text(Path(args.out), json_text(doc, indent=2))
     print(f"wrote {args.out}")
 
 

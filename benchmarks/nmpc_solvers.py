@@ -13,7 +13,6 @@ tracking metrics. Timings depend on the machine's load: re-run on a quiet machin
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
@@ -22,7 +21,7 @@ from mpc.nmpc import NMPCController, NMPCSettings
 from sma_casadi.bench import machine_info, step_time_stats
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits
-from sma_casadi.data import atomic_write_text
+from sma_casadi.data import atomic_write_text, json_text
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
 
@@ -96,7 +95,7 @@ def main(argv=None):
                          "failures": sum(r["failures"] for r in rows)}
     out = {"machine": machine_info(), "duration_s": args.duration, "records": records,
            "summary": summary}
-    atomic_write_text(args.out, json.dumps(out, indent=2) + "\n")
+    atomic_write_text(args.out, json_text(out, indent=2))
     print(f"wrote {args.out}")
     return 0
 

@@ -212,7 +212,7 @@ def bench_ab(baseline: Path, repeats: int) -> list[dict]:
 def main(argv=None) -> int:
     """Measure and write the JSON (see the module docstring)."""
     from sma_casadi.bench import machine_info
-    from sma_casadi.data import atomic_write_text
+    from sma_casadi.data import atomic_write_text, json_text
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--freq", type=float, default=1.0)
@@ -232,7 +232,7 @@ def main(argv=None) -> int:
         record["bench_ab"] = {"command": " ".join(["sma-casadi", *BENCH]),
                               "runs": bench_ab(args.baseline.resolve(), args.repeats)}
     record["loadavg_end"] = _load()
-    atomic_write_text(args.out, json.dumps(record, indent=2) + "\n")
+    atomic_write_text(args.out, json_text(record, indent=2))
     print(f"-> {args.out}")
     return 0
 

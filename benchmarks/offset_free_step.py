@@ -14,7 +14,6 @@ and the filter's own update time.
 from __future__ import annotations
 
 import argparse
-import json
 import timeit
 from pathlib import Path
 
@@ -27,6 +26,7 @@ def main(argv=None):
     from sma_casadi.bench import machine_info, step_time_stats
     from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
     from sma_casadi.controllers import ControllerLimits
+    from sma_casadi.data import json_text
     from sma_casadi.parameters import preset
     from sma_casadi.reference import Sine
 
@@ -60,8 +60,8 @@ def main(argv=None):
     update = timeit.timeit(lambda: estimator.update(3.0, 50.1, 3.01), number=2000) / 2000
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"machine": machine_info(), "rows": rows,
-                               "filter_update_ms": 1e3 * update}, indent=1))
+    out.write_text(json_text({"machine": machine_info(), "rows": rows,
+                              "filter_update_ms": 1e3 * update}, indent=1))
     print(f"filter update {1e3 * update:.4f} ms -> {out}")
 
 

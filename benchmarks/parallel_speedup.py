@@ -15,12 +15,11 @@ runs must be identical (bit-for-bit RMSE); the JSON says so.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 
 from sma_casadi.bench import machine_info
-from sma_casadi.data import atomic_write_text
+from sma_casadi.data import atomic_write_text, json_text
 from sma_casadi.parallel import SerialExecutor, make_executor, run_tasks, worker_cache
 from sma_casadi.parameters import preset
 from sma_casadi.plants import Delayed, compose, layer, model_plant, run_with_plant
@@ -101,7 +100,7 @@ def main(argv=None):
                 "averages: the goal assumes the cores are otherwise idle)",
         "machine": machine_info(),
     }
-    atomic_write_text(args.out, json.dumps(record, indent=2) + "\n")
+    atomic_write_text(args.out, json_text(record, indent=2))
     print(f"serial {serial_s:.2f} s, --jobs {args.jobs} {parallel_s:.2f} s: "
           f"speed-up {record['speedup']:.2f}x, identical rows: {record['identical_rows']}")
 

@@ -13,7 +13,6 @@ defaults (see docs/tuning.md).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from dataclasses import replace
@@ -21,7 +20,7 @@ from pathlib import Path
 
 from mpc.tuning import TuningFailed, TuningSettings, tune_gains
 from sma_casadi.bench import machine_info
-from sma_casadi.data import atomic_write_text
+from sma_casadi.data import atomic_write_text, json_text
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
 
@@ -72,7 +71,7 @@ def main(argv=None) -> int:
                 print(f"{name} {freq:g} Hz {kind}: " + " | ".join(line), flush=True)
     record = {"benchmark": "tune_methods", "machine": machine_info(),
               "load_average": os.getloadavg(), "methods": METHODS, "rows": rows}
-    atomic_write_text(Path(args.out), json.dumps(record, indent=2) + "\n")
+    atomic_write_text(Path(args.out), json_text(record, indent=2))
     print(f"-> {args.out}")
     return 0
 

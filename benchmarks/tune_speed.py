@@ -25,7 +25,6 @@ Goal: the cascade at 0.2 Hz in under 30 s. CPU times are steadier on a shared ma
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from dataclasses import replace
@@ -41,7 +40,7 @@ from mpc.tuning import (
     tune_gains,
 )
 from sma_casadi.bench import machine_info
-from sma_casadi.data import atomic_write_text
+from sma_casadi.data import atomic_write_text, json_text
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
 from sma_casadi.tuning_rules import default_gains
@@ -136,7 +135,7 @@ def main(argv=None) -> int:
               "freq_hz": args.freq, "goal_s": 30.0, "machine": machine_info(),
               "load_average": os.getloadavg(), "methods": record_methods,
               "nelder_mead": nm}
-    atomic_write_text(Path(args.out), json.dumps(record, indent=2) + "\n")
+    atomic_write_text(Path(args.out), json_text(record, indent=2))
     print(f"-> {args.out}")
     return 0
 

@@ -36,7 +36,6 @@ Goal (issue 14): ≥ 90 % of seeds covered. Measured figures: docs/identificatio
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time as _time
@@ -54,6 +53,7 @@ from identification.discrepancy import (  # noqa: E402
 )
 from identification.report import discrepancy_report  # noqa: E402
 from identification.synthetic import write_synthetic_logs  # noqa: E402
+from sma_casadi.data import json_text  # noqa: E402
 from sma_casadi.parameters import preset  # noqa: E402
 
 ESTIMATE = ["h0", "mu_plus", "sigma_plus", "mu_minus"]
@@ -353,7 +353,7 @@ def main(argv=None) -> int:
                 f" {b['spread_in_fisher_std']:.2f} std)" for n, b in bias.items()))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2) + "\n")
+    out.write_text(json_text(report, indent=2))
     print(f"wrote {out}")
     return 0
 

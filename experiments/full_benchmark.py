@@ -59,7 +59,7 @@ import numpy as np
 
 from sma_casadi.bench import BenchPlant, BenchSettings, machine_info, run_benchmark
 from sma_casadi.controllers import load_gains
-from sma_casadi.data import atomic_write_text
+from sma_casadi.data import atomic_write_text, json_text
 from sma_casadi.errors import InputError
 from sma_casadi.graphics import _pyplot, save_figure
 from sma_casadi.parallel import make_executor
@@ -193,7 +193,7 @@ def write(record, out_dir):
     """full_benchmark.json, .md and one figure per preset."""
     out_dir = Path(out_dir)
     rows = record["rows"]
-    atomic_write_text(out_dir / "full_benchmark.json", json.dumps(record, indent=2) + "\n")
+    atomic_write_text(out_dir / "full_benchmark.json", json_text(record, indent=2))
     atomic_write_text(out_dir / "full_benchmark.md",
                       markdown(rows, record["settings"].get("workers")))
     for preset_name in record["settings"]["presets"]:

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 from dataclasses import replace
 
 import numpy as np
@@ -32,7 +31,7 @@ from mpc.nmpc.settings import parse_overrides
 from sma_casadi.bench import machine_info
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits
-from sma_casadi.data import atomic_write_text
+from sma_casadi.data import atomic_write_text, json_text
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
 
@@ -84,9 +83,9 @@ def main(argv=None):
                      f" {rmse.max():.3f} | {peak:.1f} | {step:.2f} |")
     table = "\n".join(lines) + "\n"
     print(table)
-    atomic_write_text(args.out, json.dumps({"preset": args.preset, "overrides": args.set,
-                                            "machine": machine_info(), "runs": runs,
-                                            "table": table}, indent=2) + "\n")
+    atomic_write_text(args.out, json_text({"preset": args.preset, "overrides": args.set,
+                                           "machine": machine_info(), "runs": runs,
+                                           "table": table}, indent=2))
     print(f"-> {args.out}")
     return 0
 

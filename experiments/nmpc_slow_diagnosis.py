@@ -16,7 +16,6 @@ and the share of samples whose step was rejected (0) or shortened (< 1).
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +23,7 @@ import numpy as np
 from mpc.nmpc import NMPCController, NMPCSettings
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits
+from sma_casadi.data import json_text
 from sma_casadi.graphics import new_figure
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
@@ -86,7 +86,7 @@ def main(argv=None) -> int:
                   f"rejected {r['rejected']:.2f}, shortened {r['shortened']:.2f}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2) + "\n")
+    out.write_text(json_text(report, indent=2))
     if args.figure:
         fig, axes = new_figure(4, 1, for_file=True, sharex=True, figsize=(8, 8.5),
                                squeeze=False)

@@ -20,7 +20,6 @@ Run::
 from __future__ import annotations
 
 import argparse
-import json
 import time as _time
 from pathlib import Path
 
@@ -28,6 +27,7 @@ from mpc.nmpc import NMPCController, NMPCError, NMPCSettings
 from mpc.nmpc.settings import parse_overrides
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits, load_gains, make_pid_controller
+from sma_casadi.data import json_text
 from sma_casadi.model import ModelSettings
 from sma_casadi.parameters import preset
 from sma_casadi.protocols import as_stepped_controller
@@ -91,8 +91,8 @@ def main(argv=None) -> int:
                   f"{r['wall_time_s']:.1f} s", flush=True)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"preset": args.preset, "settings": args.set, "rows": rows},
-                              indent=2) + "\n")
+    out.write_text(json_text({"preset": args.preset, "settings": args.set, "rows": rows},
+                             indent=2))
     lines = ["| controller | " + " | ".join(f"{f:g} Hz" for f in freqs) + " |",
              "|---|" + "---|" * len(freqs)]
     for label, _ in controllers:

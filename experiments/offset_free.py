@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -209,6 +208,8 @@ def detectability_table(presets):
 
 def main(argv=None):
     """Run the grid (see the module docstring) and write JSON + Markdown."""
+    from sma_casadi.data import json_text
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", default="paper,flexinol_381um")
     parser.add_argument("--freqs", default="0.01,0.05,0.2,1")
@@ -239,7 +240,7 @@ def main(argv=None):
         if row is not None:
             rows.append(row)
             with progress.open("a") as f:
-                f.write(json.dumps(row) + "\n")
+                f.write(json_text(row, indent=None))
             print(f"{row['preset']} {row['scenario']} {row['controller']} {row['freq_hz']:g} Hz: "
                   f"{row['rmse_mm']:.4f} mm, max T {row['max_true_T_C']:.1f} °C", flush=True)
 
@@ -250,7 +251,7 @@ def main(argv=None):
     else:
         for case in cases:
             keep(run_case(case))
-    out.write_text(json.dumps({"rows": rows}, indent=1))
+    out.write_text(json_text({"rows": rows}, indent=1))
     out.with_suffix(".md").write_text(markdown(rows))
     print(markdown(rows))
 

@@ -15,12 +15,11 @@ for the ``paper`` and ``flexinol_381um`` presets, and prints the tables.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 from sma_casadi.bench import BenchSettings, machine_info, run_benchmark
-from sma_casadi.data import atomic_write_text
+from sma_casadi.data import atomic_write_text, json_text
 from sma_casadi.graphics import (
     REFERENCE_STYLE,
     limit_line,
@@ -114,7 +113,7 @@ def main(argv=None):
     sweep_figure(results, out / "sweep.png")
     markdown = "\n".join(tables)
     atomic_write_text(out / "paper_fig5.md", markdown)
-    atomic_write_text(out / "paper_fig5.json", json.dumps(record, indent=2) + "\n")
+    atomic_write_text(out / "paper_fig5.json", json_text(record, indent=2))
     print()
     print(markdown)
     print(f"figures: {out}/fig5_<preset>.png, {out}/sweep.png; tables: {out}/paper_fig5.md")

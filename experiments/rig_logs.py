@@ -28,7 +28,6 @@ both fits, held-out RMSE per run) and the figures ``rig_fit.png`` (terms on),
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time as _time
@@ -41,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from identification import fit  # noqa: E402
 from identification.settings import FitSettings  # noqa: E402
 from identification.synthetic import synthetic_log  # noqa: E402
-from sma_casadi.data import read_log, write_csv  # noqa: E402
+from sma_casadi.data import json_text, read_log, write_csv  # noqa: E402
 from sma_casadi.model import SMAModel  # noqa: E402
 from sma_casadi.parameters import preset  # noqa: E402
 from sma_casadi.simulator import simulate  # noqa: E402
@@ -289,7 +288,7 @@ def main(argv=None) -> int:
                   + ("" if err is None else f"   ({err:+.1f} std)")
                   + f"   ± discr. {p['std_discrepancy']:.3g}"
                   + ("" if err_d is None else f" ({err_d:+.1f})"))
-    (out_dir / "rig_results.json").write_text(json.dumps(report, indent=2) + "\n")
+    (out_dir / "rig_results.json").write_text(json_text(report, indent=2))
     print(f"wrote {out_dir}/rig_results.json")
     if args.figures:
         for path in _figures(fits, held, Path(args.figures)):

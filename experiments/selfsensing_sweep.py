@@ -16,7 +16,6 @@ Writes ``out/selfsensing/sweep.json``, ``sweep.md`` and ``sweep.png`` (and
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time as _time
 from pathlib import Path
@@ -24,7 +23,7 @@ from pathlib import Path
 from sma_casadi.bench import machine_info
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits, make_pid_controller
-from sma_casadi.data import atomic_write_text
+from sma_casadi.data import atomic_write_text, json_text
 from sma_casadi.estimator import EstimatorSettings, SensingSettings, bench_factory
 from sma_casadi.graphics import new_figure, save_figure
 from sma_casadi.parameters import preset
@@ -172,7 +171,7 @@ def main(argv=None) -> int:
     estimator = EstimatorSettings(resistance_noise=max(args.resistance_noise, 1e-3))
     print(f"self-sensing sweep on {args.preset}: {len(freqs)} frequencies")
     record = run_sweep(freqs, args.preset, sensing, estimator, out_dir)
-    atomic_write_text(out_dir / "sweep.json", json.dumps(record, indent=2) + "\n")
+    atomic_write_text(out_dir / "sweep.json", json_text(record, indent=2))
     table = markdown(record)
     atomic_write_text(out_dir / "sweep.md", table)
     plot(record, out_dir / "sweep.png")

@@ -43,7 +43,7 @@ from mpc.tuning import TuningFailed, TuningSettings, tune_gains
 from sma_casadi.bench import machine_info
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import gains_from_dict, make_pid_controller
-from sma_casadi.data import atomic_write_text
+from sma_casadi.data import atomic_write_text, json_text
 from sma_casadi.parameters import preset
 from sma_casadi.reference import Sine
 from sma_casadi.tuning_rules import default_gains
@@ -273,7 +273,7 @@ def main(argv=None) -> int:
                 ratio)))), "cascade_better_at": [f for f, q in zip(freqs, ratio, strict=True)
                                                  if q < 1]}
     record["cascade_over_pid"] = ratios
-    atomic_write_text(out / "results.json", json.dumps(record, indent=2) + "\n")
+    atomic_write_text(out / "results.json", json_text(record, indent=2))
     atomic_write_text(out / "table.md", table(rows) + "\n")
     plot(rows, out / "rmse_vs_frequency.png", slowest)
     print(table(rows))

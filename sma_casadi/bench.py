@@ -41,7 +41,7 @@ from .bench_tasks import (
     task_key,
     task_seed,
 )
-from .data import write_json
+from .data import finite_document, write_json
 from .errors import InputError
 from .frames import bench_rows_frame
 from .parallel import SerialExecutor, TaskError, run_tasks
@@ -291,18 +291,6 @@ def _number(value, spec: str) -> str:
     return "—" if value is None or not math.isfinite(value) else format(value, spec)
 
 
-def _finite(row: dict) -> dict:
-    """Non-finite numbers (a plug-in that reports no current: no energy) become null."""
-    out = {}
-    for key, value in row.items():
-        if isinstance(value, dict):
-            value = _finite(value)
-        elif isinstance(value, float) and not math.isfinite(value):
-            value = None
-        out[key] = value
-    return out
-
-
 def executor_workers(executor, jobs: int | None = None) -> int:
     """How many tasks an executor runs at once.
 
@@ -514,7 +502,8 @@ def run_benchmark(settings: BenchSettings, plant_params: Parameters,
                   key=lambda tr: order[(tr[0].controller, tr[0].plant.name, tr[0].freq_hz)])
     rows, runs = [], {}
     for task, result in done:
-        row = BenchRow.from_dict(_finite(result["row"]))
+        # Non-finite numbers (a plug-in that reports no current: no energy) become null.
+        row = BenchRow.from_dict(finite_document(result["row"]))
         if len(plants) > 1:
             row.extra.setdefault("plant", task.plant.name)
         rows.append(row)

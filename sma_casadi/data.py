@@ -25,7 +25,8 @@ from .frames import dataframe_table, is_dataframe, optional_import
 
 __all__ = ["DataError", "ExperimentLog", "read_log", "load_logs", "log_from_table", "write_csv",
            "atomic_write", "atomic_write_text", "new_file_mode", "write_error", "write_json",
-           "non_finite_key", "MEASUREMENT_COLUMNS", "KNOWN_COLUMNS"]
+           "non_finite_key", "finite_document", "json_text", "MEASUREMENT_COLUMNS",
+           "KNOWN_COLUMNS"]
 
 #: Measured channels a log may carry, in the order the fit uses them.
 MEASUREMENT_COLUMNS = ("temperature_C", "resistance_ohm", "position_mm", "current_A")
@@ -580,3 +581,58 @@ def non_finite_key(document) -> str | None:
         elif isinstance(item, (list, tuple)):
             stack.extend((v, f"{key}[{i}]") for i, v in enumerate(item))
     return None
+
+
+def finite_document(document):
+    """A copy of a JSON-like document with every NaN and ±infinity as None (JSON's null).
+
+    For result documents of scripts, where a number that is not finite (a failed
+    run's RMSE, the std of an undetermined parameter) means "none"; the contract
+    files go through :func:`write_json`, which refuses them instead.
+
+    Parameters
+    ----------
+    document : object
+        Dicts, lists, tuples and scalars (numpy scalars and arrays as their values).
+
+    Returns
+    -------
+    object
+        The same structure (tuples and arrays as lists), every float finite or None.
+
+    Examples
+    --------
+    >>> finite_document({"rmse_mm": float("nan"), "rows": [1.0, float("inf"), "x"]})
+    {'rmse_mm': None, 'rows': [1.0, None, 'x']}
+    """
+    if isinstance(document, dict):
+        return {k: finite_document(v) for k, v in document.items()}
+    if isinstance(document, (list, tuple)):
+        return [finite_document(v) for v in document]
+    if isinstance(document, np.ndarray):
+        return finite_document(document.tolist())
+    if isinstance(document, (float, np.floating)):
+        return finite_or_none(document)
+    if isinstance(document, np.integer):
+        return int(document)
+    if isinstance(document, np.bool_):
+        return bool(document)
+    return document
+
+
+def json_text(document, indent: int | None = 2) -> str:
+    """Strict JSON text of a document, non-finite numbers as null, with a final newline.
+
+    Parameters
+    ----------
+    document : object
+        As :func:`finite_document` takes it.
+    indent : int or None
+        As :func:`json.dumps`'s.
+
+    Returns
+    -------
+    str
+        Text every JSON parser reads (no ``NaN`` or ``Infinity`` tokens).
+    """
+    return json.dumps(finite_document(document), indent=indent, allow_nan=False) + "\n"

@@ -460,13 +460,23 @@ def save_parameters(params: Parameters, path: str | Path) -> Path:
     -------
     Path
         The written file.
+
+    Raises
+    ------
+    ParameterError
+        A value is NaN or infinite (no file is written: :func:`load_parameters`
+        would refuse it).
     """
     from .data import atomic_write_text
 
     path = Path(path)
     values = params.to_dict()
+    for name, value in values.items():
+        if not math.isfinite(value):
+            raise ParameterError(f"cannot write {path}: parameter {name} must be finite, "
+                                 f"got {value}")
     if path.suffix.lower() == ".json":
-        text = json.dumps(values, indent=2) + "\n"
+        text = json.dumps(values, indent=2, allow_nan=False) + "\n"
     else:
         lines = ["# sma-casadi parameter file: SI units, temperatures in °C",
                  f"# derived: wire_length = {params.wire_length:.6g} m"]
