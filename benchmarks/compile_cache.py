@@ -10,8 +10,8 @@ excluded), with its own temporary directory as the cache:
 
 each three ways: ``cold`` (the cache empty: compiled, the files in parallel, and
 stored), ``cached`` (a second process: loaded) and ``off``
-(``SMA_CASADI_JIT_CACHE=off``: compiled afresh although the cache holds them). ``--repeats`` processes per way;
-the median is reported with every value. Run on an idle machine::
+(``SMA_CASADI_JIT_CACHE=off``: compiled afresh although the cache holds them).
+``--repeats`` processes per way; the median is reported with every value. Run on an idle machine::
 
     .venv/bin/python benchmarks/compile_cache.py [--out out/bench/compile_cache.json]
         [--presets paper,flexinol_381um] [--repeats 3]
@@ -20,7 +20,6 @@ the median is reported with every value. Run on an idle machine::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
@@ -29,7 +28,7 @@ import tempfile
 from pathlib import Path
 
 from sma_casadi.bench import machine_info
-from sma_casadi.data import atomic_write_text
+from sma_casadi.data import atomic_write_text, json_text
 
 #: What a new process times, by name: Python run after the imports, ``PRESET`` given.
 STEPS = {
@@ -95,7 +94,7 @@ def main(argv=None):
                 "machine": machine_info()}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out, json.dumps(document, indent=2) + "\n")
+    atomic_write_text(out, json_text(document))
     print(f"wrote {out}")
 
 
