@@ -168,7 +168,8 @@ def test_guides_follow_the_direction_of_the_reference_across_a_reversal():
     with pytest.raises(NMPCError, match="guide_rule"):
         guide_switches(reference, 4.5, 0.05, "nearest")
     # A held reference after a step keeps the step's guide at every node.
-    heat, cool = (np.asarray(ca.DM(v)).ravel() for v in guide_switches(ca.DM([6.0, 2, 2, 2]), 6.0, 0.05))
+    heat, cool = (np.asarray(ca.DM(v)).ravel()
+                  for v in guide_switches(ca.DM([6.0, 2, 2, 2]), 6.0, 0.05))
     np.testing.assert_array_equal(cool, [1, 1, 1, 1])
     assert not heat.any()
 
