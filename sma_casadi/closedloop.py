@@ -16,7 +16,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from .compile import jit_options
+from .compile import compiled
 from .controllers import SymbolicController
 from .data import write_csv
 from .frames import DataFrameMixin
@@ -218,7 +218,7 @@ def closed_loop_function(step_function: ca.Function, sample_time: float, substep
         Plant RK4 steps per sample (None: from the model's ``max_step``).
     model_settings : ModelSettings, optional
     jit : bool
-        Compile with the system C compiler (:func:`sma_casadi.compile.jit_options`).
+        Compile with the system C compiler (:func:`sma_casadi.compile.compiled`).
     """
     # Gains are inputs, so every controller of one kind and limits has the same
     # graph: key the cache on the graph, and a JIT build happens once per process.
@@ -244,15 +244,13 @@ def _closed_loop_function(serialized_step: str, sample_time: float, substeps: in
     voltage, memory_next, inner = step_function(memory, measurement, reference, gains)
     power = voltage**2 / outputs[2]
     x_next = plant(x, voltage, theta)
-    options = {"cse": True}
-    if jit:
-        # compile.py's policy: the same -O2 flags, objects in its private directory;
-        # without a C compiler the step stays interpreted (same numbers, slower).
-        options.update(jit_options(("-O2",)) or {})
-    return ca.Function("closed_loop_step", [z, reference, noise, gains, theta],
-                       [ca.vertcat(x_next, memory_next), voltage, inner, power],
-                       ["z", "reference", "noise", "gains", "theta"],
-                       ["z_next", "voltage", "inner_reference", "power"], options)
+    function = ca.Function("closed_loop_step", [z, reference, noise, gains, theta],
+                           [ca.vertcat(x_next, memory_next), voltage, inner, power],
+                           ["z", "reference", "noise", "gains", "theta"],
+                           ["z_next", "voltage", "inner_reference", "power"], {"cse": True})
+    # compile.py's policy: the same -O2 flags, the library cached on disk; without a
+    # C compiler the step stays interpreted (same numbers, slower).
+    return compiled(function, ("-O2",)) if jit else function
 
 
 #: Samples per mapaccum call: building a mapaccum costs ~10 µs per sample, so one

@@ -116,8 +116,6 @@ def jit_directory() -> str:
     return _JIT_DIR
 
 
-
-
 def _cache_enabled() -> bool:
     return os.environ.get("SMA_CASADI_JIT_CACHE", "on").strip().lower() not in (
         "0", "off", "no", "false")

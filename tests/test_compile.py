@@ -89,3 +89,22 @@ def test_a_compiler_error_is_one_line_and_leaves_no_scratch_files(tmp_path, monk
     with pytest.raises(jit.CompileError, match="C compilation failed: .*error"):
         jit.build_libraries([("broken", "int f( {")], ["-O0"])
     assert not list(tmp_path.iterdir())
+
+
+def test_the_compiled_closed_loop_gives_the_interpreted_run_bit_for_bit():
+    # ClosedLoopSettings(jit=True) goes through the disk cache (an external Function),
+    # not CasADi's own JIT; the run must not move.
+    import numpy as np
+
+    from sma_casadi.bench_tasks import make_controller
+    from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
+    from sma_casadi.controllers import ControllerLimits
+    from sma_casadi.parameters import preset
+    from sma_casadi.reference import Sine
+
+    params = preset("paper")
+    limits = ControllerLimits.for_parameters(params)
+    runs = [run_closed_loop(make_controller("cascade", params, limits), params, Sine(0.5),
+                            ClosedLoopSettings(jit=jit)) for jit in (False, True)]
+    for signal in ("position", "temperature", "voltage"):
+        assert np.array_equal(getattr(runs[0], signal), getattr(runs[1], signal))
