@@ -14,8 +14,12 @@ from identification import fit
 from identification.discrepancy import (
     KERNELS,
     DiscrepancySettings,
+    StateDiscrepancySettings,
     discrepancy_covariance,
+    hilbert_basis,
     kernel_matrix,
+    spectral_density,
+    state_discrepancy_covariance,
 )
 from identification.synthetic import steps_profile, synthetic_log, write_synthetic_logs
 from sma_casadi.data import write_csv
@@ -151,3 +155,87 @@ def test_coverage_script_rejects_an_unknown_kernel(tmp_path):
                           capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 2 and "unknown kernel(s) gauss" in proc.stderr
     assert not out.exists()
+
+
+# --- discrepancy as a function of a state coordinate (reduced-rank basis) -----------------
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_hilbert_basis_reproduces_the_kernel_inside_the_domain(kernel):
+    x = np.linspace(-1.0, 1.0, 101)
+    phi, omega = hilbert_basis(x[:, None], 64, 2.0)
+    approx = (phi * spectral_density(omega, [0.5], kernel)) @ phi.T
+    exact = kernel_matrix(x, 0.5, kernel)
+    inner = slice(10, 91)          # the Dirichlet boundary at ±L bends it near the edges
+    assert np.max(np.abs(approx[inner, inner] - exact[inner, inner])) < 0.05
+
+
+def test_two_coordinate_basis_is_the_product_of_one_coordinate_bases():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (50, 2))
+    phi, omega = hilbert_basis(x, 6, 1.5)
+    one, _ = hilbert_basis(x[:, :1], 6, 1.5)
+    two, _ = hilbert_basis(x[:, 1:], 6, 1.5)
+    assert phi.shape == (50, 36) and omega.shape == (36, 2)
+    assert np.allclose(phi[:, 6 * 2 + 3], one[:, 2] * two[:, 3])
+
+
+@pytest.mark.parametrize("coordinates", [("T",), ("T", "xi")])
+def test_state_discrepancy_of_white_residuals_is_fisher(coordinates):
+    rng = np.random.default_rng(5)
+    n = 600
+    t, jac = _design(n)
+    state = np.c_[50 + 25 * np.sin(3 * t), 0.5 + 0.5 * np.cos(2 * t)][:, :len(coordinates)]
+    y = jac @ [1.0, 0.3, -0.2] + 0.5 * rng.standard_normal(n)
+    theta, *_ = np.linalg.lstsq(jac, y, rcond=None)
+    r = y - jac @ theta
+    fisher = float(r @ r) / (n - 3) * np.linalg.inv(jac.T @ jac)
+    res = state_discrepancy_covariance([("x", state, r, jac)], coordinates, scales={"x": 2.0})
+    ch = res.channels[0]
+    assert ch.s == 0.0 and not ch.significant and set(ch.lengths) == set(coordinates)
+    assert abs(ch.sigma - 1.0) < 0.1                      # 0.5 × scale 2, channel units
+    ratio = np.sqrt(np.diag(res.covariance) / np.diag(fisher))
+    assert np.all(np.abs(ratio - 1.0) < 0.05), ratio
+
+
+def test_a_discrepancy_in_a_state_shared_by_two_logs_is_covered_where_fisher_is_not():
+    """y = a_log + b·T + δ(T) + ε on two logs, δ one Matérn-3/2 draw in T per seed."""
+    rng = np.random.default_rng(4)
+    n = 300
+    t = np.arange(n) * 0.02
+    temps = [50 + 25 * np.sin(2 * np.pi * t / 6.0) ** 2 + 20 * (t / t[-1]),
+             45 + 30 * np.abs(np.sin(2 * np.pi * t / 4.0))]
+    grid = np.linspace(40.0, 95.0, 300)
+    chol = np.linalg.cholesky(0.3 ** 2 * kernel_matrix(grid, 8.0) + 1e-10 * np.eye(300))
+    zero, one = np.zeros(n), np.ones(n)
+    jac = [np.c_[one, zero, (temps[0] - 60) / 20], np.c_[zero, one, (temps[1] - 60) / 20]]
+    hits = {"fisher": 0, "state": 0}
+    seeds = 16
+    for _ in range(seeds):
+        delta = chol @ rng.standard_normal(300)
+        y = [j @ [1.0, 2.0, 0.5] + np.interp(x, grid, delta) + 0.05 * rng.standard_normal(n)
+             for j, x in zip(jac, temps, strict=True)]
+        big = np.vstack(jac)
+        theta, *_ = np.linalg.lstsq(big, np.concatenate(y), rcond=None)
+        r = np.concatenate(y) - big @ theta
+        fisher = float(r @ r) / (2 * n - 3) * np.linalg.inv(big.T @ big)
+        res = state_discrepancy_covariance([("x", temps[0], r[:n], jac[0]),
+                                            ("x", temps[1], r[n:], jac[1])],
+                                           ("temperature_C",))
+        for name, cov in (("fisher", fisher), ("state", res.covariance)):
+            hits[name] += int(abs(theta[2] - 0.5) < 1.96 * np.sqrt(cov[2, 2]))
+    assert hits["fisher"] / seeds < 0.3          # measured 3 of 16
+    assert hits["state"] / seeds >= 0.75         # measured 13 of 16
+
+
+@pytest.mark.parametrize("kwargs", [{"kernel": "rbf"}, {"basis": 2}, {"boundary": 1.0},
+                                    {"lengths": 2}, {"sweeps": 0}, {"test_level": 1.0}])
+def test_bad_state_settings_are_one_line_input_errors(kwargs):
+    with pytest.raises(InputError) as err:
+        StateDiscrepancySettings(**kwargs)
+    assert "\n" not in str(err.value) and str(next(iter(kwargs))) in str(err.value)
+
+
+def test_state_columns_must_match_the_coordinates():
+    with pytest.raises(InputError, match="2 state columns for 1 coordinates"):
+        state_discrepancy_covariance([("x", np.zeros((5, 2)), np.ones(5), np.ones((5, 1)))],
+                                     ("T",))
