@@ -66,7 +66,10 @@ from sma_casadi.errors import InputError
 
 __all__ = ["KERNELS", "kernel_matrix", "DiscrepancySettings", "ChannelDiscrepancy",
            "DiscrepancyResult", "discrepancy_covariance", "ASSUMPTION", "discrepancy_json",
-           "discrepancy_lines"]
+           "discrepancy_lines", "STATE_ASSUMPTION", "StateDiscrepancySettings",
+           "StateChannelDiscrepancy", "StateDiscrepancyResult", "spectral_density",
+           "hilbert_basis", "state_discrepancy_covariance", "state_discrepancy_json",
+           "state_discrepancy_lines"]
 
 #: Kernels of the discrepancy process (unit variance).
 KERNELS = ("matern32", "exponential", "se")
@@ -633,7 +636,10 @@ class StateDiscrepancySettings:
         (the coordinates are mapped to [−1, 1], the basis lives on [−L, L]).
     lengths : int
         Points per coordinate of the log grid of lengths (in units of the half-range,
-        from the shortest the basis resolves, 3.42 L / m, to 2).
+        from the shortest the basis resolves, 3.42 L / m, to 4, twice the range):
+        ``lengths``^d candidates. Beyond ≈ L/4 the basis is no longer a close
+        approximation of the kernel (it is pinned to 0 at ±L) but stays a valid
+        covariance.
     restricted, sweeps, test_level
         As in :class:`DiscrepancySettings`.
     """
@@ -641,7 +647,7 @@ class StateDiscrepancySettings:
     kernel: str = "matern32"
     basis: int | None = None
     boundary: float = 2.0
-    lengths: int = 8
+    lengths: int = 6
     restricted: bool = True
     sweeps: int = 2
     test_level: float = 0.05
@@ -845,7 +851,7 @@ class _BasisChannel:
         self.jr = jac.T @ r
         self.jj = jac.T @ jac
         shortest = min(3.42 * settings.boundary / m, 1.0)
-        axis = np.geomspace(shortest, 2.0, settings.lengths)
+        axis = np.geomspace(shortest, 4.0, settings.lengths)
         if d == 1:
             self.grid = axis
         else:
@@ -866,25 +872,26 @@ class _BasisChannel:
             keep = vals > 1e-10 * max(float(vals.max()), 1e-300)
             vals, vecs = vals[keep], vecs[:, keep]
             rot = vecs.T * spec[None, :] / np.sqrt(vals)[:, None]
-            self._rotated[key] = (vals, rot @ self.pr, rot @ self.pj)
+            rt, jt = rot @ self.pr, rot @ self.pj
+            # what lies outside the basis's span (eigenvalue 0 of ΦSΦᵀ): σ² only
+            outside = (self.samples - len(vals), self.rr - float(rt @ rt),
+                       self.jr - jt.T @ rt, self.jj - jt.T @ jt)
+            self._rotated[key] = (vals, rt, jt, outside)
         return self._rotated[key]
 
     def terms(self, length, s2: float, n2: float):
         """log|K|, rᵀK⁻¹r, g = JᵀK⁻¹r and A = JᵀK⁻¹J (Woodbury through the basis)."""
-        lam, rt, jt = self.rotated(length)
+        lam, rt, jt, (rest, rr, jr, jj) = self.rotated(length)
         d = s2 * lam + n2
         w = 1.0 / d
         jw = jt * w[:, None]
-        rest = self.samples - len(lam)
         logdet = float(np.sum(np.log(d))) + rest * math.log(n2)
-        quad = float(rt @ (rt * w)) + (self.rr - float(rt @ rt)) / n2
-        g = jw.T @ rt + (self.jr - jt.T @ rt) / n2
-        a = jw.T @ jt + (self.jj - jt.T @ jt) / n2
-        return logdet, quad, g, a
+        quad = float(rt @ (rt * w)) + rr / n2
+        return logdet, quad, jw.T @ rt + jr / n2, jw.T @ jt + jj / n2
 
     def meat(self, length, s2: float, n2: float) -> np.ndarray:
         """M = JᵀKJ = s² JᵀΦSΦᵀJ + σ² JᵀJ."""
-        lam, _, jt = self.rotated(length)
+        lam, _, jt, _ = self.rotated(length)
         return s2 * (jt * lam[:, None]).T @ jt + n2 * self.jj
 
     def gram(self) -> np.ndarray:
@@ -996,3 +1003,56 @@ def state_discrepancy_covariance(series, coordinates=("temperature_C",),
                                   covariance_gls=raw.covariance_gls,
                                   neg2_log_likelihood=raw.neg2_log_likelihood,
                                   coordinates=coordinates, settings=settings)
+
+
+def _state_assumption(result: StateDiscrepancyResult) -> str:
+    """:data:`STATE_ASSUMPTION` filled in for ``result``."""
+    st = result.settings
+    basis = sorted({c.basis for c in result.channels}) or [0]
+    method = "restricted maximum likelihood" if st.restricted else "maximum likelihood"
+    return STATE_ASSUMPTION.format(coordinates=" and ".join(result.coordinates),
+                                   kernel=st.kernel, basis="/".join(str(b) for b in basis),
+                                   method=method, level=st.test_level)
+
+
+def state_discrepancy_json(result: StateDiscrepancyResult) -> dict:
+    """The FIT.json ``discrepancy_state`` entry: assumption, settings, fit per channel.
+
+    Parameters
+    ----------
+    result : StateDiscrepancyResult
+        A fitted state-coordinate discrepancy.
+
+    Returns
+    -------
+    dict
+        ``{"assumes", "coordinates", "kernel", "boundary", "restricted", "test_level",
+        "channels": [...]}``.
+    """
+    st = result.settings
+    return {"assumes": _state_assumption(result), "coordinates": list(result.coordinates),
+            "kernel": st.kernel, "boundary": float(st.boundary),
+            "restricted": bool(st.restricted), "test_level": float(st.test_level),
+            "channels": [c.to_dict() for c in result.channels]}
+
+
+def state_discrepancy_lines(result: StateDiscrepancyResult) -> list[str]:
+    """Summary lines: s, the lengths, σ per channel and what ``± state`` assumes.
+
+    Parameters
+    ----------
+    result : StateDiscrepancyResult
+        A fitted state-coordinate discrepancy.
+
+    Returns
+    -------
+    list of str
+    """
+    lines = [f"state discrepancy {c.channel}: s {c.s:.3g}, lengths "
+             + ", ".join(f"{k} {v:.3g}" for k, v in c.lengths.items())
+             + f", white sigma {c.sigma:.3g} ({c.kernel}, {c.basis} basis functions, "
+             f"{c.samples} samples, 2ΔlogL {c.lr_statistic:.3g}"
+             + ("" if c.significant else ": not significant, s = 0") + ")"
+             for c in result.channels]
+    lines.append("± state: " + _state_assumption(result))
+    return lines

@@ -33,10 +33,21 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .diagnostics import SeriesDiagnostic, block_sandwich_covariance, residual_diagnostics
-from .discrepancy import DiscrepancyResult, DiscrepancySettings, discrepancy_covariance
+from .discrepancy import (
+    DiscrepancyResult,
+    DiscrepancySettings,
+    StateDiscrepancyResult,
+    StateDiscrepancySettings,
+    discrepancy_covariance,
+    state_discrepancy_covariance,
+)
 
-__all__ = ["ResidualReport", "residual_report", "discrepancy_report", "information_criteria",
+__all__ = ["ResidualReport", "residual_report", "discrepancy_report",
+           "state_discrepancy_report", "STATE_COORDINATES", "information_criteria",
            "experiment_rmse", "structured_warnings"]
+
+#: The model states the state-coordinate discrepancy is a function of (OUTPUT_NAMES rows).
+STATE_COORDINATES = ("temperature_C", "martensite_fraction")
 
 
 @dataclass
@@ -76,6 +87,8 @@ class ResidualReport:
     residuals: np.ndarray | None = None
     discrepancy_source: tuple | None = None
     _discrepancy: DiscrepancyResult | None = field(default=None, init=False, repr=False)
+    _state_discrepancy: StateDiscrepancyResult | None = field(default=None, init=False,
+                                                              repr=False)
 
     @property
     def discrepancy(self) -> DiscrepancyResult | None:
@@ -91,9 +104,23 @@ class ResidualReport:
                                                        self.residuals)
         return self._discrepancy
 
-    def _discrepancy_std(self, gls: bool) -> np.ndarray | None:
+    @property
+    def state_discrepancy(self) -> StateDiscrepancyResult | None:
+        """The discrepancy as a function of the model's state (temperature, martensite fraction).
+
+        Computed on first use (:func:`state_discrepancy_report`), then kept; ``None``
+        without ``discrepancy_source``.
+        """
+        if self._state_discrepancy is None and self.discrepancy_source is not None:
+            problem, u, sigma, jacobian = self.discrepancy_source
+            with np.errstate(all="ignore"):
+                self._state_discrepancy = state_discrepancy_report(problem, u, sigma, jacobian,
+                                                                   self.residuals)
+        return self._state_discrepancy
+
+    def _discrepancy_std(self, gls: bool, state: bool = False) -> np.ndarray | None:
         """Std of each estimated parameter (physical units) under the discrepancy."""
-        disc = self.discrepancy
+        disc = self.state_discrepancy if state else self.discrepancy
         if disc is None:
             return None
         problem = self.discrepancy_source[0]
@@ -109,6 +136,11 @@ class ResidualReport:
     def discrepancy_gls_std(self) -> np.ndarray | None:
         """The same for the GLS estimate."""
         return self._discrepancy_std(gls=True)
+
+    @property
+    def state_discrepancy_std(self) -> np.ndarray | None:
+        """Std of each estimated parameter under the state-coordinate discrepancy."""
+        return self._discrepancy_std(gls=False, state=True)
 
     @property
     def structured(self) -> bool:
@@ -251,6 +283,52 @@ def discrepancy_report(problem, u, sigma: dict, jacobian, r=None,
         series.append((channel, e.time[e.measured[channel][0]], rw[sl], jacobian[sl]))
     return discrepancy_covariance(series, settings,
                                   scales={c: float(sigma[c]) for c in problem.channels})
+
+
+def state_discrepancy_report(problem, u, sigma: dict, jacobian, r=None,
+                             settings: StateDiscrepancySettings | None = None,
+                             coordinates=STATE_COORDINATES) -> StateDiscrepancyResult:
+    """The discrepancy δ(state) of a fit: one function of the model's state per channel.
+
+    The coordinates are the fitted model's own states at each measured sample
+    (:meth:`FitProblem.outputs`, one simulation per log), pooled over the logs; see
+    :func:`~identification.discrepancy.state_discrepancy_covariance`.
+
+    Parameters
+    ----------
+    problem : FitProblem
+        The problem solved.
+    u : ndarray
+        Unknowns at the optimum.
+    sigma : dict of str to float
+        Noise σ per channel of the weights.
+    jacobian : ndarray
+        Weighted residual Jacobian at ``u`` with ``sigma``.
+    r : ndarray, optional
+        Unweighted residuals at ``u`` (default: computed).
+    settings : StateDiscrepancySettings, optional
+        Kernel, basis, grid.
+    coordinates : sequence of str
+        Rows of :data:`sma_casadi.model.OUTPUT_NAMES` used as coordinates (default
+        temperature and martensite fraction, the model's state).
+
+    Returns
+    -------
+    StateDiscrepancyResult
+        Covariances of the scaled unknowns ``u``; s and σ in channel units.
+    """
+    from sma_casadi.model import OUTPUT_NAMES
+
+    r = problem.raw_residuals(u) if r is None else r
+    rw = r * problem.weights(sigma)
+    rows = [OUTPUT_NAMES.index(c) for c in coordinates]
+    states = [np.asarray(problem.outputs(u, i))[rows] for i in range(len(problem.experiments))]
+    series = []
+    for i, channel, sl in problem.layout:
+        idx = problem.experiments[i].measured[channel][0]
+        series.append((channel, states[i][:, idx].T, rw[sl], jacobian[sl]))
+    return state_discrepancy_covariance(series, coordinates, settings,
+                                        scales={c: float(sigma[c]) for c in problem.channels})
 
 
 def residual_report(problem, u, sigma: dict, jacobian, estimated_sigma: int) -> ResidualReport:
