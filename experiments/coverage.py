@@ -198,6 +198,62 @@ def state_discrepancy_std(result, coordinates) -> dict:
             for n, d, s in zip(ESTIMATE, diag, problem.scale, strict=True)}
 
 
+def extra_kernel_std(result, kernel: str, test_level: float = 0.05) -> dict:
+    """Discrepancy std of each estimate with other settings, from the finished fit.
+
+    Parameters
+    ----------
+    result : FitResult
+        A converged fit.
+    kernel : str
+        One of :data:`identification.discrepancy.KERNELS`.
+    test_level : float
+        Level of the likelihood-ratio test (0: none).
+
+    Returns
+    -------
+    dict of str to float
+    """
+    problem = result.problem
+    r, jac = problem.raw_residuals(result.u, jacobian=True)
+    jac = jac * problem.weights(result.sigma)[:, None]
+    disc = discrepancy_report(problem, result.u, result.sigma, jac, r,
+                              DiscrepancySettings(kernel=kernel, test_level=test_level))
+    diag = disc.covariance.diagonal()[: problem.n_z]
+    return {n: float(d ** 0.5 * s) if d >= 0 else float("nan")
+            for n, d, s in zip(ESTIMATE, diag, problem.scale, strict=True)}
+
+
+def temperature_discrepancy_std(result) -> dict:
+    """Discrepancy std with δ a Gaussian process in the model's temperature, shared by logs.
+
+    Parameters
+    ----------
+    result : FitResult
+        A converged fit.
+
+    Returns
+    -------
+    dict of str to float
+    """
+    problem = result.problem
+    r, jac = problem.raw_residuals(result.u, jacobian=True)
+    w = problem.weights(result.sigma)
+    rw, jw = r * w, jac * w[:, None]
+    states = [p["states"]["temperature_C"] for p in result.predictions()]
+    by_channel: dict = {}
+    for i, channel, sl in problem.layout:
+        idx = problem.experiments[i].measured[channel][0]
+        by_channel.setdefault(channel, []).append((states[i][idx], rw[sl], jw[sl]))
+    series = [(c, np.concatenate([x[0] for x in parts]), np.concatenate([x[1] for x in parts]),
+               np.vstack([x[2] for x in parts])) for c, parts in by_channel.items()]
+    block = max(len(s[1]) for s in series)
+    disc = discrepancy_covariance(series, DiscrepancySettings(max_block=block))
+    diag = disc.covariance.diagonal()[: problem.n_z]
+    return {n: float(d ** 0.5 * s) if d >= 0 else float("nan")
+            for n, d, s in zip(ESTIMATE, diag, problem.scale, strict=True)}
+
+
 def one_seed(truth, seed: int, work: Path, kernels=(), temperature: bool = False,
              delay: int = 0, target: dict | None = None, state_variants=()) -> dict:
     """Fit one noise draw and say which intervals cover the truth.
