@@ -104,6 +104,7 @@ def white_fit(tmp_path_factory):
 
 
 def test_fit_json_has_the_discrepancy_keys_finite(white_fit):
+    assert white_fit.report._state_discrepancy is None       # not computed inside fit()
     doc = white_fit.to_json()
     for entry in doc["parameters"].values():
         for key in ("std_discrepancy", "std_discrepancy_gls"):
@@ -119,6 +120,22 @@ def test_fit_json_has_the_discrepancy_keys_finite(white_fit):
         assert all(math.isfinite(c[k]) and c[k] >= 0 for k in ("s", "length_s", "sigma"))
     text = white_fit.summary()
     assert "± discr." in text and "discrepancy position_mm: s" in text
+    assert "± state" in text and "state discrepancy position_mm: s" in text
+
+
+def test_fit_json_has_the_state_discrepancy_keys_and_white_residuals_give_fisher(white_fit):
+    doc = white_fit.to_json()
+    for entry in doc["parameters"].values():
+        std = entry["std_discrepancy_state"]
+        assert std is not None and 0.95 < std / entry["std"] < 1.05      # no model error
+        lo, hi = entry["ci95_discrepancy_state"]
+        assert lo < entry["value"] < hi
+    disc = doc["discrepancy_state"]
+    assert disc["coordinates"] == ["temperature_C", "martensite_fraction"]
+    assert "function of the model's temperature_C and martensite_fraction" in disc["assumes"]
+    for c in disc["channels"]:
+        assert not c["significant"] and c["s"] == 0.0 and c["basis"] == 256
+        assert set(c["lengths"]) == {"temperature_C", "martensite_fraction"}
 
 
 def test_a_smooth_lobe_the_model_lacks_widens_the_discrepancy_std(tmp_path):
