@@ -23,6 +23,9 @@ Run (≈ 1–2 min)::
 Writes ``OUT/train_*.csv``, ``OUT/heldout_*.csv``, ``OUT/rig_results.json`` (truth,
 both fits, held-out RMSE per run) and the figures ``rig_fit.png`` (terms on),
 ``rig_fit_off.png`` (terms off), ``rig_heldout.png`` in ``--figures``.
+``--state-discrepancy`` adds per parameter the exploratory
+``std_discrepancy_state`` (δ(temperature, martensite fraction), not a FIT.json key;
+see ``docs/identification.md``, "Coverage under model error").
 """
 
 from __future__ import annotations
@@ -250,6 +253,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out-dir", default="out/rig", help="logs and rig_results.json")
     parser.add_argument("--figures", default=None, help="directory of the figures")
+    parser.add_argument("--state-discrepancy", action="store_true",
+                        help="also the exploratory δ(temperature, martensite fraction) std")
     args = parser.parse_args(argv)
     out_dir = Path(args.out_dir)
     paths = write_runs(out_dir)
@@ -265,7 +270,8 @@ def main(argv=None) -> int:
             truth["mu_minus"] += preload_shift
         entry = {"estimate": result.estimate, "status": result.status,
                  "train_rmse_mm": result.rmse["position_mm"], "parameters": {}}
-        for name in result.estimate:
+        states = result.report.state_discrepancy_std if args.state_discrepancy else None
+        for j, name in enumerate(result.estimate):
             value, std = result.values[name], result.std[name]
             disc = result.std_discrepancy[name]
             entry["parameters"][name] = {
@@ -274,6 +280,12 @@ def main(argv=None) -> int:
                 else None, "std_robust": result.std_robust[name], "std_discrepancy": disc,
                 "error_in_std_discrepancy": (value - truth[name]) / disc
                 if disc and math.isfinite(disc) else None}
+            if states is not None:
+                state = float(states[j])
+                entry["parameters"][name].update(
+                    std_discrepancy_state=state,
+                    error_in_std_discrepancy_state=(value - truth[name]) / state
+                    if state and math.isfinite(state) else None)
         entry["heldout_rmse_mm"] = {k: v["rmse_mm"] for k, v in held[label].items()}
         entry["heldout_rmse_max_mm"] = max(entry["heldout_rmse_mm"].values())
         entry["heldout_rmse_mean_mm"] = float(np.mean(list(entry["heldout_rmse_mm"].values())))
@@ -285,10 +297,13 @@ def main(argv=None) -> int:
         for name, p in entry["parameters"].items():
             err = p["error_in_std"]
             err_d = p["error_in_std_discrepancy"]
+            state, err_s = p.get("std_discrepancy_state"), p.get("error_in_std_discrepancy_state")
             print(f"  {name:<18} {p['value']:>12.5g} ± {p['std']:.3g}   truth {p['truth']:.5g}"
                   + ("" if err is None else f"   ({err:+.1f} std)")
                   + f"   ± discr. {p['std_discrepancy']:.3g}"
-                  + ("" if err_d is None else f" ({err_d:+.1f})"))
+                  + ("" if err_d is None else f" ({err_d:+.1f})")
+                  + ("" if state is None else f"   ± state {state:.3g}")
+                  + ("" if err_s is None else f" ({err_s:+.1f})"))
     (out_dir / "rig_results.json").write_text(json.dumps(report, indent=2) + "\n")
     print(f"wrote {out_dir}/rig_results.json")
     if args.figures:

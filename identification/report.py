@@ -108,8 +108,12 @@ class ResidualReport:
     def state_discrepancy(self) -> StateDiscrepancyResult | None:
         """The discrepancy as a function of the model's state (temperature, martensite fraction).
 
-        Computed on first use (:func:`state_discrepancy_report`), then kept; ``None``
-        without ``discrepancy_source``.
+        Exploratory, not in FIT.json or the summary: on the coverage cases and the rig
+        logs of ``docs/identification.md`` ("Coverage under model error") it widened
+        the intervals 7–1700× Fisher (δ(ξ) on position is confounded with the stroke
+        and the transformation curves). Computed on first use
+        (:func:`state_discrepancy_report`), then kept; ``None`` without
+        ``discrepancy_source``.
         """
         if self._state_discrepancy is None and self.discrepancy_source is not None:
             problem, u, sigma, jacobian = self.discrepancy_source
@@ -139,7 +143,7 @@ class ResidualReport:
 
     @property
     def state_discrepancy_std(self) -> np.ndarray | None:
-        """Std of each estimated parameter under the state-coordinate discrepancy."""
+        """Std of each estimated parameter under the state-coordinate discrepancy (exploratory)."""
         return self._discrepancy_std(gls=False, state=True)
 
     @property

@@ -12,12 +12,7 @@ from sma_casadi.frames import parameter_frame
 from sma_casadi.model import OUTPUT_NAMES
 from sma_casadi.parameters import Parameters, save_parameters
 
-from .discrepancy import (
-    discrepancy_json,
-    discrepancy_lines,
-    state_discrepancy_json,
-    state_discrepancy_lines,
-)
+from .discrepancy import discrepancy_json, discrepancy_lines
 from .plots import CHANNEL_LABELS, plot_measured_vs_model
 from .report import ResidualReport, residual_report
 from .solution import FitSolution
@@ -244,11 +239,10 @@ class FitResult:
                     "runs": list(runs or [])}, wall_time)
 
     # -------------------------------------------------------------------------------------
-    def _discrepancy_dict(self, gls: bool, state: bool = False) -> dict:
+    def _discrepancy_dict(self, gls: bool) -> dict:
         """Per estimated parameter, its discrepancy std (NaN where Fisher's is)."""
         out = dict.fromkeys(self.estimate, math.nan)
         std = (None if self.report is None
-               else self.report.state_discrepancy_std if state
                else self.report.discrepancy_gls_std if gls else self.report.discrepancy_std)
         if std is not None:
             for j, n in enumerate(self.estimate):
@@ -269,16 +263,6 @@ class FitResult:
     def std_discrepancy_gls(self) -> dict:
         """The same for the GLS estimate (for comparison)."""
         return self._discrepancy_dict(gls=True)
-
-    @property
-    def std_discrepancy_state(self) -> dict:
-        """Std per estimated parameter under a discrepancy that is a function of the state.
-
-        δ(temperature, martensite fraction), one function per channel shared by the
-        logs (:func:`identification.discrepancy.state_discrepancy_covariance`); of the
-        reported estimate; computed on first use, NaN without a residual report.
-        """
-        return self._discrepancy_dict(gls=False, state=True)
 
     @property
     def ok(self) -> bool:
@@ -307,10 +291,6 @@ class FitResult:
         """95 % intervals ``value ± 1.96 std_discrepancy`` (``None`` where not available)."""
         return self._interval(self.std_discrepancy)
 
-    def ci95_discrepancy_state(self) -> dict:
-        """95 % intervals ``value ± 1.96 std_discrepancy_state`` (``None`` where not available)."""
-        return self._interval(self.std_discrepancy_state)
-
     def _interval(self, std: dict) -> dict:
         """``value ± 1.96 std`` per estimated parameter (``None`` for a non-finite std)."""
         from .uncertainty import Z95
@@ -332,9 +312,7 @@ class FitResult:
         per parameter ``std_robust`` and ``ci95_robust`` (block sandwich),
         ``std_discrepancy``, ``ci95_discrepancy`` and ``std_discrepancy_gls``
         (Gaussian-process model discrepancy, with its fitted s, ℓ, σ per channel under
-        ``discrepancy``), ``std_discrepancy_state`` and ``ci95_discrepancy_state``
-        (the discrepancy as a function of the model's state, under
-        ``discrepancy_state``), per
+        ``discrepancy``), per
         experiment ``rmse`` (train, per channel) and the initial temperature used,
         ``residuals`` (whiteness per log and channel), ``information_criteria``,
         ``starts["runs"]`` (every start's cost, iterations, status and reason) and
@@ -345,7 +323,6 @@ class FitResult:
         ci = self.ci95()
         ci_r = self.ci95_robust()
         ci_d = self.ci95_discrepancy()
-        ci_s = self.ci95_discrepancy_state()
         params = {n: {"value": _num(self.values[n]), "std": _num(self.std[n]),
                       "ci95": None if ci[n] is None else [_num(ci[n][0]), _num(ci[n][1])],
                       "at_bound": bool(self.at_bound[n]),
@@ -355,10 +332,7 @@ class FitResult:
                       "std_discrepancy": _num(self.std_discrepancy[n]),
                       "ci95_discrepancy": None if ci_d[n] is None else [_num(ci_d[n][0]),
                                                                         _num(ci_d[n][1])],
-                      "std_discrepancy_gls": _num(self.std_discrepancy_gls[n]),
-                      "std_discrepancy_state": _num(self.std_discrepancy_state[n]),
-                      "ci95_discrepancy_state": None if ci_s[n] is None else [
-                          _num(ci_s[n][0]), _num(ci_s[n][1])]}
+                      "std_discrepancy_gls": _num(self.std_discrepancy_gls[n])}
                   for n in self.estimate}
         fixed = {n: float(v) for n, v in self.problem.base.to_dict().items()
                  if n not in self.estimate}
@@ -409,8 +383,6 @@ class FitResult:
                                            for k, v in self.report.information_criteria.items()}
             if self.report.discrepancy is not None:
                 doc["discrepancy"] = discrepancy_json(self.report.discrepancy)
-            if self.report.state_discrepancy is not None:
-                doc["discrepancy_state"] = state_discrepancy_json(self.report.state_discrepancy)
         doc["max_step_s"] = float(self.problem.max_step)
         if self.validation is not None:
             doc["validation"] = self.validation.to_dict()
@@ -463,13 +435,12 @@ class FitResult:
             return f"{x:.3g}" if math.isfinite(x) else "n/a"
 
         lines.append(f"{'parameter':<20}{'start':>14}{'value':>14}{'± std':>12}"
-                     f"{'± robust':>12}{'± discr.':>12}{'± state':>12}")
+                     f"{'± robust':>12}{'± discr.':>12}")
         for n in self.estimate:
             flag = "  at bound" if self.at_bound[n] else ""
             lines.append(f"{n:<20}{self.start[n]:>14.6g}{self.values[n]:>14.6g}"
                          f"{fmt(self.std[n]):>12}{fmt(self.std_robust[n]):>12}"
-                         f"{fmt(self.std_discrepancy[n]):>12}"
-                         f"{fmt(self.std_discrepancy_state[n]):>12}{flag}")
+                         f"{fmt(self.std_discrepancy[n]):>12}{flag}")
         for c in self.problem.channels:
             if c in self.rmse:
                 lines.append(f"channel {c}: rmse {self.rmse[c]:.4g}, sigma {self.sigma[c]:.4g}")
@@ -488,8 +459,6 @@ class FitResult:
                             if self.problem.settings.automatic_step else ""))
             if self.report.discrepancy is not None:
                 lines += discrepancy_lines(self.report.discrepancy)
-            if self.report.state_discrepancy is not None:
-                lines += state_discrepancy_lines(self.report.state_discrepancy)
             ic = self.report.information_criteria
             lines.append(f"information criteria (n {ic['n']}, k {ic['k']}): AIC {ic['aic']:.6g},"
                          f" BIC {ic['bic']:.6g} (comparable only between fits of the same data)")

@@ -41,7 +41,6 @@ PLACEHOLDERS = {
     "signal": lambda s: s in ("strain", "position_mm"),
     "log": lambda s: bool(s),
     "loop": lambda s: bool(s),
-    "coordinate": lambda s: s in ("temperature_C", "martensite_fraction"),
 }
 
 _MARKER = re.compile(r"<!--\s*contract:\s*(\w+)(?:\s+include\s+(\w+):(\S*)\s+as\s+(\S*))?\s*-->")

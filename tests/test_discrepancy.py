@@ -20,6 +20,7 @@ from identification.discrepancy import (
     kernel_matrix,
     spectral_density,
     state_discrepancy_covariance,
+    state_discrepancy_json,
 )
 from identification.synthetic import steps_profile, synthetic_log, write_synthetic_logs
 from sma_casadi.data import write_csv
@@ -104,7 +105,6 @@ def white_fit(tmp_path_factory):
 
 
 def test_fit_json_has_the_discrepancy_keys_finite(white_fit):
-    assert white_fit.report._state_discrepancy is None       # not computed inside fit()
     doc = white_fit.to_json()
     for entry in doc["parameters"].values():
         for key in ("std_discrepancy", "std_discrepancy_gls"):
@@ -120,22 +120,26 @@ def test_fit_json_has_the_discrepancy_keys_finite(white_fit):
         assert all(math.isfinite(c[k]) and c[k] >= 0 for k in ("s", "length_s", "sigma"))
     text = white_fit.summary()
     assert "± discr." in text and "discrepancy position_mm: s" in text
-    assert "± state" in text and "state discrepancy position_mm: s" in text
+    assert "± state" not in text and "state discrepancy" not in text
 
 
-def test_fit_json_has_the_state_discrepancy_keys_and_white_residuals_give_fisher(white_fit):
+def test_the_exploratory_state_discrepancy_is_not_in_fit_json_and_white_residuals_give_fisher(
+        white_fit):
     doc = white_fit.to_json()
+    assert "discrepancy_state" not in doc
+    assert white_fit.report._state_discrepancy is None       # neither fit() nor FIT.json asks
     for entry in doc["parameters"].values():
-        std = entry["std_discrepancy_state"]
-        assert std is not None and 0.95 < std / entry["std"] < 1.05      # no model error
-        lo, hi = entry["ci95_discrepancy_state"]
-        assert lo < entry["value"] < hi
-    disc = doc["discrepancy_state"]
-    assert disc["coordinates"] == ["temperature_C", "martensite_fraction"]
-    assert "function of the model's temperature_C and martensite_fraction" in disc["assumes"]
-    for c in disc["channels"]:
-        assert not c["significant"] and c["s"] == 0.0 and c["basis"] == 256
-        assert set(c["lengths"]) == {"temperature_C", "martensite_fraction"}
+        assert "std_discrepancy_state" not in entry and "ci95_discrepancy_state" not in entry
+    disc = white_fit.report.state_discrepancy                 # the exploratory Python API
+    assert disc.coordinates == ("temperature_C", "martensite_fraction")
+    assert "function of the model's temperature_C and martensite_fraction" in (
+        state_discrepancy_json(disc)["assumes"])
+    for c in disc.channels:
+        assert not c.significant and c.s == 0.0 and c.basis == 256
+        assert set(c.lengths) == {"temperature_C", "martensite_fraction"}
+    ratio = white_fit.report.state_discrepancy_std / np.array(
+        [white_fit.std[n] for n in white_fit.estimate])
+    assert np.all(np.abs(ratio - 1.0) < 0.05), ratio          # no model error: Fisher
 
 
 def test_a_smooth_lobe_the_model_lacks_widens_the_discrepancy_std(tmp_path):
@@ -165,12 +169,17 @@ def test_kernel_matrix_rejects_a_bad_length_or_kind():
         kernel_matrix([0.0, 1.0], 1.0, "gauss")
 
 
-def test_coverage_script_rejects_an_unknown_kernel(tmp_path):
+@pytest.mark.parametrize("option, value, message", [
+    ("--kernels", "gauss", "unknown kernel(s) gauss"),
+    ("--cases", "model_error,drift", "unknown case(s) drift"),
+    ("--state-variants", "fraction", "unknown state variant(s) fraction"),
+])
+def test_coverage_script_rejects_an_unknown_name(tmp_path, option, value, message):
     out = tmp_path / "cov.json"
     proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "coverage.py"),
-                           "--kernels", "gauss", "--out", str(out)],
+                           option, value, "--out", str(out)],
                           capture_output=True, text=True, cwd=ROOT)
-    assert proc.returncode == 2 and "unknown kernel(s) gauss" in proc.stderr
+    assert proc.returncode == 2 and message in proc.stderr
     assert not out.exists()
 
 
