@@ -22,12 +22,23 @@ channel in one block). For
 every interval the mean width relative to Fisher is reported per parameter. A control
 run with no model error (α = 0 in the truth) shows what the same intervals do when
 the model is right (its T0 is still the first, noisy, temperature sample).
+``--cases`` chooses among the model-error cases of :func:`cases` (thermal expansion
+``model_error``, ``load_shift``, ``sensor_delay``, ``convection``) and ``control``.
+``--state-variants`` adds ``ci95_discrepancy_state_<variant>``: exploratory, not in
+FIT.json, δ a reduced-rank Gaussian process in the model's temperature
+(``temperature``) or temperature and martensite fraction (``temperature_fraction``),
+one function per channel shared by the logs
+(:func:`identification.discrepancy.state_discrepancy_covariance`).
 
 Run (≈ 5 min, ≈ 15 min with ``--temperature-variant``; one BLAS thread keeps the
 dense eigendecompositions fast on a shared machine)::
 
     OMP_NUM_THREADS=1 python experiments/coverage.py --seeds 20 \
         --kernels exponential,se --temperature-variant --out out/coverage/coverage.json
+    OMP_NUM_THREADS=1 python experiments/coverage.py --seeds 20 --cases load_shift \
+        --state-variants temperature,temperature_fraction --out out/coverage/load.json
+
+(the second ≈ 4–7 min per case, load average 4–6).
 
 Goal (issue 14): ≥ 90 % of seeds covered. Measured figures: docs/identification.md,
 "Coverage under model error".
