@@ -21,12 +21,15 @@ is the per-user private temporary directory (:func:`jit_directory`); set
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import os
+import re
 import shutil
 import stat
 import subprocess
 import tempfile
+import threading
 from collections.abc import Sequence
 from importlib.resources import files
 from pathlib import Path
@@ -48,6 +51,8 @@ _JIT_DIR: str | None = None
 _PRELUDE: str | None = None
 _COMPILED: dict = {}
 _COMPILER_ID: dict = {}
+#: A diagnostic that is an error (gcc and clang: "x.c:1:2: error: ...", "cc: fatal error: ...").
+_ERROR = re.compile(r"(^|: )(fatal )?error: ")
 
 
 class CompileError(RuntimeError):
@@ -97,10 +102,11 @@ def _private(path: Path) -> bool:
 def jit_directory() -> str:
     """The directory compiled code and its cache live in (one per user and process tree).
 
-    ``<tmp>/sma_casadi_jit_<uid>``, created private (mode 0700); if it exists but is
-    not this user's private directory (someone else made it, or it is writable by
-    others), a fresh private temporary directory is used instead, so that no library
-    another user could have placed there is ever loaded.
+    ``<tmp>/sma_casadi_jit_<uid>``, created private (mode 0700); if something else
+    is in its place (someone else's directory, file or symlink, or a directory
+    others can write to), a fresh private temporary directory of this process is
+    used instead (removed at exit), so that no library another user could have
+    placed there is ever loaded.
 
     Returns
     -------
@@ -109,13 +115,24 @@ def jit_directory() -> str:
     global _JIT_DIR
     if _JIT_DIR is None:
         path = Path(tempfile.gettempdir()) / f"sma_casadi_jit_{os.getuid()}"
-        path.mkdir(mode=0o700, exist_ok=True)
-        if not _private(path):
+        try:
+            path.mkdir(mode=0o700, exist_ok=True)
+            usable = _private(path)
+        except OSError:   # a file or a dangling symlink of someone else's in its place
+            usable = False
+        if not usable:
             path = Path(tempfile.mkdtemp(prefix="sma_casadi_jit_"))
+            atexit.register(_remove_own, path, os.getpid())
         _JIT_DIR = str(path)
     return _JIT_DIR
 
 
+
+
+def _remove_own(path: Path, creator: int) -> None:
+    """Remove ``path`` at exit of the process that made it (not of a forked child)."""
+    if os.getpid() == creator:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 def _cache_enabled() -> bool:
@@ -144,8 +161,10 @@ def build_libraries(sources: Sequence[tuple[str, str]], flags: Sequence[str],
     source, the flags, the libraries and the compiler's identity; an existing one
     is reused (unless ``SMA_CASADI_JIT_CACHE=off``). Missing ones are compiled in
     parallel (as many compilers at once as there are cores), each into a file of
-    its own process and renamed into place when complete, so that concurrent
-    processes never load half a library; sources are removed after the build.
+    its own process and thread and renamed into place when complete, so that
+    concurrent builders never load half a library nor take each other's files; a
+    source given twice is built once; scratch files are removed after the build,
+    also when it fails or is interrupted.
 
     Parameters
     ----------
@@ -164,7 +183,7 @@ def build_libraries(sources: Sequence[tuple[str, str]], flags: Sequence[str],
     Raises
     ------
     CompileError
-        No C compiler, a compiler error (its first line in the message) or a compiler
+        No C compiler, a compiler error (its first error line in the message) or a compiler
         killed by a signal (an interrupt: the caller's signal handler reports it).
     """
     compiler = find_c_compiler()
@@ -178,10 +197,10 @@ def build_libraries(sources: Sequence[tuple[str, str]], flags: Sequence[str],
         key = hashlib.sha256("\0".join([source, *flags, *libraries, identity]).encode()
                              ).hexdigest()[:20]
         path = directory / f"{stem}_{key}.so"
+        if path not in paths and not (_cache_enabled() and path.is_file()):
+            pending.append((path, source))   # a source given twice is built once
         paths.append(path)
-        if not (_cache_enabled() and path.is_file()):
-            pending.append((path, source))
-    running: list = []
+    running: list = []   # (process or None, c_file, partial, path), until cleaned up
 
     def finish(entry) -> None:
         process, c_file, partial, path = entry
@@ -191,31 +210,48 @@ def build_libraries(sources: Sequence[tuple[str, str]], flags: Sequence[str],
             partial.unlink(missing_ok=True)
             if process.returncode < 0:
                 raise CompileError(f"C compiler killed by signal {-process.returncode}")
-            first = (err.strip().splitlines() or ["(no message)"])[0]
+            # the scratch source by the library's name (the scratch is gone)
+            first = _first_error(err).replace(str(c_file), f"{path.stem}.c")
             raise CompileError(f"C compilation failed: {first[:200]}")
         os.replace(partial, path)
 
     jobs = max(1, os.cpu_count() or 1)
+    # scratch names of their own per process and thread (a Dask worker's threads
+    # build in one process)
+    owner = f"{os.getpid()}_{threading.get_ident()}"
     try:
         for path, source in pending:
-            scratch = f"{path.stem}_{os.getpid()}"
+            scratch = f"{path.stem}_{owner}"
             c_file, partial = path.with_name(scratch + ".c"), path.with_name(scratch + ".so.part")
+            running.append([None, c_file, partial, path])
             c_file.write_text(source, encoding="utf-8")
-            process = subprocess.Popen([compiler, *flags, str(c_file), "-o", str(partial),
-                                        *libraries], stdout=subprocess.DEVNULL,
-                                       stderr=subprocess.PIPE, text=True)
-            running.append((process, c_file, partial, path))
+            running[-1][0] = subprocess.Popen(
+                [compiler, *flags, str(c_file), "-o", str(partial), *libraries],
+                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
             while len(running) >= jobs:
-                finish(running.pop(0))
+                finish(running[0])   # popped once done: an interrupt inside still cleans up
+                running.pop(0)
         while running:
-            finish(running.pop(0))
+            finish(running[0])
+            running.pop(0)
     finally:   # an error or an interrupt: stop the other compilers, leave no scratch files
         for process, c_file, partial, _ in running:
-            process.kill()
-            process.wait()
+            if process is not None:
+                process.kill()
+                process.wait()
             c_file.unlink(missing_ok=True)
             partial.unlink(missing_ok=True)
     return paths
+
+
+def _first_error(stderr: str) -> str:
+    """The compiler's first line that reports an error, else its first line that is not
+    context (``x.c: In function 'f':``), else its first line."""
+    lines = [line.strip() for line in stderr.strip().splitlines() if line.strip()]
+    errors = [line for line in lines
+              if _ERROR.search(line) and not line.startswith("collect2")]
+    facts = [line for line in lines if not line.endswith(":")]
+    return (errors or facts or lines or ["(no message)"])[0]
 
 
 def libm_prelude() -> str:
@@ -239,7 +275,7 @@ def libm_prelude() -> str:
                 + "\n".join(libm_gap_source(name) for name in LIBM_GAPS) + "#endif\n")
         path = Path(jit_directory()) / "sma_casadi_libm_prelude.h"
         if not path.is_file() or path.read_text(encoding="utf-8") != text:
-            scratch = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            scratch = path.with_name(f".{path.name}.{os.getpid()}_{threading.get_ident()}.tmp")
             scratch.write_text(text, encoding="utf-8")
             os.replace(scratch, path)
         _PRELUDE = str(path)

@@ -79,7 +79,7 @@ def test_a_directory_others_can_write_to_is_not_used(tmp_path):
     shared.chmod(0o777)
     used = Path(_run(tmp_path)[1])
     assert used != shared and not list(shared.iterdir())
-    assert stat.S_IMODE(used.stat().st_mode) == 0o700
+    assert not used.exists()   # the process's own directory, removed at its exit
 
 
 def test_a_compiler_error_is_one_line_and_leaves_no_scratch_files(tmp_path, monkeypatch):
@@ -89,3 +89,115 @@ def test_a_compiler_error_is_one_line_and_leaves_no_scratch_files(tmp_path, monk
     with pytest.raises(jit.CompileError, match="C compilation failed: .*error"):
         jit.build_libraries([("broken", "int f( {")], ["-O0"])
     assert not list(tmp_path.iterdir())
+
+
+def test_a_compiler_error_inside_a_function_names_the_error(tmp_path, monkeypatch):
+    from sma_casadi import compile as jit
+
+    monkeypatch.setattr(jit, "_JIT_DIR", str(tmp_path))
+    with pytest.raises(jit.CompileError) as raised:
+        jit.build_libraries([("broken", "double f(double x) { return y; }\n")], ["-O0"])
+    # gcc's first line is "x.c: In function 'f':", which says nothing (and this test's
+    # directory has "error" in its name)
+    message = str(raised.value).replace("‘", "'").replace("’", "'")
+    assert "error: 'y' undeclared" in message
+    assert "\n" not in message and str(tmp_path) not in message
+
+
+def _slow_cc(tmp_path: Path) -> Path:
+    """A C compiler that logs its source argument and takes a second before gcc runs."""
+    real = shutil.which("cc") or shutil.which("gcc")
+    cc = tmp_path / "slow-cc"
+    cc.write_text(f'#!/bin/sh\nfor a in "$@"; do case "$a" in *.c) echo "$a" >> '
+                  f'"{tmp_path}/sources.log";; esac; done\nsleep 1\nexec "{real}" "$@"\n')
+    cc.chmod(0o755)
+    return cc
+
+
+def test_threads_building_the_same_library_at_once_use_files_of_their_own(tmp_path,
+                                                                          monkeypatch):
+    import threading
+
+    from sma_casadi import compile as jit
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    monkeypatch.setattr(jit, "_JIT_DIR", str(cache))
+    monkeypatch.setenv("CC", str(_slow_cc(tmp_path)))
+    outcomes = []
+
+    def build():
+        try:
+            outcomes.append(jit.build_libraries([("same", "int f(void) { return 1; }\n")],
+                                                ["-O0"]))
+        except Exception as err:   # noqa: BLE001 - the test reports it
+            outcomes.append(err)
+
+    threads = [threading.Thread(target=build) for _ in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert all(isinstance(o, list) for o in outcomes), outcomes
+    sources = (tmp_path / "sources.log").read_text().split()
+    assert len(sources) == 2 and sources[0] != sources[1]   # both compiled, apart
+    assert [p.suffix for p in cache.iterdir()] == [".so"]
+
+
+def test_a_source_given_twice_is_built_once(tmp_path, monkeypatch):
+    from sma_casadi import compile as jit
+
+    monkeypatch.setattr(jit, "_JIT_DIR", str(tmp_path / "cache"))
+    (tmp_path / "cache").mkdir()
+    monkeypatch.setenv("CC", str(_slow_cc(tmp_path)))
+    first, second = jit.build_libraries([("twice", "int f(void) { return 2; }\n")] * 2, ["-O0"])
+    assert first == second and first.is_file()
+    assert len((tmp_path / "sources.log").read_text().split()) == 1
+
+
+def test_an_interrupt_while_waiting_on_a_compiler_stops_it_and_cleans_up(tmp_path,
+                                                                         monkeypatch):
+    from sma_casadi import compile as jit
+
+    monkeypatch.setattr(jit, "_JIT_DIR", str(tmp_path / "cache"))
+    (tmp_path / "cache").mkdir()
+    monkeypatch.setenv("CC", str(_slow_cc(tmp_path)))
+    jit._compiler_identity(jit.find_c_compiler())   # its `cc --version` before the patch
+    started = []
+    real_popen = subprocess.Popen
+
+    def popen(*args, **kwargs):
+        started.append(real_popen(*args, **kwargs))
+        return started[-1]
+
+    def interrupted(self, *args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(subprocess, "Popen", popen)
+    monkeypatch.setattr(real_popen, "communicate", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        jit.build_libraries([("a", "int a(void) { return 1; }\n"),
+                             ("b", "int b(void) { return 2; }\n")], ["-O0"])
+    assert started and all(p.returncode is not None for p in started)   # none left running
+    assert not list((tmp_path / "cache").iterdir())
+
+
+@pytest.mark.parametrize("squatter", ["file", "dangling symlink", "directory others write"])
+def test_something_else_in_the_cache_directory_s_place_is_not_used(tmp_path, monkeypatch,
+                                                                   squatter):
+    import tempfile
+
+    from sma_casadi import compile as jit
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.setattr(jit, "_JIT_DIR", None)
+    place = tmp_path / f"sma_casadi_jit_{os.getuid()}"
+    if squatter == "file":
+        place.write_text("not a directory")
+    elif squatter == "dangling symlink":
+        place.symlink_to(tmp_path / "nowhere")
+    else:
+        place.mkdir()
+        place.chmod(0o777)
+    used = Path(jit.jit_directory())
+    assert used != place and used.is_dir() and stat.S_IMODE(used.stat().st_mode) == 0o700
