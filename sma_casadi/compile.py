@@ -324,8 +324,8 @@ def compiled_many(functions: Sequence[ca.Function], flags: tuple[str, ...] = ("-
     Each Function's C (CasADi's code generator, with :func:`libm_prelude` included
     first) becomes a shared library through :func:`build_libraries` — compiled once
     per machine, loaded in every later process — and is loaded with
-    ``casadi.external``; the copies are also cached per process by the Functions'
-    serialisation.
+    ``casadi.external`` (a cached library that does not load is built again); the
+    copies are also cached per process by the Functions' serialisation.
 
     Parameters
     ----------
@@ -363,9 +363,21 @@ def compiled_many(functions: Sequence[ca.Function], flags: tuple[str, ...] = ("-
             # cache key covers it
             sources.append((f"sma_{function.name()}", prelude + generator.dump()))
         built = build_libraries(sources, flags)
-        for i, library in zip(todo, built, strict=True):
-            _COMPILED[keys[i]] = ca.external(functions[i].name(), str(library))
+        for i, source, library in zip(todo, sources, built, strict=True):
+            _COMPILED[keys[i]] = _loaded(functions[i].name(), library, source, flags)
     return [_COMPILED[key] for key in keys]
+
+
+def _loaded(name: str, library: Path, source: tuple[str, str],
+            flags: Sequence[str]) -> ca.Function:
+    """``casadi.external`` of a built library; one that does not load (damaged in the
+    cache: a crash before its data reached the disk) is built again, once."""
+    try:
+        return ca.external(name, str(library))
+    except RuntimeError:
+        library.unlink(missing_ok=True)
+        [library] = build_libraries([source], flags)
+        return ca.external(name, str(library))
 
 
 def compiled(function: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function:

@@ -201,3 +201,12 @@ def test_something_else_in_the_cache_directory_s_place_is_not_used(tmp_path, mon
         place.chmod(0o777)
     used = Path(jit.jit_directory())
     assert used != place and used.is_dir() and stat.S_IMODE(used.stat().st_mode) == 0o700
+
+
+def test_a_damaged_library_in_the_cache_is_built_again(tmp_path):
+    first = _run(tmp_path)
+    [library] = Path(first[1]).glob("sma_cache_f_*.so")
+    library.write_bytes(b"")                       # a crash left it empty
+    again = _run(tmp_path)                         # loads cache_g, builds cache_f again
+    assert again[0] == first[0] and _builds(tmp_path) == 3
+    assert library.stat().st_size > 0
