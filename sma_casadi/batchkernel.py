@@ -285,11 +285,18 @@ def plant_kernel(step: ca.Function) -> PlantKernel:
     if find_c_compiler() is None:
         raise KernelUnavailable("the vectorised batch kernel needs a C compiler (cc, gcc or "
                                 "clang); none found")
+    sizes = (step.size1_in(0), step.size1_in(3), step.size1_in(4))
     try:
         [library] = build_libraries([("sma_batch", source)], COMPILER_FLAGS, ("-lmvec", "-lm"))
+        try:
+            kernel = PlantKernel(library, "batch", *sizes)
+        except OSError:   # damaged in the cache (a crash before its data reached the disk)
+            library.unlink(missing_ok=True)
+            [library] = build_libraries([("sma_batch", source)], COMPILER_FLAGS,
+                                        ("-lmvec", "-lm"))
+            kernel = PlantKernel(library, "batch", *sizes)
     except CompileError as err:
         raise KernelUnavailable(f"building the vectorised batch kernel failed: {err}") from None
-    kernel = PlantKernel(library, "batch", step.size1_in(0), step.size1_in(3), step.size1_in(4))
     _KERNELS[key] = _BY_FUNCTION[step] = kernel
     return kernel
 

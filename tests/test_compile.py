@@ -210,3 +210,33 @@ def test_a_damaged_library_in_the_cache_is_built_again(tmp_path):
     again = _run(tmp_path)                         # loads cache_g, builds cache_f again
     assert again[0] == first[0] and _builds(tmp_path) == 3
     assert library.stat().st_size > 0
+
+
+KERNEL_SCRIPT = textwrap.dedent("""
+    from sma_casadi.batch import batch_step_function
+    from sma_casadi.batchkernel import plant_kernel
+    from sma_casadi.model import ModelSettings
+    from sma_casadi.parameters import preset
+    from sma_casadi.tuning_rules import default_controller
+    controller = default_controller("cascade", preset("paper"))
+    print(plant_kernel(batch_step_function(controller, 0.01, None, ModelSettings())).path)
+""")
+
+
+def test_a_damaged_batch_kernel_in_the_cache_is_built_again(tmp_path):
+    from sma_casadi.batchkernel import kernel_available
+
+    if not kernel_available():
+        pytest.skip("no C compiler with libmvec")
+    environment = {**os.environ, "TMPDIR": str(tmp_path),
+                   "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+
+    def run():
+        done = subprocess.run([sys.executable, "-c", KERNEL_SCRIPT], capture_output=True,
+                              text=True, env=environment, timeout=300)
+        assert done.returncode == 0, done.stderr
+        return Path(done.stdout.strip())
+
+    library = run()
+    library.write_bytes(b"")                       # a crash left it empty
+    assert run() == library and library.stat().st_size > 0
