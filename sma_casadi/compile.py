@@ -151,12 +151,30 @@ def _compiler_identity(compiler: str) -> str:
     return _COMPILER_ID[compiler]
 
 
+def _host_identity(flags: Sequence[str]) -> str:
+    """The CPU's model and feature flags when ``flags`` ask for ``-march=native`` (or
+    ``-mtune=native``), else ``""``: such code may not run on another CPU sharing the
+    cache (a network temporary directory, a cluster's workers)."""
+    if not any(flag.endswith("=native") for flag in flags):
+        return ""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as handle:
+            wanted = [line for line in handle
+                      if line.startswith(("model name", "flags", "Features", "CPU part"))]
+        return "".join(sorted(set(wanted)))
+    except OSError:
+        import platform
+
+        return f"{platform.machine()}|{platform.processor()}|{platform.node()}"
+
+
 def build_libraries(sources: Sequence[tuple[str, str]], flags: Sequence[str],
                     libraries: Sequence[str] = ("-lm",)) -> list[Path]:
     """Shared libraries of C sources, built at most once per machine (cached on disk).
 
     Each library is ``<jit_directory>/<stem>_<key>.so``, ``key`` a hash of the
-    source, the flags, the libraries and the compiler's identity; an existing one
+    source, the flags, the libraries and the compiler's identity (and the CPU's, with
+    ``-march=native``); an existing one
     is reused (unless ``SMA_CASADI_JIT_CACHE=off``). Missing ones are compiled in
     parallel (as many compilers at once as there are cores), each into a file of
     its own process and thread and renamed into place when complete, so that
@@ -188,7 +206,7 @@ def build_libraries(sources: Sequence[tuple[str, str]], flags: Sequence[str],
     if compiler is None:
         raise CompileError("no C compiler (cc, gcc or clang) found")
     directory = Path(jit_directory())
-    identity = _compiler_identity(compiler)
+    identity = _compiler_identity(compiler) + _host_identity(flags)
     flags = [*flags, "-fPIC", "-shared"]
     paths, pending = [], []
     for stem, source in sources:

@@ -109,6 +109,7 @@ def test_the_compiled_closed_loop_gives_the_interpreted_run_bit_for_bit():
     for signal in ("position", "temperature", "voltage"):
         assert np.array_equal(getattr(runs[0], signal), getattr(runs[1], signal))
 
+
 def test_a_compiler_error_inside_a_function_names_the_error(tmp_path, monkeypatch):
     from sma_casadi import compile as jit
 
@@ -258,3 +259,18 @@ def test_a_damaged_batch_kernel_in_the_cache_is_built_again(tmp_path):
     library = run()
     library.write_bytes(b"")                       # a crash left it empty
     assert run() == library and library.stat().st_size > 0
+
+
+def test_native_code_is_keyed_by_the_cpu(tmp_path, monkeypatch):
+    # -march=native code may not run on another CPU sharing the cache: its key changes
+    # with the CPU, other code's does not.
+    from sma_casadi import compile as jit
+
+    monkeypatch.setattr(jit, "_JIT_DIR", str(tmp_path))
+    source = [("keyed", "double f(double x) { return 2 * x; }\n")]
+    native = jit.build_libraries(source, ["-O1", "-march=native"])
+    plain = jit.build_libraries(source, ["-O1"])
+    monkeypatch.setattr(jit, "_host_identity", lambda flags: "another cpu" if any(
+        f.endswith("=native") for f in flags) else "")
+    assert jit.build_libraries(source, ["-O1", "-march=native"]) != native
+    assert jit.build_libraries(source, ["-O1"]) == plain
