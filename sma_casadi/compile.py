@@ -36,6 +36,13 @@ from pathlib import Path
 
 import casadi as ca
 
+try:
+    import fcntl
+    _CAN_LOCK = True
+except ImportError:   # not POSIX: no build lock
+    fcntl = None
+    _CAN_LOCK = False
+
 __all__ = ["find_c_compiler", "jit_options", "compiled", "compiled_many", "build_libraries",
            "jit_directory", "CompileError", "LIBM_GAPS", "libm_gap_source", "libm_prelude"]
 
@@ -235,8 +242,10 @@ def build_libraries(sources: Sequence[tuple[str, str]], flags: Sequence[str],
     # scratch names of their own per process and thread (a Dask worker's threads
     # build in one process)
     owner = f"{os.getpid()}_{threading.get_ident()}"
-    try:
-        for path, source in pending:
+    claims: list = []   # lock files held until the build is in place
+
+    def compile_all(items) -> None:
+        for path, source in items:
             scratch = f"{path.stem}_{owner}"
             c_file, partial = path.with_name(scratch + ".c"), path.with_name(scratch + ".so.part")
             running.append([None, c_file, partial, path])
@@ -250,6 +259,26 @@ def build_libraries(sources: Sequence[tuple[str, str]], flags: Sequence[str],
         while running:
             finish(running[0])
             running.pop(0)
+
+    try:
+        # A library another builder is compiling right now (the workers of a pool
+        # starting on an empty cache) is waited for, not compiled twice; this
+        # builder's own are compiled first.
+        mine, theirs = [], []
+        for path, source in pending:
+            claim = _claim(path, wait=False)
+            if claim is not None or not _CAN_LOCK:
+                claims.append(claim)
+                mine.append((path, source))
+            else:
+                theirs.append((path, source))
+        compile_all(mine)
+        _release(claims)   # no lock is held while waiting: no two builders wait on each other
+        for path, source in theirs:
+            claims.append(_claim(path, wait=True))
+            if not path.is_file():   # its builder failed or was stopped: build it here
+                compile_all([(path, source)])
+            _release(claims)
     finally:   # an error or an interrupt: stop the other compilers, leave no scratch files
         for process, c_file, partial, _ in running:
             if process is not None:
@@ -257,7 +286,41 @@ def build_libraries(sources: Sequence[tuple[str, str]], flags: Sequence[str],
                 process.wait()
             c_file.unlink(missing_ok=True)
             partial.unlink(missing_ok=True)
+        _release(claims)
     return paths
+
+
+def _release(claims: list) -> None:
+    """Remove and close (so unlock) the lock files of :func:`_claim`; empties ``claims``.
+
+    Removed while still held: a builder that opened the old file meanwhile gets its
+    lock at once and finds the library in place (or builds it, if this build
+    failed); at worst two builders compile the same library, which the atomic
+    rename keeps correct."""
+    for claim in claims:
+        if claim is not None:
+            Path(claim.name).unlink(missing_ok=True)
+            claim.close()
+    claims.clear()
+
+
+def _claim(path: Path, wait: bool):
+    """An exclusive lock on ``.<name>.lock`` beside ``path`` (an open file; closing it
+    releases the lock), or None when another builder holds it and ``wait`` is false,
+    or when the system has no ``flock`` (then every builder compiles; the rename
+    keeps that correct)."""
+    if not _CAN_LOCK:
+        return None
+    handle = open(path.with_name(f".{path.name}.lock"), "a")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+    except BlockingIOError:
+        handle.close()
+        return None
+    except BaseException:
+        handle.close()
+        raise
+    return handle
 
 
 def _first_error(stderr: str) -> str:

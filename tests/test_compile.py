@@ -133,8 +133,7 @@ def _slow_cc(tmp_path: Path) -> Path:
     return cc
 
 
-def test_threads_building_the_same_library_at_once_use_files_of_their_own(tmp_path,
-                                                                          monkeypatch):
+def test_threads_building_the_same_library_at_once_compile_it_once(tmp_path, monkeypatch):
     import threading
 
     from sma_casadi import compile as jit
@@ -142,6 +141,38 @@ def test_threads_building_the_same_library_at_once_use_files_of_their_own(tmp_pa
     cache = tmp_path / "cache"
     cache.mkdir()
     monkeypatch.setattr(jit, "_JIT_DIR", str(cache))
+    monkeypatch.setenv("CC", str(_slow_cc(tmp_path)))
+    outcomes = []
+
+    def build():
+        try:
+            outcomes.append(jit.build_libraries([("same", "int f(void) { return 1; }\n")],
+                                                ["-O0"]))
+        except Exception as err:   # noqa: BLE001 - the test reports it
+            outcomes.append(err)
+
+    threads = [threading.Thread(target=build) for _ in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert all(isinstance(o, list) for o in outcomes), outcomes
+    # one compiled (a Dask worker's threads share a process), the other waited for it
+    assert len((tmp_path / "sources.log").read_text().split()) == 1
+    assert outcomes[0] == outcomes[1]
+    assert [p.suffix for p in cache.iterdir()] == [".so"]
+
+
+def test_without_a_build_lock_threads_compile_into_files_of_their_own(tmp_path,
+                                                                      monkeypatch):
+    import threading
+
+    from sma_casadi import compile as jit
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    monkeypatch.setattr(jit, "_JIT_DIR", str(cache))
+    monkeypatch.setattr(jit, "_CAN_LOCK", False)
     monkeypatch.setenv("CC", str(_slow_cc(tmp_path)))
     outcomes = []
 
@@ -274,3 +305,22 @@ def test_native_code_is_keyed_by_the_cpu(tmp_path, monkeypatch):
         f.endswith("=native") for f in flags) else "")
     assert jit.build_libraries(source, ["-O1", "-march=native"]) != native
     assert jit.build_libraries(source, ["-O1"]) == plain
+
+
+def test_processes_starting_together_on_an_empty_cache_compile_each_library_once(tmp_path):
+    # the workers of a pool start at once: one compiles, the other waits and loads
+    real = shutil.which("cc") or shutil.which("gcc")
+    log = tmp_path / "cc.log"
+    cc = tmp_path / "slow-logging-cc"
+    cc.write_text(f'#!/bin/sh\ncase "$*" in *-shared*) echo build >> "{log}";; esac\n'
+                  f'sleep 1\nexec "{real}" "$@"\n')
+    cc.chmod(0o755)
+    environment = {**os.environ, "TMPDIR": str(tmp_path), "CC": str(cc),
+                   "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    runs = [subprocess.Popen([sys.executable, "-c", SCRIPT], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, env=environment)
+            for _ in range(2)]
+    outputs = [run.communicate(timeout=300) for run in runs]
+    assert all(run.returncode == 0 for run in runs), [err for _, err in outputs]
+    assert outputs[0][0].split("\n")[0] == outputs[1][0].split("\n")[0]
+    assert _builds(tmp_path) == 2   # two functions, each compiled once
