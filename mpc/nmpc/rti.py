@@ -349,7 +349,7 @@ def linearisation_functions(formulation: Formulation):
     return [(made[integrator.name()], length) for integrator, length in flows]
 
 
-def _branch_rows(nodes, sensitivities, heating, to_free):
+def _branch_rows(temperatures, rows, heating, to_free):
     """Rows (a, lba, uba) of the branch constraints on the QP step (free order).
 
     Interval k keeps the sign of its temperature change on the branch its
@@ -358,12 +358,14 @@ def _branch_rows(nodes, sensitivities, heating, to_free):
     step. Only there is a one-sided linearisation valid: on the cooling branch it
     moves the wire back up when the plan warms again, which the hysteresis (the
     heating branch flat there) does not do (docs/nmpc.md, "Slow references").
+    ``temperatures``: the N + 1 node temperatures T̄_k; ``rows``: the temperature
+    rows G_k[0, :] of the N + 1 sensitivities (δT_k = G_k[0, :] δu).
     """
     n = len(heating)
     # δT_k = G_k[0, :] δu; the slacks do not enter.
-    rows = [ca.horzcat(g[0, :], ca.MX.zeros(1, n + 1)) for g in sensitivities]
+    rows = [ca.horzcat(g, ca.MX.zeros(1, n + 1)) for g in rows]
     delta = ca.vertcat(*[rows[k + 1] - rows[k] for k in range(n)])
-    change = ca.vertcat(*[nodes[k + 1][0] - nodes[k][0] for k in range(n)])
+    change = ca.vertcat(*[temperatures[k + 1] - temperatures[k] for k in range(n)])
     heats = ca.vertcat(*heating) > 0.5
     return (ca.mtimes(delta, to_free), ca.if_else(heats, -ca.fmax(change, 0), -ca.inf),
             ca.if_else(heats, ca.inf, -ca.fmin(change, 0)))
@@ -489,28 +491,32 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
         return (ca.mtimes(place_x, ca.vertcat(*nodes)) + ca.mtimes(place_u, u)
                 + ca.mtimes(place_s, ca.fmax(temperatures - tlimit, 0)))
 
-    def simulate(u, mapped=False):
-        """The NLP vectors of inputs u (N × m, m trials at once), simulated from x_0."""
+    def simulate(u, mapped=False, start=x0, held=disturbance):
+        """The NLP vectors of inputs u (N × m, m trials at once), simulated from
+        ``start`` (x_0) with the disturbance ``held``."""
         trials = u.shape[1]
-        nodes = [ca.repmat(x0, 1, trials)]
+        nodes = [ca.repmat(start, 1, trials)]
         for k in range(n):
             stage, length = flow[k]
             stage = stage.map(trials) if mapped else stage
-            extra = [ca.repmat(d, 1, trials) for d in disturbance]
+            extra = [ca.repmat(d, 1, trials) for d in held]
             nodes.append(stage(nodes[-1], u[k, :], length, *extra))
         return nlp_vector(nodes, u)
 
-    def best_of(candidates, values, first, first_value, labels=None):
+    def best_of(candidates, values, first, first_value, labels=None, first_label=None):
         """The column of ``candidates`` with the lowest value if below ``first_value``
-        (else ``first``), and its label (0 for ``first``; None without labels)."""
-        chosen, best, label = first, first_value, ca.MX(0.0) if labels else None
+        (else ``first``), its label (``first_label``, default 0, for ``first``; None
+        without labels) and the lowest value. Continuing a search over more
+        candidates from its result is the same search over all of them."""
+        chosen, best = first, first_value
+        label = (ca.MX(0.0) if first_label is None else first_label) if labels else None
         for i in range(candidates.shape[1]):
             better = values[i] < best
             chosen = ca.if_else(better, candidates[:, i], chosen)
             if labels:
                 label = ca.if_else(better, labels[i], label)
             best = ca.fmin(best, values[i])
-        return chosen, label
+        return chosen, label, best
 
     # ---- start, simulate, linearise, condense.
     u_bar = ca.fmin(ca.fmax(warm[layout.power.tolist()], 0), 1)
@@ -535,7 +541,7 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
         start_merit = merit.map(starts.shape[1])(start_w, parameters)
         # The chosen start and its simulation (the linearisation point's node states:
         # the linearisation below need not integrate the smoothed flow again).
-        chosen, _ = best_of(ca.vertcat(starts[:, 1:], start_w[:, 1:]), start_merit[1:],
+        chosen, _, _ = best_of(ca.vertcat(starts[:, 1:], start_w[:, 1:]), start_merit[1:],
                             ca.vertcat(u_bar, start_w[:, 0]), start_merit[0])
         u_bar, w_start = chosen[:n], chosen[n:]
         simulated = [x0] + [w_start[node_rows[2 * k:2 * k + 2].tolist()]
@@ -592,47 +598,69 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
     if s.line_search:
         steps = tuple(s.step_lengths)
         lengths = ca.DM(steps).T
-        trial_u = ca.fmin(ca.fmax(ca.repmat(u_bar, 1, lengths.numel())
-                                  + ca.mtimes(du, lengths), 0), 1)
-        branch = s.branch_constraints != "off"
-        if branch:
+
+        def trials(direction):
+            """The inputs of the trial steps along ``direction`` (N × steps)."""
+            return ca.fmin(ca.fmax(ca.repmat(u_bar, 1, lengths.numel())
+                                   + ca.mtimes(direction, lengths), 0), 1)
+
+        trial_w = simulate(trials(du), mapped=True)
+        trial_merit = merit.map(len(steps))(trial_w, parameters)
+        start_merit = merit(w_bar, parameters)
+        w_new, step_length, best = best_of(trial_w, trial_merit, w_bar, start_merit, steps)
+        if s.branch_constraints != "off":
+            # The branch step only on a slow reference: one that spans at most
+            # ``branch_span`` over the horizon (docs/nmpc.md, "Slow references"); with
+            # "fallback" only where the free step keeps the start. Elsewhere its QP and
+            # trials are not evaluated (a Switch: an if_else evaluates both sides).
+            slow = ca.mmax(reference) - ca.mmin(reference) <= s.branch_span
+            if s.branch_constraints == "compete":
+                needed, first_value = slow, best
+            else:  # "fallback": the branch step only where the free one keeps the start
+                needed, first_value = ca.logic_and(ca.logic_not(step_length > 0), slow), \
+                    start_merit
+            outer = {
+                "h": hessian, "g": gradient, "a": a_in, "lba": lb_in, "uba": ub_in,
+                "lbx": box["lbx"], "ubx": box["ubx"], "lam_x0": box["lam_x0"],
+                "lam_a0": lam_a0, "z": z, "u_bar": u_bar, "x0": x0,
+                "parameters": parameters,
+                "temperatures": ca.vertcat(*[node[0] for node in nodes]),
+                "rows": ca.vertcat(*[g[0, :] for g in sensitivities]),
+                "heating": ca.vertcat(*heating), "first": w_new, "first_value": first_value,
+                "first_label": step_length, **{f"d{i}": d for i, d in enumerate(disturbance)}}
+            inner = {key: ca.MX.sym(key, value.sparsity()) for key, value in outer.items()}
+            held = [inner[f"d{i}"] for i in range(len(disturbance))]
+            rows = [inner["rows"][k, :] for k in range(n + 1)]
+            temperatures = [inner["temperatures"][k] for k in range(n + 1)]
             # The same QP with each interval kept on the branch its Jacobians were
-            # taken on (valid there), its steps simulated with the free ones; used
-            # only if that QP solved.
-            a_b, lb_b, ub_b = _branch_rows(nodes, sensitivities, heating, to_free)
-            a_b, lb_b, ub_b = (ca.vertcat(a_in, a_b), ca.vertcat(lb_in, lb_b),
-                               ca.vertcat(ub_in, ub_b))
-            result_b = qp_branch(h=hessian, g=gradient, a=a_b, lba=lb_b, uba=ub_b,
-                                 lam_a0=ca.vertcat(lam_a0, ca.DM.zeros(n)), **box)
-            solved_b = _qp_residual(hessian, gradient, a_b, lb_b, ub_b, result_b["x"],
+            # taken on (valid there), its steps simulated; used only if that QP solved.
+            a_b, lb_b, ub_b = _branch_rows(temperatures, rows,
+                                           [inner["heating"][k] for k in range(n)], to_free)
+            a_b, lb_b, ub_b = (ca.vertcat(inner["a"], a_b), ca.vertcat(inner["lba"], lb_b),
+                               ca.vertcat(inner["uba"], ub_b))
+            result_b = qp_branch(h=inner["h"], g=inner["g"], a=a_b, lba=lb_b, uba=ub_b,
+                                 lam_a0=ca.vertcat(inner["lam_a0"], ca.DM.zeros(n)),
+                                 lbx=inner["lbx"], ubx=inner["ubx"], x0=box["x0"],
+                                 lam_x0=inner["lam_x0"])
+            solved_b = _qp_residual(inner["h"], inner["g"], a_b, lb_b, ub_b, result_b["x"],
                                     result_b["lam_x"], result_b["lam_a"]) \
                 <= QP_RESIDUAL_TOLERANCE
-            du_b = ca.mtimes(place_u.T, ca.mtimes(z, result_b["x"]))
-            trial_u = ca.horzcat(trial_u, ca.fmin(ca.fmax(
-                ca.repmat(u_bar, 1, lengths.numel()) + ca.mtimes(du_b, lengths), 0), 1))
-        trial_w = simulate(trial_u, mapped=True)
-        trial_merit = merit.map(trial_u.shape[1])(trial_w, parameters)
-        start_merit = merit(w_bar, parameters)
-        if not branch:
-            w_new, step_length = best_of(trial_w, trial_merit, w_bar, start_merit, steps)
-        else:
-            m = len(steps)
-            # The branch step only on a slow reference: one that spans at most
-            # ``branch_span`` over the horizon (docs/nmpc.md, "Slow references").
-            slow = ca.mmax(reference) - ca.mmin(reference) <= s.branch_span
-            branch_merit = ca.if_else(ca.logic_and(solved_b, slow), trial_merit[:, m:],
-                                      ca.DM.inf(1, m))
-            if s.branch_constraints == "compete":
-                w_new, step_length = best_of(trial_w, ca.horzcat(trial_merit[:, :m],
-                                                                 branch_merit),
-                                             w_bar, start_merit, steps + steps)
-            else:  # "fallback": the branch step only where the free one keeps the start
-                w_free, free_step = best_of(trial_w[:, :m], trial_merit[:, :m], w_bar,
-                                            start_merit, steps)
-                w_branch, branch_step = best_of(trial_w[:, m:], branch_merit, w_bar,
-                                                start_merit, steps)
-                w_new = ca.if_else(free_step > 0, w_free, w_branch)
-                step_length = ca.if_else(free_step > 0, free_step, branch_step)
+            du_b = ca.mtimes(place_u.T, ca.mtimes(inner["z"], result_b["x"]))
+            u_b = ca.fmin(ca.fmax(ca.repmat(inner["u_bar"], 1, lengths.numel())
+                                  + ca.mtimes(du_b, lengths), 0), 1)
+            trial_b = simulate(u_b, mapped=True, start=inner["x0"], held=held)
+            merit_b = ca.if_else(solved_b, merit.map(len(steps))(trial_b, inner["parameters"]),
+                                 ca.DM.inf(1, len(steps)))
+            w_b, step_b, _ = best_of(trial_b, merit_b, inner["first"], inner["first_value"],
+                                     steps, inner["first_label"])
+            names = list(inner)
+            branch_case = ca.Function("rti_branch_step", list(inner.values()), [w_b, step_b],
+                                      names, ["w", "step_length"])
+            keep_case = ca.Function("rti_branch_skipped", list(inner.values()),
+                                    [inner["first"], inner["first_label"]], names,
+                                    ["w", "step_length"])
+            w_new, step_length = ca.Function.if_else("rti_branch", branch_case, keep_case)(
+                needed, *outer.values())
     else:
         w_new = simulate(ca.fmin(ca.fmax(u_bar + du, 0), 1))
         step_length = ca.MX(1.0)
