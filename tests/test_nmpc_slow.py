@@ -66,3 +66,38 @@ def test_codegen_refuses_the_branch_constrained_step():
                 NMPCSettings(branch_constraints="fallback", compile_stages=False))
     with pytest.raises(CodegenError, match="branch"):
         nmpc_spec(nmpc)
+
+
+def test_the_step_reports_the_residual_and_multipliers_of_the_applied_qp():
+    # With branch_constraints on, a sample whose branch step was applied reports the
+    # branch QP's residual and multipliers (it reported the free QP's); elsewhere the
+    # step is the free one's, bit for bit (the free problem: the same QP, no branch step).
+    from mpc.codegen import record_nmpc_run
+    from mpc.nmpc.rti import QP_RESIDUAL_TOLERANCE
+
+    controller = NMPCController(PARAMS, LIMITS, NMPCSettings(branch_constraints="fallback"))
+    free = NMPC(PARAMS, LIMITS, NMPCSettings())
+    # 0.05 Hz on ``paper``: the branch step is applied at 24 of the first 500 samples
+    replay = record_nmpc_run(controller, PARAMS, Sine(0.05), 5.0)
+    problem = controller.problem
+    n_w, n_duals = problem.n_w, problem.n_w + problem.n_g
+    controller.reset(replay.samples[0])
+    applied = 0
+    for sample, preview in zip(replay.samples, replay.previews, strict=True):
+        warm = controller.warm.copy()
+        state = problem.model_state(sample["temperature_C"], sample["position_mm"])
+        node = problem.node_reference(preview)
+        _, _, solution, residual, length = problem.rti.evaluate(state, node, warm)
+        _, _, free_solution, free_residual, free_length = free.rti.evaluate(state, node, warm)
+        if free_length > 0 or length == 0:  # the free step (or the start) was applied
+            assert residual == free_residual
+            assert np.array_equal(solution, free_solution)
+        else:  # the branch step: a solved QP, not the free one's (its residual or its
+            # multipliers, equal where the branch rows are inactive, may agree)
+            applied += 1
+            assert residual <= QP_RESIDUAL_TOLERANCE
+            duals = slice(n_w, n_w + n_duals)
+            assert (residual != free_residual
+                    or not np.array_equal(solution[duals], free_solution[duals]))
+        controller.step(0.0, sample, preview)
+    assert applied > 10

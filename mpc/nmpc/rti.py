@@ -87,8 +87,10 @@ class RTISolver:
         offset-free NMPC (``settings.offset_free``); ``solution`` is the unshifted
         ``[w, λ_x, λ_g, u_0]`` (for plans and the fallback); ``qp_residual`` the
         relative KKT residual of the QP solution (NaN or large: failed, compare with
-        :data:`QP_RESIDUAL_TOLERANCE`); ``step_length`` the accepted step (0: the
-        start was kept); ``warm_next`` the accepted solution shifted by one sample.
+        :data:`QP_RESIDUAL_TOLERANCE`); the multipliers and the residual are those of
+        the applied QP (the branch-constrained one's where its step was taken);
+        ``step_length`` the accepted step (0: the start was kept); ``warm_next`` the
+        accepted solution shifted by one sample.
     direction : casadi.Function
         ``rti_direction(state, reference, warm) -> (w_bar, dw)``: the linearisation
         point (a simulation of the chosen start) and the full QP step in w.
@@ -371,6 +373,17 @@ def _branch_rows(temperatures, rows, heating, to_free):
             ca.if_else(heats, ca.inf, -ca.fmin(change, 0)))
 
 
+def _switch(name, condition, when_true, when_false):
+    """``when_true`` where ``condition`` is nonzero, else ``when_false`` (lists of MX of
+    the same shapes), as a Switch: only the chosen values are read, and they are
+    passed through unchanged (``if_else`` adds the two sides, turning −0 into +0)."""
+    inputs = [ca.MX.sym(f"{name}_{i}", x.sparsity()) for i, x in enumerate(when_true)]
+    others = [ca.MX.sym(f"{name}_{i}_else", x.sparsity()) for i, x in enumerate(when_false)]
+    pick_true = ca.Function(f"{name}_true", inputs + others, inputs)
+    pick_false = ca.Function(f"{name}_false", inputs + others, others)
+    return ca.Function.if_else(name, pick_true, pick_false)(condition, *when_true, *when_false)
+
+
 def _qp_residual(hessian, gradient, a, lba, uba, d, lam_x, lam_a):
     """Relative KKT residual of a QP solution (stationarity + violation)."""
     stationarity = ca.mmax(ca.fabs(ca.mtimes(hessian, d) + gradient
@@ -627,7 +640,9 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
                 "temperatures": ca.vertcat(*[node[0] for node in nodes]),
                 "rows": ca.vertcat(*[g[0, :] for g in sensitivities]),
                 "heating": ca.vertcat(*heating), "first": w_new, "first_value": first_value,
-                "first_label": step_length, **{f"d{i}": d for i, d in enumerate(disturbance)}}
+                "first_label": step_length, "free_residual": qp_residual,
+                "free_lam_x": lam_free, "free_lam_a": lam_in,
+                **{f"d{i}": d for i, d in enumerate(disturbance)}}
             inner = {key: ca.MX.sym(key, value.sparsity()) for key, value in outer.items()}
             held = [inner[f"d{i}"] for i in range(len(disturbance))]
             rows = [inner["rows"][k, :] for k in range(n + 1)]
@@ -642,9 +657,9 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
                                  lam_a0=ca.vertcat(inner["lam_a0"], ca.DM.zeros(n)),
                                  lbx=inner["lbx"], ubx=inner["ubx"], x0=box["x0"],
                                  lam_x0=inner["lam_x0"])
-            solved_b = _qp_residual(inner["h"], inner["g"], a_b, lb_b, ub_b, result_b["x"],
-                                    result_b["lam_x"], result_b["lam_a"]) \
-                <= QP_RESIDUAL_TOLERANCE
+            residual_b = _qp_residual(inner["h"], inner["g"], a_b, lb_b, ub_b, result_b["x"],
+                                      result_b["lam_x"], result_b["lam_a"])
+            solved_b = residual_b <= QP_RESIDUAL_TOLERANCE
             du_b = ca.mtimes(place_u.T, ca.mtimes(inner["z"], result_b["x"]))
             u_b = ca.fmin(ca.fmax(ca.repmat(inner["u_bar"], 1, lengths.numel())
                                   + ca.mtimes(du_b, lengths), 0), 1)
@@ -653,14 +668,24 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
                                  ca.DM.inf(1, len(steps)))
             w_b, step_b, _ = best_of(trial_b, merit_b, inner["first"], inner["first_value"],
                                      steps, inner["first_label"])
+            # 1 where a branch step won (the same comparisons): then the step reports
+            # that QP's residual and multipliers (the branch rows' own dropped), else
+            # the free QP's, passed through unchanged.
+            _, applied, _ = best_of(trial_b, merit_b, inner["first"], inner["first_value"],
+                                    (1.0,) * len(steps), ca.MX(0.0))
+            free_report = [inner["free_residual"], inner["free_lam_x"], inner["free_lam_a"]]
+            report = _switch("rti_branch_report", applied, [
+                residual_b, result_b["lam_x"], result_b["lam_a"][:inequality.size]],
+                free_report)
+            outputs = ["w", "step_length", "qp_residual", "lam_x", "lam_a"]
             names = list(inner)
-            branch_case = ca.Function("rti_branch_step", list(inner.values()), [w_b, step_b],
-                                      names, ["w", "step_length"])
+            branch_case = ca.Function("rti_branch_step", list(inner.values()),
+                                      [w_b, step_b, *report], names, outputs)
             keep_case = ca.Function("rti_branch_skipped", list(inner.values()),
-                                    [inner["first"], inner["first_label"]], names,
-                                    ["w", "step_length"])
-            w_new, step_length = ca.Function.if_else("rti_branch", branch_case, keep_case)(
-                needed, *outer.values())
+                                    [inner["first"], inner["first_label"], *free_report],
+                                    names, outputs)
+            w_new, step_length, qp_residual, lam_free, lam_in = ca.Function.if_else(
+                "rti_branch", branch_case, keep_case)(needed, *outer.values())
     else:
         w_new = simulate(ca.fmin(ca.fmax(u_bar + du, 0), 1))
         step_length = ca.MX(1.0)
