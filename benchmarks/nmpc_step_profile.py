@@ -3,9 +3,9 @@
     python benchmarks/nmpc_step_profile.py --out out/nmpc_step_profile.json
     python benchmarks/nmpc_step_profile.py --baseline OLD --out out/nmpc_step_profile.json
 
-**Breakdown.** The default NMPC (``paper``, RTI, daqp, compiled stages) is run in a
-closed loop (``--freq``, ``--duration``) and its samples replayed; per sample, in
-turn (so that every piece sees the same machine load):
+**Breakdown.** The default NMPC (``--preset``, default ``paper``; RTI, daqp, compiled
+stages) is run in a closed loop (``--freq``, ``--duration``) and its samples
+replayed; per sample, in turn (so that every piece sees the same machine load):
 
 - ``controller_step``: ``NMPCController.step`` (what ``sma-casadi bench`` times);
 - ``node_reference``: ``NMPC.node_reference`` of the preview;
@@ -74,7 +74,7 @@ def _bound(function, inputs):
     return call, arrays, outputs
 
 
-def breakdown(freq: float, duration: float, passes: int) -> dict:
+def breakdown(freq: float, duration: float, passes: int, preset_name: str = "paper") -> dict:
     """The per-sample timings of the module docstring [ms] and the call counts."""
     import casadi as ca
 
@@ -86,7 +86,7 @@ def breakdown(freq: float, duration: float, passes: int) -> dict:
     from sma_casadi.parameters import preset
     from sma_casadi.reference import Sine
 
-    params = preset("paper")
+    params = preset(preset_name)
     limits = ControllerLimits.for_parameters(params)
     settings = NMPCSettings()
     controller = NMPCController(params, limits, settings)
@@ -179,7 +179,7 @@ def breakdown(freq: float, duration: float, passes: int) -> dict:
         "compiled_stage_functions_ms": compiled_ms,
         "mx_glue_ms": med["step_buffer"] - med["qp"] - compiled_ms,
     }
-    return {"freq_hz": freq, "duration_s": duration, "passes": passes,
+    return {"preset": preset_name, "freq_hz": freq, "duration_s": duration, "passes": passes,
             "samples": len(replay.samples), "fallbacks": replay.failures,
             "stage_calls": calls, "ms": stats, "median_split_ms": derived}
 
@@ -215,6 +215,7 @@ def main(argv=None) -> int:
     from sma_casadi.data import atomic_write_text
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="paper", help="the wire (default: paper)")
     parser.add_argument("--freq", type=float, default=1.0)
     parser.add_argument("--duration", type=float, default=5.0)
     parser.add_argument("--passes", type=int, default=3)
@@ -223,7 +224,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="out/nmpc_step_profile.json")
     args = parser.parse_args(argv)
     record = {"machine": machine_info(), "loadavg_start": _load(),
-              "breakdown": breakdown(args.freq, args.duration, args.passes)}
+              "breakdown": breakdown(args.freq, args.duration, args.passes, args.preset)}
     for key, value in record["breakdown"]["median_split_ms"].items():
         print(f"{key}: {value:.3f}")
     for key, value in record["breakdown"]["ms"].items():
