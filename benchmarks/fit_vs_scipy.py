@@ -50,11 +50,22 @@ TRUTH = Parameters().replace(h0=50.0, h2=0.0035, mu_plus=75.0, sigma_plus=4.0, m
 START = Parameters()  # the paper preset
 ESTIMATE = ["h0", "h2", "mu_plus", "sigma_plus", "mu_minus", "sigma_minus"]
 SIGMA = {"temperature_C": 0.3, "position_mm": 0.02}
+MU_PLUS, SIGMA_PLUS, STROKE = (Parameters.names().index(n)
+                               for n in ("mu_plus", "sigma_plus", "stroke"))
 
 
 def make_rhs(theta, time, voltage, smoothing=0.01):
-    """The model's right-hand side in plain Python (what a scipy user writes)."""
-    (rho, c, vol, area, t_e, h0, h1, h2, r_m, r_a, mp, sp, mm, sm, stroke) = theta
+    """The model's right-hand side in plain Python (what a scipy user writes).
+
+    The paper's model: the real-wire terms (thermal expansion, the bias load's
+    Clausius–Clapeyron shift) are zero in the truth and in the fit, and left out."""
+    p = dict(zip(Parameters.names(), theta, strict=True))
+    rho, c, vol, area, t_e = (p[n] for n in ("density", "specific_heat", "volume",
+                                             "surface_area", "ambient_temperature"))
+    h0, h1, h2, r_m, r_a = (p[n] for n in ("h0", "h1", "h2", "rho_martensite",
+                                           "rho_austenite"))
+    mp, sp, mm, sm, stroke = (p[n] for n in ("mu_plus", "sigma_plus", "mu_minus",
+                                             "sigma_minus", "stroke"))
     l_m = area * area / (4 * math.pi * vol)
     dt = time[1] - time[0]
     n = len(time)
@@ -135,14 +146,14 @@ def scipy_fit(logs, problem, method="rk45"):
         out = []
         for log in logs:
             t0 = float(log.channels["temperature_C"][0])
-            hp = 0.5 * (1 + math.erf((t0 - theta[10]) / (theta[11] * math.sqrt(2))))
+            hp = 0.5 * (1 + math.erf((t0 - theta[MU_PLUS]) / (theta[SIGMA_PLUS] * math.sqrt(2))))
             rhs = make_rhs(theta, log.time, log.voltage)
             y = simulate(rhs, log, [t0, 1 - hp])
             n_sim[0] += 1
             if y is None:
                 return np.full(sum(2 * len(lg.time) for lg in logs), 1e6)
             temp, xi = y
-            pos = 1e3 * theta[14] * (1 - xi)
+            pos = 1e3 * theta[STROKE] * (1 - xi)
             out += [(temp - log.channels["temperature_C"]) / SIGMA["temperature_C"],
                     (pos - log.channels["position_mm"]) / SIGMA["position_mm"]]
         return np.concatenate(out)

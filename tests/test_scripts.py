@@ -64,3 +64,26 @@ def test_parse_overrides_builds_the_aliases():
     got = parse_overrides(["max_substeps=8", "switch_smoothing=0.05", 'solver="rti"'])
     assert got["transcription"].max_substeps == 8
     assert got["model"].switch_smoothing == 0.05 and got["solver"] == "rti"
+
+
+def test_the_scipy_baseline_of_fit_vs_scipy_simulates_the_project_s_model():
+    # the baseline is written by hand; at the truth its simulation must leave the
+    # synthetic logs' noise (normalised RMS ≈ 1), or the benchmark compares two models
+    # (it had broken silently when the parameter vector grew)
+    import math
+
+    import numpy as np
+
+    pytest.importorskip("scipy")
+    module = _load(ROOT / "benchmarks" / "fit_vs_scipy.py")
+    log = module._logs(300)[0]
+    theta = np.asarray(module.TRUTH.to_vector(), dtype=float)
+    t0 = float(log.channels["temperature_C"][0])
+    xi0 = 1 - 0.5 * (1 + math.erf((t0 - module.TRUTH.mu_plus)
+                                 / (module.TRUTH.sigma_plus * np.sqrt(2))))
+    temperature, xi = module.simulate_rk45(module.make_rhs(theta, log.time, log.voltage),
+                                           log, [t0, xi0])
+    for model, channel in ((temperature, "temperature_C"),
+                           (1e3 * module.TRUTH.stroke * (1 - xi), "position_mm")):
+        rms = np.sqrt(np.mean(((model - log.channels[channel]) / module.SIGMA[channel]) ** 2))
+        assert 0.7 < rms < 1.5, (channel, rms)
