@@ -28,7 +28,7 @@ the model is right (its T0 is still the first, noisy, temperature sample).
 FIT.json, δ a reduced-rank Gaussian process in the model's temperature
 (``temperature``) or temperature and martensite fraction (``temperature_fraction``),
 one function per channel shared by the logs
-(:func:`identification.discrepancy.state_discrepancy_covariance`).
+(:func:`identification.state_discrepancy.state_discrepancy_covariance`).
 
 Run (≈ 5 min, ≈ 15 min with ``--temperature-variant``; one BLAS thread keeps the
 dense eigendecompositions fast on a shared machine)::

@@ -33,12 +33,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .diagnostics import SeriesDiagnostic, block_sandwich_covariance, residual_diagnostics
-from .discrepancy import (
-    DiscrepancyResult,
-    DiscrepancySettings,
+from .discrepancy import DiscrepancyResult, DiscrepancySettings, discrepancy_covariance
+from .state_discrepancy import (
     StateDiscrepancyResult,
     StateDiscrepancySettings,
-    discrepancy_covariance,
     state_discrepancy_covariance,
 )
 
@@ -296,7 +294,7 @@ def state_discrepancy_report(problem, u, sigma: dict, jacobian, r=None,
 
     The coordinates are the fitted model's own states at each measured sample
     (:meth:`FitProblem.outputs`, one simulation per log), pooled over the logs; see
-    :func:`~identification.discrepancy.state_discrepancy_covariance`.
+    :func:`~identification.state_discrepancy.state_discrepancy_covariance`.
 
     Parameters
     ----------

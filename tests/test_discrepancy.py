@@ -14,10 +14,12 @@ from identification import fit
 from identification.discrepancy import (
     KERNELS,
     DiscrepancySettings,
-    StateDiscrepancySettings,
     discrepancy_covariance,
-    hilbert_basis,
     kernel_matrix,
+)
+from identification.state_discrepancy import (
+    StateDiscrepancySettings,
+    hilbert_basis,
     spectral_density,
     state_discrepancy_covariance,
     state_discrepancy_json,
