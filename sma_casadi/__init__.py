@@ -9,22 +9,34 @@ self-sensing (:mod:`sma_casadi.estimation`) and the CSV data contract
 (:mod:`sma_casadi.data`).
 """
 
-from .data import DataError, ExperimentLog, read_log, write_csv
-from .model import ModelSettings, SMAModel
-from .parameters import (
-    PRESETS,
-    ParameterError,
-    Parameters,
-    load_parameters,
-    preset,
-    resolve_parameters,
-    save_parameters,
-)
-from .simulator import SimulationResult, simulate
+from importlib import import_module
 
 #: The package version, its one source (pyproject.toml reads it).
 __version__ = "0.1.0"
 
-__all__ = ["DataError", "ExperimentLog", "read_log", "write_csv", "ModelSettings", "SMAModel",
-           "PRESETS", "ParameterError", "Parameters", "load_parameters", "preset",
-           "resolve_parameters", "save_parameters", "SimulationResult", "simulate"]
+#: Public name -> the module that defines it. Imported on first use (PEP 562), so that
+#: ``import sma_casadi.cli`` loads no numpy before the command line has set its
+#: BLAS thread count (:mod:`sma_casadi.cli`).
+_EXPORTS = {
+    "DataError": "data", "ExperimentLog": "data", "read_log": "data", "write_csv": "data",
+    "ModelSettings": "model", "SMAModel": "model",
+    "PRESETS": "parameters", "ParameterError": "parameters", "Parameters": "parameters",
+    "load_parameters": "parameters", "preset": "parameters",
+    "resolve_parameters": "parameters", "save_parameters": "parameters",
+    "SimulationResult": "simulator", "simulate": "simulator",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'sma_casadi' has no attribute {name!r}")
+    value = getattr(import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted([*globals(), *_EXPORTS])

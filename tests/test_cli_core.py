@@ -224,3 +224,22 @@ def test_bench_records_the_worker_count(tmp_path, capsys):
     assert json.loads(out.read_text())["settings"]["workers"] == 1
     assert "1 worker(s)" in stdout and "alone on its core" in stdout
     assert not (tmp_path / "B.json.jsonl").exists()
+
+
+def test_the_command_line_runs_blas_on_one_thread_unless_told_otherwise():
+    # set before numpy loads (BLAS reads it once): the package's names load lazily
+    import os
+
+    code = ("import os, sys; import sma_casadi.cli; import numpy; "
+            "print(os.environ['OPENBLAS_NUM_THREADS'], os.environ['OMP_NUM_THREADS'])")
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS")}
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert run.stdout.split() == ["1", "1"], run.stderr
+    told = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env={**env, "OPENBLAS_NUM_THREADS": "2"})
+    assert told.stdout.split()[0] == "2", told.stderr
+    lazy = subprocess.run([sys.executable, "-c", "import sys, sma_casadi; "
+                           "print('numpy' in sys.modules, sma_casadi.preset('paper').h0 > 0)"],
+                          capture_output=True, text=True, env=env)
+    assert lazy.stdout.split() == ["False", "True"], lazy.stderr

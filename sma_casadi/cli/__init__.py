@@ -20,9 +20,16 @@ import os
 import sys
 import warnings
 
-from ..errors import InputError
-from . import signals
-from .options import Parser, add_parameter_options, parameters_from_args
+# BLAS on one thread unless the user says otherwise: the commands' matrices are small,
+# and BLAS threads fight the fit's own threads and every other job of a shared machine
+# (a rig fit under load 3.5: 21-27 s with OpenBLAS's threads, 8-10 s with one). Set
+# before numpy is first imported (the package's names load lazily for this).
+for _variable in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
+
+from ..errors import InputError  # noqa: E402
+from . import signals  # noqa: E402
+from .options import Parser, add_parameter_options, parameters_from_args  # noqa: E402
 
 __all__ = ["main", "console_main", "build_parser", "COMMANDS", "add_parameter_options",
            "parameters_from_args"]
