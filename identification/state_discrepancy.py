@@ -60,7 +60,7 @@ class StateDiscrepancySettings:
     lengths : int
         Points per coordinate of the log grid of lengths (in units of the half-range,
         from the shortest the basis resolves, 3.42 L / m, to 4, twice the range):
-        ``lengths``^d candidates. Beyond ≈ L/4 the basis is no longer a close
+        ``lengths ** d`` candidates. Beyond ≈ L/4 the basis is no longer a close
         approximation of the kernel (it is pinned to 0 at ±L) but stays a valid
         covariance.
     restricted, sweeps, test_level
