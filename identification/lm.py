@@ -98,7 +98,7 @@ def levenberg_marquardt(fun: Callable, u0, lower, upper, *, fixed=None, max_iter
                             "(unstable integration or invalid parameters)", r, jac)
     cost = 0.5 * float(r @ r)
     lam, nu = 1e-3, 2.0
-    iteration = 0
+    iteration = accepted = 0
     status, message = "max_iterations", f"stopped after {max_iterations} iterations"
     while iteration < max_iterations:
         grad = jac.T @ r
@@ -140,6 +140,7 @@ def levenberg_marquardt(fun: Callable, u0, lower, upper, *, fixed=None, max_iter
                 nu *= 2
                 continue
             u, r, jac, cost = trial, r_acc, jac_acc, 0.5 * float(r_acc @ r_acc)
+            accepted += 1
             lam = nielsen_damping(lam, rho)
             nu = 2.0
             if report is not None:
@@ -153,4 +154,7 @@ def levenberg_marquardt(fun: Callable, u0, lower, upper, *, fixed=None, max_iter
             if lam > 1e16:
                 status, message = "converged", "no further decrease possible (λ saturated)"
                 break
+    if status == "converged" and not accepted:
+        # stopped without a single accepted step: say so, not only the test that fired
+        message = f"{message} at the start (no step accepted)"
     return SolverResult(u, cost, iteration, status, message, r, jac)

@@ -426,10 +426,18 @@ class FitResult:
         if self.starts["n"] > 1:
             lines.append(f"{self.starts['reached_best']} of {self.starts['n']} starts reached "
                          "the best cost")
+            costs = [run["cost"] for run in self.starts["runs"]
+                     if run["cost"] is not None and math.isfinite(run["cost"])]
+            best = min(costs) if costs else math.nan
             for run in self.starts["runs"]:
                 cost = "n/a" if run["cost"] is None else f"{run['cost']:.6g}"
+                # a start that ended far above the best start is a local minimum or
+                # stalled, whatever its stopping test says
+                far = run["cost"] is not None and best > 0 and run["cost"] > 10.0 * best
                 lines.append(f"  start {run['start']}: cost {cost}, {run['iterations']} "
-                             f"iterations, {run['status']} ({run['message']})")
+                             f"iterations, {run['status']} ({run['message']})"
+                             + (f" — {run['cost'] / best:.3g}× the best: a local minimum, or "
+                                "the model insensitive there" if far else ""))
 
         def fmt(x):
             return f"{x:.3g}" if math.isfinite(x) else "n/a"

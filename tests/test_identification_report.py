@@ -263,3 +263,32 @@ def test_cli_validate_offsets_and_initial_temperature(logs, tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert doc["validation"]["staircase"]["position_mm"]["offset_source"] == "fit"
     assert "least-squares" in capsys.readouterr().out
+
+
+def test_a_start_that_never_moved_says_so():
+    # the user saw "converged (step below tolerance)" for a start stuck at a cost 1e4×
+    # the best: a stop without any accepted step names it
+    from identification.lm import levenberg_marquardt
+
+    def flat(u, jacobian):   # constant residual: no step can lower the cost
+        r = np.array([5.0, 5.0])
+        return (r, np.zeros((2, 1))) if jacobian else r
+
+    stuck = levenberg_marquardt(flat, [0.0], [-10.0], [10.0])
+    assert stuck.status == "converged" and "at the start (no step accepted)" in stuck.message
+
+    def bowl(u, jacobian):
+        r = np.array([u[0] - 3.0])
+        return (r, np.ones((1, 1))) if jacobian else r
+
+    moved = levenberg_marquardt(bowl, [0.0], [-10.0], [10.0])
+    assert abs(moved.u[0] - 3.0) < 1e-6 and "at the start" not in moved.message
+
+
+def test_the_summary_marks_starts_that_ended_far_above_the_best(tmp_path):
+    logs = [read_log(p) for p in write_synthetic_logs(TRUTH, tmp_path, kinds=("steps",),
+                                                      duration=6.0, seed=3)]
+    result = fit(logs, ESTIMATE, base=START, settings=FitSettings(starts=2))
+    result.starts["runs"][1]["cost"] = 50.0 * result.starts["runs"][0]["cost"]
+    lines = [line for line in result.summary().splitlines() if line.startswith("  start")]
+    assert "× the best" not in lines[0] and "50× the best" in lines[1]
