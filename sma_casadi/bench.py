@@ -136,6 +136,12 @@ class BenchResult:
         (``{"plugin": spec}`` or ``{"parameters": {...}}``); BENCH.json ``settings.plant``.
     monte_carlo : dict or None
         BENCH.json's ``monte_carlo`` section (:func:`run_monte_carlo`).
+    model : dict or None
+        The controllers' model, ``{"parameters": {...}}`` (and ``"parameters_file"``
+        when it came from one); BENCH.json ``settings.model``.
+    gains : dict or None
+        The gains given per controller kind (``{"cascade": {...}}``; a controller
+        without an entry used the SIMC rule on the model); BENCH.json ``settings.gains``.
     """
 
     settings: BenchSettings
@@ -144,6 +150,8 @@ class BenchResult:
     workers: int = 1
     plant: dict | None = None
     monte_carlo: dict | None = None
+    model: dict | None = None
+    gains: dict | None = None
 
     to_dataframe = bench_rows_frame
 
@@ -156,6 +164,10 @@ class BenchResult:
         settings["workers"] = int(self.workers)
         if self.plant is not None:
             settings["plant"] = self.plant
+        if self.model is not None:
+            settings["model"] = self.model
+        if self.gains is not None:
+            settings["gains"] = self.gains
         record = {"settings": settings, "machine": machine_info(),
                   "rows": [r.to_dict() for r in self.rows]}
         if self.monte_carlo is not None:
@@ -518,7 +530,26 @@ def run_benchmark(settings: BenchSettings, plant_params: Parameters,
                      f"{row.rmse_mm:7.3f} mm  max T {row.max_temperature_C:6.1f} °C  "
                      f"step {_number(t['median'], '.3f')} ms")
     return BenchResult(settings=settings, rows=rows, runs=runs,
-                       workers=executor_workers(executor, workers), plant=plant_label)
+                       workers=executor_workers(executor, workers), plant=plant_label,
+                       model={"parameters": model_params.to_dict()},
+                       gains=gains_record(gains))
+
+
+def gains_record(gains: dict | None) -> dict:
+    """BENCH.json's ``settings.gains``: the gains given, per controller kind, as numbers.
+
+    Parameters
+    ----------
+    gains : dict or None
+        ``{kind: PIDGains or CascadeGains}`` as :func:`run_benchmark` takes them.
+
+    Returns
+    -------
+    dict
+        ``{kind: gains}`` in GAINS.json's ``gains`` form; empty when none were given
+        (every controller used the SIMC rule on the model).
+    """
+    return {kind: value.to_dict() for kind, value in (gains or {}).items()}
 
 
 def run_monte_carlo(settings: BenchSettings, params: Parameters, spreads, n: int,

@@ -243,3 +243,24 @@ def test_the_command_line_runs_blas_on_one_thread_unless_told_otherwise():
                            "print('numpy' in sys.modules, sma_casadi.preset('paper').h0 > 0)"],
                           capture_output=True, text=True, env=env)
     assert lazy.stdout.split() == ["False", "True"], lazy.stderr
+
+
+def test_bench_json_records_the_gains_given_and_the_controllers_model(tmp_path):
+    # tuned and SIMC rows of the same controller must be told apart from the file alone
+    from sma_casadi.controllers import CascadeGains, PIDGains, save_gains
+    from sma_casadi.parameters import preset, save_parameters
+
+    gains = CascadeGains(outer=PIDGains(8.0, 40.0), inner=PIDGains(0.5, 100.0))
+    save_gains(tmp_path / "g.json", "cascade", gains)
+    save_parameters(preset("paper").replace(h0=45.0), tmp_path / "model.toml")
+    for name, extra in (("simc", []), ("tuned", ["--gains", str(tmp_path / "g.json"),
+                                                 "--params", str(tmp_path / "model.toml")])):
+        assert main(["bench", "--controllers", "cascade", "--freqs", "0.5", "--duration", "4",
+                     "--jobs", "1", "--quiet", "--out", str(tmp_path / f"{name}.json"),
+                     *extra]) == 0
+    simc = json.loads((tmp_path / "simc.json").read_text())["settings"]
+    tuned = json.loads((tmp_path / "tuned.json").read_text())["settings"]
+    assert simc["gains"] == {} and "parameters_file" not in simc["model"]
+    assert tuned["gains"]["cascade"] == gains.to_dict()
+    assert tuned["model"]["parameters_file"] == str(tmp_path / "model.toml")
+    assert tuned["model"]["parameters"]["h0"] == 45.0 != simc["model"]["parameters"]["h0"]

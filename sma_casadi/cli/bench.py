@@ -281,6 +281,9 @@ def run(args) -> int:
                                                plant=plant,
                                                keep_runs=bool(trajectories or plot_dir),
                                                plant_label=label, **options)
+                    if args.params:
+                        result.model = {"parameters_file": args.params,
+                                        **(result.model or {"parameters": params.to_dict()})}
                 except BaseException:
                     _stop_workers(executor)
                     raise
