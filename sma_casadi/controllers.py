@@ -18,7 +18,7 @@ from .protocols import ControllerBase
 
 __all__ = ["PIDGains", "CascadeGains", "ControllerLimits", "pid_update", "SymbolicController",
            "PIDController", "CascadePIDController", "MEASUREMENT_NAMES", "PID_KINDS",
-           "make_pid_controller", "gains_from_dict", "load_gains", "save_gains"]
+           "make_pid_controller", "check_gains", "gains_from_dict", "load_gains", "save_gains"]
 
 MEASUREMENT_NAMES = ("position_mm", "temperature_C")
 
@@ -371,6 +371,47 @@ def make_pid_controller(kind: str, gains, limits: ControllerLimits | None = None
     return PID_KINDS[kind](gains, limits)
 
 
+def check_gains(gains, source: str, hint: str = "", prefix: str = ""):
+    """Refuse gains a loop must not run with: kp > 0, ki > 0, kd ≥ 0, all finite.
+
+    The one check between a source of gains (a GAINS.json, the SIMC rule) and a run,
+    a tuning or generated C: a negative gain is positive feedback, a zero kp or ki
+    a loop that does not act or does not remove its offset.
+
+    Parameters
+    ----------
+    gains : PIDGains or CascadeGains
+    source : str
+        Where they came from, named first in the error (e.g. the file).
+    hint : str
+        Appended to the error (e.g. why the rule failed).
+    prefix : str
+        Put before each gain's name (``"gains."`` names GAINS.json's keys).
+
+    Returns
+    -------
+    PIDGains or CascadeGains
+        ``gains``, unchanged.
+
+    Raises
+    ------
+    InputError
+        One line naming the source, the first offending gain and its value.
+    """
+    from .errors import InputError
+
+    loops = (((f"{prefix}outer.", gains.outer), (f"{prefix}inner.", gains.inner))
+             if isinstance(gains, CascadeGains) else ((prefix, gains),))
+    for where, loop in loops:
+        for name, value in loop.to_dict().items():
+            allowed = value >= 0.0 if name == "kd" else value > 0.0
+            if not (np.isfinite(value) and allowed):
+                bound = "≥ 0" if name == "kd" else "> 0"
+                raise InputError(f"{source}: {where}{name} = {value:.6g}, must be finite and "
+                                 f"{bound} (a negative gain is positive feedback){hint}")
+    return gains
+
+
 def gains_from_dict(kind: str, gains: dict, source: str = "gains"):
     """Build :class:`PIDGains` or :class:`CascadeGains` from GAINS.json's ``gains`` entry.
 
@@ -396,12 +437,13 @@ def gains_from_dict(kind: str, gains: dict, source: str = "gains"):
         return PIDGains(**{k: float(v) for k, v in values.items()})
 
     if kind == "pid":
-        return one(gains, "gains")
+        return check_gains(one(gains, "gains"), source, prefix="gains.")
     if kind == "cascade":
         if not isinstance(gains, dict) or "outer" not in gains or "inner" not in gains:
             raise InputError(f"{source}: cascade gains need 'outer' and 'inner'")
-        return CascadeGains(outer=one(gains["outer"], "gains.outer"),
-                            inner=one(gains["inner"], "gains.inner"))
+        return check_gains(CascadeGains(outer=one(gains["outer"], "gains.outer"),
+                                        inner=one(gains["inner"], "gains.inner")),
+                           source, prefix="gains.")
     raise InputError(f"{source}: unknown controller {kind!r}: expected pid or cascade")
 
 

@@ -453,6 +453,45 @@ class SMAModel:
             low, high = (low, xi) if value > 0 else (xi, high)
         return [float(temperature), 0.5 * (low + high)]
 
+    def heating_curve_temperature(self, params: Parameters, martensite_fraction: float) -> float:
+        """Temperature at which the major heating curve, under the bias load, passes a ξ.
+
+        T solves T = μ+ + s(ξ, T) + σ+ √2 erfinv(1 − 2ξ)
+        (:func:`~sma_casadi.hysteresis.curve_temperature` with the Clausius–Clapeyron
+        shift s of :meth:`stress_shift`; a fixed point because s depends on T through the
+        thermal expansion): the inverse of :meth:`heating_curve_state`. Without a
+        Clausius–Clapeyron slope s is exactly 0 and T the unloaded curve's.
+
+        Parameters
+        ----------
+        params : Parameters
+            The wire.
+        martensite_fraction : float
+            ξ, strictly inside (0, 1).
+
+        Returns
+        -------
+        float
+            T [°C].
+
+        Examples
+        --------
+        >>> from sma_casadi.parameters import preset
+        >>> SMAModel().heating_curve_temperature(preset("paper"), 0.5) == preset("paper").mu_plus
+        True
+        """
+        from .hysteresis import curve_temperature
+
+        p = params.to_dict()
+        temperature = params.mu_plus
+        for _ in range(100):   # |∂s/∂T| ≪ 1: contracts in a few steps
+            shift = float(self.stress_shift([temperature, martensite_fraction], p)[0])
+            previous, temperature = temperature, float(curve_temperature(
+                martensite_fraction, p["mu_plus"] + shift, p["sigma_plus"]))
+            if abs(temperature - previous) <= 1e-12 * max(1.0, abs(temperature)):
+                break
+        return temperature
+
     def initial_state(self, params: Parameters, temperature: float | None = None,
                       martensite_fraction: float = 1.0):
         """State (T, ξ); default ambient and fully martensitic, the design's cold start.

@@ -28,6 +28,7 @@ from .controllers import (
     CascadePIDController,
     ControllerLimits,
     PIDGains,
+    check_gains,
     make_pid_controller,
 )
 from .errors import InputError
@@ -101,7 +102,11 @@ def simc_pi(plant: FirstOrderModel, sample_time: float) -> PIDGains:
 
 
 def operating_point(params: Parameters, model: SMAModel | None = None):
-    """Mid-stroke on the heating curve: ``(x0, v0)`` with x0 = (μ+, ξ_H(μ+)).
+    """Mid-stroke on the heating curve: ``(x0, v0)`` with x0 = (T0, ξ_H(T0)) and ξ_H(T0) = ½.
+
+    T0 is the heating curve's mid-point under the bias load,
+    :meth:`SMAModel.heating_curve_temperature` of ½: μ+ plus the Clausius–Clapeyron
+    shift s(½, T0), exactly μ+ without one.
 
     Parameters
     ----------
@@ -109,20 +114,21 @@ def operating_point(params: Parameters, model: SMAModel | None = None):
     model : SMAModel, optional
     """
     model = model or SMAModel()
-    temperature = params.mu_plus
-    xi = float(major_curves(temperature, params.mu_plus, params.sigma_plus, params.mu_minus,
-                            params.sigma_minus)[0])
+    temperature = model.heating_curve_temperature(params, 0.5)
+    shift = float(model.stress_shift([temperature, 0.5], params.to_dict())[0])
+    xi = float(major_curves(temperature, params.mu_plus + shift, params.sigma_plus,
+                            params.mu_minus + shift, params.sigma_minus)[0])
     return [temperature, xi], math.sqrt(float(model.holding_voltage_squared(temperature, xi,
                                                                              params)))
 
 
-def _test_length(params: Parameters) -> float:
-    return 12.0 * params.thermal_time_constant(params.mu_plus)
+def _test_length(params: Parameters, temperature: float) -> float:
+    return 12.0 * params.thermal_time_constant(temperature)
 
 
 def _open_loop_test(params, sample_time, model):
     x0, v0 = operating_point(params, model)
-    duration = _test_length(params)
+    duration = _test_length(params, x0[0])
     time = np.arange(0.0, duration, sample_time / 10)
     result = simulate(params, time, np.full_like(time, v0 * (1 + STEP_FRACTION)), x0=x0,
                       model=model)
@@ -158,26 +164,37 @@ def default_gains(kind: str, params: Parameters, limits: ControllerLimits | None
     Returns
     -------
     PIDGains or CascadeGains
+
+    Raises
+    ------
+    InputError
+        When the rule gives a gain that is not positive (:func:`check_gains`), e.g.
+        a cascade whose mid-stroke temperature is above ``limits.tmax``.
     """
     limits = limits or ControllerLimits.for_parameters(params)
     model = SMAModel()
     ts = limits.sample_time
+    source = f"the SIMC rule ({kind}) for these parameters"
     test, dv = _open_loop_test(params, ts, model)
     if kind == "pid":
-        return simc_pi(fit_first_order(test.time, test.position, dv), ts)
+        return check_gains(simc_pi(fit_first_order(test.time, test.position, dv), ts), source)
     if kind != "cascade":
         raise InputError(f"unknown controller {kind!r}: expected pid or cascade")
     inner = simc_pi(fit_first_order(test.time, test.temperature, dv), ts)
     x0, v0 = operating_point(params, model)
     d_temperature = STEP_FRACTION * (x0[0] - params.ambient_temperature)
+    hint = ""
+    if x0[0] + d_temperature > limits.tmax:
+        hint = (f"; its outer step test holds {x0[0] + d_temperature:.2f} °C (mid-stroke on the "
+                f"heating curve), above tmax {limits.tmax:g} °C")
     held = _HeldTemperature(inner, limits, x0[0] + d_temperature, v0)
 
     # The outer gains are zero, so the reference only sets the metrics window.
-    reference = Step(final=0.0, at=0.0, initial=0.0, duration=_test_length(params))
+    reference = Step(final=0.0, at=0.0, initial=0.0, duration=_test_length(params, x0[0]))
     run = run_closed_loop(held, params, reference,
                           ClosedLoopSettings(sample_time=ts, initial_state=tuple(x0)))
     outer = simc_pi(fit_first_order(run.time, run.position, d_temperature), ts)
-    return CascadeGains(outer=outer, inner=inner)
+    return check_gains(CascadeGains(outer=outer, inner=inner), source, hint)
 
 
 def default_controller(kind: str, params: Parameters, limits: ControllerLimits | None = None):
