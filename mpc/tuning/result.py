@@ -84,8 +84,13 @@ class TuningResult:
 
     @property
     def improvement(self) -> float:
-        """Relative reduction of the exact objective (0.3 = 30 % lower)."""
+        """Relative reduction of the exact objective (0.3 = 30 % lower, −2 = 200 % higher)."""
         return 1.0 - self.objective / self.initial_objective
+
+    @property
+    def start_breaks_tmax(self) -> bool:
+        """Whether the start's exact run goes above tmax (then any result below it is kept)."""
+        return self.initial_max_temperature_C > self.tmax
 
     def to_json(self) -> dict:
         """GAINS.json content (design keys first, then extra ones)."""
@@ -114,13 +119,19 @@ class TuningResult:
         def fmt(g):
             return ", ".join(f"{k}={v:.4g}" for k, v in g.to_dict().items()) if isinstance(
                 g, PIDGains) else f"outer({fmt(g.outer)}) inner({fmt(g.inner)})"
-        return (f"{self.controller}: start {self.start}: {fmt(self.initial_gains)}\n"
+        change = "lower" if self.improvement >= 0 else "higher"
+        text = (f"{self.controller}: start {self.start}: {fmt(self.initial_gains)}\n"
                 f"  tuned: {fmt(self.gains)}\n"
                 f"  exact objective {self.initial_objective:.5g} -> {self.objective:.5g} "
-                f"({100 * self.improvement:.1f} % lower), max T "
+                f"({100 * abs(self.improvement):.1f} % {change}), max T "
                 f"{self.initial_max_temperature_C:.1f} -> {self.max_temperature_C:.1f} °C "
                 f"(tmax {self.tmax:g}); {self.solver} {self.status}, {self.iterations} it, "
                 f"{self.wall_time_s:.1f} s")
+        if self.start_breaks_tmax and not self.objective < self.initial_objective:
+            text += (f"\n  the start breaks the temperature bound "
+                     f"({self.initial_max_temperature_C:.2f} > tmax {self.tmax:g} °C): the "
+                     "feasible result is kept although its objective is higher")
+        return text
 
     def plot(self, path=None):
         """Before/after tracking and temperature, one column per scenario.

@@ -132,6 +132,9 @@ def tune_gains(kind: str, params: Parameters, settings: TuningSettings | None = 
     TuningFailed
         The solver failed, or the exact re-simulation of its gains violates tmax or
         does not beat the start (the problem is flat in places: no garbage is returned).
+        A start whose exact run goes above tmax is not a bar to beat: any result
+        below tmax is kept, even with a higher objective
+        (:attr:`TuningResult.start_breaks_tmax`; the summary says so).
     """
     settings = (settings or TuningSettings()).validate(params)
     if kind not in CONTROLLER_KINDS:
