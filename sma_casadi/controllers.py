@@ -372,11 +372,12 @@ def make_pid_controller(kind: str, gains, limits: ControllerLimits | None = None
 
 
 def check_gains(gains, source: str, hint: str = "", prefix: str = ""):
-    """Refuse gains a loop must not run with: kp > 0, ki > 0, kd ≥ 0, all finite.
+    """Refuse gains a loop must not run with: kp > 0, ki ≥ 0, kd ≥ 0, all finite.
 
     The one check between a source of gains (a GAINS.json, the SIMC rule) and a run,
-    a tuning or generated C: a negative gain is positive feedback, a zero kp or ki
-    a loop that does not act or does not remove its offset.
+    a tuning or generated C: a negative gain is positive feedback, a zero kp a loop
+    without proportional action (ki = 0, a P or PD loop, is allowed: GAINS.json's
+    ki and kd are optional).
 
     Parameters
     ----------
@@ -404,9 +405,9 @@ def check_gains(gains, source: str, hint: str = "", prefix: str = ""):
              if isinstance(gains, CascadeGains) else ((prefix, gains),))
     for where, loop in loops:
         for name, value in loop.to_dict().items():
-            allowed = value >= 0.0 if name == "kd" else value > 0.0
+            allowed = value > 0.0 if name == "kp" else value >= 0.0
             if not (np.isfinite(value) and allowed):
-                bound = "≥ 0" if name == "kd" else "> 0"
+                bound = "> 0" if name == "kp" else "≥ 0"
                 raise InputError(f"{source}: {where}{name} = {value:.6g}, must be finite and "
                                  f"{bound} (a negative gain is positive feedback){hint}")
     return gains

@@ -72,7 +72,8 @@ def test_default_cascade_heats_and_tracks_the_stress_shifted_wire(tmp_path):
 
 @pytest.mark.parametrize("gains, message", [
     (PIDGains(-1.0, 1.0), "kp = -1"),
-    (PIDGains(1.0, 0.0), "ki = 0"),
+    (PIDGains(0.0, 1.0), "kp = 0, must be finite and > 0"),
+    (PIDGains(1.0, -3.0), "ki = -3, must be finite and ≥ 0"),
     (PIDGains(1.0, 1.0, -0.1), "kd = -0.1"),
     (PIDGains(math.nan, 1.0), "kp = nan"),
     (CascadeGains(PIDGains(1.0, math.inf), PIDGains(1.0, 1.0)), "outer.ki = inf"),
@@ -84,8 +85,8 @@ def test_gains_that_are_not_positive_are_refused_naming_their_source(gains, mess
     assert message in str(err.value) and "\n" not in str(err.value)
 
 
-def test_positive_gains_with_zero_kd_pass_unchanged():
-    gains = CascadeGains(PIDGains(1.0, 2.0), PIDGains(3.0, 4.0, 0.0))
+def test_positive_gains_and_zero_ki_or_kd_pass_unchanged():
+    gains = CascadeGains(PIDGains(1.0, 2.0), PIDGains(3.0, 0.0, 0.0))
     assert check_gains(gains, "x") is gains
 
 
