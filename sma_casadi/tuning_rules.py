@@ -2,7 +2,9 @@
 
 The rule (SIMC, Skogestad 2003, on a step test of the model at mid-stroke):
 
-1. Operating point: mid-stroke on the major heating curve, T0 = μ+, ξ0 = ξ_H(μ+) = ½,
+1. Operating point: mid-stroke on the major heating curve, ξ0 = ξ_H(T0) = ½ at
+   T0 = μ+ + s(½, T0), the bias load's Clausius–Clapeyron shift s included
+   (:meth:`~sma_casadi.model.SMAModel.heating_curve_temperature`; T0 = μ+ without it),
    held by the voltage v0 that balances the heat loss there.
 2. Step test: the input is raised by 2 % and the response fitted by a first-order
    plus dead-time model with the two-point method (τ = 1.5 (t63 − t28), θ = t63 − τ).
@@ -12,7 +14,9 @@ The rule (SIMC, Skogestad 2003, on a step test of the model at mid-stroke):
 
 PID: one step test, voltage → position. Cascade: the inner loop from a
 voltage → temperature test, then the outer loop from a temperature-reference →
-position test with that inner loop closed.
+position test with that inner loop closed. Gains that are not positive are refused
+(:func:`~sma_casadi.controllers.check_gains`), e.g. a cascade whose T0 is above tmax:
+its outer test's reference is clipped to tmax and the wire cools.
 """
 
 from __future__ import annotations
