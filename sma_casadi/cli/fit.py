@@ -47,17 +47,18 @@ def configure(parser) -> None:
     parser.add_argument("logs", nargs="+", metavar="LOG.csv",
                         help="experiment logs fitted together, or quasi-static loop files "
                         "(temperature_C and strain or position_mm, no time_s)")
-    parser.add_argument("--estimate", required=True, metavar="NAMES",
-                        help="comma-separated canonical names to estimate, e.g. h0,h2,mu_plus")
-    parser.add_argument("--channels", metavar="NAMES",
+    parser.add_argument("--estimate", required=True, action="append", metavar="NAMES",
+                        help="comma-separated canonical names to estimate, e.g. h0,h2,mu_plus "
+                        "(repeatable)")
+    parser.add_argument("--channels", action="append", metavar="NAMES",
                         help="measured channels to fit (default: all present), e.g. "
-                        "temperature_C,position_mm")
+                        "temperature_C,position_mm (repeatable)")
     parser.add_argument("--sigma", action="append", default=[], metavar="CHANNEL=STD",
                         help="noise std of a channel (repeatable); others are estimated from the"
                         " residuals")
-    parser.add_argument("--offsets", metavar="CHANNELS",
+    parser.add_argument("--offsets", action="append", metavar="CHANNELS",
                         help="channels with one offset per experiment (nuisance), e.g. "
-                        "position_mm")
+                        "position_mm (repeatable)")
     parser.add_argument("--bounds", action="append", default=[], metavar="NAME=LO:HI",
                         help="bounds of an estimated parameter (repeatable)")
     parser.add_argument("--supply", type=number(0, MAX_VOLTAGE, lo_open=True, unit="V"),
@@ -74,16 +75,19 @@ def configure(parser) -> None:
                         help="multiple shooting with segments of this length [s] (Ipopt)")
     parser.add_argument("--no-jit", action="store_true",
                         help="do not compile the model to C (slower, same result)")
-    parser.add_argument("--validate", nargs="+", default=[], metavar="LOG.csv",
-                        help="held-out logs: report the prediction RMSE per channel and plot")
+    parser.add_argument("--validate", nargs="+", action="extend", default=[], metavar="LOG.csv",
+                        help="held-out logs: report the prediction RMSE per channel and plot "
+                        "(repeatable: --validate B.csv C.csv or --validate B.csv --validate "
+                        "C.csv)")
     parser.add_argument("--validate-offsets", choices=("baseline", "fit"), default="baseline",
                         help="offsets of held-out logs: from each log's own baseline (its "
                         "samples before the input first changes; default) or least squares over"
                         " the whole log (optimistic)")
     parser.add_argument("--validate-plot", metavar="FILE.png",
                         help="validation figure (default: next to --plot or --out)")
-    parser.add_argument("--profile", metavar="NAMES",
-                        help="profile likelihood of these estimated parameters (and plot)")
+    parser.add_argument("--profile", action="append", metavar="NAMES",
+                        help="profile likelihood of these estimated parameters (and plot; "
+                        "repeatable)")
     parser.add_argument("--profile-plot", metavar="FILE.png",
                         help="profile figure (default: next to --plot or --out; with several "
                         "names, the name is appended)")

@@ -48,7 +48,9 @@ def configure(parser):
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--input", metavar="LOG.csv",
                         help="replay the voltage_V (or duty) column of a log on its own grid")
-    source.add_argument("--steps", metavar="T:V,...", help="voltage breakpoints, e.g. 0:0,1:5,6:0")
+    source.add_argument("--steps", action="append", metavar="T:V,...",
+                        help="voltage breakpoints, e.g. 0:0,1:5,6:0 (repeatable: the lists are "
+                        "joined)")
     parser.add_argument("--duration", type=number(0, lo_open=True, unit="s"),
                         help="simulated time with --steps [s]")
     parser.add_argument("--dt", type=number(0, lo_open=True, unit="s"), default=0.01,
@@ -156,12 +158,13 @@ def _profile(args, max_step):
                f"{args.dt:g} s", "lower --duration or raise --dt")
     check_work(args.duration / min(args.dt, max_step), f"--duration {args.duration:g} s at "
                f"RK4 steps ≤ {min(args.dt, max_step):g} s", "lower --duration")
+    steps = ",".join(args.steps)
     try:
-        points = parse_steps(args.steps)
+        points = parse_steps(steps)
     except ValueError as err:
         raise InputError(str(err)) from None
     if any(abs(v) > MAX_VOLTAGE for _, v in points):
-        raise InputError(f"--steps {args.steps!r}: voltages must be within ±{MAX_VOLTAGE:g} V")
+        raise InputError(f"--steps {steps!r}: voltages must be within ±{MAX_VOLTAGE:g} V")
     try:
         return (*step_profile(points, args.duration, args.dt), None)
     except ValueError as err:
