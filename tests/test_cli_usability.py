@@ -38,3 +38,49 @@ def test_simulate_steps_repeated_joins_the_breakpoints():
 
     time, voltage, _ = _profile(args, 0.01)
     assert voltage[time.searchsorted(3.0)] == 5.0 and voltage[-1] == 0.0
+
+
+def write_log(path, header="time_s,voltage_V,temperature_C"):
+    rows = [f"{0.1 * k:g},{5.0 if k > 2 else 0.0},{25.0 + k}" for k in range(20)]
+    path.write_text(header + "\n" + "\n".join(rows) + "\n")
+    return str(path)
+
+
+def run_cli(capsys, *argv):
+    from sma_casadi.cli import main
+
+    status = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["fit", "LOG", "--estimate", "h0", "--out", "OUT", "--profile-plot", "p.png"],
+     "--profile-plot needs --profile"),
+    (["fit", "LOG", "--estimate", "h0", "--out", "OUT", "--validate-plot", "p.png"],
+     "--validate-plot needs --validate"),
+    (["fit", "LOG", "--estimate", "h0", "--out", "OUT", "--validate-offsets", "fit"],
+     "--validate-offsets needs --validate"),
+    (["fit", "LOG", "--estimate", "h0", "--out", "OUT", "--table", "t.csv"],
+     "--table needs --each"),
+    (["fit", "LOG", "--estimate", "h0", "--out", "OUT", "--initial-temperature-bounds", "20:60"],
+     "--initial-temperature-bounds needs --fit-initial-temperature or "
+     "--shared-initial-temperature"),
+    (["simulate", "--input", "LOG", "--out", "OUT", "--duration", "5"],
+     "--duration needs --steps"),
+    (["simulate", "--input", "LOG", "--out", "OUT", "--dt", "0.1"], "--dt needs --steps"),
+    (["simulate", "--steps", "0:1", "--duration", "1", "--out", "OUT", "--supply", "12"],
+     "--supply needs --input"),
+    (["simulate", "--input", "LOG", "--out", "OUT", "--out-compare", "c.json"],
+     "--out-compare needs --compare"),
+    (["bench", "--out", "OUT", "--spread", "h0=10%"], "--spread needs --monte-carlo"),
+])
+def test_output_option_without_its_parent_is_one_line_error_and_writes_nothing(
+        tmp_path, capsys, monkeypatch, argv, message):
+    monkeypatch.chdir(tmp_path)
+    log = write_log(tmp_path / "log.csv")
+    argv = [log if a == "LOG" else "out.json" if a == "OUT" else a for a in argv]
+    status, out, err = run_cli(capsys, *argv)
+    assert status == 2
+    assert err == f"error: {message}\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["log.csv"]

@@ -1,8 +1,10 @@
 """The ``sma-casadi`` command line: parse, call the library, print a summary, write files.
 
 One module per subcommand (:data:`COMMANDS`), each with ``configure(parser)``,
-``run(args) -> int``, ``EXAMPLES`` (the ``--help`` epilog) and ``REQUIRES`` (the
-packages it imports when configured or run); the shared options
+``run(args) -> int``, ``EXAMPLES`` (the ``--help`` epilog), ``REQUIRES`` (the
+packages it imports when configured or run) and optionally ``NEEDS`` (options
+that mean nothing without another, refused by :func:`.options.check_needs`
+before ``run``: ``--profile-plot needs --profile``); the shared options
 live in :mod:`.options`, the output transaction in :mod:`.outputs`, the
 interruption handling in :mod:`.signals`. Only the subcommand that runs is
 configured and imported, so ``sma-casadi simulate`` never loads ``identification``
@@ -22,7 +24,7 @@ import warnings
 
 from ..errors import InputError
 from . import signals
-from .options import Parser, add_parameter_options, parameters_from_args
+from .options import Parser, add_parameter_options, check_needs, parameters_from_args
 
 __all__ = ["main", "console_main", "build_parser", "COMMANDS", "add_parameter_options",
            "parameters_from_args"]
@@ -91,7 +93,7 @@ def build_parser(command: str | None = None) -> Parser:
                              epilog=getattr(mod, "EXAMPLES", None))
         add_parameter_options(cmd)
         mod.configure(cmd)
-        cmd.set_defaults(_run=mod.run)
+        cmd.set_defaults(_run=mod.run, _needs=getattr(mod, "NEEDS", ()))
     return parser
 
 
@@ -99,6 +101,7 @@ def _run(argv) -> int:
     args = build_parser(_selected(argv)).parse_args(argv)
     if not hasattr(args, "_run"):
         raise InputError(f"sma-casadi {args.command}: not available (its package is missing)")
+    check_needs(args, args._needs)
     return int(args._run(args) or 0)
 
 

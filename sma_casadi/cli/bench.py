@@ -46,6 +46,9 @@ examples:
   sma-casadi bench ... --scheduler tcp://10.0.0.5:8786      # or SMA_CASADI_SCHEDULER
 """
 
+#: Options that mean nothing without another (checked before :func:`run`).
+NEEDS = (("--spread", "--monte-carlo"),)
+
 
 def configure(parser):
     """Add the options of ``bench``.
@@ -153,8 +156,6 @@ def _check_combinations(args) -> None:
         if args.trajectories:
             raise InputError("--trajectories: not with --monte-carlo (one file per plant "
                              "and run); use --plot-dir for the summary figure")
-    elif args.spread:
-        raise InputError("--spread: only with --monte-carlo N")
 
 
 def _plant(args, params, controllers):

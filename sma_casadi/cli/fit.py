@@ -35,6 +35,14 @@ examples:
       --out loops.json --plot loops.png --params-out curves.toml
 """
 
+#: Options that mean nothing without another (checked before :func:`run`).
+NEEDS = (
+    ("--validate-plot", "--validate"), ("--validate-offsets", "--validate"),
+    ("--profile-plot", "--profile"), ("--group", "--each"), ("--table", "--each"),
+    ("--initial-temperature-bounds", ("--fit-initial-temperature",
+                                      "--shared-initial-temperature")),
+)
+
 
 def configure(parser) -> None:
     """Add the options of ``fit``.
@@ -79,7 +87,7 @@ def configure(parser) -> None:
                         help="held-out logs: report the prediction RMSE per channel and plot "
                         "(repeatable: --validate B.csv C.csv or --validate B.csv --validate "
                         "C.csv)")
-    parser.add_argument("--validate-offsets", choices=("baseline", "fit"), default="baseline",
+    parser.add_argument("--validate-offsets", choices=("baseline", "fit"),
                         help="offsets of held-out logs: from each log's own baseline (its "
                         "samples before the input first changes; default) or least squares over"
                         " the whole log (optimistic)")
@@ -212,9 +220,6 @@ def run(args) -> int:
         from .fit_each import run_each
 
         return run_each(args, estimate, base, settings)
-    for option, value in (("--group", args.group), ("--table", args.table)):
-        if value:
-            raise FitInputError(f"{option} needs --each")
     names = {Path(p).stem for p in args.logs + args.validate}
     unknown = [n for n in given_t0 if n not in names]
     if unknown:
@@ -246,7 +251,7 @@ def run(args) -> int:
         if held_out:
             held_names = {lg.name for lg in held_out}
             figures.append(result.validate(
-                held_out, offsets=args.validate_offsets,
+                held_out, offsets=args.validate_offsets or "baseline",
                 initial_temperatures={k: v for k, v in given_t0.items() if k in held_names},
             ).plot())
         for name in profiles:

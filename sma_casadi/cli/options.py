@@ -27,7 +27,7 @@ __all__ = ["Parser", "HelpFormatter", "add_parameter_options", "parameters_from_
            "add_limit_options", "limits_from_args", "add_iteration_option", "number",
            "integer", "MAX_SAMPLES", "MAX_VOLTAGE", "max_samples", "check_work",
            "integration_steps", "check_log", "notice_ignored_columns", "parse_assignments",
-           "parse_bounds", "parse_list"]
+           "parse_bounds", "parse_list", "check_needs"]
 
 #: Largest voltage any option or log may ask for [V], whatever the wire: 25× the paper's
 #: 10 V supply. The wire's own bound is tighter: :func:`sma_casadi.stepsize.check_voltage`
@@ -215,6 +215,39 @@ def notice_ignored_columns(log, quiet: bool = False) -> None:
     if log.ignored_columns and not quiet:
         print(f"notice: {log.path}: ignored column(s) {', '.join(log.ignored_columns)}",
               file=sys.stderr)
+
+
+# ---------------------------------------------------------------------- option pairs
+
+
+def _given(args, option: str) -> bool:
+    """Whether ``option`` (``--name``) was given: its value is not its unset default."""
+    return getattr(args, option.lstrip("-").replace("-", "_"), None) not in (None, False, [])
+
+
+def check_needs(args, needs) -> None:
+    """Refuse an option given without the option it refines (it would be ignored).
+
+    Each subcommand declares its pairs in ``NEEDS``; the command line checks them
+    after parsing, before the subcommand runs. An option whose default is a real
+    value (not None, False or an empty list) cannot be told apart from one given
+    and does not belong here.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+    needs : iterable of (str, str or tuple of str)
+        ``(option, parent)``: ``option`` needs ``parent`` (or one of several).
+
+    Raises
+    ------
+    InputError
+        ``--profile-plot needs --profile`` (one line).
+    """
+    for option, parents in needs:
+        parents = (parents,) if isinstance(parents, str) else tuple(parents)
+        if _given(args, option) and not any(_given(args, p) for p in parents):
+            raise InputError(f"{option} needs {' or '.join(parents)}")
 
 
 # ---------------------------------------------------------------------- shared groups

@@ -36,6 +36,16 @@ examples:
       --out-compare cmp.json --initial-temperature 41 --out replay.csv
 """
 
+#: Sample time of a --steps profile [s] when --dt is not given.
+DEFAULT_DT = 0.01
+
+#: Options that mean nothing without another (checked before :func:`run`).
+NEEDS = (
+    ("--compare", "--input"), ("--out-compare", "--compare"),
+    ("--baseline-offset", "--compare"), ("--supply", "--input"),
+    ("--duration", "--steps"), ("--dt", "--steps"),
+)
+
 
 def configure(parser):
     """Add the options of ``simulate``.
@@ -53,8 +63,8 @@ def configure(parser):
                         "joined)")
     parser.add_argument("--duration", type=number(0, lo_open=True, unit="s"),
                         help="simulated time with --steps [s]")
-    parser.add_argument("--dt", type=number(0, lo_open=True, unit="s"), default=0.01,
-                        help="sample time with --steps [s]")
+    parser.add_argument("--dt", type=number(0, lo_open=True, unit="s"),
+                        help=f"sample time with --steps [s] (default {DEFAULT_DT:g})")
     parser.add_argument("--supply", type=number(0, MAX_VOLTAGE, lo_open=True, unit="V"),
                         help="PWM supply [V] for logs with duty")
     parser.add_argument("--initial-temperature", type=number(-273.15, 1300.0, unit="°C"),
@@ -154,10 +164,11 @@ def _profile(args, max_step):
         return log.time, log.voltage, log
     if args.duration is None:
         raise InputError("simulate: --steps needs --duration S")
-    check_work(args.duration / args.dt + 1, f"--duration {args.duration:g} s at --dt "
-               f"{args.dt:g} s", "lower --duration or raise --dt")
-    check_work(args.duration / min(args.dt, max_step), f"--duration {args.duration:g} s at "
-               f"RK4 steps ≤ {min(args.dt, max_step):g} s", "lower --duration")
+    dt = DEFAULT_DT if args.dt is None else args.dt
+    check_work(args.duration / dt + 1, f"--duration {args.duration:g} s at --dt "
+               f"{dt:g} s", "lower --duration or raise --dt")
+    check_work(args.duration / min(dt, max_step), f"--duration {args.duration:g} s at "
+               f"RK4 steps ≤ {min(dt, max_step):g} s", "lower --duration")
     steps = ",".join(args.steps)
     try:
         points = parse_steps(steps)
@@ -166,7 +177,7 @@ def _profile(args, max_step):
     if any(abs(v) > MAX_VOLTAGE for _, v in points):
         raise InputError(f"--steps {steps!r}: voltages must be within ±{MAX_VOLTAGE:g} V")
     try:
-        return (*step_profile(points, args.duration, args.dt), None)
+        return (*step_profile(points, args.duration, dt), None)
     except ValueError as err:
         raise InputError(str(err)) from None
 
@@ -188,12 +199,6 @@ def run(args) -> int:
     from ..simulator import simulate
 
     params = parameters_from_args(args)
-    if args.compare and not args.input:
-        raise InputError("simulate: --compare needs --input LOG.csv (the measured channels)")
-    if args.out_compare and not args.compare:
-        raise InputError("simulate: --out-compare needs --compare")
-    if args.baseline_offset and not args.compare:
-        raise InputError("simulate: --baseline-offset needs --compare")
     with Outputs({"--input": args.input, "--params": args.params}) as outputs:
         out = outputs.file(args.out, "--out")
         plot = outputs.file(args.plot, "--plot") if args.plot else None
