@@ -136,7 +136,7 @@ def fitted_channels(logs: list[ExperimentLog], settings: FitSettings) -> list[st
     for name in settings.sigma:
         if name not in channels:
             raise FitInputError(f"--sigma: {name} is not a fitted channel "
-                                f"({', '.join(channels)})")
+                                f"({_why_not_fitted(name, logs, requested)})")
         if not (settings.sigma[name] > 0 and math.isfinite(settings.sigma[name])):
             raise FitInputError(f"--sigma {name}: must be a positive number")
     for name in settings.offsets:
@@ -144,8 +144,20 @@ def fitted_channels(logs: list[ExperimentLog], settings: FitSettings) -> list[st
             raise FitInputError(f"--offsets: unknown channel {name!r}; "
                                 f"choose from {', '.join(OFFSET_CHANNELS)}")
         if name not in channels:
-            raise FitInputError(f"--offsets: {name} is not a fitted channel")
+            raise FitInputError(f"--offsets: {name} is not a fitted channel "
+                                f"({_why_not_fitted(name, logs, requested)})")
     return channels
+
+
+def _why_not_fitted(name: str, logs, requested) -> str:
+    """Why ``name`` is not fitted: left out of ``--channels``, or the logs lacking it."""
+    if requested and name in MEASUREMENT_COLUMNS and name not in requested:
+        return f"not in --channels {','.join(requested)}"
+    lacking = [lg for lg in logs
+               if not (name in lg.channels and np.isfinite(lg.channels[name]).any())]
+    ignored = sorted({c for lg in lacking for c in lg.ignored_columns})
+    hint = f"; ignored column(s) there: {', '.join(ignored)}" if ignored else ""
+    return f"not measured in {', '.join(str(lg.path) for lg in lacking)}{hint}"
 
 
 def prepare_experiments(logs: list[ExperimentLog], channels: list[str]) -> list[ExperimentData]:

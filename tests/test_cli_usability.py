@@ -41,7 +41,8 @@ def test_simulate_steps_repeated_joins_the_breakpoints():
 
 
 def write_log(path, header="time_s,voltage_V,temperature_C"):
-    rows = [f"{0.1 * k:g},{5.0 if k > 2 else 0.0},{25.0 + k}" for k in range(20)]
+    extra = "".join(f",{20.0 + k}" for k in range(header.count(",") - 2))
+    rows = [f"{0.1 * k:g},{5.0 if k > 2 else 0.0},{25.0 + k}{extra}" for k in range(20)]
     path.write_text(header + "\n" + "\n".join(rows) + "\n")
     return str(path)
 
@@ -84,3 +85,39 @@ def test_output_option_without_its_parent_is_one_line_error_and_writes_nothing(
     assert status == 2
     assert err == f"error: {message}\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["log.csv"]
+
+
+def test_unknown_column_is_warned_even_with_quiet_and_suggests_the_name(tmp_path, capsys):
+    from sma_casadi.cli.options import notice_ignored_columns
+    from sma_casadi.data import read_log
+
+    path = write_log(tmp_path / "log.csv", "time_s,voltage_V,postion_mm")
+    notice_ignored_columns(read_log(path), quiet=True)
+    err = capsys.readouterr().err
+    assert err.startswith(f"warning: {path}: ignored column(s) postion_mm "
+                          "(did you mean position_mm?); known: time_s, voltage_V")
+    assert err.count("\n") == 1
+
+
+def test_known_but_unused_column_is_a_notice_quiet_hides(tmp_path, capsys):
+    from sma_casadi.cli.options import notice_ignored_columns
+    from sma_casadi.data import read_log
+
+    path = write_log(tmp_path / "log.csv", "time_s,voltage_V,duty")
+    notice_ignored_columns(read_log(path), quiet=True)
+    assert capsys.readouterr().err == ""
+    notice_ignored_columns(read_log(path))
+    assert capsys.readouterr().err == f"notice: {path}: ignored column(s) duty\n"
+
+
+def test_offsets_on_a_channel_no_log_has_names_the_logs_and_their_ignored_columns(
+        tmp_path, capsys):
+    good = write_log(tmp_path / "a.csv", "time_s,voltage_V,temperature_C")
+    typo = write_log(tmp_path / "b.csv", "time_s,voltage_V,temperature_C,postion_mm")
+    status, _, err = run_cli(capsys, "fit", good, typo, "--estimate", "h0", "--offsets",
+                             "position_mm", "--out", tmp_path / "f.json", "--quiet")
+    assert status == 2
+    assert err.splitlines()[-1] == (
+        f"error: --offsets: position_mm is not a fitted channel (not measured in {good}, "
+        f"{typo}; ignored column(s) there: postion_mm)")
+    assert "did you mean position_mm?" in err

@@ -200,21 +200,36 @@ def check_log(log, max_step: float) -> None:
 
 
 def notice_ignored_columns(log, quiet: bool = False) -> None:
-    """The one notice, on stderr, of the columns of a log that are not read.
+    """Report, on stderr, the columns of a log that are not read.
 
-    ``notice: LOG: ignored column(s) a, b``; nothing when every column is read or
-    ``quiet``. A notice is not an error: a command that fails after it still prints
-    one ``error:`` line.
+    A column whose name is not in the contract (:data:`~sma_casadi.data.KNOWN_COLUMNS`,
+    often a typo such as ``postion_mm``) is a warning printed even with ``quiet``:
+    ``warning: LOG: ignored column(s) postion_mm (did you mean position_mm?); known:
+    ...``. A known column that is not used (``duty`` beside ``voltage_V``) is a
+    notice, ``notice: LOG: ignored column(s) duty``, which ``quiet`` hides. Neither
+    is an error: a command that fails after it still prints one ``error:`` line.
 
     Parameters
     ----------
     log : ExperimentLog
     quiet : bool
-        Print nothing.
+        Hide the notice of known columns (never the warning of unknown ones).
     """
-    if log.ignored_columns and not quiet:
-        print(f"notice: {log.path}: ignored column(s) {', '.join(log.ignored_columns)}",
-              file=sys.stderr)
+    import difflib
+
+    from ..data import KNOWN_COLUMNS
+
+    unknown = [c for c in log.ignored_columns if c not in KNOWN_COLUMNS]
+    unused = [c for c in log.ignored_columns if c in KNOWN_COLUMNS]
+    if unknown:
+        names = []
+        for column in unknown:
+            close = difflib.get_close_matches(column, KNOWN_COLUMNS, n=1, cutoff=0.75)
+            names.append(f"{column} (did you mean {close[0]}?)" if close else column)
+        print(f"warning: {log.path}: ignored column(s) {', '.join(names)}; known: "
+              f"{', '.join(KNOWN_COLUMNS)}", file=sys.stderr)
+    if unused and not quiet:
+        print(f"notice: {log.path}: ignored column(s) {', '.join(unused)}", file=sys.stderr)
 
 
 # ---------------------------------------------------------------------- option pairs
