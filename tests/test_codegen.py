@@ -261,3 +261,26 @@ def test_jit_code_calling_erfinv_links_and_matches_casadi():
     got = np.array([float(fast(p)) for p in points])
     np.testing.assert_array_equal(got, expected)
     assert "sma_casadi_erfinv" in libm_gap_source("erfinv")
+
+
+@needs_compiler
+@pytest.mark.skipif(shutil.which("awk") is None, reason="no awk")
+def test_documented_awk_line_feeds_a_bench_trajectory_to_the_harness(tmp_path, capsys):
+    from pathlib import Path
+
+    doc = (Path(__file__).parents[1] / "docs" / "codegen.md").read_text()
+    awk = next(line for line in doc.splitlines() if line.startswith("awk -F,"))
+    assert main(["bench", "--controllers", "cascade", "--freqs", "0.2", "--duration", "2",
+                 "--out", tmp_path / "b.json", "--trajectories", tmp_path / "traj",
+                 "--jobs", "1", "--quiet"]) == 0
+    assert main(["codegen", "--controller", "cascade", "--out", tmp_path / "fw",
+                 "--build"]) == 0
+    capsys.readouterr()
+    subprocess.run(awk, shell=True, check=True, cwd=tmp_path)
+    replay = subprocess.run([str(tmp_path / "fw" / "sma_cascade_harness"), "traj.txt"],
+                            cwd=tmp_path, check=True, capture_output=True, text=True)
+    table = np.genfromtxt(tmp_path / "traj" / "cascade_0.2.csv", delimiter=",", names=True,
+                          comments="#")
+    voltage = np.array(replay.stdout.split(), dtype=float)
+    assert voltage.size == table.size == 200
+    assert np.max(np.abs(voltage - table["voltage_V"])) < 1e-9
