@@ -6,7 +6,7 @@ free Gauss–Newton step was rejected on almost every sample of the falling half
 (accepted step 0, the start kept) and the wire stuck and slipped. Run::
 
     python experiments/nmpc_slow_diagnosis.py --preset paper --freq 0.01 \\
-        --modes off,fallback --figure docs/img/nmpc_slow_paper_001.png \\
+        --modes off,fallback --figure out/nmpc_slow_paper_001.png \\
         --out out/nmpc_slow_diagnosis.json
 
 Prints, per tenth of the period, the mean and RMS error, the mean temperature

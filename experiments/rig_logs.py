@@ -18,7 +18,8 @@ the logged initial temperature.
 
 Run (≈ 1–2 min)::
 
-    python experiments/rig_logs.py --out-dir out/rig --figures docs/img
+    python experiments/rig_logs.py --out-dir out/rig --figures out/rig/figures
+    # (maintainers regenerating the figures of docs/identification.md: --figures docs/img)
 
 Writes ``OUT/train_*.csv``, ``OUT/heldout_*.csv``, ``OUT/rig_results.json`` (truth,
 both fits, held-out RMSE per run) and the figures ``rig_fit.png`` (terms on),

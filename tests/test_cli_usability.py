@@ -121,3 +121,24 @@ def test_offsets_on_a_channel_no_log_has_names_the_logs_and_their_ignored_column
         f"error: --offsets: position_mm is not a fitted channel (not measured in {good}, "
         f"{typo}; ignored column(s) there: postion_mm)")
     assert "did you mean position_mm?" in err
+
+
+def _command_lines(text: str):
+    """The lines of the fenced and indented code blocks of a Markdown file."""
+    fenced = False
+    for line in text.splitlines():
+        if line.lstrip().startswith("```"):
+            fenced = not fenced
+        elif fenced or line.startswith("    "):
+            yield line
+
+
+def test_documented_commands_write_under_out_not_into_the_tracked_figures():
+    from pathlib import Path
+
+    root = Path(__file__).parents[1]
+    offenders = [f"{path.name}: {line.strip()}"
+                 for path in [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+                 for line in _command_lines(path.read_text(encoding="utf-8"))
+                 if "docs/img" in line]
+    assert not offenders, offenders
