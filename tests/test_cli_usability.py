@@ -142,3 +142,22 @@ def test_documented_commands_write_under_out_not_into_the_tracked_figures():
                  for line in _command_lines(path.read_text(encoding="utf-8"))
                  if "docs/img" in line]
     assert not offenders, offenders
+
+
+def test_simulate_starts_a_log_with_temperature_where_fit_starts_it(tmp_path, capsys):
+    import numpy as np
+
+    from identification.validation import initial_state
+    from sma_casadi.data import read_log
+    from sma_casadi.parameters import preset
+
+    path = tmp_path / "warm.csv"
+    rows = ["0,0,", "0.1,0,41.5"] + [f"{0.1 * k:g},3,{41.5 + k}" for k in range(2, 30)]
+    path.write_text("time_s,voltage_V,temperature_C\n" + "\n".join(rows) + "\n")
+    status, out, err = run_cli(capsys, "simulate", "--input", path, "--compare",
+                               "--out", tmp_path / "sim.csv")
+    assert status == 0, err
+    assert f"initial temperature 41.5 °C (from {path} first temperature_C sample)" in out
+    sim = np.genfromtxt(tmp_path / "sim.csv", delimiter=",", names=True)
+    t0, xi0 = initial_state(preset("paper"), read_log(path))
+    assert (sim["temperature_C"][0], sim["martensite_fraction"][0]) == pytest.approx((t0, xi0))

@@ -6,8 +6,10 @@ simulated) per channel printed and, with ``--out-compare``, written as JSON;
 ``--baseline-offset`` first removes each channel's offset taken from the samples
 before the input first changes (a sensor zero is not a prediction). The
 run starts at ``--initial-temperature``, else at the log's
-``# initial_temperature_C:`` comment, on the major heating curve there (a wire
-heated from cold); without either at the ambient, fully martensitic.
+``# initial_temperature_C:`` comment, else (a log with a ``temperature_C``
+column) at its first measured temperature, as ``fit`` starts a log, on the
+major heating curve there (a wire heated from cold); without any of these at
+the ambient, fully martensitic. The summary line names where T0 came from.
 """
 
 from __future__ import annotations
@@ -70,7 +72,8 @@ def configure(parser):
     parser.add_argument("--initial-temperature", type=number(-273.15, 1300.0, unit="°C"),
                         metavar="T0",
                         help="start at T0 [°C] on the major heating curve (default: the log's"
-                        " '# initial_temperature_C:' comment, else the ambient)")
+                        " '# initial_temperature_C:' comment, else its first temperature_C "
+                        "sample, as fit does, else the ambient)")
     parser.add_argument("--compare", action="store_true",
                         help="with --input: overlay the log's measured channels in --plot and "
                         "print the RMSE per channel")
@@ -140,6 +143,14 @@ def _compare_figure(columns, log, comparison, title):
     return plot_signals(time, panels, title=title)
 
 
+def _first_measured(values) -> float | None:
+    """The first finite sample of a channel, or None."""
+    if values is None:
+        return None
+    finite = np.flatnonzero(np.isfinite(values))
+    return float(values[finite[0]]) if len(finite) else None
+
+
 def _initial_state(args, log, params):
     """(x0, where it came from) or (None, None) for the default cold start."""
     from ..model import SMAModel
@@ -148,6 +159,9 @@ def _initial_state(args, log, params):
         source, t0 = "--initial-temperature", args.initial_temperature
     elif log is not None and log.initial_temperature is not None:
         source, t0 = f"{log.path} initial_temperature_C", log.initial_temperature
+    elif log is not None and _first_measured(log.channels.get("temperature_C")) is not None:
+        source = f"{log.path} first temperature_C sample"
+        t0 = _first_measured(log.channels["temperature_C"])
     else:
         return None, None
     return SMAModel().heating_curve_state(params, t0), source
