@@ -161,3 +161,14 @@ def test_simulate_starts_a_log_with_temperature_where_fit_starts_it(tmp_path, ca
     sim = np.genfromtxt(tmp_path / "sim.csv", delimiter=",", names=True)
     t0, xi0 = initial_state(preset("paper"), read_log(path))
     assert (sim["temperature_C"][0], sim["martensite_fraction"][0]) == pytest.approx((t0, xi0))
+
+
+def test_output_that_is_the_positional_input_names_the_input_file(tmp_path, capsys,
+                                                                  monkeypatch):
+    (tmp_path / "mis").mkdir()
+    monkeypatch.chdir(tmp_path / "mis")
+    log = write_log(tmp_path / "steps.csv", "time_s,voltage_V,current_A")
+    status, _, err = run_cli(capsys, "estimate", "../steps.csv", "--out", log)
+    assert status == 2
+    assert err == (f"error: --out {log}: is also an input (the input file ../steps.csv); "
+                   "choose another output path\n")

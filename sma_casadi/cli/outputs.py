@@ -184,7 +184,10 @@ class Outputs:
         identity = _identity(resolved)
         for in_option, given, in_resolved, in_identity in self._input_ids:
             if resolved == in_resolved or (identity is not None and identity == in_identity):
-                raise OutputError(f"{option} {target}: is also an input ({in_option} {given});"
+                # A positional input (LOG.csv) is named as a file, not as an option.
+                label = (f"{in_option} {given}" if in_option.startswith("-")
+                         else f"the input file {given}")
+                raise OutputError(f"{option} {target}: is also an input ({label});"
                                   " choose another output path")
         return resolved
 
