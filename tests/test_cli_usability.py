@@ -172,3 +172,10 @@ def test_output_that_is_the_positional_input_names_the_input_file(tmp_path, caps
     assert status == 2
     assert err == (f"error: --out {log}: is also an input (the input file ../steps.csv); "
                    "choose another output path\n")
+
+
+def test_fit_each_warns_of_an_unknown_column_before_fitting(tmp_path, capsys):
+    typo = write_log(tmp_path / "b.csv", "time_s,voltage_V,temperature_C,postion_mm")
+    status, _, err = run_cli(capsys, "fit", typo, "--each", "--estimate", "h0", "--offsets",
+                             "position_mm", "--out", tmp_path / "w.json", "--quiet")
+    assert f"warning: {typo}: ignored column(s) postion_mm (did you mean position_mm?)" in err

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from . import signals
+from .options import notice_ignored_columns
 from .outputs import Outputs
 
 __all__ = ["run_each"]
@@ -49,7 +50,8 @@ def run_each(args, estimate, base, settings) -> int:
         if getattr(args, name, None):
             raise FitInputError(f"--{name.replace('_', '-')} is not available with --each")
     groups = group_logs(args.logs, args.group)
-    load_logs(args.logs, args.supply)          # bad input fails here, before any fit
+    for log in load_logs(args.logs, args.supply):   # bad input fails here, before any fit
+        notice_ignored_columns(log, args.quiet)
     tasks = group_tasks(groups, estimate, base, settings, args.supply)
     jobs = min(args.jobs or os.cpu_count() or 1, len(tasks))
     table = Path(args.table) if args.table else Path(args.out).with_suffix(".csv")
