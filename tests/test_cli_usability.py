@@ -75,6 +75,7 @@ def run_cli(capsys, *argv):
     (["simulate", "--input", "LOG", "--out", "OUT", "--out-compare", "c.json"],
      "--out-compare needs --compare"),
     (["bench", "--out", "OUT", "--spread", "h0=10%"], "--spread needs --monte-carlo"),
+    (["bench", "--out", "OUT", "--seed", "3"], "--seed needs --monte-carlo"),
 ])
 def test_output_option_without_its_parent_is_one_line_error_and_writes_nothing(
         tmp_path, capsys, monkeypatch, argv, message):

@@ -47,7 +47,7 @@ examples:
 """
 
 #: Options that mean nothing without another (checked before :func:`run`).
-NEEDS = (("--spread", "--monte-carlo"),)
+NEEDS = (("--spread", "--monte-carlo"), ("--seed", "--monte-carlo"))
 
 
 def configure(parser):
@@ -88,7 +88,7 @@ def configure(parser):
                     help="run every controller on N plants drawn around the plant")
     mc.add_argument("--spread", metavar="NAME=X%|NAME=X,...",
                     help="half-widths of the draw (X%% relative, X absolute)")
-    mc.add_argument("--seed", type=integer(0), default=0, help="sampling seed")
+    mc.add_argument("--seed", type=integer(0), help="sampling seed (default 0)")
     sweep = parser.add_argument_group("execution")
     sweep.add_argument("--jobs", type=integer(1), metavar="N",
                        help=f"local worker processes (default: the cores, {os.cpu_count()})")
@@ -237,6 +237,7 @@ def run(args) -> int:
     limits = limits_from_args(args, params)
     _check_combinations(args)
     spreads = parse_spread(args.spread) if args.monte_carlo is not None else None
+    seed = 0 if args.seed is None else args.seed
     _check_runs(args, controllers, freqs, args.monte_carlo or 1)
     checkpoint, named = _checkpoint(args)
     from ..plants import plant_source_file
@@ -250,7 +251,7 @@ def run(args) -> int:
         if spreads is not None:
             from ..montecarlo import draw_plants
 
-            draw_plants(plant_params, spreads, args.monte_carlo, args.seed)  # checks the draw
+            draw_plants(plant_params, spreads, args.monte_carlo, seed)  # checks the draw
         out = outputs.file(args.out, "--out")
         trajectories = (outputs.directory(args.trajectories, "--trajectories")
                         if args.trajectories else None)
@@ -274,7 +275,7 @@ def run(args) -> int:
                 try:
                     if spreads is not None:
                         result = run_monte_carlo(settings, plant_params, spreads,
-                                                 args.monte_carlo, args.seed,
+                                                 args.monte_carlo, seed,
                                                  model_params=params, gains=gains, **options)
                         result.plant = label
                     else:
@@ -300,7 +301,7 @@ def run(args) -> int:
                 result.plot(plot_dir)
         if mc_files is not None:
             mc_files[0].write_text(f"# Monte-Carlo bench: {args.monte_carlo} plants, "
-                                   f"--spread {args.spread}, --seed {args.seed}\n\n"
+                                   f"--spread {args.spread}, --seed {seed}\n\n"
                                    f"{result.table()}\n", encoding="utf-8")
         result.write(out)
         outputs.commit()
