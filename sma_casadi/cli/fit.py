@@ -35,6 +35,14 @@ examples:
       --out loops.json --plot loops.png --params-out curves.toml
 """
 
+#: Options that mean nothing without another (checked before :func:`run`).
+NEEDS = (
+    ("--validate-plot", "--validate"), ("--validate-offsets", "--validate"),
+    ("--profile-plot", "--profile"), ("--group", "--each"), ("--table", "--each"),
+    ("--initial-temperature-bounds", ("--fit-initial-temperature",
+                                      "--shared-initial-temperature")),
+)
+
 
 def configure(parser) -> None:
     """Add the options of ``fit``.
@@ -47,17 +55,18 @@ def configure(parser) -> None:
     parser.add_argument("logs", nargs="+", metavar="LOG.csv",
                         help="experiment logs fitted together, or quasi-static loop files "
                         "(temperature_C and strain or position_mm, no time_s)")
-    parser.add_argument("--estimate", required=True, metavar="NAMES",
-                        help="comma-separated canonical names to estimate, e.g. h0,h2,mu_plus")
-    parser.add_argument("--channels", metavar="NAMES",
+    parser.add_argument("--estimate", required=True, action="append", metavar="NAMES",
+                        help="comma-separated canonical names to estimate, e.g. h0,h2,mu_plus "
+                        "(repeatable)")
+    parser.add_argument("--channels", action="append", metavar="NAMES",
                         help="measured channels to fit (default: all present), e.g. "
-                        "temperature_C,position_mm")
+                        "temperature_C,position_mm (repeatable)")
     parser.add_argument("--sigma", action="append", default=[], metavar="CHANNEL=STD",
                         help="noise std of a channel (repeatable); others are estimated from the"
                         " residuals")
-    parser.add_argument("--offsets", metavar="CHANNELS",
+    parser.add_argument("--offsets", action="append", metavar="CHANNELS",
                         help="channels with one offset per experiment (nuisance), e.g. "
-                        "position_mm")
+                        "position_mm (repeatable)")
     parser.add_argument("--bounds", action="append", default=[], metavar="NAME=LO:HI",
                         help="bounds of an estimated parameter (repeatable)")
     parser.add_argument("--supply", type=number(0, MAX_VOLTAGE, lo_open=True, unit="V"),
@@ -74,16 +83,19 @@ def configure(parser) -> None:
                         help="multiple shooting with segments of this length [s] (Ipopt)")
     parser.add_argument("--no-jit", action="store_true",
                         help="do not compile the model to C (slower, same result)")
-    parser.add_argument("--validate", nargs="+", default=[], metavar="LOG.csv",
-                        help="held-out logs: report the prediction RMSE per channel and plot")
-    parser.add_argument("--validate-offsets", choices=("baseline", "fit"), default="baseline",
+    parser.add_argument("--validate", nargs="+", action="extend", default=[], metavar="LOG.csv",
+                        help="held-out logs: report the prediction RMSE per channel and plot "
+                        "(repeatable: --validate B.csv C.csv or --validate B.csv --validate "
+                        "C.csv)")
+    parser.add_argument("--validate-offsets", choices=("baseline", "fit"),
                         help="offsets of held-out logs: from each log's own baseline (its "
                         "samples before the input first changes; default) or least squares over"
                         " the whole log (optimistic)")
     parser.add_argument("--validate-plot", metavar="FILE.png",
                         help="validation figure (default: next to --plot or --out)")
-    parser.add_argument("--profile", metavar="NAMES",
-                        help="profile likelihood of these estimated parameters (and plot)")
+    parser.add_argument("--profile", action="append", metavar="NAMES",
+                        help="profile likelihood of these estimated parameters (and plot; "
+                        "repeatable)")
     parser.add_argument("--profile-plot", metavar="FILE.png",
                         help="profile figure (default: next to --plot or --out; with several "
                         "names, the name is appended)")
@@ -208,9 +220,6 @@ def run(args) -> int:
         from .fit_each import run_each
 
         return run_each(args, estimate, base, settings)
-    for option, value in (("--group", args.group), ("--table", args.table)):
-        if value:
-            raise FitInputError(f"{option} needs --each")
     names = {Path(p).stem for p in args.logs + args.validate}
     unknown = [n for n in given_t0 if n not in names]
     if unknown:
@@ -242,7 +251,7 @@ def run(args) -> int:
         if held_out:
             held_names = {lg.name for lg in held_out}
             figures.append(result.validate(
-                held_out, offsets=args.validate_offsets,
+                held_out, offsets=args.validate_offsets or "baseline",
                 initial_temperatures={k: v for k, v in given_t0.items() if k in held_names},
             ).plot())
         for name in profiles:

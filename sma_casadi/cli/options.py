@@ -27,7 +27,7 @@ __all__ = ["Parser", "HelpFormatter", "add_parameter_options", "parameters_from_
            "add_limit_options", "limits_from_args", "add_iteration_option", "number",
            "integer", "MAX_SAMPLES", "MAX_VOLTAGE", "max_samples", "check_work",
            "integration_steps", "check_log", "notice_ignored_columns", "parse_assignments",
-           "parse_bounds", "parse_list"]
+           "parse_bounds", "parse_list", "check_needs"]
 
 #: Largest voltage any option or log may ask for [V], whatever the wire: 25× the paper's
 #: 10 V supply. The wire's own bound is tighter: :func:`sma_casadi.stepsize.check_voltage`
@@ -200,21 +200,69 @@ def check_log(log, max_step: float) -> None:
 
 
 def notice_ignored_columns(log, quiet: bool = False) -> None:
-    """The one notice, on stderr, of the columns of a log that are not read.
+    """Report, on stderr, the columns of a log that are not read.
 
-    ``notice: LOG: ignored column(s) a, b``; nothing when every column is read or
-    ``quiet``. A notice is not an error: a command that fails after it still prints
-    one ``error:`` line.
+    A column whose name is not in the contract (:data:`~sma_casadi.data.KNOWN_COLUMNS`,
+    often a typo such as ``postion_mm``) is a warning printed even with ``quiet``:
+    ``warning: LOG: ignored column(s) postion_mm (did you mean position_mm?); known:
+    ...``. A known column that is not used (``duty`` beside ``voltage_V``) is a
+    notice, ``notice: LOG: ignored column(s) duty``, which ``quiet`` hides. Neither
+    is an error: a command that fails after it still prints one ``error:`` line.
 
     Parameters
     ----------
     log : ExperimentLog
     quiet : bool
-        Print nothing.
+        Hide the notice of known columns (never the warning of unknown ones).
     """
-    if log.ignored_columns and not quiet:
-        print(f"notice: {log.path}: ignored column(s) {', '.join(log.ignored_columns)}",
-              file=sys.stderr)
+    import difflib
+
+    from ..data import KNOWN_COLUMNS
+
+    unknown = [c for c in log.ignored_columns if c not in KNOWN_COLUMNS]
+    unused = [c for c in log.ignored_columns if c in KNOWN_COLUMNS]
+    if unknown:
+        names = []
+        for column in unknown:
+            close = difflib.get_close_matches(column, KNOWN_COLUMNS, n=1, cutoff=0.75)
+            names.append(f"{column} (did you mean {close[0]}?)" if close else column)
+        print(f"warning: {log.path}: ignored column(s) {', '.join(names)}; known: "
+              f"{', '.join(KNOWN_COLUMNS)}", file=sys.stderr)
+    if unused and not quiet:
+        print(f"notice: {log.path}: ignored column(s) {', '.join(unused)}", file=sys.stderr)
+
+
+# ---------------------------------------------------------------------- option pairs
+
+
+def _given(args, option: str) -> bool:
+    """Whether ``option`` (``--name``) was given: its value is not its unset default."""
+    return getattr(args, option.lstrip("-").replace("-", "_"), None) not in (None, False, [])
+
+
+def check_needs(args, needs) -> None:
+    """Refuse an option given without the option it refines (it would be ignored).
+
+    Each subcommand declares its pairs in ``NEEDS``; the command line checks them
+    after parsing, before the subcommand runs. An option whose default is a real
+    value (not None, False or an empty list) cannot be told apart from one given
+    and does not belong here.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+    needs : iterable of (str, str or tuple of str)
+        ``(option, parent)``: ``option`` needs ``parent`` (or one of several).
+
+    Raises
+    ------
+    InputError
+        ``--profile-plot needs --profile`` (one line).
+    """
+    for option, parents in needs:
+        parents = (parents,) if isinstance(parents, str) else tuple(parents)
+        if _given(args, option) and not any(_given(args, p) for p in parents):
+            raise InputError(f"{option} needs {' or '.join(parents)}")
 
 
 # ---------------------------------------------------------------------- shared groups

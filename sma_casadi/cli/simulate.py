@@ -6,8 +6,10 @@ simulated) per channel printed and, with ``--out-compare``, written as JSON;
 ``--baseline-offset`` first removes each channel's offset taken from the samples
 before the input first changes (a sensor zero is not a prediction). The
 run starts at ``--initial-temperature``, else at the log's
-``# initial_temperature_C:`` comment, on the major heating curve there (a wire
-heated from cold); without either at the ambient, fully martensitic.
+``# initial_temperature_C:`` comment, else (a log with a ``temperature_C``
+column) at its first measured temperature, as ``fit`` starts a log, on the
+major heating curve there (a wire heated from cold); without any of these at
+the ambient, fully martensitic. The summary line names where T0 came from.
 """
 
 from __future__ import annotations
@@ -36,6 +38,16 @@ examples:
       --out-compare cmp.json --initial-temperature 41 --out replay.csv
 """
 
+#: Sample time of a --steps profile [s] when --dt is not given.
+DEFAULT_DT = 0.01
+
+#: Options that mean nothing without another (checked before :func:`run`).
+NEEDS = (
+    ("--compare", "--input"), ("--out-compare", "--compare"),
+    ("--baseline-offset", "--compare"), ("--supply", "--input"),
+    ("--duration", "--steps"), ("--dt", "--steps"),
+)
+
 
 def configure(parser):
     """Add the options of ``simulate``.
@@ -48,17 +60,20 @@ def configure(parser):
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--input", metavar="LOG.csv",
                         help="replay the voltage_V (or duty) column of a log on its own grid")
-    source.add_argument("--steps", metavar="T:V,...", help="voltage breakpoints, e.g. 0:0,1:5,6:0")
+    source.add_argument("--steps", action="append", metavar="T:V,...",
+                        help="voltage breakpoints, e.g. 0:0,1:5,6:0 (repeatable: the lists are "
+                        "joined)")
     parser.add_argument("--duration", type=number(0, lo_open=True, unit="s"),
                         help="simulated time with --steps [s]")
-    parser.add_argument("--dt", type=number(0, lo_open=True, unit="s"), default=0.01,
-                        help="sample time with --steps [s]")
+    parser.add_argument("--dt", type=number(0, lo_open=True, unit="s"),
+                        help=f"sample time with --steps [s] (default {DEFAULT_DT:g})")
     parser.add_argument("--supply", type=number(0, MAX_VOLTAGE, lo_open=True, unit="V"),
                         help="PWM supply [V] for logs with duty")
     parser.add_argument("--initial-temperature", type=number(-273.15, 1300.0, unit="°C"),
                         metavar="T0",
                         help="start at T0 [°C] on the major heating curve (default: the log's"
-                        " '# initial_temperature_C:' comment, else the ambient)")
+                        " '# initial_temperature_C:' comment, else its first temperature_C "
+                        "sample, as fit does, else the ambient)")
     parser.add_argument("--compare", action="store_true",
                         help="with --input: overlay the log's measured channels in --plot and "
                         "print the RMSE per channel")
@@ -128,6 +143,14 @@ def _compare_figure(columns, log, comparison, title):
     return plot_signals(time, panels, title=title)
 
 
+def _first_measured(values) -> float | None:
+    """The first finite sample of a channel, or None."""
+    if values is None:
+        return None
+    finite = np.flatnonzero(np.isfinite(values))
+    return float(values[finite[0]]) if len(finite) else None
+
+
 def _initial_state(args, log, params):
     """(x0, where it came from) or (None, None) for the default cold start."""
     from ..model import SMAModel
@@ -136,6 +159,9 @@ def _initial_state(args, log, params):
         source, t0 = "--initial-temperature", args.initial_temperature
     elif log is not None and log.initial_temperature is not None:
         source, t0 = f"{log.path} initial_temperature_C", log.initial_temperature
+    elif log is not None and _first_measured(log.channels.get("temperature_C")) is not None:
+        source = f"{log.path} first temperature_C sample"
+        t0 = _first_measured(log.channels["temperature_C"])
     else:
         return None, None
     return SMAModel().heating_curve_state(params, t0), source
@@ -152,18 +178,20 @@ def _profile(args, max_step):
         return log.time, log.voltage, log
     if args.duration is None:
         raise InputError("simulate: --steps needs --duration S")
-    check_work(args.duration / args.dt + 1, f"--duration {args.duration:g} s at --dt "
-               f"{args.dt:g} s", "lower --duration or raise --dt")
-    check_work(args.duration / min(args.dt, max_step), f"--duration {args.duration:g} s at "
-               f"RK4 steps ≤ {min(args.dt, max_step):g} s", "lower --duration")
+    dt = DEFAULT_DT if args.dt is None else args.dt
+    check_work(args.duration / dt + 1, f"--duration {args.duration:g} s at --dt "
+               f"{dt:g} s", "lower --duration or raise --dt")
+    check_work(args.duration / min(dt, max_step), f"--duration {args.duration:g} s at "
+               f"RK4 steps ≤ {min(dt, max_step):g} s", "lower --duration")
+    steps = ",".join(args.steps)
     try:
-        points = parse_steps(args.steps)
+        points = parse_steps(steps)
     except ValueError as err:
         raise InputError(str(err)) from None
     if any(abs(v) > MAX_VOLTAGE for _, v in points):
-        raise InputError(f"--steps {args.steps!r}: voltages must be within ±{MAX_VOLTAGE:g} V")
+        raise InputError(f"--steps {steps!r}: voltages must be within ±{MAX_VOLTAGE:g} V")
     try:
-        return (*step_profile(points, args.duration, args.dt), None)
+        return (*step_profile(points, args.duration, dt), None)
     except ValueError as err:
         raise InputError(str(err)) from None
 
@@ -185,12 +213,6 @@ def run(args) -> int:
     from ..simulator import simulate
 
     params = parameters_from_args(args)
-    if args.compare and not args.input:
-        raise InputError("simulate: --compare needs --input LOG.csv (the measured channels)")
-    if args.out_compare and not args.compare:
-        raise InputError("simulate: --out-compare needs --compare")
-    if args.baseline_offset and not args.compare:
-        raise InputError("simulate: --baseline-offset needs --compare")
     with Outputs({"--input": args.input, "--params": args.params}) as outputs:
         out = outputs.file(args.out, "--out")
         plot = outputs.file(args.plot, "--plot") if args.plot else None

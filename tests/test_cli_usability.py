@@ -1,0 +1,182 @@
+"""Usability traps of the command line found by a new-user trial: repeated list options,
+output options without their parent, ignored columns, message wording."""
+
+from __future__ import annotations
+
+import pytest
+
+from sma_casadi.cli import build_parser
+
+
+def parse(*argv):
+    return build_parser(argv[0]).parse_args([str(a) for a in argv])
+
+
+@pytest.mark.parametrize("argv", [
+    ("--validate", "B.csv", "--validate", "C.csv"),
+    ("--validate", "B.csv", "C.csv"),
+])
+def test_fit_validate_repeated_or_listed_keeps_every_log(argv):
+    args = parse("fit", "A.csv", "--estimate", "h0", "--out", "f.json", *argv)
+    assert args.validate == ["B.csv", "C.csv"]
+    assert args.logs == ["A.csv"]
+
+
+@pytest.mark.parametrize("option", ["--estimate", "--channels", "--offsets", "--profile"])
+def test_fit_name_list_options_repeated_keep_every_name(option):
+    from identification.inputs import parse_names
+
+    extra = [] if option == "--estimate" else ["--estimate", "h0"]
+    args = parse("fit", "A.csv", "--out", "f.json", *extra, option, "h0,h2", option, "mu_plus")
+    assert parse_names(getattr(args, option[2:])) == ["h0", "h2", "mu_plus"]
+
+
+def test_simulate_steps_repeated_joins_the_breakpoints():
+    args = parse("simulate", "--steps", "0:0,1:5", "--steps", "6:0", "--duration", "8",
+                 "--out", "s.csv")
+    from sma_casadi.cli.simulate import _profile
+
+    time, voltage, _ = _profile(args, 0.01)
+    assert voltage[time.searchsorted(3.0)] == 5.0 and voltage[-1] == 0.0
+
+
+def write_log(path, header="time_s,voltage_V,temperature_C"):
+    extra = "".join(f",{20.0 + k}" for k in range(header.count(",") - 2))
+    rows = [f"{0.1 * k:g},{5.0 if k > 2 else 0.0},{25.0 + k}{extra}" for k in range(20)]
+    path.write_text(header + "\n" + "\n".join(rows) + "\n")
+    return str(path)
+
+
+def run_cli(capsys, *argv):
+    from sma_casadi.cli import main
+
+    status = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["fit", "LOG", "--estimate", "h0", "--out", "OUT", "--profile-plot", "p.png"],
+     "--profile-plot needs --profile"),
+    (["fit", "LOG", "--estimate", "h0", "--out", "OUT", "--validate-plot", "p.png"],
+     "--validate-plot needs --validate"),
+    (["fit", "LOG", "--estimate", "h0", "--out", "OUT", "--validate-offsets", "fit"],
+     "--validate-offsets needs --validate"),
+    (["fit", "LOG", "--estimate", "h0", "--out", "OUT", "--table", "t.csv"],
+     "--table needs --each"),
+    (["fit", "LOG", "--estimate", "h0", "--out", "OUT", "--initial-temperature-bounds", "20:60"],
+     "--initial-temperature-bounds needs --fit-initial-temperature or "
+     "--shared-initial-temperature"),
+    (["simulate", "--input", "LOG", "--out", "OUT", "--duration", "5"],
+     "--duration needs --steps"),
+    (["simulate", "--input", "LOG", "--out", "OUT", "--dt", "0.1"], "--dt needs --steps"),
+    (["simulate", "--steps", "0:1", "--duration", "1", "--out", "OUT", "--supply", "12"],
+     "--supply needs --input"),
+    (["simulate", "--input", "LOG", "--out", "OUT", "--out-compare", "c.json"],
+     "--out-compare needs --compare"),
+    (["bench", "--out", "OUT", "--spread", "h0=10%"], "--spread needs --monte-carlo"),
+    (["bench", "--out", "OUT", "--seed", "3"], "--seed needs --monte-carlo"),
+])
+def test_output_option_without_its_parent_is_one_line_error_and_writes_nothing(
+        tmp_path, capsys, monkeypatch, argv, message):
+    monkeypatch.chdir(tmp_path)
+    log = write_log(tmp_path / "log.csv")
+    argv = [log if a == "LOG" else "out.json" if a == "OUT" else a for a in argv]
+    status, out, err = run_cli(capsys, *argv)
+    assert status == 2
+    assert err == f"error: {message}\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["log.csv"]
+
+
+def test_unknown_column_is_warned_even_with_quiet_and_suggests_the_name(tmp_path, capsys):
+    from sma_casadi.cli.options import notice_ignored_columns
+    from sma_casadi.data import read_log
+
+    path = write_log(tmp_path / "log.csv", "time_s,voltage_V,postion_mm")
+    notice_ignored_columns(read_log(path), quiet=True)
+    err = capsys.readouterr().err
+    assert err.startswith(f"warning: {path}: ignored column(s) postion_mm "
+                          "(did you mean position_mm?); known: time_s, voltage_V")
+    assert err.count("\n") == 1
+
+
+def test_known_but_unused_column_is_a_notice_quiet_hides(tmp_path, capsys):
+    from sma_casadi.cli.options import notice_ignored_columns
+    from sma_casadi.data import read_log
+
+    path = write_log(tmp_path / "log.csv", "time_s,voltage_V,duty")
+    notice_ignored_columns(read_log(path), quiet=True)
+    assert capsys.readouterr().err == ""
+    notice_ignored_columns(read_log(path))
+    assert capsys.readouterr().err == f"notice: {path}: ignored column(s) duty\n"
+
+
+def test_offsets_on_a_channel_no_log_has_names_the_logs_and_their_ignored_columns(
+        tmp_path, capsys):
+    good = write_log(tmp_path / "a.csv", "time_s,voltage_V,temperature_C")
+    typo = write_log(tmp_path / "b.csv", "time_s,voltage_V,temperature_C,postion_mm")
+    status, _, err = run_cli(capsys, "fit", good, typo, "--estimate", "h0", "--offsets",
+                             "position_mm", "--out", tmp_path / "f.json", "--quiet")
+    assert status == 2
+    assert err.splitlines()[-1] == (
+        f"error: --offsets: position_mm is not a fitted channel (not measured in {good}, "
+        f"{typo}; ignored column(s) there: postion_mm)")
+    assert "did you mean position_mm?" in err
+
+
+def _command_lines(text: str):
+    """The lines of the fenced and indented code blocks of a Markdown file."""
+    fenced = False
+    for line in text.splitlines():
+        if line.lstrip().startswith("```"):
+            fenced = not fenced
+        elif fenced or line.startswith("    "):
+            yield line
+
+
+def test_documented_commands_write_under_out_not_into_the_tracked_figures():
+    from pathlib import Path
+
+    root = Path(__file__).parents[1]
+    offenders = [f"{path.name}: {line.strip()}"
+                 for path in [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+                 for line in _command_lines(path.read_text(encoding="utf-8"))
+                 if "docs/img" in line]
+    assert not offenders, offenders
+
+
+def test_simulate_starts_a_log_with_temperature_where_fit_starts_it(tmp_path, capsys):
+    import numpy as np
+
+    from identification.validation import initial_state
+    from sma_casadi.data import read_log
+    from sma_casadi.parameters import preset
+
+    path = tmp_path / "warm.csv"
+    rows = ["0,0,", "0.1,0,41.5"] + [f"{0.1 * k:g},3,{41.5 + k}" for k in range(2, 30)]
+    path.write_text("time_s,voltage_V,temperature_C\n" + "\n".join(rows) + "\n")
+    status, out, err = run_cli(capsys, "simulate", "--input", path, "--compare",
+                               "--out", tmp_path / "sim.csv")
+    assert status == 0, err
+    assert f"initial temperature 41.5 °C (from {path} first temperature_C sample)" in out
+    sim = np.genfromtxt(tmp_path / "sim.csv", delimiter=",", names=True)
+    t0, xi0 = initial_state(preset("paper"), read_log(path))
+    assert (sim["temperature_C"][0], sim["martensite_fraction"][0]) == pytest.approx((t0, xi0))
+
+
+def test_output_that_is_the_positional_input_names_the_input_file(tmp_path, capsys,
+                                                                  monkeypatch):
+    (tmp_path / "mis").mkdir()
+    monkeypatch.chdir(tmp_path / "mis")
+    log = write_log(tmp_path / "steps.csv", "time_s,voltage_V,current_A")
+    status, _, err = run_cli(capsys, "estimate", "../steps.csv", "--out", log)
+    assert status == 2
+    assert err == (f"error: --out {log}: is also an input (the input file ../steps.csv); "
+                   "choose another output path\n")
+
+
+def test_fit_each_warns_of_an_unknown_column_before_fitting(tmp_path, capsys):
+    typo = write_log(tmp_path / "b.csv", "time_s,voltage_V,temperature_C,postion_mm")
+    status, _, err = run_cli(capsys, "fit", typo, "--each", "--estimate", "h0", "--offsets",
+                             "position_mm", "--out", tmp_path / "w.json", "--quiet")
+    assert f"warning: {typo}: ignored column(s) postion_mm (did you mean position_mm?)" in err
