@@ -261,3 +261,20 @@ def test_iae_objective_is_tuned_by_gauss_newton_on_square_root_residuals():
     iae = np.mean(np.abs(run.error)) + settings.effort_weight * np.mean((run.voltage / 10) ** 2)
     assert result.objective == pytest.approx(iae, rel=1e-9)
     assert result.objective < 0.9 * result.initial_objective
+
+
+def test_levenberg_marquardt_never_repeats_a_restart_from_the_same_gains(monkeypatch):
+    # LM is deterministic: a restart from the gains a fruitless round started from would
+    # redo that round exactly (the user saw the same 10 iterations printed twice)
+    import mpc.tuning.solve as solve
+
+    starts = []
+    real = solve.solve_problem
+
+    def recording(problem, q0, *args, **kwargs):
+        starts.append((problem.temperature_bound, np.asarray(q0, float).tobytes()))
+        return real(problem, q0, *args, **kwargs)
+
+    monkeypatch.setattr(solve, "solve_problem", recording)
+    tune_gains("cascade", PAPER, QUICK, progress=None)
+    assert len(starts) == len(set(starts)) and len(starts) >= 2

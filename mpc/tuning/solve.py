@@ -194,8 +194,10 @@ def tune_gains(kind: str, params: Parameters, settings: TuningSettings | None = 
         rounds += 1
         if best is not None and not found.objective < best.objective * (1 - 1e-3):
             idle += 1
-            if idle == 2:
-                break  # restarts that no longer help
+            # restarts that no longer help: with Ipopt the next one takes the other
+            # barrier strategy; Levenberg–Marquardt would repeat this round exactly
+            if idle == (2 if settings.solver == "ipopt" else 1):
+                break
         else:
             best, status_best, idle = found, status, 0
         q = best.q
