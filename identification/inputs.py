@@ -193,13 +193,11 @@ def prepare_experiments(logs: list[ExperimentLog], channels: list[str]) -> list[
         if not measured:
             raise FitInputError(f"{log.path}: no measured channel among "
                                 f"{', '.join(channels)}")
-        temp = log.channels.get("temperature_C")
-        t0 = None
-        if temp is not None and np.isfinite(temp).any():
-            t0 = float(temp[np.flatnonzero(np.isfinite(temp))[0]])
         experiments.append(ExperimentData(name=name, time=np.asarray(log.time, float),
                                           voltage=np.asarray(log.voltage, float),
-                                          measured=measured, initial_temperature=t0))
+                                          measured=measured,
+                                          initial_temperature=log.first_measured(
+                                              "temperature_C")))
     return experiments
 
 

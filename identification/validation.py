@@ -55,13 +55,12 @@ def initial_state(params, log, t0: float | None = None) -> tuple[float, float]:
     -------
     (float, float)
     """
-    temp = log.channels.get("temperature_C")
     if t0 is None:
         t0 = log_initial_temperature(log)
     if t0 is None:
+        t0 = log.first_measured("temperature_C")
+    if t0 is None:
         t0 = params.ambient_temperature
-        if temp is not None and np.isfinite(temp).any():
-            t0 = float(temp[np.flatnonzero(np.isfinite(temp))[0]])
     return t0, 1.0 - float(austenite_curve(t0, params.mu_plus, params.sigma_plus))
 
 

@@ -102,6 +102,25 @@ class ExperimentLog:
         """File stem, used to label per-experiment results."""
         return self.path.stem
 
+    def first_measured(self, channel: str) -> float | None:
+        """The first finite sample of a measured channel (a log's measured start).
+
+        Parameters
+        ----------
+        channel : str
+            E.g. ``"temperature_C"``.
+
+        Returns
+        -------
+        float or None
+            None when the log lacks the channel or has no finite sample of it.
+        """
+        values = self.channels.get(channel)
+        if values is None:
+            return None
+        finite = np.flatnonzero(np.isfinite(values))
+        return float(values[finite[0]]) if len(finite) else None
+
     @classmethod
     def from_dataframe(cls, frame, supply: float | None = None, name: str | None = None,
                        require_measurement: bool = False) -> ExperimentLog:

@@ -143,14 +143,6 @@ def _compare_figure(columns, log, comparison, title):
     return plot_signals(time, panels, title=title)
 
 
-def _first_measured(values) -> float | None:
-    """The first finite sample of a channel, or None."""
-    if values is None:
-        return None
-    finite = np.flatnonzero(np.isfinite(values))
-    return float(values[finite[0]]) if len(finite) else None
-
-
 def _initial_state(args, log, params):
     """(x0, where it came from) or (None, None) for the default cold start."""
     from ..model import SMAModel
@@ -159,9 +151,9 @@ def _initial_state(args, log, params):
         source, t0 = "--initial-temperature", args.initial_temperature
     elif log is not None and log.initial_temperature is not None:
         source, t0 = f"{log.path} initial_temperature_C", log.initial_temperature
-    elif log is not None and _first_measured(log.channels.get("temperature_C")) is not None:
+    elif log is not None and log.first_measured("temperature_C") is not None:
         source = f"{log.path} first temperature_C sample"
-        t0 = _first_measured(log.channels["temperature_C"])
+        t0 = log.first_measured("temperature_C")
     else:
         return None, None
     return SMAModel().heating_curve_state(params, t0), source
