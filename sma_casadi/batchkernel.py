@@ -25,7 +25,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from .compile import CompileError, build_libraries, find_c_compiler
+from .compile import CompileError, build_libraries, find_c_compiler, load_library
 from .errors import InputError
 
 __all__ = ["KernelUnavailable", "PlantKernel", "generate_source", "plant_kernel",
@@ -35,6 +35,9 @@ __all__ = ["KernelUnavailable", "PlantKernel", "generate_source", "plant_kernel"
 #: no fast-math), errno-free maths so that the loop may call libmvec.
 COMPILER_FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fopenmp-simd",
                   "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
+
+#: Linker arguments: glibc's vector maths, then the scalar one.
+LINK = ("-lmvec", "-lm")
 
 #: Functions glibc's libmvec (≥ 2.35) has vector variants of.
 _VECTOR_MATH = ("exp", "log", "pow", "sin", "cos", "tan", "asin", "acos", "atan", "atan2",
@@ -287,14 +290,9 @@ def plant_kernel(step: ca.Function) -> PlantKernel:
                                 "clang); none found")
     sizes = (step.size1_in(0), step.size1_in(3), step.size1_in(4))
     try:
-        [library] = build_libraries([("sma_batch", source)], COMPILER_FLAGS, ("-lmvec", "-lm"))
-        try:
-            kernel = PlantKernel(library, "batch", *sizes)
-        except OSError:   # damaged in the cache (a crash before its data reached the disk)
-            library.unlink(missing_ok=True)
-            [library] = build_libraries([("sma_batch", source)], COMPILER_FLAGS,
-                                        ("-lmvec", "-lm"))
-            kernel = PlantKernel(library, "batch", *sizes)
+        [library] = build_libraries([("sma_batch", source)], COMPILER_FLAGS, LINK)
+        kernel = load_library(library, lambda path: PlantKernel(path, "batch", *sizes),
+                              ("sma_batch", source), COMPILER_FLAGS, LINK)
     except CompileError as err:
         raise KernelUnavailable(f"building the vectorised batch kernel failed: {err}") from None
     _KERNELS[key] = _BY_FUNCTION[step] = kernel

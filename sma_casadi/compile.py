@@ -44,7 +44,8 @@ except ImportError:   # not POSIX: no build lock
     _CAN_LOCK = False
 
 __all__ = ["find_c_compiler", "jit_options", "compiled", "compiled_many", "build_libraries",
-           "jit_directory", "CompileError", "LIBM_GAPS", "libm_gap_source", "libm_prelude"]
+           "load_library", "jit_directory", "CompileError", "LIBM_GAPS", "libm_gap_source",
+           "libm_prelude"]
 
 #: Functions CasADi's generated C may call that the C library lacks, each with a C
 #: implementation in ``sma_casadi/csrc/<name>.c`` that reproduces CasADi's numerics (so C
@@ -443,20 +444,41 @@ def compiled_many(functions: Sequence[ca.Function], flags: tuple[str, ...] = ("-
             sources.append((f"sma_{function.name()}", prelude + generator.dump()))
         built = build_libraries(sources, flags)
         for i, source, library in zip(todo, sources, built, strict=True):
-            _COMPILED[keys[i]] = _loaded(functions[i].name(), library, source, flags)
+            name = functions[i].name()
+            _COMPILED[keys[i]] = load_library(
+                library, lambda path, name=name: ca.external(name, str(path)), source, flags)
     return [_COMPILED[key] for key in keys]
 
 
-def _loaded(name: str, library: Path, source: tuple[str, str],
-            flags: Sequence[str]) -> ca.Function:
-    """``casadi.external`` of a built library; one that does not load (damaged in the
-    cache: a crash before its data reached the disk) is built again, once."""
+def load_library(library: Path, load, source: tuple[str, str], flags: Sequence[str],
+                 libraries: Sequence[str] = ("-lm",)):
+    """``load(library)`` of a library :func:`build_libraries` returned; one that does not
+    load (damaged in the cache: a crash before its data reached the disk) is removed
+    and built again, once.
+
+    Parameters
+    ----------
+    library : pathlib.Path
+        The built library.
+    load : callable
+        ``load(path)`` returns what the caller needs (``casadi.external``, a ctypes
+        library); raises ``RuntimeError`` or ``OSError`` when the file does not load.
+    source : (str, str)
+        The ``(stem, C source)`` it was built from.
+    flags, libraries : sequence of str
+        As given to :func:`build_libraries`.
+
+    Returns
+    -------
+    object
+        What ``load`` returns.
+    """
     try:
-        return ca.external(name, str(library))
-    except RuntimeError:
+        return load(library)
+    except (RuntimeError, OSError):
         library.unlink(missing_ok=True)
-        [library] = build_libraries([source], flags)
-        return ca.external(name, str(library))
+        [library] = build_libraries([source], flags, libraries)
+        return load(library)
 
 
 def compiled(function: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
