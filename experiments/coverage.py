@@ -441,6 +441,16 @@ def widths(rows, kernels=(), temperature: bool = False, state_variants=()) -> di
     return out
 
 
+def _names(text: str, known, what: str, allow_empty: bool) -> tuple:
+    """Comma-separated names of ``known`` (an option's value), else an argparse error."""
+    names = tuple(k.strip() for k in text.split(",") if k.strip())
+    bad = [k for k in names if k not in known]
+    if bad or not (names or allow_empty):
+        raise argparse.ArgumentTypeError(f"unknown {what}(s) {', '.join(bad) or '(none)'}; "
+                                         f"known: {', '.join(known)}")
+    return names
+
+
 def kernel_list(text: str) -> tuple:
     """``--kernels`` value: comma-separated names of :data:`KERNELS`.
 
@@ -453,12 +463,7 @@ def kernel_list(text: str) -> tuple:
     -------
     tuple of str
     """
-    names = tuple(k.strip() for k in text.split(",") if k.strip())
-    bad = [k for k in names if k not in KERNELS]
-    if bad:
-        raise argparse.ArgumentTypeError(f"unknown kernel(s) {', '.join(bad)}; "
-                                         f"known: {', '.join(KERNELS)}")
-    return names
+    return _names(text, KERNELS, "kernel", allow_empty=True)
 
 
 def case_list(text: str) -> tuple:
@@ -473,12 +478,7 @@ def case_list(text: str) -> tuple:
     -------
     tuple of str
     """
-    names = tuple(k.strip() for k in text.split(",") if k.strip())
-    bad = [k for k in names if k not in cases()]
-    if bad or not names:
-        raise argparse.ArgumentTypeError(f"unknown case(s) {', '.join(bad) or '(none)'}; "
-                                         f"known: {', '.join(cases())}")
-    return names
+    return _names(text, tuple(cases()), "case", allow_empty=False)
 
 
 def variant_list(text: str) -> tuple:
@@ -493,12 +493,7 @@ def variant_list(text: str) -> tuple:
     -------
     tuple of str
     """
-    names = tuple(k.strip() for k in text.split(",") if k.strip())
-    bad = [k for k in names if k not in STATE_VARIANTS]
-    if bad:
-        raise argparse.ArgumentTypeError(f"unknown state variant(s) {', '.join(bad)}; "
-                                         f"known: {', '.join(STATE_VARIANTS)}")
-    return names
+    return _names(text, tuple(STATE_VARIANTS), "state variant", allow_empty=True)
 
 
 def main(argv=None) -> int:
