@@ -133,7 +133,9 @@ def _slow_cc(tmp_path: Path) -> Path:
     return cc
 
 
-def test_threads_building_the_same_library_at_once_compile_it_once(tmp_path, monkeypatch):
+def _build_in_two_threads(tmp_path, monkeypatch, lock: bool):
+    """Two threads build the same library at once with a slow compiler: (the cache
+    directory, each thread's result or exception)."""
     import threading
 
     from sma_casadi import compile as jit
@@ -141,6 +143,8 @@ def test_threads_building_the_same_library_at_once_compile_it_once(tmp_path, mon
     cache = tmp_path / "cache"
     cache.mkdir()
     monkeypatch.setattr(jit, "_JIT_DIR", str(cache))
+    if not lock:
+        monkeypatch.setattr(jit, "_CAN_LOCK", False)
     monkeypatch.setenv("CC", str(_slow_cc(tmp_path)))
     outcomes = []
 
@@ -156,6 +160,11 @@ def test_threads_building_the_same_library_at_once_compile_it_once(tmp_path, mon
         thread.start()
     for thread in threads:
         thread.join()
+    return cache, outcomes
+
+
+def test_threads_building_the_same_library_at_once_compile_it_once(tmp_path, monkeypatch):
+    cache, outcomes = _build_in_two_threads(tmp_path, monkeypatch, lock=True)
     assert all(isinstance(o, list) for o in outcomes), outcomes
     # one compiled (a Dask worker's threads share a process), the other waited for it
     assert len((tmp_path / "sources.log").read_text().split()) == 1
@@ -165,29 +174,7 @@ def test_threads_building_the_same_library_at_once_compile_it_once(tmp_path, mon
 
 def test_without_a_build_lock_threads_compile_into_files_of_their_own(tmp_path,
                                                                       monkeypatch):
-    import threading
-
-    from sma_casadi import compile as jit
-
-    cache = tmp_path / "cache"
-    cache.mkdir()
-    monkeypatch.setattr(jit, "_JIT_DIR", str(cache))
-    monkeypatch.setattr(jit, "_CAN_LOCK", False)
-    monkeypatch.setenv("CC", str(_slow_cc(tmp_path)))
-    outcomes = []
-
-    def build():
-        try:
-            outcomes.append(jit.build_libraries([("same", "int f(void) { return 1; }\n")],
-                                                ["-O0"]))
-        except Exception as err:   # noqa: BLE001 - the test reports it
-            outcomes.append(err)
-
-    threads = [threading.Thread(target=build) for _ in range(2)]
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
+    cache, outcomes = _build_in_two_threads(tmp_path, monkeypatch, lock=False)
     assert all(isinstance(o, list) for o in outcomes), outcomes
     sources = (tmp_path / "sources.log").read_text().split()
     assert len(sources) == 2 and sources[0] != sources[1]   # both compiled, apart
