@@ -277,14 +277,19 @@ def discrepancy_report(problem, u, sigma: dict, jacobian, r=None,
     DiscrepancyResult
         Covariances of the scaled unknowns ``u``; s and σ in channel units.
     """
-    r = problem.raw_residuals(u) if r is None else r
-    rw = r * problem.weights(sigma)
-    series = []
-    for i, channel, sl in problem.layout:
-        e = problem.experiments[i]
-        series.append((channel, e.time[e.measured[channel][0]], rw[sl], jacobian[sl]))
+    series = _series(problem, u, sigma, jacobian, r,
+                     lambda i, samples: problem.experiments[i].time[samples])
     return discrepancy_covariance(series, settings,
                                   scales={c: float(sigma[c]) for c in problem.channels})
+
+
+def _series(problem, u, sigma: dict, jacobian, r, coordinate) -> list:
+    """``(channel, coordinate, weighted residuals, Jacobian rows)`` per log and channel,
+    ``coordinate(log index, its measured sample indices)`` the discrepancy's argument."""
+    r = problem.raw_residuals(u) if r is None else r
+    rw = r * problem.weights(sigma)
+    return [(channel, coordinate(i, problem.experiments[i].measured[channel][0]), rw[sl],
+             jacobian[sl]) for i, channel, sl in problem.layout]
 
 
 def state_discrepancy_report(problem, u, sigma: dict, jacobian, r=None,
@@ -321,14 +326,10 @@ def state_discrepancy_report(problem, u, sigma: dict, jacobian, r=None,
     """
     from sma_casadi.model import OUTPUT_NAMES
 
-    r = problem.raw_residuals(u) if r is None else r
-    rw = r * problem.weights(sigma)
     rows = [OUTPUT_NAMES.index(c) for c in coordinates]
     states = [np.asarray(problem.outputs(u, i))[rows] for i in range(len(problem.experiments))]
-    series = []
-    for i, channel, sl in problem.layout:
-        idx = problem.experiments[i].measured[channel][0]
-        series.append((channel, states[i][:, idx].T, rw[sl], jacobian[sl]))
+    series = _series(problem, u, sigma, jacobian, r,
+                     lambda i, samples: states[i][:, samples].T)
     return state_discrepancy_covariance(series, coordinates, settings,
                                         scales={c: float(sigma[c]) for c in problem.channels})
 
