@@ -612,9 +612,9 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
         steps = tuple(s.step_lengths)
         lengths = ca.DM(steps).T
 
-        def trials(direction):
-            """The inputs of the trial steps along ``direction`` (N × steps)."""
-            return ca.fmin(ca.fmax(ca.repmat(u_bar, 1, lengths.numel())
+        def trials(direction, start=u_bar):
+            """The inputs of the trial steps from ``start`` along ``direction`` (N × steps)."""
+            return ca.fmin(ca.fmax(ca.repmat(start, 1, lengths.numel())
                                    + ca.mtimes(direction, lengths), 0), 1)
 
         trial_w = simulate(trials(du), mapped=True)
@@ -661,9 +661,8 @@ def build_rti(formulation: Formulation, shift) -> RTISolver:
                                       result_b["lam_x"], result_b["lam_a"])
             solved_b = residual_b <= QP_RESIDUAL_TOLERANCE
             du_b = ca.mtimes(place_u.T, ca.mtimes(inner["z"], result_b["x"]))
-            u_b = ca.fmin(ca.fmax(ca.repmat(inner["u_bar"], 1, lengths.numel())
-                                  + ca.mtimes(du_b, lengths), 0), 1)
-            trial_b = simulate(u_b, mapped=True, start=inner["x0"], held=held)
+            trial_b = simulate(trials(du_b, inner["u_bar"]), mapped=True, start=inner["x0"],
+                               held=held)
             merit_b = ca.if_else(solved_b, merit.map(len(steps))(trial_b, inner["parameters"]),
                                  ca.DM.inf(1, len(steps)))
             w_b, step_b, _ = best_of(trial_b, merit_b, inner["first"], inner["first_value"],
