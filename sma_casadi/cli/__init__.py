@@ -24,8 +24,8 @@ import warnings
 
 # BLAS on one thread unless the user says otherwise: the commands' matrices are small,
 # and BLAS threads fight the fit's own threads and every other job of a shared machine
-# (a rig fit under load 3.5: 21-27 s with OpenBLAS's threads, 8-10 s with one). Set
-# before numpy is first imported (the package's names load lazily for this).
+# (measured: docs/identification.md, "Speed"). Set before numpy is first imported
+# (the package's names load lazily for this).
 for _variable in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 

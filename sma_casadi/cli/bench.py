@@ -284,8 +284,7 @@ def run(args) -> int:
                                                keep_runs=bool(trajectories or plot_dir),
                                                plant_label=label, **options)
                     if args.params:
-                        result.model = {"parameters_file": args.params,
-                                        **(result.model or {"parameters": params.to_dict()})}
+                        result.model = {"parameters_file": args.params, **result.model}
                 except BaseException:
                     _stop_workers(executor)
                     raise
