@@ -80,11 +80,7 @@ def run_starts(problem, starts: list, sigma: dict, settings, solve) -> list[Solv
               "u0": np.asarray(u0, dtype=float).tolist(), "sigma": dict(sigma),
               "solve": solve}
              for k, u0 in enumerate(starts)]
-    # a process pool's submit holds Ctrl-C back while it starts a worker (an interrupt
-    # then would orphan the worker; see sma_casadi.cli.signals.guarded_pool)
-    from sma_casadi.cli.signals import guarded_pool
-
-    with guarded_pool(make_executor(min(settings.jobs, len(tasks)))) as executor:
+    with make_executor(min(settings.jobs, len(tasks))) as executor:
         rows = run_tasks(tasks, run_start, executor, progress=settings.verbose,
                          desc="starts")
     return [SolverResult(np.asarray(r["u"], dtype=float), float(r["cost"]), r["iterations"],

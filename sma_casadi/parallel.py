@@ -130,7 +130,13 @@ def make_executor(jobs: int | None = None, scheduler: str | None = None,
     -------
     concurrent.futures.Executor
         Use it as a context manager (``with make_executor(...) as ex:``) so the
-        pool or the Dask client is closed afterwards.
+        pool or the Dask client is closed afterwards. A local process pool comes
+        wrapped so that its ``submit`` holds signals back while it starts a worker
+        (:func:`sma_casadi.cli.signals.guarded_pool`; ``signals.unguarded`` gives
+        the pool itself). Importing that module sets the command line's BLAS
+        defaults (``OPENBLAS_NUM_THREADS`` etc. to 1 unless set, :mod:`sma_casadi.cli`),
+        so the pool's workers run BLAS on one thread each, as a pool of one process
+        per core should.
 
     Raises
     ------
@@ -147,8 +153,12 @@ def make_executor(jobs: int | None = None, scheduler: str | None = None,
         raise InputError(f"--jobs {jobs!r}: expected a whole number of processes ≥ 1")
     if jobs == 1:
         return SerialExecutor()
-    return cf.ProcessPoolExecutor(max_workers=jobs,
-                                  mp_context=multiprocessing.get_context(_start_method()))
+    # its submit holds Ctrl-C back while it starts a worker (an interrupt then would
+    # orphan the worker): sma_casadi.cli.signals owns the process's signal state
+    from .cli.signals import guarded_pool
+
+    return guarded_pool(cf.ProcessPoolExecutor(
+        max_workers=jobs, mp_context=multiprocessing.get_context(_start_method())))
 
 
 def _dask_executor(scheduler: str, timeout: float) -> cf.Executor:

@@ -261,7 +261,6 @@ def run(args) -> int:
                                  sample_time=limits.sample_time, vmax=limits.vmax,
                                  tmax=limits.tmax, duration=args.duration, jit=args.jit)
         executor = make_executor(args.jobs, args.scheduler)
-        executor = signals.guarded_pool(executor)
         fresh = not (args.resume and checkpoint.exists())
         if not args.quiet:
             what = (f" × {args.monte_carlo} plants" if spreads else "")

@@ -6,7 +6,6 @@ import os
 import sys
 from pathlib import Path
 
-from . import signals
 from .options import notice_ignored_columns
 from .outputs import Outputs
 
@@ -58,7 +57,7 @@ def run_each(args, estimate, base, settings) -> int:
     with Outputs({"LOG.csv": args.logs, "--params": args.params}) as outputs:
         out = outputs.file(args.out, "--out")
         csv_path = outputs.file(table, "--table")
-        with signals.guarded_pool(make_executor(jobs)) as executor:
+        with make_executor(jobs) as executor:
             rows = run_tasks(tasks, fit_group, executor, progress=not args.quiet,
                              desc="fit --each")
         write_json(out, summary_document(rows, estimate, jobs))
