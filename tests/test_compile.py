@@ -28,13 +28,15 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-def _wrapper(tmp_path: Path) -> Path:
-    """A C compiler that logs each build (``-shared`` in its arguments), then runs gcc."""
+def _wrapper(tmp_path: Path, delay: float = 0.0) -> Path:
+    """A C compiler that logs each build (``-shared`` in its arguments), waits ``delay``
+    seconds, then runs gcc."""
     real = shutil.which("cc") or shutil.which("gcc")
     log = tmp_path / "cc.log"
     cc = tmp_path / "logging-cc"
+    wait = f"sleep {delay:g}\n" if delay else ""
     cc.write_text(f'#!/bin/sh\ncase "$*" in *-shared*) echo build >> "{log}";; esac\n'
-                  f'exec "{real}" "$@"\n')
+                  f'{wait}exec "{real}" "$@"\n')
     cc.chmod(0o755)
     return cc
 
@@ -296,13 +298,7 @@ def test_native_code_is_keyed_by_the_cpu(tmp_path, monkeypatch):
 
 def test_processes_starting_together_on_an_empty_cache_compile_each_library_once(tmp_path):
     # the workers of a pool start at once: one compiles, the other waits and loads
-    real = shutil.which("cc") or shutil.which("gcc")
-    log = tmp_path / "cc.log"
-    cc = tmp_path / "slow-logging-cc"
-    cc.write_text(f'#!/bin/sh\ncase "$*" in *-shared*) echo build >> "{log}";; esac\n'
-                  f'sleep 1\nexec "{real}" "$@"\n')
-    cc.chmod(0o755)
-    environment = {**os.environ, "TMPDIR": str(tmp_path), "CC": str(cc),
+    environment = {**os.environ, "TMPDIR": str(tmp_path), "CC": str(_wrapper(tmp_path, 1.0)),
                    "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     runs = [subprocess.Popen([sys.executable, "-c", SCRIPT], stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True, env=environment)
