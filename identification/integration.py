@@ -4,7 +4,8 @@ The state is integrated with fixed-step RK4 (the model's
 :meth:`~sma_casadi.model.SMAModel.rk4`) accumulated with CasADi's ``mapaccum``,
 and the state sensitivities ∂x/∂z are propagated with it (forward mode, exact
 derivatives of the discretised model, no finite differences). The initial state
-is ξ0 = 1 − h+(T0) on the major heating curve.
+is on the major heating curve, shifted by the bias load
+(:meth:`~sma_casadi.model.SMAModel.heating_curve_fraction`; ξ0 = 1 − h+(T0) without one).
 
 :func:`model_functions` builds the CasADi functions once per estimated set and
 process (compiled to C through :func:`sma_casadi.compile.jit_options` when a
@@ -20,7 +21,6 @@ import casadi as ca
 import numpy as np
 
 from sma_casadi.compile import CompileError, compiled_many, find_c_compiler
-from sma_casadi.hysteresis import austenite_curve
 from sma_casadi.model import ModelSettings, SMAModel
 from sma_casadi.simulator import refine_grid
 
@@ -86,7 +86,8 @@ def model_functions(est_index: tuple[int, ...], model: ModelSettings, jit: bool 
     dy = ca.jacobian(y, x) @ sens + ca.jacobian(y, directions)
     p = SMAModel.unpack(theta)
     temp0 = use_t0 * t0 + (1 - use_t0) * p["ambient_temperature"]
-    x0 = ca.vertcat(temp0, 1.0 - austenite_curve(temp0, p["mu_plus"], p["sigma_plus"]))
+    # on the heating curve shifted by the bias load (exactly 1 − h+(T0) without one)
+    x0 = ca.vertcat(temp0, SMAModel.heating_curve_fraction(temp0, p))
     xa0 = ca.vertcat(x0, ca.vec(ca.jacobian(x0, directions)))
     common = [v, z, scale, base]
     specs = {

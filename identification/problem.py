@@ -10,8 +10,10 @@ offset channel (CSV units, e.g. mm).
 Initial state of every experiment: a given T0 (``FitSettings.initial_temperatures``
 or the log's ``# initial_temperature_C:`` comment), else the temperature of the
 first sample where ``temperature_C`` is measured, else the ambient temperature; the
-martensite fraction on the major heating curve at that temperature,
-ξ0 = 1 − h+(T0), which is fully martensitic (ξ0 = 1) for a wire starting cold.
+martensite fraction on the major heating curve at that temperature, shifted by
+the bias load (:meth:`~sma_casadi.model.SMAModel.heating_curve_fraction`;
+ξ0 = 1 − h+(T0) without one), which is fully martensitic (ξ0 = 1) for a wire
+starting cold.
 With ``initial_temperature="estimate"`` (``"shared"``) the logs without a given T0
 get one T0 unknown each (one for all), bounded by
 ``FitSettings.initial_temperature_bounds``.

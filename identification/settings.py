@@ -41,7 +41,8 @@ class FitSettings:
     initial_temperature : str
         ``"first"`` (default): each experiment starts at its given initial
         temperature (``initial_temperatures``, or the log's ``# initial_temperature_C:``
-        comment), else its first measured temperature, else the ambient; ξ0 = 1 − h+(T0).
+        comment), else its first measured temperature, else the ambient; ξ0 on the
+        major heating curve (shifted by the bias load; 1 − h+(T0) without one).
         ``"estimate"``: every log without a given T0 gets a nuisance unknown T0
         (started at that value, within ``initial_temperature_bounds``), fitted with the
         rest and part of the covariance. ``"shared"``: one T0 shared by those logs.

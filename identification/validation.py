@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sma_casadi.data import finite_or_none, load_logs
-from sma_casadi.hysteresis import austenite_curve
 from sma_casadi.model import SMAModel
 from sma_casadi.simulator import simulate
 
@@ -40,7 +39,9 @@ def initial_state(params, log, t0: float | None = None) -> tuple[float, float]:
 
     T0 is ``t0`` when given, else the log's ``# initial_temperature_C:`` comment,
     else its first measured ``temperature_C`` sample, else the ambient; ξ0 lies
-    on the major heating curve, ``1 − h+(T0)`` (1 for a cold wire).
+    on the major heating curve under the bias load
+    (:meth:`~sma_casadi.model.SMAModel.heating_curve_state`; ``1 − h+(T0)`` without
+    a Clausius–Clapeyron slope, 1 for a cold wire).
 
     Parameters
     ----------
@@ -61,7 +62,7 @@ def initial_state(params, log, t0: float | None = None) -> tuple[float, float]:
         t0 = log.first_measured("temperature_C")
     if t0 is None:
         t0 = params.ambient_temperature
-    return t0, 1.0 - float(austenite_curve(t0, params.mu_plus, params.sigma_plus))
+    return t0, SMAModel().heating_curve_state(params, t0)[1]
 
 
 @dataclass

@@ -422,12 +422,68 @@ class SMAModel:
             cache[n] = self.rk4.mapaccum(f"sma_rk4_{n}", n)
         return cache[n]
 
+    @classmethod
+    def heating_curve_fraction(cls, temperature, p, iterations: int = 50):
+        """Martensite fraction on the major heating curve under the bias load, symbolically.
+
+        The one home of the loaded heating curve's ξ at a temperature: ξ solves
+        ξ = g(ξ) = 1 − h+(T; μ+ + s(ξ, T), σ+), with s the Clausius–Clapeyron shift
+        of :meth:`stress_shift` (the load, and so the shift, depends on the position
+        and hence on ξ). f(ξ) = ξ − g(ξ) rises with ξ (∂g/∂ξ ≤ 0: the spring only
+        helps) from f(0) ≤ 0 to f(1) ≥ 0, so ``iterations`` bisection steps on
+        [0, 1] bracket the root (to 2⁻⁵⁰ by default); one Newton step from there
+        carries the implicit function's derivative, −f_θ/f_ξ, exactly to first order
+        (the bisection's own derivative is zero), and a last fixed-point step
+        ξ = g(ξ) keeps it. Without a Clausius–Clapeyron slope s is exactly 0 and the
+        result is exactly 1 − h+(T) with its usual derivatives. Differentiable, so
+        the fit's initial state (``identification.integration``) can use it.
+
+        Parameters
+        ----------
+        temperature : float or casadi.SX or casadi.MX
+            T [°C].
+        p : dict
+            Named parameters, as :meth:`unpack` returns them (floats or symbols).
+        iterations : int
+            Bisection steps.
+
+        Returns
+        -------
+        casadi.SX or casadi.MX or casadi.DM
+            ξ on the loaded heating curve.
+
+        Examples
+        --------
+        >>> from sma_casadi.parameters import preset
+        >>> p = preset("paper").to_dict()
+        >>> float(SMAModel.heating_curve_fraction(p["mu_plus"], p))
+        0.5
+        """
+        from .hysteresis import austenite_curve, curve_slope
+
+        def g(xi):
+            shift, d_shift_d_xi, _ = cls.stress_shift([temperature, xi], p)
+            mu = p["mu_plus"] + shift
+            # ∂g/∂ξ = g+'·∂s/∂ξ ≤ 0, with g+ the heating curve's density at μ+ + s
+            return (1.0 - austenite_curve(temperature, mu, p["sigma_plus"]),
+                    curve_slope(temperature, mu, p["sigma_plus"]) * d_shift_d_xi)
+
+        low, high = 0.0, 1.0
+        for _ in range(iterations):
+            middle = 0.5 * (low + high)
+            above = middle - g(middle)[0] > 0
+            low, high = ca.if_else(above, low, middle), ca.if_else(above, middle, high)
+        xi = 0.5 * (low + high)
+        value, slope = g(xi)
+        xi = xi - (xi - value) / (1.0 - slope)
+        return g(xi)[0]
+
     def heating_curve_state(self, params: Parameters, temperature: float) -> list[float]:
         """State on the major heating curve at a temperature, under the bias load.
 
-        ξ solves ξ = 1 − h+(T − μ+ − s(ξ, T)) (bisection; without a
-        Clausius–Clapeyron slope simply 1 − h+(T)): the state of a wire heated
-        from cold to T, e.g. a run that starts warm.
+        ξ solves ξ = 1 − h+(T − μ+ − s(ξ, T)) (:meth:`heating_curve_fraction`;
+        without a Clausius–Clapeyron slope simply 1 − h+(T)): the state of a wire
+        heated from cold to T, e.g. a run that starts warm.
 
         Parameters
         ----------
@@ -441,17 +497,8 @@ class SMAModel:
         list of float
             ``[T, ξ]``.
         """
-        from .hysteresis import austenite_curve
-
-        p = params.to_dict()
-        low, high = 0.0, 1.0
-        for _ in range(60):   # f(ξ) = ξ − ξ_H(T, ξ) rises with ξ (the spring only helps)
-            xi = 0.5 * (low + high)
-            shift = float(self.stress_shift([temperature, xi], p)[0])
-            value = xi - (1.0 - float(austenite_curve(temperature, p["mu_plus"] + shift,
-                                                      p["sigma_plus"])))
-            low, high = (low, xi) if value > 0 else (xi, high)
-        return [float(temperature), 0.5 * (low + high)]
+        return [float(temperature),
+                float(self.heating_curve_fraction(float(temperature), params.to_dict()))]
 
     def heating_curve_temperature(self, params: Parameters, martensite_fraction: float) -> float:
         """Temperature at which the major heating curve, under the bias load, passes a ξ.

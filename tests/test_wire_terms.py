@@ -129,3 +129,44 @@ def test_base_model_is_built_without_the_terms_only_when_they_are_all_off():
                               np.asarray(MODEL.rk4(x, v, theta, 1e-3)))
         assert np.array_equal(np.asarray(base.outputs(x, v, theta)),
                               np.asarray(MODEL.outputs(x, v, theta)))
+
+
+def _fit_initial_state(params, t0, est=("mu_plus",)):
+    """The fit's initial state (T0, ξ0) and ∂ξ0/∂(μ+, T0) from its CasADi function."""
+    from identification.integration import model_functions
+    from sma_casadi.model import ModelSettings
+
+    from sma_casadi.parameters import Parameters
+
+    index = tuple(Parameters.names().index(name) for name in est)
+    initial = model_functions(index, ModelSettings(), jit=False,
+                              initial_direction=True)["initial"]
+    theta = np.asarray(params.to_vector(), dtype=float)
+    out = np.asarray(initial(theta[list(index)], np.ones(len(index)), theta, t0, 1.0)).ravel()
+    return out[:2], out[2:].reshape(len(index) + 1, 2).T
+
+
+def test_fit_starts_a_warm_log_on_the_loaded_heating_curve_as_simulate_does():
+    p = _wire(clausius_clapeyron=CC, bias_force=20.0, bias_spring_rate=600.0)
+    for t0 in (100.0, 110.0, 118.0):
+        x0, sens = _fit_initial_state(p, t0)
+        assert x0[1] == pytest.approx(MODEL.heating_curve_state(p, t0)[1], abs=1e-12)
+        # the unloaded curve would start it elsewhere: the load matters here
+        assert abs(x0[1] - (1 - float(austenite_curve(t0, p.mu_plus, p.sigma_plus)))) > 0.05
+        # its derivatives are those of the implicit curve (central differences)
+        step = 1e-5
+        for column, change in ((0, {"mu_plus": p.mu_plus + step}), (1, None)):
+            up = (MODEL.heating_curve_state(p.replace(**change), t0) if change
+                  else MODEL.heating_curve_state(p, t0 + step))[1]
+            down_change = {"mu_plus": p.mu_plus - step}
+            down = (MODEL.heating_curve_state(p.replace(**down_change), t0) if change
+                    else MODEL.heating_curve_state(p, t0 - step))[1]
+            assert sens[1, column] == pytest.approx((up - down) / (2 * step), rel=1e-5, abs=1e-9)
+
+
+def test_fit_initial_state_without_a_load_is_exactly_the_unloaded_curve():
+    p = preset("paper")
+    for t0 in (26.0, 60.0, 73.0, 80.0):
+        x0, _ = _fit_initial_state(p, t0)
+        assert x0[1] == 1.0 - float(austenite_curve(t0, p.mu_plus, p.sigma_plus))
+        assert MODEL.heating_curve_state(p, t0)[1] == x0[1]
