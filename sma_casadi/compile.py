@@ -15,8 +15,10 @@ Compiled code is cached on disk, keyed by a hash of the generated C, the flags a
 the compiler (:func:`build_libraries`): a Function that was compiled once on this
 machine loads from its shared library in a later process instead of being compiled
 again (measured: docs/identification.md, "Benchmarks"). The cache
-is the per-user private temporary directory (:func:`jit_directory`); set
-``SMA_CASADI_JIT_CACHE=off`` to compile afresh in every process.
+is the per-user private temporary directory (:func:`jit_directory`), kept under
+``SMA_CASADI_JIT_CACHE_MB`` (default 256) by removing the least recently used
+libraries (:func:`prune_cache`); set ``SMA_CASADI_JIT_CACHE=off`` to compile afresh
+in every process.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import stat
 import subprocess
 import tempfile
 import threading
+import warnings
 from collections.abc import Sequence
 from importlib.resources import files
 from pathlib import Path
@@ -44,8 +47,8 @@ except ImportError:   # not POSIX: no build lock
     _CAN_LOCK = False
 
 __all__ = ["find_c_compiler", "jit_options", "compiled", "compiled_many", "build_libraries",
-           "load_library", "jit_directory", "CompileError", "LIBM_GAPS", "libm_gap_source",
-           "libm_prelude"]
+           "load_library", "jit_directory", "prune_cache", "cache_limit_bytes", "CompileError",
+           "LIBM_GAPS", "libm_gap_source", "libm_prelude"]
 
 #: Functions CasADi's generated C may call that the C library lacks, each with a C
 #: implementation in ``sma_casadi/csrc/<name>.c`` that reproduces CasADi's numerics (so C
@@ -54,6 +57,9 @@ __all__ = ["find_c_compiler", "jit_options", "compiled", "compiled_many", "build
 #: not odd there). Each file defines ``sma_casadi_<name>`` and
 #: maps the bare name to it with ``#define``.
 LIBM_GAPS = ("erfinv",)
+
+#: ``SMA_CASADI_JIT_CACHE_MB`` unless set: the cache's size bound [MB].
+DEFAULT_CACHE_MB = 256
 
 _JIT_DIR: str | None = None
 _PRELUDE: str | None = None
@@ -221,7 +227,7 @@ def build_libraries(sources: Sequence[tuple[str, str]], flags: Sequence[str],
         key = hashlib.sha256("\0".join([source, *flags, *libraries, identity]).encode()
                              ).hexdigest()[:20]
         path = directory / f"{stem}_{key}.so"
-        if path not in paths and not (_cache_enabled() and path.is_file()):
+        if path not in paths and not (_cache_enabled() and _touch(path)):
             pending.append((path, source))   # a source given twice is built once
         paths.append(path)
     running: list = []   # (process or None, c_file, partial, path), until cleaned up
@@ -288,7 +294,94 @@ def build_libraries(sources: Sequence[tuple[str, str]], flags: Sequence[str],
             c_file.unlink(missing_ok=True)
             partial.unlink(missing_ok=True)
         _release(claims)
+    if pending:
+        prune_cache(directory, keep=paths)
     return paths
+
+
+def _touch(path: Path) -> bool:
+    """Mark a cached library as just used (its modification time: the cache's least
+    recently used go first, :func:`prune_cache`); False when it is not there."""
+    try:
+        os.utime(path)
+    except OSError:
+        return False
+    return path.is_file()
+
+
+def cache_limit_bytes() -> int:
+    """The size the compiled-code cache is kept under, ``SMA_CASADI_JIT_CACHE_MB``
+    (default 256 MB; a value that is not a positive number warns and gives the default:
+    a cache setting never stops a run).
+
+    Returns
+    -------
+    int
+        Bytes.
+    """
+    text = os.environ.get("SMA_CASADI_JIT_CACHE_MB", "").strip()
+    if not text:
+        return DEFAULT_CACHE_MB * 2**20
+    try:
+        megabytes = float(text)
+    except ValueError:
+        megabytes = float("nan")
+    if not 0 < megabytes < float("inf"):
+        warnings.warn(f"SMA_CASADI_JIT_CACHE_MB={text!r} is not a positive number of "
+                      f"megabytes: the cache is kept under {DEFAULT_CACHE_MB} MB",
+                      stacklevel=2)
+        return DEFAULT_CACHE_MB * 2**20
+    return int(megabytes * 2**20)
+
+
+def prune_cache(directory: Path | str | None = None, keep: Sequence[Path] = (),
+                limit: int | None = None) -> list[Path]:
+    """Remove the least recently used libraries while the cache is over its size.
+
+    Libraries are used (their modification time set) whenever
+    :func:`build_libraries` finds them; when the ``*.so`` files together exceed
+    ``limit``, the oldest go until they fill at most three quarters of it. Those in
+    ``keep`` (the ones just built or loaded) stay. A library removed while another
+    process loads it is rebuilt there (:func:`load_library`); one already loaded
+    stays usable (a removed file's mapping lives on).
+
+    Parameters
+    ----------
+    directory : path, optional
+        The cache (default :func:`jit_directory`).
+    keep : sequence of pathlib.Path
+        Libraries not to remove.
+    limit : int, optional
+        Bytes (default :func:`cache_limit_bytes`).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The libraries removed.
+    """
+    directory = Path(jit_directory() if directory is None else directory)
+    limit = cache_limit_bytes() if limit is None else limit
+    entries = []
+    for path in directory.glob("*.so"):
+        try:
+            info = path.stat()
+        except OSError:   # removed meanwhile
+            continue
+        entries.append((info.st_mtime, info.st_size, path))
+    total = sum(size for _, size, _ in entries)
+    removed: list[Path] = []
+    if total <= limit:
+        return removed
+    kept = {Path(path) for path in keep}
+    for _, size, path in sorted(entries, key=lambda entry: entry[0]):
+        if total <= 0.75 * limit:
+            break
+        if path in kept:
+            continue
+        path.unlink(missing_ok=True)
+        total -= size
+        removed.append(path)
+    return removed
 
 
 def _release(claims: list) -> None:

@@ -8,6 +8,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
@@ -307,3 +308,60 @@ def test_processes_starting_together_on_an_empty_cache_compile_each_library_once
     assert all(run.returncode == 0 for run in runs), [err for _, err in outputs]
     assert outputs[0][0].split("\n")[0] == outputs[1][0].split("\n")[0]
     assert _builds(tmp_path) == 2   # two functions, each compiled once
+
+
+def test_the_cache_keeps_under_its_size_by_removing_the_least_recently_used(tmp_path,
+                                                                          monkeypatch):
+    from sma_casadi import compile as jit
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    monkeypatch.setattr(jit, "_JIT_DIR", str(cache))
+    sources = [(f"lru{i}", f"int f{i}(void) {{ return {i}; }}\n") for i in range(4)]
+    paths = [jit.build_libraries([source], ["-O0"])[0] for source in sources]
+    size = paths[0].stat().st_size
+    for age, path in enumerate(paths):   # lru0 the oldest ... lru3 the newest
+        os.utime(path, (1e9 + age, 1e9 + age))
+    # finding lru0 in the cache makes it the most recently used
+    assert jit.build_libraries([sources[0]], ["-O0"]) == [paths[0]]
+    # room for three: the two least recently used go (down to three quarters)
+    removed = jit.prune_cache(cache, limit=int(3.2 * size))
+    assert removed == [paths[1], paths[2]]
+    assert paths[0].is_file() and paths[3].is_file()
+    # under the limit nothing goes; what the caller keeps never goes
+    assert jit.prune_cache(cache, limit=10 * size) == []
+    assert jit.prune_cache(cache, keep=[paths[0]], limit=1) == [paths[3]]
+    assert paths[0].is_file()
+
+
+def test_a_build_prunes_the_cache_and_a_removed_library_is_rebuilt(tmp_path, monkeypatch):
+    import casadi as ca
+
+    from sma_casadi import compile as jit
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    monkeypatch.setattr(jit, "_JIT_DIR", str(cache))
+    monkeypatch.setattr(jit, "_COMPILED", {})
+    x = ca.SX.sym("x")
+    old = jit.compiled(ca.Function("lru_old", [x], [ca.sin(x)]))
+    [library] = list(cache.glob("sma_lru_old_*.so"))
+    monkeypatch.setenv("SMA_CASADI_JIT_CACHE_MB", str(1.5 * library.stat().st_size / 2**20))
+    new = jit.compiled(ca.Function("lru_new", [x], [ca.cos(x)]))
+    assert not library.exists() and len(list(cache.glob("*.so"))) == 1
+    assert float(old(0.5)) == pytest.approx(np.sin(0.5))   # loaded before: still usable
+    monkeypatch.setattr(jit, "_COMPILED", {})
+    again = jit.compiled(ca.Function("lru_old", [x], [ca.sin(x)]))   # built again
+    assert float(again(0.5)) == float(old(0.5)) and library.exists()
+    assert float(new(0.5)) == pytest.approx(np.cos(0.5))
+
+
+def test_a_bad_cache_size_warns_and_keeps_the_default(monkeypatch):
+    from sma_casadi import compile as jit
+
+    for text in ("lots", "-5", "0", "inf"):
+        monkeypatch.setenv("SMA_CASADI_JIT_CACHE_MB", text)
+        with pytest.warns(UserWarning, match="SMA_CASADI_JIT_CACHE_MB"):
+            assert jit.cache_limit_bytes() == jit.DEFAULT_CACHE_MB * 2**20
+    monkeypatch.setenv("SMA_CASADI_JIT_CACHE_MB", "0.5")
+    assert jit.cache_limit_bytes() == 2**19
