@@ -106,9 +106,12 @@ def model_functions(est_index: tuple[int, ...], model: ModelSettings, jit: bool 
                               "interpreted", stacklevel=3)
         else:
             try:
-                # one build of all five, in parallel, cached on disk across processes
-                functions = dict(zip(functions, compiled_many(list(functions.values()),
-                                                              cse=False), strict=True))
+                # one build of the four per-sample ones, in parallel, cached on disk
+                # across processes; the initial state (once per log and evaluation, its
+                # loaded heating curve a bisection: most of the C) stays interpreted
+                names = [name for name in functions if name != "initial"]
+                built = compiled_many([functions[name] for name in names], cse=False)
+                functions.update(zip(names, built, strict=True))
             except CompileError as err:
                 # A compiler is there but failed (or was killed by a signal: the CLI's
                 # interrupt watcher raises KeyboardInterrupt right after). Say so.
