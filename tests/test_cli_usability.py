@@ -40,6 +40,32 @@ def test_simulate_steps_repeated_joins_the_breakpoints():
     assert voltage[time.searchsorted(3.0)] == 5.0 and voltage[-1] == 0.0
 
 
+def test_bench_lists_repeated_keep_every_controller_and_frequency(tmp_path, capsys,
+                                                                   monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    status, out, err = run_cli(capsys, "bench", "--controllers", "pid", "--controllers",
+                               "cascade", "--freqs", "0.5", "--freqs", "1", "--duration", "1",
+                               "--jobs", "1", "--out", "b.json")
+    assert status == 0, err
+    import json
+
+    rows = json.loads((tmp_path / "b.json").read_text())["rows"]
+    assert sorted((r["controller"], r["freq_hz"]) for r in rows) == [
+        ("cascade", 0.5), ("cascade", 1.0), ("pid", 0.5), ("pid", 1.0)]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--controllers", "pid", "--controllers", "pid,cascade"],
+     "--controllers: pid given twice (each runs once)"),
+    (["--freqs", "0.5,0.50"], "--freqs: 0.5 Hz given twice (each runs once)"),
+])
+def test_bench_list_given_twice_is_one_line_error(tmp_path, capsys, monkeypatch, argv, message):
+    monkeypatch.chdir(tmp_path)
+    status, out, err = run_cli(capsys, "bench", *argv, "--duration", "1", "--out", "b.json")
+    assert (status, err) == (2, f"error: {message}\n")
+    assert list(tmp_path.iterdir()) == []
+
+
 def write_log(path, header="time_s,voltage_V,temperature_C"):
     extra = "".join(f",{20.0 + k}" for k in range(header.count(",") - 2))
     rows = [f"{0.1 * k:g},{5.0 if k > 2 else 0.0},{25.0 + k}{extra}" for k in range(20)]
@@ -76,6 +102,7 @@ def run_cli(capsys, *argv):
      "--out-compare needs --compare"),
     (["bench", "--out", "OUT", "--spread", "h0=10%"], "--spread needs --monte-carlo"),
     (["bench", "--out", "OUT", "--seed", "3"], "--seed needs --monte-carlo"),
+    (["fit", "LOG", "--estimate", "h0", "--out", "OUT", "--seed", "3"], "--seed needs --starts"),
 ])
 def test_output_option_without_its_parent_is_one_line_error_and_writes_nothing(
         tmp_path, capsys, monkeypatch, argv, message):

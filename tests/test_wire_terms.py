@@ -135,7 +135,6 @@ def _fit_initial_state(params, t0, est=("mu_plus",)):
     """The fit's initial state (T0, ξ0) and ∂ξ0/∂(μ+, T0) from its CasADi function."""
     from identification.integration import model_functions
     from sma_casadi.model import ModelSettings
-
     from sma_casadi.parameters import Parameters
 
     index = tuple(Parameters.names().index(name) for name in est)

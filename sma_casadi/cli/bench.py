@@ -60,10 +60,12 @@ def configure(parser):
     """
     from ..bench import CONTROLLERS
 
-    parser.add_argument("--controllers", default="pid,cascade",
-                        help=f"comma-separated, from: {', '.join(CONTROLLERS)}")
-    parser.add_argument("--freqs", default="0.005,0.01,0.02",
-                        help="reference frequencies [Hz], below the Nyquist frequency of "
+    parser.add_argument("--controllers", action="append", metavar="NAMES",
+                        help="comma-separated, repeatable (default pid,cascade), from: "
+                        f"{', '.join(CONTROLLERS)}")
+    parser.add_argument("--freqs", action="append", metavar="HZ",
+                        help="reference frequencies [Hz], comma-separated, repeatable "
+                        "(default 0.005,0.01,0.02), below the Nyquist frequency of "
                         "--sample-time")
     parser.add_argument("--gains", action="append", default=[], metavar="GAINS.json",
                         help="tuned gains for pid or cascade (repeatable)")
@@ -228,12 +230,18 @@ def run(args) -> int:
     from ..parallel import make_executor
 
     params = parameters_from_args(args)
-    controllers = parse_list(args.controllers, str, "--controllers")
+    controllers = parse_list(",".join(args.controllers or ["pid,cascade"]), str, "--controllers")
     for name in controllers:
         if name not in CONTROLLERS:
             raise InputError(f"--controllers: unknown controller {name!r}; "
                              f"available: {', '.join(CONTROLLERS)}")
-    freqs = parse_list(args.freqs, number(0, lo_open=True, unit="Hz"), "--freqs")
+    freqs = parse_list(",".join(args.freqs or ["0.005,0.01,0.02"]),
+                       number(0, lo_open=True, unit="Hz"), "--freqs")
+    for option, values, unit in (("--controllers", controllers, ""), ("--freqs", freqs, " Hz")):
+        twice = sorted({value for value in values if values.count(value) > 1})
+        if twice:
+            raise InputError(f"{option}: {', '.join(f'{v:g}' if unit else v for v in twice)}"
+                             f"{unit} given twice (each runs once)")
     limits = limits_from_args(args, params)
     _check_combinations(args)
     spreads = parse_spread(args.spread) if args.monte_carlo is not None else None

@@ -39,6 +39,7 @@ examples:
 NEEDS = (
     ("--validate-plot", "--validate"), ("--validate-offsets", "--validate"),
     ("--profile-plot", "--profile"), ("--group", "--each"), ("--table", "--each"),
+    ("--seed", "--starts"),
     ("--initial-temperature-bounds", ("--fit-initial-temperature",
                                       "--shared-initial-temperature")),
 )
@@ -71,8 +72,10 @@ def configure(parser) -> None:
                         help="bounds of an estimated parameter (repeatable)")
     parser.add_argument("--supply", type=number(0, MAX_VOLTAGE, lo_open=True, unit="V"),
                         help="PWM supply [V] for logs with duty")
-    parser.add_argument("--starts", type=integer(1, 1000), default=1, help="number of starts")
-    parser.add_argument("--seed", type=integer(0), default=0, help="multi-start seed")
+    parser.add_argument("--starts", type=integer(1, 1000),
+                        help="number of starts (default 1)")
+    parser.add_argument("--seed", type=integer(0),
+                        help="seed of the multi-start's start points (default 0)")
     add_iteration_option(parser, 100, "iterations per start", hidden_alias="--max-iterations",
                          lo=0)
     parser.add_argument("--max-step", type=number(0, lo_open=True, unit="s"),
@@ -208,7 +211,7 @@ def run(args) -> int:
         initial_temperature=mode,
         initial_temperatures=given_t0,
         initial_temperature_bounds=_t0_bounds(args.initial_temperature_bounds),
-        starts=args.starts, seed=args.seed, jobs=1 if args.each else (args.jobs or 1),
+        starts=args.starts or 1, seed=args.seed or 0, jobs=1 if args.each else (args.jobs or 1),
         max_iterations=args.max_iter, max_step=args.max_step,
         multiple_shooting=args.multiple_shooting, jit=False if args.no_jit else None,
         verbose=not args.quiet)

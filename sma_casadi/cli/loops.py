@@ -81,7 +81,7 @@ def run_loops(args) -> int:
     for attr, option, default in LOOP_OPTIONS_REFUSED:
         if getattr(args, attr, default) not in (default, None):
             raise InputError(f"fit: {option} does not apply to quasi-static loop files")
-    if args.starts != 1:
+    if args.starts not in (None, 1):
         raise InputError("fit: --starts does not apply to quasi-static loop files")
     base = parameters_from_args(args)
     estimate = parse_names(args.estimate)
