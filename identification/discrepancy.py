@@ -431,17 +431,40 @@ def discrepancy_covariance(series, settings: DiscrepancySettings | None = None,
         raise InputError("discrepancy_covariance: no residual series with 2 or more samples")
     cache: dict = {}
     channels = [_Channel(name, pieces, settings, cache) for name, pieces in grouped.items()]
-    return _fit_channels(channels, settings, scales, settings.kernel, DiscrepancyResult)
+    return fit_channels(channels, settings, scales, settings.kernel, DiscrepancyResult)
 
 
-def _fit_channels(channels, settings, scales: dict, kernel: str, make):
+def fit_channels(channels, settings, scales: dict, kernel: str, make):
     """REML of every channel's (ℓ, s, σ), the likelihood-ratio test, the covariances.
 
-    ``channels`` have ``grid`` (candidate lengths), ``variance``, ``samples``,
-    ``blocks``, ``terms(length, s2, n2)``, ``meat(length, s2, n2)``, ``gram()`` (JᵀJ)
-    and ``neighbourhood(length)`` (the lengths a later sweep tries); a scalar grid is
-    refined once by a parabola in log ℓ. ``make`` builds the result from
-    ``channels, covariance, covariance_gls, neg2_log_likelihood, settings``.
+    The one fit of the discrepancy hyperparameters, shared by the time discrepancy
+    (:func:`discrepancy_covariance`) and the state discrepancy
+    (:mod:`identification.state_discrepancy`). A scalar length grid is refined once
+    by a parabola in log ℓ.
+
+    Parameters
+    ----------
+    channels : sequence
+        One object per channel with ``name``, ``grid`` (candidate lengths),
+        ``variance``, ``samples``, ``blocks``, ``terms(length, s2, n2)``,
+        ``meat(length, s2, n2)``, ``gram()`` (JᵀJ) and ``neighbourhood(length)``
+        (the lengths a later sweep tries).
+    settings : DiscrepancySettings or StateDiscrepancySettings
+        Reads ``restricted``, ``sweeps`` and ``test_level``.
+    scales : dict of str to float
+        Per channel name, the factor from the channels' (scaled) residual units
+        back to the channel's units (default 1).
+    kernel : str
+        Kernel name recorded in each :class:`ChannelDiscrepancy`.
+    make : callable
+        Builds the result from keyword arguments ``channels`` (list of
+        :class:`ChannelDiscrepancy`), ``covariance``, ``covariance_gls``,
+        ``neg2_log_likelihood`` and ``settings``.
+
+    Returns
+    -------
+    object
+        What ``make`` returns (e.g. a :class:`DiscrepancyResult`).
     """
     # state per channel: [length, log s², log σ²]; start white (s² small, σ² = mean r²)
     state = [[c.grid[len(c.grid) // 2], math.log(1e-3 * c.variance), math.log(c.variance)]
@@ -479,7 +502,7 @@ def _fit_channels(channels, settings, scales: dict, kernel: str, make):
                 runs = [_nelder_mead(lambda x, length=length: objective(x, length), x0)
                         for x0 in starts]
                 x, fx = min(runs, key=lambda run: run[1])
-                candidates.append((fx, _length_key(length), clipped(ch, x)))
+                candidates.append((fx, length_key(length), clipped(ch, x)))
             candidates.sort(key=lambda c: c[0])
             fx, length, x = candidates[0]
             refined = (_refine_length(grid, candidates, objective)
@@ -525,14 +548,25 @@ def _fit_channels(channels, settings, scales: dict, kernel: str, make):
                 settings=settings)
 
 
-def _length_key(length):
-    """A grid length as a float, or a tuple of floats (one per coordinate)."""
+def length_key(length):
+    """A grid length as a float, or a tuple of floats (one per coordinate).
+
+    Parameters
+    ----------
+    length : float or array_like
+        A length scale, or one per coordinate.
+
+    Returns
+    -------
+    float or tuple of float
+        Hashable and comparable: the key lengths are stored and compared under.
+    """
     return float(length) if np.ndim(length) == 0 else tuple(float(v) for v in length)
 
 
 def _hyper(state) -> tuple:
     """(ℓ, s², σ²) of a channel state [ℓ, log s², log σ²] (ℓ a float or a tuple)."""
-    return _length_key(state[0]), math.exp(state[1]), math.exp(state[2])
+    return length_key(state[0]), math.exp(state[1]), math.exp(state[2])
 
 
 def _refine_length(grid, candidates, objective):

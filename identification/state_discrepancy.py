@@ -25,7 +25,7 @@ import numpy as np
 from sma_casadi.data import finite_or_none
 from sma_casadi.errors import InputError
 
-from .discrepancy import KERNELS, DiscrepancyResult, _fit_channels, _length_key
+from .discrepancy import KERNELS, DiscrepancyResult, fit_channels, length_key
 
 __all__ = ["STATE_ASSUMPTION", "StateDiscrepancySettings", "StateChannelDiscrepancy",
            "StateDiscrepancyResult", "spectral_density", "hilbert_basis",
@@ -286,7 +286,7 @@ class _BasisChannel:
 
     def rotated(self, length):
         """(λ, r̃, J̃) on the data-supported directions of the basis for this length."""
-        key = _length_key(length)
+        key = length_key(length)
         if key not in self._rotated:
             ell = np.atleast_1d(np.asarray(key, dtype=float))
             spec = np.sqrt(spectral_density(self.omega, ell, self.settings.kernel))
@@ -413,7 +413,7 @@ def state_discrepancy_covariance(series, coordinates=("temperature_C",),
         channels.append(_BasisChannel(name, (x - 0.5 * (hi + lo)) / half,
                                       np.concatenate([q[1] for q in pieces]),
                                       np.vstack([q[2] for q in pieces]), settings))
-    raw = _fit_channels(channels, settings, scales, settings.kernel, DiscrepancyResult)
+    raw = fit_channels(channels, settings, scales, settings.kernel, DiscrepancyResult)
     fitted = []
     for ch, c in zip(channels, raw.channels, strict=True):
         ell = np.atleast_1d(np.asarray(c.length, dtype=float)) * ranges[ch.name]
