@@ -92,9 +92,10 @@ class FitSettings:
         with the Gauss–Newton Hessian JᵀJ). Default: single shooting with the
         package's own bounded Levenberg–Marquardt.
     jit : bool or None
-        Compile the RK4 step and its sensitivities to C (needs a C compiler,
-        about 0.3 s once per estimated-parameter set and process); ``None`` means
-        "if a compiler is found". Results are identical, only faster.
+        Compile the RK4 step and its sensitivities to C (needs a C compiler; a
+        one-off build per estimated-parameter set, kept in the disk cache, measured
+        in docs/identification.md, "Benchmarks"); ``None`` means "if a compiler is
+        found". Results are identical, only faster.
     start_tolerance : float
         A start "reached the best cost" when its cost is within
         ``start_tolerance · max(1, best)`` of the best.

@@ -57,8 +57,10 @@ class ClosedLoopSettings:
     initial_state : (float, float) or None
         Plant (T, ξ) at t = 0; None: ambient and fully martensitic.
     jit : bool
-        Compile the closed-loop step with the system C compiler (about 0.5 s once,
-        then about 3× faster runs; see ``benchmarks/closed_loop_speed.py``).
+        Compile the closed-loop step with the system C compiler (a one-off build,
+        then faster runs, same numbers; measured with
+        ``benchmarks/closed_loop_speed.py`` in the README, "Speed of the closed-loop
+        simulation").
     """
 
     sample_time: float = 0.01
@@ -196,7 +198,16 @@ class ClosedLoopResult(DataFrameMixin):
 
 @lru_cache(maxsize=1)
 def default_model() -> SMAModel:
-    """A shared :class:`SMAModel` with default settings (building one costs ~50 ms)."""
+    """A shared :class:`SMAModel` with default settings, built once per process.
+
+    Building one is not free (docs/sweeps.md, "Build costs of the model"), and the
+    closed-loop and batch functions that need the default model all take this one.
+
+    Returns
+    -------
+    SMAModel
+        The same object at every call (cached).
+    """
     return SMAModel()
 
 

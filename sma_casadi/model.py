@@ -47,8 +47,8 @@ class ModelSettings:
         RK4 does not when the wire heats through the transformation within a
         few steps (24 V on the paper's wire: ~5000 °C/s, ~2 ms): ξ then lags
         ξ_H and, since the clamped rate has no restoring force outside the
-        band, stays out of it for good (up to 0.035 measured). Inside the band
-        the clip does nothing.
+        band, stays out of it for good (measured in docs/reliability.md, "States
+        outside the band"). Inside the band the clip does nothing.
     wire_terms : bool
         Build the real-wire terms (``thermal_expansion``, the Clausius–Clapeyron
         shift under ``bias_force``/``bias_spring_rate``) into the expressions
@@ -403,8 +403,9 @@ class SMAModel:
     def rk4_steps(self, n: int) -> ca.Function:
         """``rk4`` accumulated over ``n`` steps, built once per ``n`` and cached.
 
-        Building a ``mapaccum`` costs about 30 µs per step, several times what
-        evaluating it costs, so long simulations call one fixed-size block repeatedly.
+        Building a ``mapaccum`` costs more per step than evaluating it
+        (docs/sweeps.md, "Build costs of the model"), so long simulations call one
+        fixed-size block repeatedly.
 
         Parameters
         ----------

@@ -53,8 +53,8 @@ def curve_temperatures(position_mm, params: Parameters, tlimit: float):
     start need no precision (|ΔΦ| < 0.01). Not (yet) the exact inverse
     :func:`sma_casadi.hysteresis.curve_temperature`: the JIT now links an ``erfinv``
     (:mod:`sma_casadi.compile`'s libm prelude), but switching moves every NMPC figure
-    slightly (0.262 → 0.259 mm at 0.05 Hz, 0.0252 → 0.0252 mm at 0.5 Hz on ``paper``;
-    docs/nmpc.md) and waits for a re-run of the full benchmark.
+    slightly (measured in docs/nmpc.md, "Exact curve inverse") and waits for a re-run
+    of the full benchmark.
 
     Parameters
     ----------

@@ -3,7 +3,8 @@
 The system is discrete on purpose: the model holds the voltage over a sample
 (zero-order hold), while a continuous ``control.nlsys`` simulated by
 ``input_output_response`` interpolates the input linearly between samples and
-so differs from :func:`sma_casadi.simulate` (0.38 mm measured on a step).
+so differs from :func:`sma_casadi.simulate` on a step (measured in docs/interop.md,
+"python-control").
 """
 
 from __future__ import annotations
