@@ -157,7 +157,14 @@ class BenchResult:
 
     def to_json(self) -> dict:
         """BENCH.json content (design contract; ``workers``, ``plant`` and
-        ``monte_carlo`` added to it)."""
+        ``monte_carlo`` added to it).
+
+        Returns
+        -------
+        dict
+            ``{"settings", "machine", "rows"}`` and ``"monte_carlo"`` when there is one
+            (docs/contracts.md, "BENCH.json").
+        """
         settings = asdict(self.settings)
         settings["controllers"] = list(settings["controllers"])
         settings["freqs"] = list(settings["freqs"])
@@ -180,6 +187,11 @@ class BenchResult:
         Parameters
         ----------
         path : str or Path
+
+        Returns
+        -------
+        Path
+            The file written.
         """
         return write_json(path, self.to_json())
 
@@ -189,6 +201,11 @@ class BenchResult:
         Oracle rows whose Ipopt did not improve on their initial guess (or that
         are no bound) have their ``note`` after the table; the last line says
         how many workers measured the step times.
+
+        Returns
+        -------
+        str
+            The table, the notes and the timing line, joined by newlines.
         """
         if self.monte_carlo is not None:
             from .montecarlo import markdown_table
@@ -217,6 +234,11 @@ class BenchResult:
         Parameters
         ----------
         directory : str or Path
+
+        Returns
+        -------
+        list of Path
+            The files written, one per run.
         """
         paths = []
         for key, run in self.runs.items():
@@ -235,6 +257,11 @@ class BenchResult:
             Receives ``tracking_<freq>.png`` and ``rmse_vs_frequency.png``; a
             result with several plants draws ``montecarlo.png`` instead
             (:func:`sma_casadi.montecarlo.plot_summary`).
+
+        Returns
+        -------
+        list of Path
+            The figures written.
         """
         from .graphics import limit_line, new_figure, save_figure, series_styles
 
@@ -278,12 +305,24 @@ def trajectory_filename(controller: str, freq_hz: float) -> str:
     ----------
     controller : str
     freq_hz : float
+
+    Returns
+    -------
+    str
+        The file name (no directory).
     """
     return f"{controller}_{float(freq_hz)}.csv"
 
 
 def machine_info() -> dict:
-    """CPU model, Python and CasADi versions."""
+    """CPU model, Python and CasADi versions.
+
+    Returns
+    -------
+    dict
+        ``{"cpu", "python", "casadi"}`` (the CPU from ``/proc/cpuinfo`` when readable,
+        else :func:`platform.processor` or :func:`platform.machine`).
+    """
     import casadi
 
     cpu = platform.processor() or platform.machine()

@@ -72,6 +72,11 @@ def pid_factory(name: str, model_params: Parameters, limits: ControllerLimits, g
     limits : ControllerLimits
     gains : PIDGains or CascadeGains, optional
         Default :func:`~sma_casadi.tuning_rules.default_gains`.
+
+    Returns
+    -------
+    SymbolicController
+        The PID or cascade controller.
     """
     from .tuning_rules import default_gains
 
@@ -94,6 +99,17 @@ def make_controller(name: str, model_params: Parameters, limits: ControllerLimit
     **context
         Extra keyword arguments of the factory (the :data:`ORACLES`' ``guess_voltage``
         and ``reference``); none for the others.
+
+    Returns
+    -------
+    object
+        What the controller's factory builds (a stepped controller, see
+        :mod:`sma_casadi.protocols`).
+
+    Raises
+    ------
+    InputError
+        If ``name`` is not in :data:`CONTROLLERS`, or its module is not installed.
     """
     if name not in CONTROLLERS:
         raise InputError(f"unknown controller {name!r}; available: {', '.join(CONTROLLERS)}")
@@ -112,6 +128,11 @@ def step_time_stats(seconds) -> dict:
     ----------
     seconds : array_like
         Durations [s].
+
+    Returns
+    -------
+    dict of str to float
+        Median, 99th percentile and largest duration [ms]; NaN for no durations.
     """
     ms = np.asarray(seconds, dtype=float) * 1e3
     if ms.size == 0:
@@ -158,7 +179,13 @@ class BenchRow:
     extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        """The row as written to BENCH.json (``extra`` merged in)."""
+        """The row as written to BENCH.json (``extra`` merged in).
+
+        Returns
+        -------
+        dict
+            The row's fields, with the items of ``extra`` at the top level.
+        """
         row = asdict(self)
         row.update(row.pop("extra"))
         return row
@@ -207,7 +234,14 @@ class BenchPlant:
     index: int | None = None
 
     def fingerprint(self) -> str:
-        """A text that changes when the plant does (part of the task keys)."""
+        """A text that changes when the plant does (part of the task keys).
+
+        Returns
+        -------
+        str
+            ``name|params|factory``: the factory's ``spec`` if it has one, else its repr
+            (its class name when the repr holds an address).
+        """
         factory = getattr(self.factory, "spec", None) or repr(self.factory)
         if "0x" in factory:  # an object's default repr: its address is not stable
             factory = type(self.factory).__qualname__

@@ -92,7 +92,13 @@ class Metrics:
     energy_J: float
 
     def to_dict(self) -> dict[str, float]:
-        """The metrics under BENCH.json's names."""
+        """The metrics under BENCH.json's names.
+
+        Returns
+        -------
+        dict of str to float
+            ``rmse_mm``, ``max_abs_error_mm``, ``max_temperature_C``, ``energy_J``.
+        """
         return {"rmse_mm": self.rmse_mm, "max_abs_error_mm": self.max_abs_error_mm,
                 "max_temperature_C": self.max_temperature_C, "energy_J": self.energy_J}
 
@@ -147,7 +153,13 @@ class ClosedLoopResult(DataFrameMixin):
                        energy_J=float(np.sum(power) * sample_time))
 
     def columns(self) -> dict[str, np.ndarray]:
-        """The trajectory columns of the design (``--trajectories``)."""
+        """The trajectory columns of the design (``--trajectories``).
+
+        Returns
+        -------
+        dict of str to ndarray
+            :data:`TRAJECTORY_COLUMNS` → time, reference, position, temperature, voltage.
+        """
         return dict(zip(TRAJECTORY_COLUMNS, (self.time, self.reference, self.position,
                                              self.temperature, self.voltage), strict=True))
 
@@ -157,6 +169,11 @@ class ClosedLoopResult(DataFrameMixin):
         Parameters
         ----------
         path : str or Path
+
+        Returns
+        -------
+        Path
+            The file written.
         """
         return write_csv(path, self.columns())
 
@@ -230,6 +247,12 @@ def closed_loop_function(step_function: ca.Function, sample_time: float, substep
     model_settings : ModelSettings, optional
     jit : bool
         Compile with the system C compiler (:func:`sma_casadi.compile.compiled`).
+
+    Returns
+    -------
+    casadi.Function
+        The sample function above, cached per controller graph, sample time,
+        substeps, model settings and ``jit``.
     """
     # Gains are inputs, so every controller of one kind and limits has the same
     # graph: key the cache on the graph, and a JIT build happens once per process.

@@ -42,11 +42,21 @@ class PIDGains:
     kd: float = 0.0
 
     def to_dict(self) -> dict[str, float]:
-        """``{"kp": .., "ki": .., "kd": ..}`` as in GAINS.json."""
+        """``{"kp": .., "ki": .., "kd": ..}`` as in GAINS.json.
+
+        Returns
+        -------
+        dict of str to float
+        """
         return {k: float(v) for k, v in asdict(self).items()}
 
     def to_vector(self) -> list[float]:
-        """``[kp, ki, kd]``."""
+        """``[kp, ki, kd]``.
+
+        Returns
+        -------
+        list of float
+        """
         return [self.kp, self.ki, self.kd]
 
 
@@ -66,11 +76,21 @@ class CascadeGains:
     inner: PIDGains
 
     def to_dict(self) -> dict:
-        """``{"outer": {...}, "inner": {...}}`` as in GAINS.json."""
+        """``{"outer": {...}, "inner": {...}}`` as in GAINS.json.
+
+        Returns
+        -------
+        dict of str to dict
+        """
         return {"outer": self.outer.to_dict(), "inner": self.inner.to_dict()}
 
     def to_vector(self) -> list[float]:
-        """``[outer kp, ki, kd, inner kp, ki, kd]``."""
+        """``[outer kp, ki, kd, inner kp, ki, kd]``.
+
+        Returns
+        -------
+        list of float
+        """
         return self.outer.to_vector() + self.inner.to_vector()
 
 
@@ -190,6 +210,13 @@ class SymbolicController(ControllerBase):
     It is a :class:`~sma_casadi.protocols.SteppedController` (one sample at a time
     from Python), and the closed loop also runs its ``step_function`` as one graph.
 
+    Parameters
+    ----------
+    gains : PIDGains or CascadeGains
+        The gains :meth:`step` runs with (``step_function`` takes them as an input).
+    limits : ControllerLimits, optional
+        Default :class:`ControllerLimits`.
+
     Attributes
     ----------
     name : str
@@ -227,6 +254,11 @@ class SymbolicController(ControllerBase):
         ----------
         measurement : array_like
             ``[position_mm, temperature_C]``.
+
+        Returns
+        -------
+        ndarray
+            ``(n_memory,)`` memory vector (each kind of controller defines it).
         """
         raise NotImplementedError
 
@@ -297,6 +329,11 @@ class PIDController(SymbolicController):
         ----------
         measurement : array_like
             ``[position_mm, temperature_C]``.
+
+        Returns
+        -------
+        ndarray
+            ``[integral, filtered derivative, previous position]``.
         """
         return np.array([0.0, 0.0, float(measurement[0])])
 
@@ -334,6 +371,12 @@ class CascadePIDController(SymbolicController):
         ----------
         measurement : array_like
             ``[position_mm, temperature_C]``.
+
+        Returns
+        -------
+        ndarray
+            The outer loop's ``[integral, filtered derivative, previous position]`` then the
+            inner loop's ``[integral, filtered derivative, previous temperature]``.
         """
         return np.array([self.limits.ambient_temperature, 0.0, float(measurement[0]),
                          0.0, 0.0, float(measurement[1])])
@@ -422,6 +465,17 @@ def gains_from_dict(kind: str, gains: dict, source: str = "gains"):
     gains : dict
     source : str
         Named in error messages (e.g. the file).
+
+    Returns
+    -------
+    PIDGains or CascadeGains
+        Missing ``ki``/``kd`` are 0; checked by :func:`check_gains`.
+
+    Raises
+    ------
+    InputError
+        One line naming ``source`` if a gain is missing, unknown, not a finite number,
+        or refused by :func:`check_gains`, or ``kind`` is neither.
     """
     from .errors import InputError
 
@@ -488,6 +542,11 @@ def save_gains(path, kind: str, gains, **extra):
     **extra
         Further fields (``objective``, ``initial_objective``, ``max_temperature_C``,
         ``wall_time_s``, …).
+
+    Returns
+    -------
+    Path
+        The file written.
     """
 
     from .data import write_json

@@ -222,6 +222,13 @@ class TaskFailure:
 class TaskError(RuntimeError):
     """Some tasks failed after their retry; the others' results are in :attr:`results`.
 
+    Parameters
+    ----------
+    failures : list of TaskFailure
+        The failed tasks (the message names the first five keys and the first error).
+    results : list
+        Results in task order, a :class:`TaskFailure` in place of each failed one.
+
     Attributes
     ----------
     failures : list of TaskFailure

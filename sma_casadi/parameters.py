@@ -118,7 +118,13 @@ class Parameters:
 
     @classmethod
     def names(cls) -> list[str]:
-        """Return the canonical parameter names in vector order."""
+        """Return the canonical parameter names in vector order.
+
+        Returns
+        -------
+        list of str
+            The dataclass fields' names.
+        """
         return [f.name for f in fields(cls)]
 
     @property
@@ -164,6 +170,11 @@ class Parameters:
         ----------
         temperature : float
             T [°C].
+
+        Returns
+        -------
+        float
+            h(T) [W/(m²·°C)].
         """
         return convection(temperature, self.h0, self.h1, self.h2)
 
@@ -174,6 +185,11 @@ class Parameters:
         ----------
         temperature : float or casadi.SX
             T [°C].
+
+        Returns
+        -------
+        float or casadi.SX
+            h(T) A_s (T − T_e) [W], of the type of ``temperature``.
         """
         return heat_loss(temperature, self.h0, self.h1, self.h2, self.surface_area,
                          self.ambient_temperature)
@@ -185,15 +201,30 @@ class Parameters:
         ----------
         temperature : float
             T [°C] at which h is evaluated.
+
+        Returns
+        -------
+        float
+            τ [s].
         """
         return self.heat_capacity / (self.convection(temperature) * self.surface_area)
 
     def to_dict(self) -> dict[str, float]:
-        """Return the parameters as a ``{name: value}`` dictionary."""
+        """Return the parameters as a ``{name: value}`` dictionary.
+
+        Returns
+        -------
+        dict of str to float
+        """
         return asdict(self)
 
     def to_vector(self) -> list[float]:
-        """Return the values in the order of :meth:`names`."""
+        """Return the values in the order of :meth:`names`.
+
+        Returns
+        -------
+        list of float
+        """
         return [getattr(self, n) for n in self.names()]
 
     @classmethod

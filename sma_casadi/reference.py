@@ -33,7 +33,13 @@ class Sine:
         return 1.0 / self.freq_hz
 
     def default_duration(self) -> float:
-        """Two periods, at least 20 s (design)."""
+        """Two periods, at least 20 s (design).
+
+        Returns
+        -------
+        float
+            ``max(2 · period, 20)`` [s].
+        """
         return max(2.0 * self.period, 20.0)
 
     def __call__(self, t):
@@ -69,7 +75,13 @@ class Step:
         return self.duration - self.at
 
     def default_duration(self) -> float:
-        """The step's duration [s]."""
+        """The step's duration [s].
+
+        Returns
+        -------
+        float
+            ``duration`` [s].
+        """
         return self.duration
 
     def __call__(self, t):

@@ -43,7 +43,14 @@ class SimulationResult(DataFrameMixin):
     params: Parameters
 
     def columns(self) -> dict[str, np.ndarray]:
-        """Signals under the CSV contract's column names."""
+        """Signals under the CSV contract's column names.
+
+        Returns
+        -------
+        dict of str to ndarray
+            ``time_s``, ``voltage_V``, ``current_A``, ``temperature_C``, ``resistance_ohm``,
+            ``position_mm``, ``martensite_fraction``.
+        """
         return {"time_s": self.time, "voltage_V": self.voltage, "current_A": self.current,
                 "temperature_C": self.temperature, "resistance_ohm": self.resistance,
                 "position_mm": self.position, "martensite_fraction": self.martensite_fraction}

@@ -97,6 +97,11 @@ def simc_pi(plant: FirstOrderModel, sample_time: float) -> PIDGains:
     plant : FirstOrderModel
     sample_time : float
         Ts [s].
+
+    Returns
+    -------
+    PIDGains
+        ``kp = τ / (K (τc + θ_e))``, ``ki = kp / min(τ, 4 (τc + θ_e))``, ``kd = 0``.
     """
     delay = plant.delay + sample_time
     closed_loop = delay
@@ -116,6 +121,13 @@ def operating_point(params: Parameters, model: SMAModel | None = None):
     ----------
     params : Parameters
     model : SMAModel, optional
+
+    Returns
+    -------
+    x0 : list of float
+        ``[T0, ξ_H(T0)]``.
+    v0 : float
+        The voltage [V] that holds T0 (heat input equal to the convective loss).
     """
     model = model or SMAModel()
     temperature = model.heating_curve_temperature(params, 0.5)
@@ -209,6 +221,16 @@ def default_controller(kind: str, params: Parameters, limits: ControllerLimits |
     kind : {"pid", "cascade"}
     params : Parameters
     limits : ControllerLimits, optional
+
+    Returns
+    -------
+    PIDController or CascadePIDController
+
+    Raises
+    ------
+    InputError
+        If ``kind`` is neither, or the rule's gains are refused
+        (:func:`default_gains`).
     """
     limits = limits or ControllerLimits.for_parameters(params)
     gains = default_gains(kind, params, limits)

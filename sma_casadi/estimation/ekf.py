@@ -140,6 +140,11 @@ def filter_model() -> SMAModel:
     well-measured ξ̂ (and zeroes ∂ξ⁺/∂ξ, so the reading can no longer correct it),
     whereas the band should correct the poorly known T̂. The filter therefore
     predicts without the clip and projects along T instead (``band_projection``).
+
+    Returns
+    -------
+    SMAModel
+        ``SMAModel(ModelSettings(project_to_band=False))``, built once per process.
     """
     return _filter_model()
 
@@ -234,6 +239,11 @@ class ExtendedKalmanFilter:
             Voltage of the reading [V] (nonzero).
         resistance : float
             The reading v / i [Ω].
+
+        Returns
+        -------
+        float
+            ``resistance_noise² + (R² · current_noise / |v|)²`` [Ω²].
         """
         s = self.settings
         return s.resistance_noise**2 + (resistance**2 * s.current_noise / abs(voltage))**2

@@ -62,7 +62,13 @@ class EstimationResult(DataFrameMixin):
                   "position_mm": ("position", "position_std")}
 
     def columns(self) -> dict[str, np.ndarray]:
-        """Signals under :data:`ESTIMATE_COLUMNS`."""
+        """Signals under :data:`ESTIMATE_COLUMNS`.
+
+        Returns
+        -------
+        dict of str to ndarray
+            Column name → signal, in :data:`ESTIMATE_COLUMNS` order.
+        """
         values = (self.time, self.voltage, self.current, self.resistance, self.temperature,
                   self.temperature_std, self.martensite_fraction, self.martensite_fraction_std,
                   self.position, self.position_std)
@@ -75,6 +81,11 @@ class EstimationResult(DataFrameMixin):
         ----------
         path : str or Path
             Destination CSV (columns :data:`ESTIMATE_COLUMNS`).
+
+        Returns
+        -------
+        Path
+            The file written.
         """
         return write_csv(path, self.columns())
 
@@ -186,6 +197,11 @@ class EstimateRecorder:
         ----------
         truth : dict, optional
             Known signals (see :attr:`EstimationResult.truth`).
+
+        Returns
+        -------
+        EstimationResult
+            One row per recorded step.
         """
         data = np.array(self.rows, dtype=float).reshape(-1, len(ESTIMATE_COLUMNS))
         return EstimationResult(*data.T, truth=dict(truth or {}))

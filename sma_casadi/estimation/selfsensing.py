@@ -114,6 +114,11 @@ class SelfSensingController(ControllerBase):
         ----------
         sample : dict
             A measurement sample (see :mod:`sma_casadi.protocols`).
+
+        Returns
+        -------
+        dict
+            A copy of ``sample`` with the filter's ``position_mm`` and ``temperature_C``.
         """
         return {**sample, "position_mm": self.filter.position_mm,
                 "temperature_C": self.filter.temperature}
@@ -125,6 +130,11 @@ class SelfSensingController(ControllerBase):
         ----------
         truth : dict, optional
             Known signals (see :attr:`EstimationResult.truth`).
+
+        Returns
+        -------
+        EstimationResult
+            One row per step of the run so far.
         """
         return self._recorder.result(truth)
 
@@ -226,6 +236,11 @@ def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits,
         as the sensor cascade's.
     estimator : EstimatorSettings, optional
     sensing : SensingSettings, optional
+
+    Returns
+    -------
+    SelfSensingController
+        A :class:`CascadePIDController` behind the filter.
     """
     from ..tuning_rules import default_gains
 
