@@ -47,7 +47,14 @@ class ProfileResult:
     ci95: tuple = (None, None)
 
     def to_dict(self) -> dict:
-        """JSON-ready dictionary."""
+        """JSON-ready dictionary.
+
+        Returns
+        -------
+        dict
+            ``values``, ``delta_chi2``, ``optimum``, ``std``, ``threshold``, ``ci95``;
+            non-finite numbers as ``None``.
+        """
         num = finite_or_none
         return {"values": [float(v) for v in self.values],
                 "delta_chi2": [num(d) for d in self.delta_chi2],

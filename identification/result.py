@@ -277,18 +277,36 @@ class FitResult:
     to_dataframe = parameter_frame
 
     def ci95(self) -> dict:
-        """Wald 95 % intervals per estimated parameter (``None`` when not identifiable)."""
+        """Wald 95 % intervals per estimated parameter (``None`` when not identifiable).
+
+        Returns
+        -------
+        dict of str to [float, float] or None
+            Per estimated parameter; all ``None`` when the uncertainty was not computed.
+        """
         if self.uncertainty is None:
             return dict.fromkeys(self.estimate)
         return dict(zip(self.estimate, self.uncertainty.ci95(list(self.values.values())),
                         strict=True))
 
     def ci95_robust(self) -> dict:
-        """95 % intervals ``value ± 1.96 std_robust`` (``None`` where not available)."""
+        """95 % intervals ``value ± 1.96 std_robust`` (``None`` where not available).
+
+        Returns
+        -------
+        dict of str to [float, float] or None
+            Per estimated parameter.
+        """
         return self._interval(self.std_robust)
 
     def ci95_discrepancy(self) -> dict:
-        """95 % intervals ``value ± 1.96 std_discrepancy`` (``None`` where not available)."""
+        """95 % intervals ``value ± 1.96 std_discrepancy`` (``None`` where not available).
+
+        Returns
+        -------
+        dict of str to [float, float] or None
+            Per estimated parameter.
+        """
         return self._interval(self.std_discrepancy)
 
     def _interval(self, std: dict) -> dict:
@@ -319,6 +337,11 @@ class FitResult:
         ``max_step_s`` (the RK4 step used).
         Non-finite numbers (e.g. the std of a parameter the data cannot
         determine) are written as ``null``.
+
+        Returns
+        -------
+        dict
+            The document (docs/contracts.md, "FIT.json").
         """
         ci = self.ci95()
         ci_r = self.ci95_robust()
@@ -419,7 +442,13 @@ class FitResult:
         return save_parameters(self.parameters, path)
 
     def summary(self) -> str:
-        """A printable table: name, start, value, ± std, then channels, offsets, warnings."""
+        """A printable table: name, start, value, ± std, then channels, offsets, warnings.
+
+        Returns
+        -------
+        str
+            The lines joined by newlines.
+        """
         lines = [f"fit {self.status} after {self.iterations} iterations "
                  f"({self.wall_time:.2f} s), cost {self.cost:.6g}"
                  + (f": {self.message}" if self.status == "failed" else "")]
@@ -483,7 +512,14 @@ class FitResult:
 
     def predictions(self) -> list[dict]:
         """Per experiment: ``{"name", "time", "measured": {ch: (t, y)}, "fitted": {ch: y},
-        "idx", "states": {"temperature_C", "martensite_fraction"}}`` (the model's states)."""
+        "idx", "states": {"temperature_C", "martensite_fraction"}}`` (the model's states).
+
+        Returns
+        -------
+        list of dict
+            One per experiment, in the problem's order; ``fitted`` includes the fitted
+            offsets and ``idx`` maps each channel to its measured sample indices.
+        """
         out = []
         offsets = self.problem.offsets(self.u)
         for i, e in enumerate(self.problem.experiments):

@@ -93,7 +93,14 @@ class ValidationResult:
     initial_temperatures: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        """JSON-ready ``{log: {channel: {"rmse", "offset", "offset_source"}}}``."""
+        """JSON-ready ``{log: {channel: {"rmse", "offset", "offset_source"}}}``.
+
+        Returns
+        -------
+        dict
+            ``offset`` and ``offset_source`` only for the channels that have an offset;
+            a non-finite RMSE as ``None``.
+        """
         out = {}
         for name, chans in self.rmse.items():
             out[name] = {}
@@ -106,7 +113,13 @@ class ValidationResult:
         return out
 
     def summary(self) -> str:
-        """One line per held-out log (with how its offsets were taken)."""
+        """One line per held-out log (with how its offsets were taken).
+
+        Returns
+        -------
+        str
+            The lines joined by newlines.
+        """
         lines = []
         for name, chans in self.rmse.items():
             parts = []
