@@ -38,6 +38,11 @@ def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits,
     nmpc_settings : mpc.nmpc.NMPCSettings, optional
         Default: the NMPC's defaults.
 
+    Returns
+    -------
+    SelfSensingController
+        An :class:`~mpc.nmpc.NMPCController` (named ``nmpc``) behind the filter.
+
     Raises
     ------
     InputError

@@ -178,6 +178,15 @@ def bench_factory(name: str, model_params: Parameters, limits: ControllerLimits,
     lead_weight : float, optional
         :func:`settings_for_period`'s (0: the full benchmark's ``oracle_window``);
         needs ``reference``. Default: its default.
+
+    Returns
+    -------
+    OracleController
+
+    Raises
+    ------
+    InputError
+        If ``lead_weight`` is given without ``reference``.
     """
     settings = None
     if lead_weight is not None:

@@ -69,6 +69,12 @@ def exact_objective(kind: str, gain_vector, params: Parameters, settings: Tuning
     settings : TuningSettings
     penalty : float
         Weight of the squared overshoot [objective unit / °C²].
+
+    Returns
+    -------
+    float
+        The objective of :func:`evaluate_gains` plus the penalty; ``inf`` for a
+        negative gain.
     """
     if np.any(np.asarray(gain_vector) < 0):
         return math.inf

@@ -47,11 +47,22 @@ class IterateRecorder(ca.Callback):
         self.construct("tuning_iterates", {})
 
     def get_n_in(self):
-        """Number of inputs: the nlpsol outputs."""
+        """Number of inputs: the nlpsol outputs.
+
+        Returns
+        -------
+        int
+        """
         return ca.nlpsol_n_out()
 
     def get_n_out(self):
-        """Number of outputs: the stop flag."""
+        """Number of outputs: the stop flag.
+
+        Returns
+        -------
+        int
+            1.
+        """
         return 1
 
     def get_name_in(self, i):
@@ -60,6 +71,11 @@ class IterateRecorder(ca.Callback):
         Parameters
         ----------
         i : int
+
+        Returns
+        -------
+        str
+            The name of nlpsol output ``i``.
         """
         return ca.nlpsol_out(i)
 
@@ -69,6 +85,11 @@ class IterateRecorder(ca.Callback):
         Parameters
         ----------
         i : int
+
+        Returns
+        -------
+        str
+            ``"ret"``.
         """
         return "ret"
 
@@ -78,6 +99,12 @@ class IterateRecorder(ca.Callback):
         Parameters
         ----------
         i : int
+
+        Returns
+        -------
+        casadi.Sparsity
+            Dense for ``f`` (1 × 1), ``x``/``lam_x`` (nx × 1) and ``g``/``lam_g`` (ng × 1);
+            empty for the other outputs.
         """
         name = ca.nlpsol_out(i)
         if name == "f":
@@ -95,6 +122,12 @@ class IterateRecorder(ca.Callback):
         ----------
         arg : list
             The nlpsol outputs at this iteration.
+
+        Returns
+        -------
+        list of int
+            ``[1]`` once ``stall`` iterations have passed without a better feasible
+            iterate (Ipopt stops), else ``[0]``.
         """
         g = np.asarray(arg[2]).ravel()
         f, hottest = float(arg[1]), float(np.max(g)) if g.size else -np.inf

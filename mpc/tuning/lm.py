@@ -117,6 +117,13 @@ class LevenbergMarquardt:
         ----------
         q : array_like
             Decision variables.
+
+        Returns
+        -------
+        _Point
+            ``q``, the rows (objective rows then the unweighted penalty rows), the objective
+            without the penalty, the hottest temperature and the segment start states;
+            its Jacobians are computed on demand by :meth:`jacobian`.
         """
         rows, objective, hottest, ends = self._evaluate(q)
         return _Point(np.asarray(q, dtype=float).copy(), np.asarray(rows).ravel(),
@@ -130,6 +137,11 @@ class LevenbergMarquardt:
         point : _Point
         windowed : bool
             Sensitivities truncated at the window boundaries, or exact.
+
+        Returns
+        -------
+        ndarray
+            (rows, variables), cached on the point per kind (windowed or exact).
         """
         key = bool(windowed and self.windowed)
         if key not in point.jacobians:

@@ -93,7 +93,13 @@ class TuningResult:
         return self.initial_max_temperature_C > self.tmax
 
     def to_json(self) -> dict:
-        """GAINS.json content (design keys first, then extra ones)."""
+        """GAINS.json content (design keys first, then extra ones).
+
+        Returns
+        -------
+        dict
+            The GAINS.json document (docs/contracts.md, "GAINS.json").
+        """
         return {"controller": self.controller, "gains": self.gains.to_dict(),
                 "objective": self.objective, "initial_objective": self.initial_objective,
                 "max_temperature_C": self.max_temperature_C, "wall_time_s": self.wall_time_s,
@@ -109,13 +115,25 @@ class TuningResult:
         Parameters
         ----------
         path : str or Path
+
+        Returns
+        -------
+        Path
+            The file written.
         """
         record = self.to_json()
         record.pop("controller"), record.pop("gains")
         return save_gains(path, self.controller, self.gains, **record)
 
     def summary(self) -> str:
-        """A few lines for the terminal."""
+        """A few lines for the terminal.
+
+        Returns
+        -------
+        str
+            Start and tuned gains, objective and temperature before and after, solver
+            status (and a note when the start breaks tmax).
+        """
         def fmt(g):
             return ", ".join(f"{k}={v:.4g}" for k, v in g.to_dict().items()) if isinstance(
                 g, PIDGains) else f"outer({fmt(g.outer)}) inner({fmt(g.inner)})"

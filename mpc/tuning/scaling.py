@@ -41,6 +41,16 @@ class GainScaling:
             R of the bounds.
         derivative_time : float
             Td of kd's scale kp·Td [s].
+
+        Returns
+        -------
+        GainScaling
+            Scales the reference gains, kd's scale ``kp · derivative_time``.
+
+        Raises
+        ------
+        ValueError
+            If a loop of ``reference_gains`` has kp ≤ 0 or ki ≤ 0.
         """
         scale = np.asarray(reference_gains.to_vector(), dtype=float).copy()
         for loop in range(len(scale) // 3):
@@ -61,6 +71,12 @@ class GainScaling:
         Parameters
         ----------
         q : array_like or casadi.MX or casadi.SX
+
+        Returns
+        -------
+        ndarray or casadi.MX or casadi.SX
+            ``scale · exp(q)`` for the log-scaled variables, ``scale · q`` for the others;
+            symbolic when ``q`` is.
         """
         parts = [self.scale[i] * (ca.exp(q[i]) if self.is_log[i] else q[i])
                  for i in range(self.scale.size)]
@@ -74,6 +90,12 @@ class GainScaling:
         ----------
         gain_vector : array_like
             ``[kp, ki, kd]`` or the cascade's six gains.
+
+        Returns
+        -------
+        ndarray
+            ``q`` with :meth:`gains` ``(q)`` = ``gain_vector`` where that is within the
+            bounds.
         """
         g = np.asarray(gain_vector, dtype=float)
         lower, upper = self.bounds()
@@ -81,7 +103,14 @@ class GainScaling:
         return np.clip(q, lower, upper)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Lower and upper bounds of the decision variables."""
+        """Lower and upper bounds of the decision variables.
+
+        Returns
+        -------
+        lower, upper : ndarray
+            ``∓ log(gain_range)`` for the log-scaled variables; ``0`` and ``gain_range``
+            for the others.
+        """
         r = math.log(self.gain_range)
         lower = np.where(self.is_log, -r, 0.0)
         upper = np.where(self.is_log, r, self.gain_range)

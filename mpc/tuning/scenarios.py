@@ -37,6 +37,11 @@ class TuningScenario:
         ----------
         sample_time : float
             [s]
+
+        Returns
+        -------
+        int
+            ``round(duration / sample_time)``.
         """
         return int(round(self.duration / sample_time))
 

@@ -122,6 +122,10 @@ class TuningSettings:
             Gives the ambient temperature (the cascade's lower temperature reference).
         smoothing : float
             0 for the exact controller, > 0 for the optimiser's smoothed one.
+
+        Returns
+        -------
+        ControllerLimits
         """
         return ControllerLimits(sample_time=self.sample_time, vmax=self.vmax, tmax=self.tmax,
                                 ambient_temperature=params.ambient_temperature,
@@ -134,6 +138,18 @@ class TuningSettings:
         ----------
         params : Parameters
             The model (tmax must exceed its ambient temperature).
+
+        Returns
+        -------
+        TuningSettings
+            ``self``, unchanged.
+
+        Raises
+        ------
+        InputError
+            One line naming the first setting that cannot be tuned (no reference, tmax not
+            above the ambient plus the margin, unknown solver, Hessian or objective, a
+            non-positive vmax, window, sample time or duration, ...).
         """
         if not self.references:
             raise InputError("tuning needs at least one reference")
