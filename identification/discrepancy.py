@@ -149,6 +149,12 @@ class DiscrepancySettings:
         −2 ln(level) (5.99 at 0.05; two extra hyperparameters s, ℓ) gets s = 0, so
         that white residuals give back the Fisher covariance instead of a chance
         fluctuation inflating it; 0 keeps every fitted s.
+
+    Raises
+    ------
+    InputError
+        For an unknown ``kernel``, ``max_block`` < 10, ``lengths`` < 3, ``sweeps`` < 1,
+        or ``test_level`` outside [0, 1).
     """
 
     kernel: str = "matern32"

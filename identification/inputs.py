@@ -38,6 +38,11 @@ def parse_names(text, what: str = "--estimate") -> list[str]:
     Returns
     -------
     list of str
+
+    Raises
+    ------
+    FitInputError
+        If no name is given (the message starts with ``what``).
     """
     items = [text] if isinstance(text, str) else list(text)
     names: list[str] = []

@@ -33,6 +33,11 @@ def start_points(problem, n_starts: int, seed: int = 0, max_tries: int = 200) ->
     -------
     list of ndarray
         Unknown vectors ``u`` (at most ``n_starts``).
+
+    Raises
+    ------
+    FitInputError
+        If ``n_starts`` < 1.
     """
     if n_starts < 1:
         raise FitInputError(f"--starts must be at least 1, got {n_starts}")

@@ -107,6 +107,13 @@ class FitProblem:
         RK4 plan of each experiment.
     n_evaluations, n_jacobians : int
         Counters of residual and Jacobian evaluations.
+
+    Raises
+    ------
+    FitInputError
+        If no parameter is estimated or a name is unknown,
+        ``settings.initial_temperature`` is not ``first``, ``estimate`` or ``shared``,
+        or the RK4 step is not positive.
     """
 
     def __init__(self, logs: list[ExperimentLog], estimate: list[str], base: Parameters,

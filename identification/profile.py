@@ -105,6 +105,11 @@ def profile_likelihood(result, name: str, points: int = 13, span: float = 3.0) -
     Returns
     -------
     ProfileResult
+
+    Raises
+    ------
+    FitInputError
+        If ``name`` is not estimated, or the fit failed.
     """
     problem = result.problem
     if name not in problem.estimate:

@@ -188,6 +188,11 @@ def default_bounds(name: str, start: float) -> tuple[float, float]:
     Returns
     -------
     (float, float)
+
+    Raises
+    ------
+    KeyError
+        If ``name`` is not a canonical parameter name.
     """
     if name not in Parameters.names():
         raise KeyError(name)

@@ -65,6 +65,12 @@ class StateDiscrepancySettings:
         covariance.
     restricted, sweeps, test_level
         As in :class:`~identification.discrepancy.DiscrepancySettings`.
+
+    Raises
+    ------
+    InputError
+        For an unknown ``kernel``, ``basis`` < 4, ``boundary`` ≤ 1, ``lengths`` < 3,
+        ``sweeps`` < 1, or ``test_level`` outside [0, 1).
     """
 
     kernel: str = "matern32"

@@ -143,6 +143,11 @@ def synthetic_log(params: Parameters, time, voltage, noise: dict | None = None, 
     -------
     (columns, comments) : dict, dict
         Ready for :func:`sma_casadi.data.write_csv`.
+
+    Raises
+    ------
+    ValueError
+        If ``supply`` is given and the voltage exceeds it.
     """
     noise = {**DEFAULT_NOISE, **(noise or {})}
     rng = np.random.default_rng(seed)

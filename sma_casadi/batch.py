@@ -75,6 +75,12 @@ class BatchOptions:
         Time samples per call: CasADi chunks are unrolled graphs of this many
         steps (built, and JIT-compiled, once per size); the SIMD kernel takes
         ``10 × chunk`` samples per call (its noise buffer is 2 × that × plants).
+
+    Raises
+    ------
+    InputError
+        If ``kernel``, ``parallelization`` or ``chunk`` is not one of the accepted
+        values.
     """
 
     kernel: str = "auto"

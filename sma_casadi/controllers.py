@@ -513,6 +513,12 @@ def load_gains(path):
     -------
     (str, PIDGains or CascadeGains)
         The controller kind and its gains.
+
+    Raises
+    ------
+    InputError
+        One line naming ``path`` if the file is missing, not JSON, lacks ``controller``
+        or ``gains``, or its gains are refused (:func:`gains_from_dict`).
     """
     import json
     from pathlib import Path

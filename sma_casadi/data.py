@@ -144,6 +144,11 @@ class ExperimentLog:
         Returns
         -------
         ExperimentLog
+
+        Raises
+        ------
+        InputError
+            If ``frame`` is not a pandas DataFrame; :class:`DataError` for its content.
         """
         if not is_dataframe(frame):
             optional_import("pandas", "ExperimentLog.from_dataframe()")
@@ -417,6 +422,11 @@ def atomic_write(path: str | Path, write) -> Path:
     Returns
     -------
     Path
+
+    Raises
+    ------
+    OSError
+        What the file system raised, naming ``path`` when it named no file.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -512,6 +522,13 @@ def write_csv(path: str | Path, columns: dict[str, np.ndarray], comments: dict |
     Returns
     -------
     Path
+
+    Raises
+    ------
+    ValueError
+        If the columns have different lengths.
+    InputError
+        If a column holds a non-finite value (naming the column and the row).
     """
     names = list(columns)
     arrays = [np.asarray(columns[n], dtype=float).ravel() for n in names]

@@ -26,6 +26,11 @@ def max_samples() -> int:
     Returns
     -------
     int
+
+    Raises
+    ------
+    InputError
+        If ``SMA_CASADI_MAX_SAMPLES`` is set and not an integer.
     """
     text = os.environ.get("SMA_CASADI_MAX_SAMPLES")
     if not text:

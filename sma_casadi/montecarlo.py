@@ -161,6 +161,11 @@ def draw_plants(params: Parameters, spreads, n: int, seed: int = 0) -> list[Para
     list of Parameters
         Each validated (:meth:`Parameters.validate`); a draw outside the physical
         range (e.g. a negative σ) raises InputError naming the spread.
+
+    Raises
+    ------
+    InputError
+        If ``n`` < 1, or the spread draws a wire that is not a valid parameter set.
     """
     if n < 1:
         raise InputError(f"--monte-carlo: expected at least 1 plant, got {n}")

@@ -239,6 +239,11 @@ class Parameters:
         Returns
         -------
         Parameters
+
+        Raises
+        ------
+        ParameterError
+            If the number of values is not the number of parameters.
         """
         values = [float(v) for v in values]
         if len(values) != len(cls.names()):
@@ -256,6 +261,11 @@ class Parameters:
         Returns
         -------
         Parameters
+
+        Raises
+        ------
+        ParameterError
+            For an unknown name or a value that is not a number.
         """
         unknown = sorted(set(changes) - set(self.names()))
         if unknown:
@@ -296,6 +306,11 @@ class Parameters:
         -------
         Parameters
             ``self``, so that calls can be chained.
+
+        Raises
+        ------
+        ParameterError
+            One line naming the first violated constraint.
         """
         positive = ["density", "specific_heat", "volume", "surface_area", "rho_martensite",
                     "rho_austenite", "sigma_plus", "sigma_minus", "stroke"]
@@ -421,6 +436,11 @@ def preset(name: str = "paper") -> Parameters:
     Returns
     -------
     Parameters
+
+    Raises
+    ------
+    ParameterError
+        For an unknown preset name.
     """
     try:
         return PRESETS[name]
@@ -444,6 +464,12 @@ def load_parameters(path: str | Path, base: Parameters | None = None) -> Paramet
     Returns
     -------
     Parameters
+
+    Raises
+    ------
+    ParameterError
+        One line naming ``path``: file not found or not valid, an unknown name, a
+        value that is missing, not a number or not finite.
     """
     path = Path(path)
     if not path.is_file():
@@ -526,6 +552,12 @@ def parse_override(text: str) -> tuple[str, float]:
     Returns
     -------
     (str, float)
+
+    Raises
+    ------
+    ParameterError
+        If ``text`` is not ``NAME=VALUE``, the name is unknown or the value is not a
+        finite number.
     """
     name, sep, value = text.partition("=")
     name = name.strip()

@@ -156,6 +156,11 @@ def as_stepped_controller(controller) -> SteppedController:
     Returns
     -------
     SteppedController
+
+    Raises
+    ------
+    TypeError
+        If ``controller`` lacks a callable ``reset`` or ``step``.
     """
     if isinstance(controller, SteppedController):
         return controller

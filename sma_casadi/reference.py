@@ -104,6 +104,11 @@ def parse_reference(spec: str):
     Returns
     -------
     Sine or Step
+
+    Raises
+    ------
+    InputError
+        For a spec of neither form (or a frequency that is not positive).
     """
     kind, _, rest = spec.partition(":")
     try:

@@ -169,6 +169,12 @@ def simulate(params: Parameters, time, voltage, x0=None, model: SMAModel | None 
     Returns
     -------
     SimulationResult
+
+    Raises
+    ------
+    ValueError
+        If ``time`` and ``voltage`` differ in length or are not finite, ``time`` is
+        empty or not strictly increasing, or ``x0`` is not finite.
     """
     model = model or SMAModel(ModelSettings().for_parameters(params))
     time = np.asarray(time, dtype=float).ravel()
@@ -209,6 +215,12 @@ def parse_steps(spec: str) -> list[tuple[float, float]]:
     Returns
     -------
     list of (float, float)
+
+    Raises
+    ------
+    ValueError
+        For an item that is not ``time:voltage``, times not strictly increasing, or a
+        value that is not finite.
     """
     points = []
     for item in spec.split(","):
@@ -245,6 +257,11 @@ def step_profile(points, duration: float, dt: float = 0.01):
     Returns
     -------
     (time, voltage) : ndarray, ndarray
+
+    Raises
+    ------
+    ValueError
+        If ``duration`` or ``dt`` is not positive.
     """
     if duration <= 0 or dt <= 0:
         raise ValueError("duration and dt must be positive")

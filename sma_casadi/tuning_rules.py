@@ -76,6 +76,11 @@ def fit_first_order(time, response, input_step: float) -> FirstOrderModel:
     Returns
     -------
     FirstOrderModel
+
+    Raises
+    ------
+    ValueError
+        If the step test shows no response.
     """
     time = np.asarray(time) - time[0]
     response = np.asarray(response) - response[0]

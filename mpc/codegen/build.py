@@ -216,6 +216,11 @@ def run_harness(executable, measurements, references, repeats: int = 1,
     Returns
     -------
     HarnessRun
+
+    Raises
+    ------
+    CompilerError
+        If the harness exits with a non-zero status (its stderr in the message).
     """
     with tempfile.TemporaryDirectory() as scratch:
         path = write_harness_input(Path(scratch, "trajectory.txt"), measurements, references)

@@ -61,6 +61,12 @@ class DisturbanceSettings:
         knows). The filter then compares each reading with its estimate of that
         many samples ago, and the NMPC starts from that estimate predicted forward
         through the voltages applied since (0: no delay).
+
+    Raises
+    ------
+    NMPCError
+        For a negative or non-finite setting, a ``measurement_delay`` that is not an
+        integer ≥ 0, or a temperature or position noise that is not positive.
     """
 
     temperature_noise: float = 0.1

@@ -149,6 +149,11 @@ class OracleController:
         -------
         float
             Voltage [V].
+
+        Raises
+        ------
+        RuntimeError
+            If :meth:`prepare` was not called first.
         """
         if self.solution is None:
             raise RuntimeError("oracle: prepare(time, reference) was not called")

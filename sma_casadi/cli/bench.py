@@ -222,6 +222,12 @@ def run(args) -> int:
     -------
     int
         Exit status (0).
+
+    Raises
+    ------
+    InputError
+        For bad input, e.g. an unknown controller in ``--controllers`` (the command
+        exits 2).
     """
     from ..bench import CONTROLLERS, BenchSettings, run_benchmark, run_monte_carlo
     from ..montecarlo import parse_spread

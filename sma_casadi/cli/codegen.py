@@ -88,6 +88,12 @@ def run(args) -> int:
     -------
     int
         Exit status (0).
+
+    Raises
+    ------
+    InputError
+        For options that do not fit together (``--gains`` of another kind, ``--build``
+        without the harness), no C compiler, or a failed build (the command exits 2).
     """
     from mpc.codegen import (
         CodegenSettings,

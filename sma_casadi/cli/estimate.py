@@ -72,6 +72,12 @@ def run(args) -> int:
     -------
     int
         Exit status (0).
+
+    Raises
+    ------
+    InputError
+        If the log has no usable reading (voltage and current both non-zero), or for
+        other bad input (the command exits 2).
     """
     from ..data import read_log
     from ..estimator import EstimatorSettings, estimate_log

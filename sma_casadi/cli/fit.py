@@ -181,6 +181,13 @@ def run(args) -> int:
     -------
     int
         Exit status (0 ok, 1 solver failure; bad input raises).
+
+    Raises
+    ------
+    FitInputError
+        For options that exclude each other, a ``--profile`` of a parameter not
+        estimated, an ``--initial-temperature`` of an unknown log, or other bad input
+        (the command exits 2).
     """
     from .loops import loop_files, run_loops
 

@@ -33,6 +33,11 @@ def run_each(args, estimate, base, settings) -> int:
     -------
     int
         0 when every fit converged or stopped at its iteration limit, 1 when one failed.
+
+    Raises
+    ------
+    FitInputError
+        For an option that ``--each`` does not support (the command exits 2).
     """
     from identification.batch import (
         fit_group,

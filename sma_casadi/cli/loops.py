@@ -70,6 +70,12 @@ def run_loops(args) -> int:
     -------
     int
         Exit status (0 ok, 1 solver failure; bad input raises :class:`InputError`).
+
+    Raises
+    ------
+    InputError
+        For an option that does not apply to quasi-static loop files, or fitted curves
+        that are not a valid parameter set (nothing written; the command exits 2).
     """
     from identification.loops import fit_loops, read_loop
     from identification.problem import parse_names

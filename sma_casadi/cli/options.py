@@ -72,6 +72,11 @@ class Parser(argparse.ArgumentParser):
         Parameters
         ----------
         message : str
+
+        Raises
+        ------
+        InputError
+            Always: ``"<prog>: <message>"`` instead of argparse's exit.
         """
         raise InputError(f"{self.prog}: {message}")
 
@@ -333,6 +338,11 @@ def limits_from_args(args, params):
     Returns
     -------
     ControllerLimits
+
+    Raises
+    ------
+    InputError
+        If ``--tmax`` does not exceed the model's ambient temperature.
     """
     from ..controllers import ControllerLimits
 
@@ -382,6 +392,12 @@ def parse_assignments(items, option: str) -> dict:
     Returns
     -------
     dict of str to float
+
+    Raises
+    ------
+    InputError
+        One line naming ``option`` for an item that is not ``NAME=NUMBER`` or whose
+        number is not finite.
     """
     out = {}
     for item in items or []:
@@ -410,6 +426,11 @@ def parse_bounds(items) -> dict:
     Returns
     -------
     dict of str to (float, float)
+
+    Raises
+    ------
+    InputError
+        For an item that is not ``NAME=LO:HI``.
     """
     out = {}
     for item in items or []:
@@ -437,6 +458,11 @@ def parse_list(text: str, convert, option: str) -> list:
     Returns
     -------
     list
+
+    Raises
+    ------
+    InputError
+        One line naming ``option`` for an empty list or an item ``convert`` refuses.
     """
     try:
         values = [convert(v.strip()) for v in text.split(",") if v.strip()]

@@ -260,6 +260,15 @@ class Outputs:
         Returns
         -------
         Path
+
+        Raises
+        ------
+        OutputError
+            If ``target`` is also another option's output, exists and is not a
+            directory, or its parent is not a directory.
+        InputError
+            If the staging directory cannot be created
+            (:func:`~sma_casadi.data.write_error`).
         """
         target = Path(target)
         resolved = self._check_target(target, option, directory=True)

@@ -200,6 +200,13 @@ def run(args) -> int:
     -------
     int
         Exit status (0).
+
+    Raises
+    ------
+    InputError
+        For bad input (the model's errors included), a simulation that diverged
+        (nothing written), or ``--compare`` with a log that has no measured channel
+        (the command exits 2).
     """
     from ..model import ModelSettings
     from ..simulator import simulate

@@ -124,6 +124,12 @@ def run(args) -> int:
     -------
     int
         Exit status (0, or 1 if the tuning failed).
+
+    Raises
+    ------
+    InputError
+        If ``--start`` holds gains of another kind of controller, or for other bad input
+        (the command exits 2).
     """
     from mpc.tuning import TuningFailed, tune_gains
 

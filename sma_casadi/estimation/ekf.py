@@ -59,6 +59,12 @@ class EstimatorSettings:
     band_margin : float
         The band is widened by this many standard deviations of ξ before
         projecting, so that resistance noise near saturation cannot drag T.
+
+    Raises
+    ------
+    InputError
+        For a negative or non-finite setting, both noises 0, or an initial ξ outside
+        [0, 1].
     """
 
     resistance_noise: float = 0.15

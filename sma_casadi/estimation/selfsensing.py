@@ -41,6 +41,11 @@ class SensingSettings:
         ``noise["current_A"]``.
     seed : int
         Seed of that simulated noise.
+
+    Raises
+    ------
+    InputError
+        If ``minimum_voltage`` or ``simulated_resistance_noise`` is negative.
     """
 
     minimum_voltage: float = 0.5

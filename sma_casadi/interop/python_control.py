@@ -139,6 +139,11 @@ def operating_point(params: Parameters, position_mm: float, branch: str = "heati
         position means at T (:meth:`SMAModel.martensite_from_position`: 1 −
         position/stroke without thermal expansion), and the voltage [V] whose heating
         balances the convective loss there.
+
+    Raises
+    ------
+    ValueError
+        If ``position_mm`` is not strictly inside the stroke.
     """
     _branch_weight(branch)
     model = model or SMAModel()

@@ -86,6 +86,11 @@ class ModelPlant:
     ----------
     state : ndarray
         The true (T, ξ) now.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``switch``.
     """
 
     def __init__(self, params: Parameters, sample_time: float, substeps: int | None = None,

@@ -69,6 +69,11 @@ class Delayed(_Wrapper):
     plant : Plant
     samples : int
         Delay in samples (0: none).
+
+    Raises
+    ------
+    InputError
+        If ``samples`` is not an integer ≥ 0.
     """
 
     def __init__(self, plant, samples: int):
