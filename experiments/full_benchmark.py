@@ -61,7 +61,7 @@ from sma_casadi.bench import BenchPlant, BenchSettings, machine_info, run_benchm
 from sma_casadi.controllers import load_gains
 from sma_casadi.data import atomic_write_text, json_text
 from sma_casadi.errors import InputError
-from sma_casadi.graphics import _pyplot, save_figure
+from sma_casadi.graphics import pyplot, save_figure
 from sma_casadi.parallel import make_executor
 from sma_casadi.parameters import preset
 from sma_casadi.plants import Delayed, ThermalExpansion, compose, layer, model_plant
@@ -154,7 +154,7 @@ def plot(rows, preset_name, path):
     The nominal plant first, then each mismatch scenario; a controller keeps its
     colour and marker in every panel, and one legend below names them.
     """
-    plt = _pyplot()
+    plt = pyplot()
     mine = [r for r in rows if r["preset"] == preset_name]
     controllers = list(dict.fromkeys(r["controller"] for r in mine))
     scenarios = list(dict.fromkeys(r["scenario"] for r in mine))

@@ -187,9 +187,9 @@ def plot(rows, path, slowest=None):
 
     Frequencies below ``slowest`` (shaded) reuse the gains tuned at ``slowest``.
     """
-    from sma_casadi.graphics import _pyplot, save_figure
+    from sma_casadi.graphics import pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     presets = list(dict.fromkeys(r["preset"] for r in rows))
     fig, axes = plt.subplots(1, len(presets), figsize=(5.2 * len(presets), 4), squeeze=False)
     for ax, p in zip(axes[0], presets, strict=True):

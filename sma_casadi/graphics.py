@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["plot_signals", "save_figure", "finish_figure", "new_figure", "series_styles",
+__all__ = ["plot_signals", "save_figure", "finish_figure", "new_figure", "pyplot", "series_styles",
            "limit_line",
            "REFERENCE_STYLE", "REFERENCE_LABEL", "LIMIT_STYLE"]
 
@@ -26,8 +26,18 @@ REFERENCE_STYLE = {"color": "k", "linestyle": "--", "linewidth": 1.0, "zorder": 
 LIMIT_STYLE = {"color": "r", "linestyle": ":", "linewidth": 1.0}
 
 
-def _pyplot():
-    """pyplot as the user configured it (no backend switch)."""
+def pyplot():
+    """pyplot as the user configured it (no backend switch).
+
+    The one import of :mod:`matplotlib.pyplot` for figures meant for the user's
+    backend; figures only saved to a file use :func:`new_figure` with
+    ``for_file=True`` instead.
+
+    Returns
+    -------
+    module
+        :mod:`matplotlib.pyplot`.
+    """
     import matplotlib.pyplot as plt
 
     return plt
@@ -60,7 +70,7 @@ def new_figure(nrows: int = 1, ncols: int = 1, for_file: bool = False, **subplot
         fig = Figure(figsize=figsize)
         FigureCanvasAgg(fig)
         return fig, fig.subplots(nrows, ncols, **subplots)
-    return _pyplot().subplots(nrows, ncols, figsize=figsize, **subplots)
+    return pyplot().subplots(nrows, ncols, figsize=figsize, **subplots)
 
 
 def series_styles(labels) -> dict[str, dict]:
