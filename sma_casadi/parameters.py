@@ -118,7 +118,13 @@ class Parameters:
 
     @classmethod
     def names(cls) -> list[str]:
-        """Return the canonical parameter names in vector order."""
+        """Return the canonical parameter names in vector order.
+
+        Returns
+        -------
+        list of str
+            The dataclass fields' names.
+        """
         return [f.name for f in fields(cls)]
 
     @property
@@ -164,6 +170,11 @@ class Parameters:
         ----------
         temperature : float
             T [°C].
+
+        Returns
+        -------
+        float
+            h(T) [W/(m²·°C)].
         """
         return convection(temperature, self.h0, self.h1, self.h2)
 
@@ -174,6 +185,11 @@ class Parameters:
         ----------
         temperature : float or casadi.SX
             T [°C].
+
+        Returns
+        -------
+        float or casadi.SX
+            h(T) A_s (T − T_e) [W], of the type of ``temperature``.
         """
         return heat_loss(temperature, self.h0, self.h1, self.h2, self.surface_area,
                          self.ambient_temperature)
@@ -185,15 +201,30 @@ class Parameters:
         ----------
         temperature : float
             T [°C] at which h is evaluated.
+
+        Returns
+        -------
+        float
+            τ [s].
         """
         return self.heat_capacity / (self.convection(temperature) * self.surface_area)
 
     def to_dict(self) -> dict[str, float]:
-        """Return the parameters as a ``{name: value}`` dictionary."""
+        """Return the parameters as a ``{name: value}`` dictionary.
+
+        Returns
+        -------
+        dict of str to float
+        """
         return asdict(self)
 
     def to_vector(self) -> list[float]:
-        """Return the values in the order of :meth:`names`."""
+        """Return the values in the order of :meth:`names`.
+
+        Returns
+        -------
+        list of float
+        """
         return [getattr(self, n) for n in self.names()]
 
     @classmethod
@@ -208,6 +239,11 @@ class Parameters:
         Returns
         -------
         Parameters
+
+        Raises
+        ------
+        ParameterError
+            If the number of values is not the number of parameters.
         """
         values = [float(v) for v in values]
         if len(values) != len(cls.names()):
@@ -225,6 +261,11 @@ class Parameters:
         Returns
         -------
         Parameters
+
+        Raises
+        ------
+        ParameterError
+            For an unknown name or a value that is not a number.
         """
         unknown = sorted(set(changes) - set(self.names()))
         if unknown:
@@ -265,6 +306,11 @@ class Parameters:
         -------
         Parameters
             ``self``, so that calls can be chained.
+
+        Raises
+        ------
+        ParameterError
+            One line naming the first violated constraint.
         """
         positive = ["density", "specific_heat", "volume", "surface_area", "rho_martensite",
                     "rho_austenite", "sigma_plus", "sigma_minus", "stroke"]
@@ -390,6 +436,11 @@ def preset(name: str = "paper") -> Parameters:
     Returns
     -------
     Parameters
+
+    Raises
+    ------
+    ParameterError
+        For an unknown preset name.
     """
     try:
         return PRESETS[name]
@@ -413,6 +464,12 @@ def load_parameters(path: str | Path, base: Parameters | None = None) -> Paramet
     Returns
     -------
     Parameters
+
+    Raises
+    ------
+    ParameterError
+        One line naming ``path``: file not found or not valid, an unknown name, a
+        value that is missing, not a number or not finite.
     """
     path = Path(path)
     if not path.is_file():
@@ -495,6 +552,12 @@ def parse_override(text: str) -> tuple[str, float]:
     Returns
     -------
     (str, float)
+
+    Raises
+    ------
+    ParameterError
+        If ``text`` is not ``NAME=VALUE``, the name is unknown or the value is not a
+        finite number.
     """
     name, sep, value = text.partition("=")
     name = name.strip()

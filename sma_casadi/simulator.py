@@ -43,7 +43,14 @@ class SimulationResult(DataFrameMixin):
     params: Parameters
 
     def columns(self) -> dict[str, np.ndarray]:
-        """Signals under the CSV contract's column names."""
+        """Signals under the CSV contract's column names.
+
+        Returns
+        -------
+        dict of str to ndarray
+            ``time_s``, ``voltage_V``, ``current_A``, ``temperature_C``, ``resistance_ohm``,
+            ``position_mm``, ``martensite_fraction``.
+        """
         return {"time_s": self.time, "voltage_V": self.voltage, "current_A": self.current,
                 "temperature_C": self.temperature, "resistance_ohm": self.resistance,
                 "position_mm": self.position, "martensite_fraction": self.martensite_fraction}
@@ -162,6 +169,12 @@ def simulate(params: Parameters, time, voltage, x0=None, model: SMAModel | None 
     Returns
     -------
     SimulationResult
+
+    Raises
+    ------
+    ValueError
+        If ``time`` and ``voltage`` differ in length or are not finite, ``time`` is
+        empty or not strictly increasing, or ``x0`` is not finite.
     """
     model = model or SMAModel(ModelSettings().for_parameters(params))
     time = np.asarray(time, dtype=float).ravel()
@@ -202,6 +215,12 @@ def parse_steps(spec: str) -> list[tuple[float, float]]:
     Returns
     -------
     list of (float, float)
+
+    Raises
+    ------
+    ValueError
+        For an item that is not ``time:voltage``, times not strictly increasing, or a
+        value that is not finite.
     """
     points = []
     for item in spec.split(","):
@@ -238,6 +257,11 @@ def step_profile(points, duration: float, dt: float = 0.01):
     Returns
     -------
     (time, voltage) : ndarray, ndarray
+
+    Raises
+    ------
+    ValueError
+        If ``duration`` or ``dt`` is not positive.
     """
     if duration <= 0 or dt <= 0:
         raise ValueError("duration and dt must be positive")

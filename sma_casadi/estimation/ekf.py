@@ -59,6 +59,12 @@ class EstimatorSettings:
     band_margin : float
         The band is widened by this many standard deviations of ξ before
         projecting, so that resistance noise near saturation cannot drag T.
+
+    Raises
+    ------
+    InputError
+        For a negative or non-finite setting, both noises 0, or an initial ξ outside
+        [0, 1].
     """
 
     resistance_noise: float = 0.15
@@ -140,6 +146,11 @@ def filter_model() -> SMAModel:
     well-measured ξ̂ (and zeroes ∂ξ⁺/∂ξ, so the reading can no longer correct it),
     whereas the band should correct the poorly known T̂. The filter therefore
     predicts without the clip and projects along T instead (``band_projection``).
+
+    Returns
+    -------
+    SMAModel
+        ``SMAModel(ModelSettings(project_to_band=False))``, built once per process.
     """
     return _filter_model()
 
@@ -234,6 +245,11 @@ class ExtendedKalmanFilter:
             Voltage of the reading [V] (nonzero).
         resistance : float
             The reading v / i [Ω].
+
+        Returns
+        -------
+        float
+            ``resistance_noise² + (R² · current_noise / |v|)²`` [Ω²].
         """
         s = self.settings
         return s.resistance_noise**2 + (resistance**2 * s.current_noise / abs(voltage))**2

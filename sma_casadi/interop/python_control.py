@@ -3,7 +3,8 @@
 The system is discrete on purpose: the model holds the voltage over a sample
 (zero-order hold), while a continuous ``control.nlsys`` simulated by
 ``input_output_response`` interpolates the input linearly between samples and
-so differs from :func:`sma_casadi.simulate` (0.38 mm measured on a step).
+so differs from :func:`sma_casadi.simulate` on a step (measured in docs/interop.md,
+"python-control").
 """
 
 from __future__ import annotations
@@ -138,6 +139,11 @@ def operating_point(params: Parameters, position_mm: float, branch: str = "heati
         position means at T (:meth:`SMAModel.martensite_from_position`: 1 −
         position/stroke without thermal expansion), and the voltage [V] whose heating
         balances the convective loss there.
+
+    Raises
+    ------
+    ValueError
+        If ``position_mm`` is not strictly inside the stroke.
     """
     _branch_weight(branch)
     model = model or SMAModel()
