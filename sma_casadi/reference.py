@@ -9,7 +9,23 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Sine", "Step", "parse_reference"]
+__all__ = ["Sine", "Step", "check_reference", "nyquist_frequency", "parse_reference"]
+
+
+def nyquist_frequency(sample_time: float) -> float:
+    """Half the sampling rate, 0.5 / Ts [Hz]: a sine at or above it is aliased.
+
+    Parameters
+    ----------
+    sample_time : float
+        Controller period Ts [s].
+
+    Returns
+    -------
+    float
+        ``0.5 / sample_time`` [Hz].
+    """
+    return 0.5 / sample_time
 
 
 @dataclass(frozen=True)
@@ -50,6 +66,16 @@ class Sine:
     def label(self) -> str:
         """``sine:<freq>`` as given on the command line."""
         return f"sine:{self.freq_hz}"
+
+    def position_range(self) -> tuple[float, float]:
+        """Lowest and highest position the reference asks for [mm].
+
+        Returns
+        -------
+        tuple of float
+            ``(offset − |amplitude|, offset + |amplitude|)``.
+        """
+        return self.offset - abs(self.amplitude), self.offset + abs(self.amplitude)
 
 
 @dataclass(frozen=True)
@@ -92,6 +118,50 @@ class Step:
     def label(self) -> str:
         """``step:<final>@<at>`` as given on the command line."""
         return f"step:{self.final}@{self.at}"
+
+    def position_range(self) -> tuple[float, float]:
+        """Lowest and highest position the reference asks for [mm].
+
+        Returns
+        -------
+        tuple of float
+            ``(min(initial, final), max(initial, final))``.
+        """
+        return min(self.initial, self.final), max(self.initial, self.final)
+
+
+def check_reference(reference, sample_time: float, stroke_mm: float) -> None:
+    """Raise :class:`InputError` for a reference a sampled controller cannot track.
+
+    A sine at or above the Nyquist frequency of the sample time is aliased (the
+    controller sees another signal), and a position outside ``[0, stroke]`` is
+    out of the wire's reach (the controller saturates and the run says nothing).
+
+    Parameters
+    ----------
+    reference : Sine or Step
+        Anything with ``label`` and ``position_range()``; a ``freq_hz`` is checked too.
+    sample_time : float
+        Controller period Ts [s].
+    stroke_mm : float
+        The model's stroke [mm] (``1e3 · params.stroke``).
+
+    Raises
+    ------
+    InputError
+        One line naming the reference and the bound it breaks.
+    """
+    freq = getattr(reference, "freq_hz", None)
+    if freq is not None:
+        nyquist = nyquist_frequency(sample_time)
+        if not freq < nyquist:
+            raise InputError(f"reference {reference.label}: {freq:g} Hz is at or above the "
+                             f"Nyquist frequency {nyquist:g} Hz of the sample time "
+                             f"{sample_time:g} s (lower the frequency)")
+    lo, hi = reference.position_range()
+    if not (0.0 <= lo and hi <= stroke_mm):
+        raise InputError(f"reference {reference.label}: asks for {lo:g} to {hi:g} mm, outside "
+                         f"the model's stroke [0, {stroke_mm:g}] mm")
 
 
 def parse_reference(spec: str):

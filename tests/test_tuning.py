@@ -104,6 +104,23 @@ def test_bad_settings_are_input_errors(changes, message):
         tune_gains("pid", PAPER, replace(QUICK, **changes), progress=None)
 
 
+def test_aliased_or_out_of_stroke_references_are_refused_like_bench():
+    from sma_casadi.reference import check_reference, nyquist_frequency
+
+    assert nyquist_frequency(0.01) == pytest.approx(50.0)
+    check_reference(Sine(49.9), 0.01, 8.0)                  # below Nyquist, 1..7 mm
+    check_reference(Step(8.0), 0.01, 8.0)                   # the whole stroke is allowed
+    with pytest.raises(InputError, match="Nyquist"):
+        check_reference(Sine(50.0), 0.01, 8.0)
+    for reference in (Step(8.5), Step(-0.1), Step(3.0, initial=-1.0), Sine(0.2, 4.0, 4.5)):
+        with pytest.raises(InputError, match="stroke"):
+            check_reference(reference, 0.01, 8.0)
+    with pytest.raises(InputError, match="Nyquist"):
+        TuningSettings(references=(Sine(80.0),)).validate(PAPER)
+    with pytest.raises(InputError, match="stroke"):
+        TuningSettings(references=(Step(20.0),)).validate(PAPER)
+
+
 def test_unknown_controller_is_an_input_error():
     with pytest.raises(InputError, match="unknown controller"):
         tune_gains("lqr", PAPER, QUICK, progress=None)

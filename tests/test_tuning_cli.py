@@ -44,12 +44,17 @@ def test_tune_writes_gains_and_bench_uses_them(tmp_path, capsys):
     (["--controller", "pid", "--robust", "-5"], "--robust"),
     (["--controller", "pid", "--set", "nonsense=1"], "nonsense"),
     (["--controller", "pid", "--solver", "bfgs"], "--solver"),
+    (["--controller", "pid", "--reference", "sine:80"], "Nyquist frequency 50 Hz"),
+    (["--controller", "pid", "--reference", "step:20@1"], "stroke [0, 8] mm"),
+    (["--controller", "pid", "--reference", "step:-2"], "stroke [0, 8] mm"),
+    (["--controller", "pid", "--reference", "sine:0.2:4:5"], "stroke [0, 8] mm"),
 ])
 def test_bad_inputs_exit_2_without_output(tmp_path, capsys, argv, message):
     out = tmp_path / "gains.json"
     assert main(["tune", *argv, "--quiet", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and message in err and "Traceback" not in err
+    assert err.count("\n") == 1
     assert not out.exists()
 
 

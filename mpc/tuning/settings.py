@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from sma_casadi.controllers import ControllerLimits
 from sma_casadi.errors import InputError
 from sma_casadi.parameters import Parameters
-from sma_casadi.reference import Sine
+from sma_casadi.reference import Sine, check_reference
 
 __all__ = ["HESSIANS", "SOLVERS", "TuningSettings"]
 
@@ -149,7 +149,8 @@ class TuningSettings:
         InputError
             One line naming the first setting that cannot be tuned (no reference, tmax not
             above the ambient plus the margin, unknown solver, Hessian or objective, a
-            non-positive vmax, window, sample time or duration, ...).
+            non-positive vmax, window, sample time or duration, a sine at or above the
+            Nyquist frequency, a reference outside the model's stroke, ...).
         """
         if not self.references:
             raise InputError("tuning needs at least one reference")
@@ -173,6 +174,8 @@ class TuningSettings:
             raise InputError("sample time and duration must be positive")
         if self.substeps < 1 or self.max_iter < 1 or self.gain_range <= 1:
             raise InputError("substeps and max_iter must be ≥ 1, gain_range > 1")
+        for reference in self.references:
+            check_reference(reference, self.sample_time, 1e3 * params.stroke)
         return self
 
 
