@@ -57,11 +57,10 @@ def initial_state(params, log, t0: float | None = None) -> tuple[float, float]:
     (float, float)
     """
     if t0 is None:
-        t0 = log_initial_temperature(log)
+        t0 = log_initial_temperature(log)      # also a hand-built log's meta comment
     if t0 is None:
-        t0 = log.first_measured("temperature_C")
-    if t0 is None:
-        t0 = params.ambient_temperature
+        start = log.start_temperature()
+        t0 = params.ambient_temperature if start is None else start[0]
     return t0, SMAModel().heating_curve_state(params, t0)[1]
 
 

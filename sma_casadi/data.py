@@ -121,6 +121,25 @@ class ExperimentLog:
         finite = np.flatnonzero(np.isfinite(values))
         return float(values[finite[0]]) if len(finite) else None
 
+    def start_temperature(self) -> tuple[float, str] | None:
+        """The wire's temperature at the first sample the log gives, and where from.
+
+        The one rule of ``simulate``, ``fit``, validation and ``estimate``: the
+        ``# initial_temperature_C:`` comment (:attr:`initial_temperature`), else the
+        first measured ``temperature_C`` sample; None without either (callers then
+        start at the ambient).
+
+        Returns
+        -------
+        (float, str) or None
+            T0 [°C] and its source, ``"initial_temperature_C"`` or
+            ``"first temperature_C sample"``.
+        """
+        if self.initial_temperature is not None:
+            return float(self.initial_temperature), "initial_temperature_C"
+        first = self.first_measured("temperature_C")
+        return None if first is None else (first, "first temperature_C sample")
+
     @classmethod
     def from_dataframe(cls, frame, supply: float | None = None, name: str | None = None,
                        require_measurement: bool = False) -> ExperimentLog:

@@ -90,3 +90,47 @@ def test_log_with_only_zero_voltage_is_rejected(tmp_path, capsys):
     assert main(["estimate", str(path), "--out", str(out)]) == 2
     assert "no usable reading" in capsys.readouterr().err
     assert not out.exists()
+
+
+def _warm_log(tmp_path, name, comment: bool, temperature: bool):
+    """A wire cooling from 60 °C at 3 V, logged with or without its start."""
+    from sma_casadi.model import SMAModel
+
+    params = preset("paper")
+    time = np.arange(0.0, 2.0, 0.01)
+    voltage = np.full_like(time, 3.0)
+    sim = simulate(params, time, voltage, x0=SMAModel().heating_curve_state(params, 60.0))
+    columns = {"time_s": time, "voltage_V": voltage, "current_A": voltage / sim.resistance}
+    if temperature:
+        columns["temperature_C"] = sim.temperature
+    path = tmp_path / name
+    write_csv(path, columns, {"initial_temperature_C": "60"} if comment else None)
+    return path
+
+
+@pytest.mark.parametrize("comment, temperature, source", [
+    (True, True, "warm.csv initial_temperature_C"),
+    (False, True, "warm.csv first temperature_C sample"),
+    (True, False, "warm.csv initial_temperature_C")])
+def test_estimate_starts_at_the_logs_initial_temperature_as_fit_does(
+        tmp_path, capsys, comment, temperature, source):
+    path = _warm_log(tmp_path, "warm.csv", comment, temperature)
+    assert main(["estimate", str(path), "--out", str(tmp_path / "e.csv")]) == 0
+    printed = capsys.readouterr().out
+    assert f"initial temperature 60 °C (from {tmp_path / source})" in printed
+    assert main(["estimate", str(path), "--initial-temperature", "60",
+                 "--out", str(tmp_path / "given.csv")]) == 0
+    assert "(from --initial-temperature)" in capsys.readouterr().out
+    _, from_log = _read(tmp_path / "e.csv")
+    _, given = _read(tmp_path / "given.csv")
+    np.testing.assert_array_equal(from_log, given)
+
+
+def test_estimate_option_overrides_the_log_and_no_start_means_ambient(tmp_path, capsys):
+    path = _warm_log(tmp_path, "warm.csv", comment=True, temperature=True)
+    assert main(["estimate", str(path), "--initial-temperature", "26",
+                 "--out", str(tmp_path / "e.csv")]) == 0
+    assert "initial temperature 26 °C (from --initial-temperature)" in capsys.readouterr().out
+    cold = _warm_log(tmp_path, "cold.csv", comment=False, temperature=False)
+    assert main(["estimate", str(cold), "--out", str(tmp_path / "c.csv")]) == 0
+    assert "(from the model's ambient)" in capsys.readouterr().out

@@ -50,7 +50,9 @@ def configure(parser):
                        help="hysteresis model error q_ξ [1/√s]")
     noise.add_argument("--initial-temperature", type=number(-273.15, 1000.0, lo_open=True,
                                                             unit="°C"),
-                       help="prior mean of T [°C] (default: ambient)")
+                       help="prior mean of T [°C] (default: the log's "
+                       "'# initial_temperature_C:' comment, else its first temperature_C "
+                       "sample, as fit and simulate start it, else the ambient)")
 
 
 def _plot_path(args):
@@ -58,6 +60,32 @@ def _plot_path(args):
         out = str(args.out)
         return (out[:-4] if out.lower().endswith(".csv") else out) + ".png"
     return args.plot
+
+
+def _prior_temperature(args, log, params) -> tuple[float, str]:
+    """The estimator's prior mean of T and where it came from.
+
+    ``--initial-temperature``, else the log's start
+    (:meth:`~sma_casadi.data.ExperimentLog.start_temperature`, the rule of ``fit``
+    and ``simulate``), else the model's ambient temperature.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+    log : ExperimentLog
+    params : Parameters
+
+    Returns
+    -------
+    (float, str)
+        T0 [°C] and its source.
+    """
+    if args.initial_temperature is not None:
+        return args.initial_temperature, "--initial-temperature"
+    start = log.start_temperature()
+    if start is not None:
+        return start[0], f"{log.path} {start[1]}"
+    return params.ambient_temperature, "the model's ambient"
 
 
 def run(args) -> int:
@@ -84,11 +112,6 @@ def run(args) -> int:
     from ..model import ModelSettings
 
     params = parameters_from_args(args)
-    settings = EstimatorSettings(resistance_noise=args.resistance_noise,
-                                 current_noise=args.current_noise,
-                                 temperature_process_noise=args.temperature_process_noise,
-                                 martensite_process_noise=args.martensite_process_noise,
-                                 initial_temperature=args.initial_temperature)
     plot_path = _plot_path(args)
     with Outputs({"LOG.csv": args.log, "--params": args.params}) as outputs:
         out = outputs.file(args.out, "--out")
@@ -96,6 +119,12 @@ def run(args) -> int:
         log = read_log(args.log, supply=args.supply)
         notice_ignored_columns(log)
         check_log(log, ModelSettings().max_step)
+        t0, source = _prior_temperature(args, log, params)
+        settings = EstimatorSettings(resistance_noise=args.resistance_noise,
+                                     current_noise=args.current_noise,
+                                     temperature_process_noise=args.temperature_process_noise,
+                                     martensite_process_noise=args.martensite_process_noise,
+                                     initial_temperature=t0)
         result = estimate_log(log, params, settings)
         readings = int(sum(math.isfinite(r) for r in result.resistance))
         if readings == 0:
@@ -108,6 +137,7 @@ def run(args) -> int:
         outputs.commit()
     print(f"estimated {len(result.time)} samples ({readings} resistance readings, "
           f"{len(result.time) - readings} prediction-only)")
+    print(f"initial temperature {t0:.4g} °C (from {source})")
     for channel, err in result.errors().items():
         unit = {"temperature_C": "°C", "position_mm": "mm"}.get(channel, "")
         print(f"  {channel}: RMSE {err['rmse']:.3g} {unit}, max |error| {err['max_abs']:.3g} "

@@ -147,13 +147,11 @@ def _initial_state(args, log, params):
     """(x0, where it came from) or (None, None) for the default cold start."""
     from ..model import SMAModel
 
+    start = None if log is None else log.start_temperature()
     if args.initial_temperature is not None:
         source, t0 = "--initial-temperature", args.initial_temperature
-    elif log is not None and log.initial_temperature is not None:
-        source, t0 = f"{log.path} initial_temperature_C", log.initial_temperature
-    elif log is not None and log.first_measured("temperature_C") is not None:
-        source = f"{log.path} first temperature_C sample"
-        t0 = log.first_measured("temperature_C")
+    elif start is not None:
+        t0, source = start[0], f"{log.path} {start[1]}"
     else:
         return None, None
     return SMAModel().heating_curve_state(params, t0), source
