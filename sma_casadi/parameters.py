@@ -25,6 +25,7 @@ __all__ = [
     "preset",
     "wire_geometry",
     "load_parameters",
+    "fit_initial_temperatures",
     "save_parameters",
     "apply_overrides",
     "parse_override",
@@ -501,6 +502,47 @@ def load_parameters(path: str | Path, base: Parameters | None = None) -> Paramet
         if not math.isfinite(value):
             raise ParameterError(f"{path}: parameter {key} must be finite, got {value}")
     return base.replace(**data)
+
+
+def fit_initial_temperatures(path: str | Path) -> dict[str, float]:
+    """The initial temperatures a FIT.json estimated, by log name.
+
+    Parameters
+    ----------
+    path : str or Path
+        A parameter file; only a FIT.json (JSON with ``parameters`` and
+        ``initial_temperatures`` tables) has any.
+
+    Returns
+    -------
+    dict of str to float
+        ``{log name: T0 [°C]}``; empty for a TOML, a plain parameter file, or a fit
+        that estimated none.
+
+    Raises
+    ------
+    ParameterError
+        A FIT.json whose ``initial_temperatures`` entry is not a finite number.
+    """
+    path = Path(path)
+    if path.suffix.lower() != ".json" or not path.is_file():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return {}                      # load_parameters reports a bad file
+    if not (isinstance(data, dict) and isinstance(data.get("parameters"), dict)):
+        return {}
+    table = data.get("initial_temperatures") or {}
+    out = {}
+    for name, entry in (table.items() if isinstance(table, dict) else ()):
+        value = entry.get("value") if isinstance(entry, dict) else entry
+        if isinstance(value, bool) or not isinstance(value, int | float) \
+                or not math.isfinite(value):
+            raise ParameterError(f"{path}: initial_temperatures.{name} must be a finite "
+                                 f"number, got {value!r}")
+        out[str(name)] = float(value)
+    return out
 
 
 def save_parameters(params: Parameters, path: str | Path) -> Path:

@@ -207,3 +207,52 @@ def test_fit_each_warns_of_an_unknown_column_before_fitting(tmp_path, capsys):
     status, _, err = run_cli(capsys, "fit", typo, "--each", "--estimate", "h0", "--offsets",
                              "position_mm", "--out", tmp_path / "w.json", "--quiet")
     assert f"warning: {typo}: ignored column(s) postion_mm (did you mean position_mm?)" in err
+
+
+def _fit_json(path, initial_temperatures):
+    import json
+
+    path.write_text(json.dumps({"parameters": {"h0": {"value": 50.0, "std": 0.1}},
+                                "initial_temperatures": initial_temperatures}))
+    return path
+
+
+def test_simulate_starts_a_fitted_log_at_the_fits_estimated_temperature(tmp_path, capsys):
+    import numpy as np
+
+    fit = _fit_json(tmp_path / "fit.json", {"heldout": {"value": 55.0, "std": 0.03}})
+    log = tmp_path / "heldout.csv"
+    log.write_text("time_s,voltage_V,position_mm\n" + "".join(
+        f"{0.1 * k:g},{3 if k > 2 else 0},0\n" for k in range(30)))
+    sim = tmp_path / "sim.csv"
+    status, out, err = run_cli(capsys, "simulate", "--params", fit, "--input", log,
+                               "--out", sim)
+    assert status == 0, err
+    assert f"initial temperature 55 °C (from {fit}: the fit's estimate for heldout)" in out
+    assert np.genfromtxt(sim, delimiter=",", names=True)["temperature_C"][0] == 55.0
+    # an explicit option still wins; a comment too (validation's order)
+    status, out, _ = run_cli(capsys, "simulate", "--params", fit, "--input", log,
+                             "--initial-temperature", "41", "--out", sim)
+    assert "initial temperature 41 °C (from --initial-temperature)" in out
+    commented = tmp_path / "c" / "heldout.csv"
+    commented.parent.mkdir()
+    commented.write_text("# initial_temperature_C: 30\n" + log.read_text())
+    status, out, _ = run_cli(capsys, "simulate", "--params", fit, "--input", commented,
+                             "--out", sim)
+    assert f"initial temperature 30 °C (from {commented} initial_temperature_C)" in out
+    # another log name: the ambient, and the summary says so
+    other = tmp_path / "other.csv"
+    other.write_text(log.read_text())
+    status, out, _ = run_cli(capsys, "simulate", "--params", fit, "--input", other,
+                             "--out", sim)
+    assert status == 0 and "initial temperature 26 °C (the model's ambient" in out
+
+
+def test_a_fit_json_with_a_bad_initial_temperature_is_one_line_error(tmp_path, capsys):
+    fit = _fit_json(tmp_path / "fit.json", {"heldout": {"value": "hot"}})
+    log = tmp_path / "heldout.csv"
+    log.write_text("time_s,voltage_V\n0,0\n0.1,1\n")
+    status, _, err = run_cli(capsys, "simulate", "--params", fit, "--input", log,
+                             "--out", tmp_path / "sim.csv")
+    assert status == 2 and "initial_temperatures.heldout" in err and err.count("\n") == 1
+    assert not (tmp_path / "sim.csv").exists()

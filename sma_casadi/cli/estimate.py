@@ -6,7 +6,14 @@ import math
 import sys
 
 from ..errors import InputError
-from .options import MAX_VOLTAGE, check_log, notice_ignored_columns, number, parameters_from_args
+from .options import (
+    MAX_VOLTAGE,
+    check_log,
+    log_start_temperature,
+    notice_ignored_columns,
+    number,
+    parameters_from_args,
+)
 from .outputs import Outputs
 
 #: Packages imported when this subcommand is configured or run.
@@ -51,8 +58,9 @@ def configure(parser):
     noise.add_argument("--initial-temperature", type=number(-273.15, 1000.0, lo_open=True,
                                                             unit="°C"),
                        help="prior mean of T [°C] (default: the log's "
-                       "'# initial_temperature_C:' comment, else its first temperature_C "
-                       "sample, as fit and simulate start it, else the ambient)")
+                       "'# initial_temperature_C:' comment, else a --params FIT.json's "
+                       "estimate for a log of the same name, else its first temperature_C "
+                       "sample, as simulate and fit's validation start it, else the ambient)")
 
 
 def _plot_path(args):
@@ -65,9 +73,8 @@ def _plot_path(args):
 def _prior_temperature(args, log, params) -> tuple[float, str]:
     """The estimator's prior mean of T and where it came from.
 
-    ``--initial-temperature``, else the log's start
-    (:meth:`~sma_casadi.data.ExperimentLog.start_temperature`, the rule of ``fit``
-    and ``simulate``), else the model's ambient temperature.
+    :func:`~sma_casadi.cli.options.log_start_temperature` (the rule of ``fit``'s
+    validation and ``simulate``), else the model's ambient temperature.
 
     Parameters
     ----------
@@ -80,12 +87,8 @@ def _prior_temperature(args, log, params) -> tuple[float, str]:
     (float, str)
         T0 [°C] and its source.
     """
-    if args.initial_temperature is not None:
-        return args.initial_temperature, "--initial-temperature"
-    start = log.start_temperature()
-    if start is not None:
-        return start[0], f"{log.path} {start[1]}"
-    return params.ambient_temperature, "the model's ambient"
+    start = log_start_temperature(args, log)
+    return (params.ambient_temperature, "the model's ambient") if start is None else start
 
 
 def run(args) -> int:

@@ -204,6 +204,44 @@ def check_log(log, max_step: float) -> None:
                f"{max_step:g} s", "split the log or remove its long gaps")
 
 
+def log_start_temperature(args, log) -> tuple[float, str] | None:
+    """A log's initial temperature for ``simulate`` and ``estimate``, and where from.
+
+    The order of ``fit``'s validation: ``--initial-temperature``, else the log's
+    ``# initial_temperature_C:`` comment, else the ``--params`` FIT.json's estimated
+    T0 of a log of the same name, else the log's first ``temperature_C`` sample
+    (:meth:`~sma_casadi.data.ExperimentLog.start_temperature`).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Its ``initial_temperature`` and ``params``.
+    log : ExperimentLog
+
+    Returns
+    -------
+    (float, str) or None
+        T0 [°C] and its source for the summary line; None: none given (callers start
+        at the ambient).
+
+    Raises
+    ------
+    ParameterError
+        A FIT.json whose estimated initial temperature is not a number.
+    """
+    from ..parameters import fit_initial_temperatures
+
+    if args.initial_temperature is not None:
+        return float(args.initial_temperature), "--initial-temperature"
+    start = log.start_temperature()
+    if start is not None and log.initial_temperature is not None:
+        return start[0], f"{log.path} {start[1]}"
+    fitted = fit_initial_temperatures(args.params).get(log.name) if args.params else None
+    if fitted is not None:
+        return fitted, f"{args.params}: the fit's estimate for {log.name}"
+    return None if start is None else (start[0], f"{log.path} {start[1]}")
+
+
 def notice_ignored_columns(log, quiet: bool = False) -> None:
     """Report, on stderr, the columns of a log that are not read.
 

@@ -6,10 +6,12 @@ simulated) per channel printed and, with ``--out-compare``, written as JSON;
 ``--baseline-offset`` first removes each channel's offset taken from the samples
 before the input first changes (a sensor zero is not a prediction). The
 run starts at ``--initial-temperature``, else at the log's
-``# initial_temperature_C:`` comment, else (a log with a ``temperature_C``
-column) at its first measured temperature, as ``fit`` starts a log, on the
-major heating curve there (a wire heated from cold); without any of these at
-the ambient, fully martensitic. The summary line names where T0 came from.
+``# initial_temperature_C:`` comment, else at a ``--params`` FIT.json's estimated
+T0 of a log of the same name, else (a log with a ``temperature_C`` column) at its
+first measured temperature (the order of ``fit``'s validation), on the major
+heating curve there (a wire heated from cold); without any of these at the
+ambient, fully martensitic. The summary line names where T0 came from, the
+ambient included.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from .options import (
     MAX_VOLTAGE,
     check_log,
     check_work,
+    log_start_temperature,
     notice_ignored_columns,
     number,
     parameters_from_args,
@@ -72,8 +75,9 @@ def configure(parser):
     parser.add_argument("--initial-temperature", type=number(-273.15, 1300.0, unit="°C"),
                         metavar="T0",
                         help="start at T0 [°C] on the major heating curve (default: the log's"
-                        " '# initial_temperature_C:' comment, else its first temperature_C "
-                        "sample, as fit does, else the ambient)")
+                        " '# initial_temperature_C:' comment, else a --params FIT.json's "
+                        "estimate for a log of the same name, else its first temperature_C "
+                        "sample, as fit's validation does, else the ambient)")
     parser.add_argument("--compare", action="store_true",
                         help="with --input: overlay the log's measured channels in --plot and "
                         "print the RMSE per channel")
@@ -147,11 +151,10 @@ def _initial_state(args, log, params):
     """(x0, where it came from) or (None, None) for the default cold start."""
     from ..model import SMAModel
 
-    start = None if log is None else log.start_temperature()
     if args.initial_temperature is not None:
         source, t0 = "--initial-temperature", args.initial_temperature
-    elif start is not None:
-        t0, source = start[0], f"{log.path} {start[1]}"
+    elif log is not None and (start := log_start_temperature(args, log)) is not None:
+        t0, source = start
     else:
         return None, None
     return SMAModel().heating_curve_state(params, t0), source
@@ -256,6 +259,9 @@ def run(args) -> int:
           f"position {position.min():.2f}..{position.max():.2f} mm -> {args.out}")
     if source is not None:
         print(f"initial temperature {columns['temperature_C'][0]:.4g} °C (from {source})")
+    elif log is not None:
+        print(f"initial temperature {columns['temperature_C'][0]:.4g} °C (the model's ambient, "
+              "martensitic: the log gives none)")
     if comparison:
         units = {"temperature_C": "°C", "position_mm": "mm", "resistance_ohm": "Ω",
                  "current_A": "A"}
