@@ -31,6 +31,8 @@ __all__ = ["DataError", "ExperimentLog", "read_log", "load_logs", "log_from_tabl
 #: Measured channels a log may carry, in the order the fit uses them.
 MEASUREMENT_COLUMNS = ("temperature_C", "resistance_ohm", "position_mm", "current_A")
 KNOWN_COLUMNS = ("time_s", "voltage_V", "duty", "martensite_fraction", *MEASUREMENT_COLUMNS)
+#: ``# key: value`` comments the reader interprets (each may appear once in a log).
+READ_COMMENTS = ("initial_temperature_C", "supply_V")
 
 
 class DataError(InputError):
@@ -239,13 +241,18 @@ def read_log(path: str | Path, supply: float | None = None,
         raise DataError(path, "not a text (UTF-8) CSV file") from None
     lines = text.splitlines()
     meta: dict[str, str] = {}
+    meta_line: dict[str, int] = {}
     header_row = None
     for i, line in enumerate(lines):
         stripped = line.strip()
         if stripped.startswith("#"):
             key, sep, value = stripped.lstrip("#").partition(":")
+            key = key.strip()
+            if sep and key in READ_COMMENTS and key in meta:
+                raise DataError(path, f"a second '# {key}:' comment ({value.strip()!r}; line "
+                                f"{meta_line[key]} gives {meta[key]!r}): keep one", i + 1)
             if sep:
-                meta[key.strip()] = value.strip()
+                meta[key], meta_line[key] = value.strip(), i + 1
             continue
         if stripped == "":
             continue

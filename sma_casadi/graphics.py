@@ -15,8 +15,12 @@ from __future__ import annotations
 from pathlib import Path
 
 __all__ = ["plot_signals", "save_figure", "finish_figure", "new_figure", "pyplot", "series_styles",
-           "limit_line",
-           "REFERENCE_STYLE", "REFERENCE_LABEL", "LIMIT_STYLE"]
+           "limit_line", "figure_format",
+           "REFERENCE_STYLE", "REFERENCE_LABEL", "LIMIT_STYLE", "FIGURE_FORMATS"]
+
+#: Suffixes a figure may be saved as (matplotlib's writers that need neither LaTeX
+#: nor an optional Pillow codec); the suffix picks the format.
+FIGURE_FORMATS = ("png", "pdf", "svg", "svgz", "eps", "ps", "jpg", "jpeg", "tif", "tiff")
 
 #: The label that gets :data:`REFERENCE_STYLE` in :func:`series_styles`.
 REFERENCE_LABEL = "reference"
@@ -118,23 +122,61 @@ def limit_line(ax, value: float, label: str = "tmax"):
     return ax.axhline(value, label=label, **LIMIT_STYLE)
 
 
+def figure_format(path, option: str | None = None) -> str:
+    """The format a figure path asks for, by its suffix (``fig.png`` -> ``"png"``).
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination of a figure.
+    option : str, optional
+        The option naming it, for the message (``--plot``).
+
+    Returns
+    -------
+    str
+        One of :data:`FIGURE_FORMATS`.
+
+    Raises
+    ------
+    InputError
+        A suffix that is not a figure format (``--plot s.txt`` would get a PNG named .txt).
+    """
+    from .errors import InputError
+
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if suffix not in FIGURE_FORMATS:
+        where = f"{option} {path}" if option else str(path)
+        raise InputError(f"{where}: a figure ends in "
+                         f"{', '.join('.' + f for f in FIGURE_FORMATS)}, not "
+                         f"{repr('.' + suffix) if suffix else 'no suffix'}")
+    return suffix
+
+
 def save_figure(fig, path) -> Path:
-    """Save a figure as PNG, never half-written (:func:`sma_casadi.data.atomic_write`).
+    """Save a figure in its suffix's format, never half-written (``data.atomic_write``).
 
     Parameters
     ----------
     fig : matplotlib.figure.Figure
         The figure.
     path : str or Path
-        Destination; missing directories are created.
+        Destination, ending in one of :data:`FIGURE_FORMATS` (``.png`` for PNG);
+        missing directories are created.
 
     Returns
     -------
     Path
+
+    Raises
+    ------
+    InputError
+        A suffix that is not a figure format (:func:`figure_format`).
     """
     from .data import atomic_write
 
-    return atomic_write(path, lambda temporary: fig.savefig(temporary, format="png", dpi=110,
+    kind = figure_format(path)
+    return atomic_write(path, lambda temporary: fig.savefig(temporary, format=kind, dpi=110,
                                                             bbox_inches="tight"))
 
 
@@ -146,7 +188,7 @@ def finish_figure(fig, path=None, title=None):
     fig : matplotlib.figure.Figure
         The figure.
     path : str or Path, optional
-        Save as PNG there (:func:`save_figure`).
+        Save there, in its suffix's format (:func:`save_figure`).
     title : str, optional
         Figure title (``suptitle``).
 

@@ -261,10 +261,12 @@ def step_profile(points, duration: float, dt: float = 0.01):
     Raises
     ------
     ValueError
-        If ``duration`` or ``dt`` is not positive.
+        If ``duration`` or ``dt`` is not positive, or ``dt`` is longer than ``duration``.
     """
     if duration <= 0 or dt <= 0:
         raise ValueError("duration and dt must be positive")
+    if dt > duration:
+        raise ValueError(f"dt {dt:g} s is longer than the duration {duration:g} s")
     n = int(round(duration / dt))
     time = np.arange(n + 1) * dt
     voltage = np.zeros_like(time)

@@ -256,3 +256,65 @@ def test_a_fit_json_with_a_bad_initial_temperature_is_one_line_error(tmp_path, c
                              "--out", tmp_path / "sim.csv")
     assert status == 2 and "initial_temperatures.heldout" in err and err.count("\n") == 1
     assert not (tmp_path / "sim.csv").exists()
+
+
+def test_simulate_dt_longer_than_duration_is_one_line_error(tmp_path, capsys):
+    out = tmp_path / "sim.csv"
+    status, _, err = run_cli(capsys, "simulate", "--steps", "0:0,1:5", "--duration", "3",
+                             "--dt", "10", "--out", out)
+    assert status == 2 and "--dt 10 s: longer than --duration 3 s" in err
+    assert err.count("\n") == 1 and not out.exists()
+
+
+def test_simulate_warns_of_a_breakpoint_past_the_duration(tmp_path, capsys):
+    status, out, err = run_cli(capsys, "simulate", "--steps", "0:0,1:5,6:0", "--duration", "5",
+                               "--out", tmp_path / "sim.csv")
+    assert status == 0 and "simulated 5 s" in out
+    assert err == "warning: --steps breakpoint(s) at 6 s: past --duration 5 s, not simulated\n"
+    status, _, err = run_cli(capsys, "simulate", "--steps", "0:0,1:5,5:0", "--duration", "5",
+                             "--out", tmp_path / "sim.csv")
+    assert status == 0 and err == ""
+
+
+@pytest.mark.parametrize("key, values", [("initial_temperature_C", ("31.5", "40")),
+                                         ("supply_V", ("24", "12"))])
+def test_a_comment_the_reader_uses_given_twice_is_one_line_error(tmp_path, key, values):
+    from sma_casadi.data import DataError, read_log
+
+    path = tmp_path / "two.csv"
+    path.write_text(f"# {key}: {values[0]}\n# note: a\n# {key}: {values[1]}\n# note: b\n"
+                    "time_s,voltage_V,temperature_C\n0,0,26\n0.1,1,26\n")
+    with pytest.raises(DataError, match=rf"two.csv, row 3: a second '# {key}:' comment "
+                                        rf"\('{values[1]}'; line 1 gives '{values[0]}'\)"):
+        read_log(path)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--initial-temperature", "steps=40", "--initial-temperature", "steps=41"],
+     "--initial-temperature 'steps=41': steps given twice (also =40)"),
+    (["--sigma", "position_mm=0.01,position_mm=0.02"], "position_mm given twice"),
+    (["--bounds", "h0=10:100", "--bounds", "h0=20:90"], "--bounds 'h0=20:90': h0 given twice"),
+    (["LOGDIR/./steps.csv"], "given twice (as LOGDIR/steps.csv); the fit would weigh it twice"),
+    (["--validate", "LOGDIR/steps.csv"], "--validate LOGDIR/steps.csv: also a fitted log"),
+])
+def test_fit_input_given_twice_is_one_line_error(tmp_path, capsys, argv, message):
+    log = tmp_path / "steps.csv"
+    log.write_text("time_s,voltage_V,position_mm\n" + "".join(
+        f"{0.1 * k:g},{3 if k > 2 else 0},0\n" for k in range(20)))
+    argv = [a.replace("LOGDIR", str(tmp_path)) for a in argv]
+    out = tmp_path / "fit.json"
+    status, _, err = run_cli(capsys, "fit", log, *argv, "--estimate", "h0", "--quiet",
+                             "--out", out)
+    assert status == 2 and message.replace("LOGDIR", str(tmp_path)) in err
+    assert err.count("\n") == 1 and not out.exists()
+
+
+def test_plot_suffix_picks_the_format_and_must_be_a_figure_format(tmp_path, capsys):
+    argv = ["simulate", "--steps", "0:0,1:5", "--duration", "2", "--out", tmp_path / "s.csv"]
+    status, _, err = run_cli(capsys, *argv, "--plot", tmp_path / "s.txt")
+    assert status == 2 and "--plot" in err and "not '.txt'" in err and err.count("\n") == 1
+    assert not (tmp_path / "s.txt").exists() and not (tmp_path / "s.csv").exists()
+    assert run_cli(capsys, *argv, "--plot", tmp_path / "s.svg")[0] == 0
+    assert b"<svg" in (tmp_path / "s.svg").read_bytes()[:400]
+    assert run_cli(capsys, *argv, "--plot", tmp_path / "s.PNG")[0] == 0
+    assert (tmp_path / "s.PNG").read_bytes()[:4] == b"\x89PNG"

@@ -118,7 +118,7 @@ def run(args) -> int:
     plot_path = _plot_path(args)
     with Outputs({"LOG.csv": args.log, "--params": args.params}) as outputs:
         out = outputs.file(args.out, "--out")
-        plot = outputs.file(plot_path, "--plot") if plot_path else None
+        plot = outputs.figure(plot_path, "--plot") if plot_path else None
         log = read_log(args.log, supply=args.supply)
         notice_ignored_columns(log)
         check_log(log, ModelSettings().max_step)

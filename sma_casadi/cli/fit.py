@@ -172,6 +172,28 @@ def _figure_paths(args, profiles) -> list:
     return paths
 
 
+def _check_log_lists(logs, validate) -> None:
+    """Refuse a log given twice (it would weigh twice) or held out and fitted at once."""
+    from ..errors import InputError
+
+    seen = {}
+    for path in logs:
+        key = Path(path).resolve()
+        if key in seen:
+            raise InputError(f"LOG.csv {path}: given twice (as {seen[key]}); the fit would "
+                             "weigh it twice")
+        seen[key] = path
+    held = {}
+    for path in validate:
+        key = Path(path).resolve()
+        if key in seen:
+            raise InputError(f"--validate {path}: also a fitted log ({seen[key]}); a "
+                             "validation needs a log the fit did not see")
+        if key in held:
+            raise InputError(f"--validate {path}: given twice (as {held[key]})")
+        held[key] = path
+
+
 def run(args) -> int:
     """Run ``fit``.
 
@@ -191,9 +213,12 @@ def run(args) -> int:
         For options that exclude each other, a ``--profile`` of a parameter not
         estimated, an ``--initial-temperature`` of an unknown log, or other bad input
         (the command exits 2).
+    InputError
+        A log given twice, or both fitted and held out (``--validate``).
     """
     from .loops import loop_files, run_loops
 
+    _check_log_lists(args.logs, args.validate)
     if loop_files(args.logs):   # quasi-static loops: no time column
         return run_loops(args)
     from identification import fit
@@ -238,7 +263,7 @@ def run(args) -> int:
                   "--params": args.params}) as outputs:
         out = outputs.file(args.out, "--out")
         params_out = outputs.file(args.params_out, "--params-out") if args.params_out else None
-        figure_paths = [(outputs.file(path, option), path)
+        figure_paths = [(outputs.figure(path, option), path)
                         for option, path in _figure_paths(args, profiles)]
         logs = load_logs(args.logs, args.supply)
         held_out = load_logs(args.validate, args.supply) if args.validate else []

@@ -26,8 +26,8 @@ from ..limits import MAX_SAMPLES, check_work, max_samples
 __all__ = ["Parser", "HelpFormatter", "add_parameter_options", "parameters_from_args",
            "add_limit_options", "limits_from_args", "add_iteration_option", "number",
            "integer", "MAX_SAMPLES", "MAX_VOLTAGE", "max_samples", "check_work",
-           "integration_steps", "check_log", "notice_ignored_columns", "parse_assignments",
-           "parse_bounds", "parse_list", "check_needs"]
+           "integration_steps", "check_log", "log_start_temperature", "notice_ignored_columns",
+           "parse_assignments", "parse_bounds", "parse_list", "check_needs"]
 
 #: Largest voltage any option or log may ask for [V], whatever the wire: 25× the paper's
 #: 10 V supply. The wire's own bound is tighter: :func:`sma_casadi.stepsize.check_voltage`
@@ -434,8 +434,8 @@ def parse_assignments(items, option: str) -> dict:
     Raises
     ------
     InputError
-        One line naming ``option`` for an item that is not ``NAME=NUMBER`` or whose
-        number is not finite.
+        One line naming ``option`` for an item that is not ``NAME=NUMBER``, whose
+        number is not finite, or whose name an earlier item gave (which one counts?).
     """
     out = {}
     for item in items or []:
@@ -443,6 +443,9 @@ def parse_assignments(items, option: str) -> dict:
             if not part.strip():
                 continue
             name, sep, value = part.partition("=")
+            if sep and name.strip() in out:
+                raise InputError(f"{option} {part.strip()!r}: {name.strip()} given twice "
+                                 f"(also ={out[name.strip()]:g}); give it once")
             try:
                 if not sep or not name.strip():
                     raise ValueError
@@ -468,11 +471,13 @@ def parse_bounds(items) -> dict:
     Raises
     ------
     InputError
-        For an item that is not ``NAME=LO:HI``.
+        For an item that is not ``NAME=LO:HI`` or a name given twice.
     """
     out = {}
     for item in items or []:
         name, sep, value = item.partition("=")
+        if sep and name.strip() in out:
+            raise InputError(f"--bounds {item!r}: {name.strip()} given twice; give it once")
         lo, sep2, hi = value.partition(":")
         try:
             if not (sep and sep2 and name.strip()):

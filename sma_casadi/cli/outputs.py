@@ -245,6 +245,30 @@ class Outputs:
         self._outputs.append(_Output(resolved, option, staged, False))
         return staged
 
+    def figure(self, target, option: str = "--plot") -> Path:
+        """Register a figure file: :meth:`file` once its suffix is a figure format.
+
+        Parameters
+        ----------
+        target : path-like
+        option : str
+            The option naming it (for messages).
+
+        Returns
+        -------
+        Path
+            The staging path (same suffix, so the format follows it).
+
+        Raises
+        ------
+        InputError
+            A suffix that is not one of :data:`~sma_casadi.graphics.FIGURE_FORMATS`.
+        """
+        from ..graphics import figure_format
+
+        figure_format(target, option)
+        return self.file(target, option)
+
     def directory(self, target, option: str) -> Path:
         """Register an output directory; returns an empty staging directory to write into.
 

@@ -16,6 +16,8 @@ ambient included.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from ..errors import InputError
@@ -172,6 +174,9 @@ def _profile(args, max_step):
     if args.duration is None:
         raise InputError("simulate: --steps needs --duration S")
     dt = DEFAULT_DT if args.dt is None else args.dt
+    if dt > args.duration:
+        raise InputError(f"--dt {dt:g} s: longer than --duration {args.duration:g} s (the "
+                         "profile would have one sample)")
     check_work(args.duration / dt + 1, f"--duration {args.duration:g} s at --dt "
                f"{dt:g} s", "lower --duration or raise --dt")
     check_work(args.duration / min(dt, max_step), f"--duration {args.duration:g} s at "
@@ -184,9 +189,14 @@ def _profile(args, max_step):
     if any(abs(v) > MAX_VOLTAGE for _, v in points):
         raise InputError(f"--steps {steps!r}: voltages must be within ±{MAX_VOLTAGE:g} V")
     try:
-        return (*step_profile(points, args.duration, dt), None)
+        time, voltage = step_profile(points, args.duration, dt)
     except ValueError as err:
         raise InputError(str(err)) from None
+    late = [t for t, _ in points if t > time[-1] + 1e-12]
+    if late:
+        print(f"warning: --steps breakpoint(s) at {', '.join(f'{t:g}' for t in late)} s: past "
+              f"--duration {args.duration:g} s, not simulated", file=sys.stderr)
+    return time, voltage, None
 
 
 def run(args) -> int:
@@ -215,7 +225,7 @@ def run(args) -> int:
     params = parameters_from_args(args)
     with Outputs({"--input": args.input, "--params": args.params}) as outputs:
         out = outputs.file(args.out, "--out")
-        plot = outputs.file(args.plot, "--plot") if args.plot else None
+        plot = outputs.figure(args.plot, "--plot") if args.plot else None
         out_compare = outputs.file(args.out_compare, "--out-compare") if args.out_compare else None
         time, voltage, log = _profile(args, ModelSettings().max_step)
         x0, source = _initial_state(args, log, params)

@@ -140,7 +140,7 @@ def run(args) -> int:
     initial, start = None, None
     with Outputs({"--start": args.start, "--params": args.params}) as outputs:
         out = outputs.file(args.out, "--out")
-        plot = outputs.file(args.plot, "--plot") if args.plot else None
+        plot = outputs.figure(args.plot, "--plot") if args.plot else None
         if args.start:
             kind, initial = load_gains(args.start)
             if kind != args.controller:
