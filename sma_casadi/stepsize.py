@@ -28,7 +28,7 @@ import numpy as np
 from .errors import InputError
 from .limits import check_work
 from .parameters import Parameters
-from .wire import resistance
+from .wire import resistance_range
 
 __all__ = ["MAX_TEMPERATURE", "steady_temperature", "max_voltage", "check_voltage",
            "step_bound", "step_count", "substeps_for", "interval_steps"]
@@ -38,10 +38,8 @@ MAX_TEMPERATURE = 1300.0
 
 
 def _min_resistance(params: Parameters) -> float:
-    """Smallest resistance over ξ ∈ [0, 1] [Ω] (R is quadratic in ξ: ends suffice
-    unless the vertex lies inside, checked on a fine grid)."""
-    return min(resistance(k / 100, params.rho_martensite, params.rho_austenite,
-                          params.wire_length, params.stroke, params.volume) for k in range(101))
+    """Smallest resistance over ξ ∈ [0, 1] [Ω] (:func:`~sma_casadi.wire.resistance_range`)."""
+    return resistance_range(params)[0]
 
 
 def steady_temperature(params: Parameters, voltage: float) -> float:

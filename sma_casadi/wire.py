@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["martensite_length", "current_length", "resistance"]
+__all__ = ["martensite_length", "current_length", "resistance", "resistance_range"]
 
 
 def martensite_length(surface_area, volume):
@@ -76,3 +76,24 @@ def resistance(xi, rho_martensite, rho_austenite, length_martensite, stroke, vol
     """
     resistivity = xi * rho_martensite + (1 - xi) * rho_austenite
     return resistivity * current_length(xi, length_martensite, stroke)**2 / volume
+
+
+def resistance_range(params) -> tuple[float, float]:
+    """Smallest and largest resistance of the model's wire over ξ ∈ [0, 1] [Ω].
+
+    R is quadratic in ξ: the ends suffice unless its vertex lies inside, so it is
+    evaluated on a grid of 101 fractions.
+
+    Parameters
+    ----------
+    params : Parameters
+        ``rho_martensite``, ``rho_austenite``, ``wire_length``, ``stroke``, ``volume``.
+
+    Returns
+    -------
+    (float, float)
+        ``(R_min, R_max)`` [Ω].
+    """
+    values = [resistance(k / 100, params.rho_martensite, params.rho_austenite,
+                         params.wire_length, params.stroke, params.volume) for k in range(101)]
+    return min(values), max(values)

@@ -134,3 +134,34 @@ def test_estimate_option_overrides_the_log_and_no_start_means_ambient(tmp_path, 
     cold = _warm_log(tmp_path, "cold.csv", comment=False, temperature=False)
     assert main(["estimate", str(cold), "--out", str(tmp_path / "c.csv")]) == 0
     assert "(from the model's ambient)" in capsys.readouterr().out
+
+
+def test_estimate_warns_when_readings_are_far_outside_the_models_resistance(log, tmp_path,
+                                                                           capsys):
+    from sma_casadi.data import read_log
+
+    path, _ = log
+    assert main(["estimate", str(path), "--out", str(tmp_path / "a.csv")]) == 0
+    assert "warning" not in capsys.readouterr().err
+    milliamps = tmp_path / "mA.csv"
+    logged = read_log(path)
+    write_csv(milliamps, {"time_s": logged.time, "voltage_V": logged.voltage,
+                          "current_A": 1e3 * logged.channels["current_A"]})
+    assert main(["estimate", str(milliamps), "--out", str(tmp_path / "e.csv")]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith(f"warning: {milliamps}: the readings v/i have median ")
+    assert "below the model's" in err and "not mA" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("sign_v, sign_i, what", [
+    (1.0, -1.0, "current_A is negative at all 3 samples"),
+    (-1.0, 1.0, "current_A has the opposite sign of voltage_V at all 3 samples")])
+def test_estimate_names_a_reversed_current(tmp_path, capsys, sign_v, sign_i, what):
+    path = tmp_path / "neg.csv"
+    write_csv(path, {"time_s": [0.0, 0.01, 0.02], "voltage_V": [sign_v * 2.0] * 3,
+                     "current_A": [sign_i * 0.01] * 3})
+    out = tmp_path / "est.csv"
+    assert main(["estimate", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"no usable reading: {what} with |voltage| ≥ 0.05 V" in err and err.count("\n") == 1
+    assert not out.exists()

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 import sys
 
+import numpy as np
+
 from ..errors import InputError
 from .options import (
     MAX_VOLTAGE,
@@ -107,10 +109,11 @@ def run(args) -> int:
     Raises
     ------
     InputError
-        If the log has no usable reading (voltage and current both non-zero), or for
-        other bad input (the command exits 2).
+        If the log has no usable reading (voltage and current both non-zero, of the
+        same sign), or for other bad input (the command exits 2).
     """
     from ..data import read_log
+    from ..estimation.offline import opposite_sign_samples, resistance_warning
     from ..estimator import EstimatorSettings, estimate_log
     from ..model import ModelSettings
 
@@ -130,8 +133,24 @@ def run(args) -> int:
                                      initial_temperature=t0)
         result = estimate_log(log, params, settings)
         readings = int(sum(math.isfinite(r) for r in result.resistance))
+        mask = opposite_sign_samples(log.voltage, log.channels["current_A"],
+                                     settings.min_reading_voltage)
+        opposite = int(mask.sum())
+        if readings == 0 and opposite:
+            negative = bool(np.all(log.channels["current_A"][mask] < 0))
+            what = ("current_A is negative" if negative
+                    else "current_A has the opposite sign of voltage_V")
+            raise InputError(f"{args.log}: no usable reading: {what} at all {opposite} samples "
+                             f"with |voltage| ≥ {settings.min_reading_voltage:g} V (a reversed "
+                             "probe or sign convention?)")
         if readings == 0:
             raise InputError(f"{args.log}: no usable reading (voltage and current both non-zero)")
+        if opposite:
+            print(f"warning: {args.log}: {opposite} samples with current_A of the opposite sign "
+                  "of voltage_V are not read (prediction-only)", file=sys.stderr)
+        implausible = resistance_warning(params, result.resistance)
+        if implausible:
+            print(f"warning: {args.log}: {implausible}", file=sys.stderr)
         result.to_csv(out)
         if plot is not None:
             from ..graphics import save_figure

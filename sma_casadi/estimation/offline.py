@@ -18,7 +18,12 @@ from ..parameters import Parameters
 from .ekf import EstimatorSettings, ExtendedKalmanFilter
 
 __all__ = ["EstimationResult", "EstimateRecorder", "estimate_signals", "estimate_log",
-           "ESTIMATE_COLUMNS"]
+           "ESTIMATE_COLUMNS", "RESISTANCE_TOLERANCE", "resistance_warning",
+           "opposite_sign_samples"]
+
+#: A median reading v/i more than this factor outside the model's resistance range
+#: is implausible (a current logged in mA reads 1000× too high; the wrong wire).
+RESISTANCE_TOLERANCE = 2.0
 
 #: Columns of an estimate CSV (``sma-casadi estimate --out``).
 ESTIMATE_COLUMNS = ("time_s", "voltage_V", "current_A", "resistance_ohm", "temperature_C",
@@ -276,3 +281,60 @@ def estimate_log(log: ExperimentLog, params: Parameters,
         raise InputError(f"{log.path}, column current_A: no current values")
     truth = {c: log.channels[c] for c in ("temperature_C", "position_mm") if c in log.channels}
     return estimate_signals(params, log.time, log.voltage, current, settings, truth)
+
+
+def resistance_warning(params: Parameters, resistance) -> str | None:
+    """Whether the readings v/i the filter used can come from the model's wire.
+
+    Parameters
+    ----------
+    params : Parameters
+        The model (its resistance range over ξ ∈ [0, 1],
+        :func:`~sma_casadi.wire.resistance_range`).
+    resistance : array_like
+        The readings [Ω], NaN where none was used (:attr:`EstimationResult.resistance`).
+
+    Returns
+    -------
+    str or None
+        One line when the median reading lies more than :data:`RESISTANCE_TOLERANCE`
+        times outside the range (the estimates then mean little); None otherwise.
+    """
+    from ..wire import resistance_range
+
+    readings = np.asarray(resistance, dtype=float)
+    readings = readings[np.isfinite(readings)]
+    if len(readings) == 0:
+        return None
+    low, high = resistance_range(params)
+    median = float(np.median(readings))
+    if low / RESISTANCE_TOLERANCE <= median <= high * RESISTANCE_TOLERANCE:
+        return None
+    factor, side = (median / high, "above") if median > high else (low / median, "below")
+    return (f"the readings v/i have median {median:.4g} Ω, {factor:.3g}× {side} the model's "
+            f"{low:.4g}..{high:.4g} Ω: check current_A's unit (A, not mA) and the wire "
+            "(--preset/--params); the estimates below assume the model")
+
+
+def opposite_sign_samples(voltage, current, min_voltage: float) -> np.ndarray:
+    """Samples whose current has the opposite sign of a voltage large enough to read.
+
+    The filter skips them (a reading v/i must be positive): a reversed current probe
+    or sign convention makes every reading unusable.
+
+    Parameters
+    ----------
+    voltage, current : array_like
+        [V], [A].
+    min_voltage : float
+        Readings below this |v| are not taken anyway [V]
+        (:attr:`EstimatorSettings.min_reading_voltage`).
+
+    Returns
+    -------
+    ndarray of bool
+    """
+    v = np.asarray(voltage, dtype=float)
+    i = np.asarray(current, dtype=float)
+    with np.errstate(invalid="ignore"):
+        return (np.abs(v) >= min_voltage) & (v * i < 0)
