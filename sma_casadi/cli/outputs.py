@@ -266,8 +266,9 @@ class Outputs:
         """
         from ..graphics import figure_format
 
+        staged = self.file(target, option)     # its own errors first (an input, --out, ...)
         figure_format(target, option)
-        return self.file(target, option)
+        return staged
 
     def directory(self, target, option: str) -> Path:
         """Register an output directory; returns an empty staging directory to write into.
