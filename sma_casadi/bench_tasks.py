@@ -239,10 +239,12 @@ class BenchPlant:
         Returns
         -------
         str
-            ``name|params|factory``: the factory's ``spec`` if it has one, else its repr
-            (its class name when the repr holds an address).
+            ``name|params|factory``: the factory's ``fingerprint`` if it has one (a
+            loaded plug-in: its spec and a hash of its source file), else its ``spec``,
+            else its repr (its class name when the repr holds an address).
         """
-        factory = getattr(self.factory, "spec", None) or repr(self.factory)
+        factory = (getattr(self.factory, "fingerprint", None)
+                   or getattr(self.factory, "spec", None) or repr(self.factory))
         if "0x" in factory:  # an object's default repr: its address is not stable
             factory = type(self.factory).__qualname__
         return f"{self.name}|{self.params!r}|{factory if self.factory is not None else ''}"

@@ -144,6 +144,9 @@ def make_executor(jobs: int | None = None, scheduler: str | None = None,
         ``jobs`` < 1 or not an integer; Dask asked for but not installed; the
         scheduler unreachable within ``timeout``.
     """
+    if scheduler is not None and not scheduler.strip():
+        raise InputError("--scheduler: empty; expected a Dask scheduler address "
+                         "tcp://HOST:PORT")
     scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or None
     if scheduler:
         return _dask_executor(scheduler, timeout)
@@ -171,8 +174,10 @@ def _dask_executor(scheduler: str, timeout: float) -> cf.Executor:
         client = Client(scheduler, timeout=timeout)
     except (OSError, TimeoutError, ValueError) as err:
         reason = " ".join(str(err).split()) or type(err).__name__
-        raise InputError(f"--scheduler {scheduler}: cannot reach the Dask scheduler within "
-                         f"{timeout:g} s ({reason[:160]})") from None
+        # a timeout says how long it waited; an address Dask cannot parse fails at once
+        waited = f" within {timeout:g} s" if isinstance(err, TimeoutError) else ""
+        raise InputError(f"--scheduler {scheduler}: cannot reach the Dask scheduler{waited} "
+                         f"({reason[:160]})") from None
     return _DaskExecutor(client)
 
 
@@ -397,12 +402,13 @@ def read_checkpoint(path) -> dict[str, object]:
     Raises
     ------
     InputError
-        A line other than the last one is not valid JSON.
+        A line other than the last one is not valid JSON, the file is not text, or the
+        path is a directory.
     """
     path = Path(path)
     if not path.exists():
         return {}
-    lines = path.read_text(encoding="utf-8").splitlines()
+    lines = _checkpoint_lines(path)
     done = {}
     for number, line in enumerate(lines, 1):
         if not line.strip():
@@ -421,15 +427,48 @@ def read_checkpoint(path) -> dict[str, object]:
     return done
 
 
+def _checkpoint_lines(path: Path) -> list[str]:
+    """The lines of a checkpoint file; one-line errors for a directory or a file that
+    is not text."""
+    if path.is_dir():
+        raise InputError(f"{path}: is a directory, not a checkpoint file")
+    try:
+        return path.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file (UTF-8); is this a checkpoint of "
+                         "run_tasks?") from None
+
+
+def _refuse_foreign(path: Path) -> None:
+    """Refuse to overwrite a file that is not a checkpoint (a BENCH.json, a log) when a
+    run starts afresh: its first line must be a checkpoint record."""
+    if not path.exists():
+        return
+    first = next((line for line in _checkpoint_lines(path) if line.strip()), None)
+    if first is None:
+        return
+    try:
+        record = decode_line(first)
+    except ValueError:
+        record = None
+    if not (isinstance(record, dict) and "key" in record):
+        raise InputError(f"{path}: exists and is not a checkpoint of run_tasks: not "
+                         "overwritten (remove it or choose another checkpoint file)")
+
+
 class _Checkpoint:
     def __init__(self, path, resume: bool):
         self.path = Path(path) if path is not None else None
         self.done = {}
         if self.path is None:
             return
+        if self.path.is_dir():
+            raise InputError(f"{self.path}: is a directory, not a checkpoint file")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if resume:
             self.done = read_checkpoint(self.path)
+        else:
+            _refuse_foreign(self.path)
         # Rewrite the finished records only (drops a truncated tail), then append.
         temporary = self.path.with_name(self.path.name + ".tmp")
         with open(temporary, "w", encoding="utf-8") as stream:
@@ -479,8 +518,18 @@ class _Progress:
                 self.bar.write(f"{self.desc}: {key} {status}", file=self.stream)
             return
         elapsed = _time.monotonic() - self.start
-        print(f"{self.desc}: {self.count}/{self.total} {key} {status} ({elapsed:.1f} s)",
-              file=self.stream, flush=True)
+        print(f"{self.desc}: {self.count}/{self.total} {key} {status} "
+              f"({elapsed:.1f} s elapsed)", file=self.stream, flush=True)
+
+    def resumed(self, path) -> None:
+        """Say how many tasks a resume took from the checkpoint (none: nothing said)."""
+        if self.enabled and self.count:
+            message = (f"{self.desc}: {self.count} of {self.total} task(s) taken from "
+                       f"the checkpoint {path}")
+            if self.bar is not None:
+                self.bar.write(message, file=self.stream)
+            else:
+                print(message, file=self.stream, flush=True)
 
     def close(self):
         if self.bar is not None:
@@ -562,6 +611,7 @@ def run_tasks(tasks: Iterable, fn: Callable, executor: cf.Executor | None = None
                if k in store.done and (reuse is None or reuse(task, store.done[k]))}
     failures: dict[str, TaskFailure] = {}
     bar = _Progress(len(tasks), len(results), desc, progress, stream or sys.stderr)
+    bar.resumed(checkpoint)
     attempts: dict[str, int] = {}
     pending: dict[cf.Future, int] = {}
 

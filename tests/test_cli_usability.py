@@ -207,3 +207,46 @@ def test_fit_each_warns_of_an_unknown_column_before_fitting(tmp_path, capsys):
     status, _, err = run_cli(capsys, "fit", typo, "--each", "--estimate", "h0", "--offsets",
                              "position_mm", "--out", tmp_path / "w.json", "--quiet")
     assert f"warning: {typo}: ignored column(s) postion_mm (did you mean position_mm?)" in err
+
+
+@pytest.mark.parametrize("make, argv, message", [
+    (lambda d: (d / "bin.jsonl").write_bytes(b"\xff\xfe"), ["--checkpoint", "bin.jsonl",
+     "--resume"], "bin.jsonl: not a text file (UTF-8); is this a checkpoint of run_tasks?"),
+    (lambda d: (d / "ckdir").mkdir(), ["--checkpoint", "ckdir"],
+     "ckdir: is a directory, not a checkpoint file"),
+    (lambda d: (d / "old.json").write_text('{"rows": []}\n'), ["--checkpoint", "old.json"],
+     "old.json: exists and is not a checkpoint of run_tasks: not overwritten (remove it or "
+     "choose another checkpoint file)"),
+    (None, ["--plant", ""], "--plant: empty (an unset variable?); expected FILE.py:FACTORY "
+     "or package.module:FACTORY"),
+    (None, ["--plant-params", " "], "--plant-params: empty (an unset variable?); expected a "
+     "parameter file"),
+    (None, ["--scheduler", ""], "--scheduler: empty; expected a Dask scheduler address "
+     "tcp://HOST:PORT"),
+    (None, ["--plant", "rig.py:make:extra"],
+     "plant 'rig.py:make:extra': expected FILE.py:FACTORY or package.module:FACTORY"),
+    (lambda d: (d / "steps.csv").write_text("time_s\n"), ["--plant", "steps.csv:make"],
+     "plant steps.csv:make: steps.csv is not a Python file (.py)"),
+])
+def test_bench_bad_checkpoint_or_plant_is_one_line_and_leaves_files_alone(
+        tmp_path, capsys, monkeypatch, make, argv, message):
+    monkeypatch.chdir(tmp_path)
+    if make:
+        make(tmp_path)
+    before = {p.name: (p.read_bytes() if p.is_file() else None) for p in tmp_path.iterdir()}
+    status, out, err = run_cli(capsys, "bench", "--controllers", "pid", "--freqs", "2",
+                               "--duration", "1", "--jobs", "1", "--quiet", "--out", "b.json",
+                               *argv)
+    assert (status, err) == (2, f"error: {message}\n")
+    after = {p.name: (p.read_bytes() if p.is_file() else None) for p in tmp_path.iterdir()}
+    assert after == before
+
+
+def test_bench_duration_shorter_than_a_period_warns_that_the_whole_run_is_scored(
+        tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    status, out, err = run_cli(capsys, "bench", "--controllers", "pid", "--freqs", "0.5,2",
+                               "--duration", "1", "--jobs", "1", "--quiet", "--out", "b.json")
+    assert status == 0
+    assert err == ("warning: --duration 1 s is shorter than one period at 0.5 Hz: those rows "
+                   "score the whole run, the start transient included\n")

@@ -117,6 +117,51 @@ def test_a_record_without_the_runs_signals_is_rerun_for_trajectories(tmp_path, r
     assert len(read_checkpoint(checkpoint)) == 2
 
 
+RIG = """
+import math
+
+
+class Wire:
+    def __init__(self, sample_time):
+        self.decay = math.exp(-sample_time / 0.8)
+
+    def reset(self):
+        self.temperature = 25.0
+        return self.measure()
+
+    def step(self, voltage_V):
+        target = 25.0 + GAIN * voltage_V ** 2
+        self.temperature = target + (self.temperature - target) * self.decay
+        return self.measure()
+
+    def measure(self):
+        fraction = 1 / (1 + math.exp(-(self.temperature - 70.0) / 5.0))
+        return {"position_mm": 8.0 * fraction, "temperature_C": self.temperature}
+
+
+def make(sample_time):
+    return Wire(sample_time)
+"""
+
+
+def test_an_edited_plug_in_is_another_plant_to_resume(tmp_path, ran, monkeypatch):
+    from sma_casadi.plants import load_plant
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "rig.py").write_text("GAIN = 6.0\n" + RIG)
+    checkpoint = tmp_path / "sweep.jsonl"
+    first = sweep(("pid",), (0.5,), checkpoint, False, plant=load_plant("rig.py:make"))
+    # the same file again: resumed from the checkpoint, nothing runs
+    ran.clear()
+    again = sweep(("pid",), (0.5,), checkpoint, True, plant=load_plant("rig.py:make"))
+    assert ran == [] and rows(again) == rows(first)
+    # the file edited (another wire behind the same spec): its task runs again
+    (tmp_path / "rig.py").write_text("GAIN = 2.0\n" + RIG)
+    edited = sweep(("pid",), (0.5,), checkpoint, True, plant=load_plant("rig.py:make"))
+    assert len(ran) == 1
+    assert rows(edited)[("pid", 0.5)]["rmse_mm"] != rows(first)[("pid", 0.5)]["rmse_mm"]
+
+
 def test_an_oracles_key_holds_its_initial_guess():
     settings = BenchSettings(controllers=("pid", "oracle"), freqs=(0.5,), duration=2.0)
     plants = [BenchPlant("nominal", PARAMS)]

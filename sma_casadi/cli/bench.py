@@ -128,6 +128,12 @@ def _check_runs(args, controllers, freqs, plants: int = 1) -> None:
     if plants == 1:
         check_work(total, f"{len(controllers)} controller(s) × {len(freqs)} frequencies",
                    "run fewer controllers or frequencies")
+    short = [f for f in freqs if args.duration is not None and args.duration < 1.0 / f]
+    if short:
+        # the score is the last period: a run shorter than one is scored whole
+        print(f"warning: --duration {args.duration:g} s is shorter than one period at "
+              f"{', '.join(f'{f:g}' for f in short)} Hz: those rows score the whole run, "
+              "the start transient included", file=sys.stderr)
 
 
 def _gains(args, controllers) -> dict:
@@ -147,6 +153,11 @@ def _gains(args, controllers) -> dict:
 
 
 def _check_combinations(args) -> None:
+    for option, value in (("--plant", args.plant), ("--plant-params", args.plant_params)):
+        if value is not None and not value.strip():
+            raise InputError(f"{option}: empty (an unset variable?); "
+                             + ("expected FILE.py:FACTORY or package.module:FACTORY"
+                                if option == "--plant" else "expected a parameter file"))
     if args.plant and args.plant_params:
         raise InputError("--plant and --plant-params: give one plant")
     if args.monte_carlo is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import importlib.util
 import sys
@@ -17,9 +18,35 @@ def _split(spec: str) -> tuple[str, str]:
     if not isinstance(spec, str) or ":" not in spec:
         raise InputError(f"plant {spec!r}: expected FILE.py:FACTORY or package.module:FACTORY")
     source, _, attribute = spec.rpartition(":")
-    if not source or not attribute.isidentifier():
+    if not source or not attribute.isidentifier() or ":" in source:
         raise InputError(f"plant {spec!r}: expected FILE.py:FACTORY or package.module:FACTORY")
+    # a file that is not Python (a dotted module name has a "suffix" too: its last part)
+    suffix = Path(source).suffix
+    if suffix != ".py" and (Path(source).is_file() or suffix in _DATA_SUFFIXES):
+        raise InputError(f"plant {spec}: {source} is not a Python file (.py)")
     return source, attribute
+
+
+#: Suffixes of files a user may pass by mistake (logs, parameter files).
+_DATA_SUFFIXES = (".csv", ".json", ".jsonl", ".toml", ".txt")
+
+
+def _source_digest(source: str) -> str:
+    """sha256 (12 hex digits) of the plug-in's source file: a ``.py`` path, or the file
+    a module is loaded from; ``""`` when there is none (a namespace or built-in module)."""
+    if source.endswith(".py"):
+        path = Path(source)
+    else:
+        try:
+            found = importlib.util.find_spec(source)
+        except (ImportError, ValueError):
+            found = None
+        origin = getattr(found, "origin", None)
+        path = Path(origin) if origin and origin not in ("built-in", "frozen") else None
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()[:12] if path else ""
+    except OSError:
+        return ""
 
 
 def plant_source_file(spec) -> Path | None:
@@ -46,7 +73,8 @@ def _load_module(spec: str, source: str):
         path = Path(source)
         if not path.is_file():
             raise InputError(f"plant {spec}: no file {source}")
-        name = f"sma_casadi_plant_{abs(hash(str(path.resolve())))}"
+        # keyed by the content too: an edited file (a notebook session) loads anew
+        name = f"sma_casadi_plant_{abs(hash(str(path.resolve())))}_{_source_digest(source)}"
         if name in sys.modules:
             return sys.modules[name]
         module_spec = importlib.util.spec_from_file_location(name, path)
@@ -94,12 +122,18 @@ class PluginFactory:
     Attributes
     ----------
     spec : str
+    fingerprint : str
+        ``spec#digest``, the digest a hash of the plug-in's source file as loaded (the
+        ``.py`` file, or the module's file): the bench's task keys change when the file
+        is edited, so ``--resume`` reruns its tasks. Other files the plug-in imports
+        are not covered.
     """
 
     def __init__(self, spec: str, required=("position_mm",)):
         self.spec = spec
         self.required = tuple(required)
         self._factory = _resolve(spec)
+        self.fingerprint = f"{spec}#{_source_digest(_split(spec)[0])}"
 
     def __getstate__(self):
         return {"spec": self.spec, "required": self.required}
