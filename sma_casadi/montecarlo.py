@@ -142,6 +142,23 @@ def latin_hypercube(n: int, dimensions: int, seed: int) -> np.ndarray:
     return u
 
 
+def _check_corners(params: Parameters, spreads, most: int = 10) -> None:
+    """Refuse a spread whose box holds invalid wires, whatever the seed: every corner of
+    the box is validated (up to ``most`` spread parameters; 2^most corners)."""
+    import itertools
+
+    intervals = [spread.interval(getattr(params, spread.name)) for spread in spreads]
+    if not spreads or len(spreads) > most:
+        return
+    for corner in itertools.product(*intervals):
+        changes = {spread.name: value for spread, value in zip(spreads, corner, strict=True)}
+        try:
+            params.replace(**changes).validate()
+        except InputError as err:
+            where = ", ".join(f"{name} = {value:g}" for name, value in changes.items())
+            raise InputError(f"--spread holds invalid wires, e.g. at {where} ({err})") from None
+
+
 def draw_plants(params: Parameters, spreads, n: int, seed: int = 0) -> list[Parameters]:
     """N wires around ``params``, each spread parameter uniform in its interval (LHS).
 
@@ -159,16 +176,18 @@ def draw_plants(params: Parameters, spreads, n: int, seed: int = 0) -> list[Para
     Returns
     -------
     list of Parameters
-        Each validated (:meth:`Parameters.validate`); a draw outside the physical
-        range (e.g. a negative σ) raises InputError naming the spread.
+        Each validated (:meth:`Parameters.validate`). Every corner of the spread's
+        box is validated first, so a spread that can draw an invalid wire (e.g. μ−
+        above μ+) is refused whatever the seed.
 
     Raises
     ------
     InputError
-        If ``n`` < 1, or the spread draws a wire that is not a valid parameter set.
+        If ``n`` < 1, or the spread's box holds a wire that is not a valid parameter set.
     """
     if n < 1:
         raise InputError(f"--monte-carlo: expected at least 1 plant, got {n}")
+    _check_corners(params, spreads)
     u = latin_hypercube(n, len(spreads), seed)
     plants = []
     for k in range(n):

@@ -64,3 +64,16 @@ def test_summary_percentiles_and_overheated_fraction(tmp_path):
     assert "| pid | 0.1 | 21 |" in markdown_table([summary])
     plot_summary(rows, 90.0, tmp_path / "mc.png")
     assert (tmp_path / "mc.png").stat().st_size > 5000
+
+
+def test_a_spread_that_can_draw_an_invalid_wire_is_refused_whatever_the_seed():
+    from sma_casadi.errors import InputError
+    from sma_casadi.montecarlo import draw_plants, parse_spread
+    from sma_casadi.parameters import preset
+
+    spreads = parse_spread("mu_minus=40")   # μ− up to 87 °C, above μ+ = 73 °C
+    for seed in range(4):
+        with pytest.raises(InputError, match="--spread holds invalid wires, e.g. at "
+                                             "mu_minus = 87"):
+            draw_plants(preset("paper"), spreads, 4, seed=seed)
+    assert len(draw_plants(preset("paper"), parse_spread("mu_minus=2,h0=10%"), 4)) == 4
