@@ -474,12 +474,18 @@ def load_parameters(path: str | Path, base: Parameters | None = None) -> Paramet
     path = Path(path)
     if not path.is_file():
         raise ParameterError(f"{path}: parameter file not found")
+    # JSON for .json, TOML for every other suffix
+    kind = "JSON" if path.suffix.lower() == ".json" else "TOML"
     try:
         text = path.read_text()
-        data = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
+        data = json.loads(text) if kind == "JSON" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ParameterError(f"{path}: not a valid {path.suffix.lstrip('.').upper()} file: "
+        hint = "" if kind == "JSON" or path.suffix.lower() == ".toml" else \
+            " (read as TOML: only a .json suffix is read as JSON)"
+        raise ParameterError(f"{path}: not a valid {kind} file{hint}: "
                              f"{str(err).splitlines()[0]}") from None
+    if not data:
+        raise ParameterError(f"{path}: holds no parameters (an empty file?)")
     if isinstance(data, dict) and "parameters" in data and isinstance(data["parameters"], dict):
         if not isinstance(data.get("fixed", {}), dict):
             raise ParameterError(f"{path}: \"fixed\" must be a table of parameter names")
@@ -609,8 +615,21 @@ def resolve_parameters(preset_name: str | None = None, params_file: str | Path |
     Returns
     -------
     Parameters
+
+    Raises
+    ------
+    ParameterError
+        The file or an override is not valid, or the result is not a physical wire
+        (then naming the file, if one was given).
     """
     params = preset(preset_name or "paper")
     if params_file is not None:
         params = load_parameters(params_file, base=params)
-    return apply_overrides(params, overrides).validate()
+    params = apply_overrides(params, overrides)
+    try:
+        return params.validate()
+    except ParameterError as err:
+        if params_file is None:
+            raise
+        with_set = " with --set" if list(overrides or ()) else ""
+        raise ParameterError(f"{params_file}{with_set}: {err}") from None

@@ -233,3 +233,20 @@ def test_derived_quantities():
     assert p.heat_capacity == pytest.approx(6450 * 320 * 3.10e-10)
     assert p.wire_length == pytest.approx(3.26e-5**2 / (4 * math.pi * 3.10e-10))
     assert p.wire_diameter == pytest.approx(4 * 3.10e-10 / 3.26e-5)
+
+
+def test_parameter_file_messages_say_how_it_was_read_and_name_the_file(tmp_path):
+    from sma_casadi.parameters import ParameterError, load_parameters, resolve_parameters
+
+    (tmp_path / "p.json5").write_text('{"mu_minus": 80}')
+    with pytest.raises(ParameterError, match=r"p.json5: not a valid TOML file \(read as TOML: "
+                                             r"only a .json suffix is read as JSON\)"):
+        load_parameters(tmp_path / "p.json5")
+    (tmp_path / "empty.toml").write_text("")
+    with pytest.raises(ParameterError, match="empty.toml: holds no parameters"):
+        load_parameters(tmp_path / "empty.toml")
+    (tmp_path / "p.json").write_text('{"mu_minus": 80}')
+    with pytest.raises(ParameterError, match=r"p.json: mu_plus \(73.0\) must exceed mu_minus"):
+        resolve_parameters(params_file=tmp_path / "p.json")
+    with pytest.raises(ParameterError, match=r"p.json with --set: mu_plus"):
+        resolve_parameters(params_file=tmp_path / "p.json", overrides=["h0=40"])

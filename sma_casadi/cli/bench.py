@@ -104,6 +104,15 @@ def configure(parser):
                        help="skip the runs already in the checkpoint")
 
 
+def _warn_short_duration(duration, freqs) -> None:
+    """The score is the last period: a run shorter than one is scored whole (say so)."""
+    short = [f for f in freqs if duration is not None and duration < 1.0 / f]
+    if short:
+        print(f"warning: --duration {duration:g} s is shorter than one period at "
+              f"{', '.join(f'{f:g}' for f in short)} Hz: those rows score the whole run, "
+              "the start transient included", file=sys.stderr)
+
+
 def _check_runs(args, controllers, freqs, plants: int = 1) -> None:
     from ..reference import Sine
 
@@ -128,12 +137,6 @@ def _check_runs(args, controllers, freqs, plants: int = 1) -> None:
     if plants == 1:
         check_work(total, f"{len(controllers)} controller(s) × {len(freqs)} frequencies",
                    "run fewer controllers or frequencies")
-    short = [f for f in freqs if args.duration is not None and args.duration < 1.0 / f]
-    if short:
-        # the score is the last period: a run shorter than one is scored whole
-        print(f"warning: --duration {args.duration:g} s is shorter than one period at "
-              f"{', '.join(f'{f:g}' for f in short)} Hz: those rows score the whole run, "
-              "the start transient included", file=sys.stderr)
 
 
 def _gains(args, controllers) -> dict:
@@ -183,7 +186,11 @@ def _plant(args, params, controllers):
             required = ["position_mm", "current_A"]
         return params, load_plant(args.plant, required), {"plugin": args.plant}
     if args.plant_params:
-        plant = load_parameters(args.plant_params, base=params).validate()
+        plant = load_parameters(args.plant_params, base=params)
+        try:
+            plant = plant.validate()
+        except InputError as err:
+            raise InputError(f"--plant-params {args.plant_params}: {err}") from None
         check_voltage(plant, args.vmax, "--vmax")
         return plant, None, {"parameters_file": args.plant_params,
                              "parameters": plant.to_dict()}
@@ -286,6 +293,7 @@ def run(args) -> int:
                                  sample_time=limits.sample_time, vmax=limits.vmax,
                                  tmax=limits.tmax, duration=args.duration, jit=args.jit)
         executor = make_executor(args.jobs, args.scheduler)
+        _warn_short_duration(args.duration, freqs)
         fresh = not (args.resume and checkpoint.exists())
         if not args.quiet:
             what = (f" × {args.monte_carlo} plants" if spreads else "")
