@@ -276,6 +276,16 @@ def test_branches_differ_and_bad_branch():
         operating_point(PAPER, 9.0)
 
 
+@pytest.mark.parametrize("sample_time", [0, 0.0, -0.01, math.nan, math.inf, "0.01", True])
+def test_to_control_and_linearize_refuse_a_sample_time_that_is_not_positive(sample_time):
+    # python-control reads dt=0 as continuous time, and raises its own errors for the rest.
+    state, voltage = operating_point(PAPER, 4.0, "heating")
+    with pytest.raises(ValueError, match=r"^to_control: sample time must be positive"):
+        to_control(PAPER, sample_time)
+    with pytest.raises(ValueError, match=r"^linearize: sample time must be positive"):
+        linearize(PAPER, sample_time, state, voltage)
+
+
 # ----------------------------------------------------------------- do-mpc
 def test_dompc_simulator_matches_simulate():
     with warnings.catch_warnings():

@@ -13,6 +13,7 @@ import numpy as np
 
 from ..frames import optional_import
 from ..hysteresis import curve_temperature
+from ..limits import check_sample_time
 from ..model import OUTPUT_NAMES, STATE_NAMES, ModelSettings, SMAModel
 from ..parameters import Parameters
 
@@ -61,9 +62,13 @@ def to_control(params: Parameters, sample_time: float, model: SMAModel | None = 
 
     Raises
     ------
+    ValueError
+        If ``sample_time`` is not a positive finite number (python-control reads
+        ``dt=0`` as a continuous system).
     ImportError
         Without python-control (``pip install sma-casadi[interop]``).
     """
+    sample_time = check_sample_time(sample_time, "to_control")
     ct = _control("to_control()")
     model = model or SMAModel()
     step = model.discrete_step(sample_time)
@@ -197,9 +202,12 @@ def linearize(params: Parameters, sample_time: float, state, voltage: float,
 
     Raises
     ------
+    ValueError
+        If ``sample_time`` is not a positive finite number, or for an unknown ``branch``.
     ImportError
         Without python-control (``pip install sma-casadi[interop]``).
     """
+    sample_time = check_sample_time(sample_time, "linearize")
     ct = _control("linearize()")
     import casadi as ca
 
