@@ -123,6 +123,49 @@ def test_wrappers():
         Noisy(_Ramp(), {"position_mm": -1.0})
 
 
+@pytest.mark.parametrize("wrapper, option", [(Noisy, "noise"), (Quantised, "quantisation")])
+def test_noise_and_quantisation_refuse_keys_that_are_not_measurements(wrapper, option):
+    # A misspelled key used to add no noise (round nothing) without a word.
+    with pytest.raises(InputError, match=rf"^{option}: key 'postion_mm' is not a measurement "
+                       r"name \(did you mean position_mm\?\); expected position_mm, "):
+        wrapper(_Ramp(), {"postion_mm": 0.01})
+    with pytest.raises(InputError, match="key 3 is not a measurement name; expected"):
+        wrapper(_Ramp(), {3: 0.01})
+    with pytest.raises(InputError, match="must be a finite number"):
+        wrapper(_Ramp(), {"position_mm": True})
+
+
+@pytest.mark.parametrize("sample_time", [0, -0.01, float("nan")])
+def test_plants_refuse_a_sample_time_that_is_not_positive(sample_time):
+    from sma_casadi.plants import PreisachPlant
+
+    with pytest.raises(ValueError, match=r"^ModelPlant: sample time must be positive"):
+        ModelPlant(PARAMS, sample_time)
+    with pytest.raises(ValueError, match=r"^PreisachPlant: sample time must be positive"):
+        PreisachPlant(PARAMS, sample_time, hysterons=16)
+
+
+def _no_plant(sample_time):
+    raise AssertionError("the plant is not made for a refused run")
+
+
+@pytest.mark.parametrize("sample_time", [0, -0.01])
+def test_run_with_plant_refuses_a_sample_time_that_is_not_positive(sample_time):
+    # 0 was a ZeroDivisionError, -0.01 "duration 1 s is shorter than one sample".
+    with pytest.raises(InputError, match=r"^run_with_plant: sample time must be positive"):
+        run_with_plant(_Hold(), _no_plant, REFERENCE, sample_time, duration=1.0, vmax=5.0)
+
+
+def test_run_with_plant_refuses_a_period_the_controller_was_not_built_for(cascade):
+    # A cascade built for 10 ms run at 20 ms tracked silently worse (3.21 mm RMSE).
+    with pytest.raises(InputError, match=r"^run_with_plant: sample_time 0.02 s, but the "
+                       r"controller was built for limits.sample_time 0.01 s"):
+        run_with_plant(cascade, _no_plant, REFERENCE, 0.02, duration=1.0)
+    run = run_with_plant(cascade, model_plant(PARAMS), REFERENCE, 0.01 * (1 + 1e-12),
+                         duration=0.05)
+    assert len(run.time) == 5
+
+
 def test_voltage_is_clipped_and_factories_pickle(cascade):
     class Bang:
         def reset(self, sample, time):
@@ -239,3 +282,32 @@ def test_checked_plant_passes_good_measurements():
     first = checked.reset()
     assert set(first) == {"position_mm", "temperature_C", "current_A"}
     assert checked.step(5.0)["current_A"] > 0
+
+
+class _Reports:
+    def __init__(self, value):
+        self.value = value
+
+    def reset(self):
+        return {"position_mm": 0.0}
+
+    def step(self, voltage_V):
+        return {"position_mm": self.value}
+
+
+@pytest.mark.parametrize("value", ["3.2", True, np.bool_(False), b"1", None])
+def test_checked_plant_refuses_text_and_bools_float_would_take(value):
+    checked = CheckedPlant(_Reports(value), "rig.py:make")
+    checked.reset()
+    with pytest.raises(PlantError) as err:
+        checked.step(1.0)
+    assert str(err.value) == (f"plant rig.py:make: sample 1: 'position_mm' is {value!r}, "
+                              "not a number")
+
+
+@pytest.mark.parametrize("value", [3, 3.2, np.float32(3.2), np.int64(3), np.array(3.2)])
+def test_checked_plant_takes_numbers_as_floats(value):
+    checked = CheckedPlant(_Reports(value), "rig")
+    checked.reset()
+    measured = checked.step(1.0)["position_mm"]
+    assert type(measured) is float and measured == float(value)

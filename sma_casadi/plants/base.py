@@ -12,6 +12,8 @@ import math
 from collections.abc import Callable, Mapping
 from typing import Protocol, runtime_checkable
 
+import numpy as np
+
 from ..errors import InputError, one_line
 
 __all__ = ["MEASUREMENT_KEYS", "Plant", "PlantFactory", "PlantError", "CheckedPlant",
@@ -100,12 +102,23 @@ def check_plant_object(plant, name: str):
     return plant
 
 
+def _number(value) -> float | None:
+    """A measured value as a float; None for text and bools, which ``float()`` would take."""
+    if isinstance(value, str | bytes | bytearray | bool | np.bool_):
+        return None
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return None
+
+
 class CheckedPlant:
     """A plant whose every measurement is checked; a bad one raises one :class:`PlantError`.
 
     The error names the plant, the sample (0 for ``reset``, k for the k-th
     ``step``) and the key: a plant that raises, returns something other than a
-    dict, misses a required key or reports a non-finite or non-numeric value.
+    dict, misses a required key or reports a non-finite or non-numeric value (text
+    such as ``"3.2"`` and bools are not numbers here, though ``float()`` takes them).
 
     Parameters
     ----------
@@ -142,11 +155,10 @@ class CheckedPlant:
         for key in MEASUREMENT_KEYS:
             if key not in clean:
                 continue
-            try:
-                value = float(clean[key])
-            except (TypeError, ValueError):
+            value = _number(clean[key])
+            if value is None:
                 raise PlantError(f"plant {self.name}: sample {self.sample}: {key!r} is "
-                                 f"{clean[key]!r}, not a number") from None
+                                 f"{clean[key]!r}, not a number")
             if not math.isfinite(value):
                 raise PlantError(f"plant {self.name}: sample {self.sample}: {key!r} is "
                                  f"{value} (not finite)")

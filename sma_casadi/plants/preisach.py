@@ -42,6 +42,7 @@ import math
 import casadi as ca
 import numpy as np
 
+from ..limits import check_sample_time
 from ..model import OUTPUT_NAMES, ModelSettings, SMAModel
 from ..parameters import Parameters
 from ..stepsize import step_count
@@ -177,9 +178,7 @@ class PreisachPlant:
                  model_settings: ModelSettings | None = None,
                  initial_temperature: float | None = None):
         self.params = params
-        self.sample_time = float(sample_time)
-        if not self.sample_time > 0:
-            raise ValueError(f"sample_time must be positive, got {sample_time}")
+        self.sample_time = check_sample_time(sample_time, "PreisachPlant")
         self._theta = np.asarray(params.to_vector(), dtype=float)
         self.alpha, self.beta = hysteron_thresholds(params, hysterons, correlation)
         settings = model_settings or ModelSettings()

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..closedloop import ClosedLoopResult
 from ..errors import InputError
+from ..limits import check_sample_time
 from ..stepping import metrics_window, step_controller
 from .base import CheckedPlant
 
@@ -39,7 +42,8 @@ def run_with_plant(controller, plant_factory, reference, sample_time: float,
     reference : callable
         Position reference [mm] of time, with ``period`` and ``default_duration()``.
     sample_time : float
-        [s]
+        [s], positive; the controller's ``limits.sample_time`` when it has one
+        (its gains, filters and predictions are built for that period).
     duration : float, optional
         [s]; default ``reference.default_duration()``.
     vmax : float, optional
@@ -61,11 +65,22 @@ def run_with_plant(controller, plant_factory, reference, sample_time: float,
 
     Raises
     ------
+    InputError
+        A ``sample_time`` that is not positive and finite or differs from the
+        controller's ``limits.sample_time``; no ``vmax`` and no controller limits;
+        a duration shorter than one sample.
     PlantError
         The plant raised, returned a non-dict, a non-finite value or missed a key.
     """
+    sample_time = check_sample_time(sample_time, "run_with_plant")
+    limits = getattr(controller, "limits", None)
+    built_for = getattr(limits, "sample_time", None)
+    if built_for is not None and not math.isclose(built_for, sample_time, rel_tol=1e-9):
+        raise InputError(f"run_with_plant: sample_time {sample_time:g} s, but the controller "
+                         f"was built for limits.sample_time {built_for:g} s; run it at that "
+                         f"period or build it with ControllerLimits(sample_time="
+                         f"{sample_time:g})")
     if vmax is None:
-        limits = getattr(controller, "limits", None)
         if limits is None:
             raise InputError("run_with_plant: give vmax (the controller has no limits)")
         vmax = limits.vmax

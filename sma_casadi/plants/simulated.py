@@ -7,6 +7,7 @@ import functools
 import casadi as ca
 import numpy as np
 
+from ..limits import check_sample_time
 from ..model import OUTPUT_NAMES, ModelSettings, SMAModel
 from ..parameters import Parameters
 from ..stepsize import step_count
@@ -90,7 +91,7 @@ class ModelPlant:
     Raises
     ------
     ValueError
-        For an unknown ``switch``.
+        For an unknown ``switch``, or a ``sample_time`` that is not positive and finite.
     """
 
     def __init__(self, params: Parameters, sample_time: float, substeps: int | None = None,
@@ -99,7 +100,7 @@ class ModelPlant:
         if switch not in SWITCHES:
             raise ValueError(f"unknown switch {switch!r}: expected one of {', '.join(SWITCHES)}")
         self.params = params
-        self.sample_time = float(sample_time)
+        self.sample_time = check_sample_time(sample_time, "ModelPlant")
         self._theta = params.to_vector()
         model = _model(model_settings)
         self._outputs = model.outputs

@@ -14,7 +14,8 @@ import math
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, did_you_mean
+from .base import MEASUREMENT_KEYS
 
 __all__ = ["Delayed", "Noisy", "Quantised", "ThermalExpansion", "compose", "layer"]
 
@@ -52,9 +53,12 @@ class _Wrapper:
 
 def _check_keys(mapping: dict, what: str) -> dict:
     for key, value in mapping.items():
-        if not isinstance(key, str):
-            raise InputError(f"{what}: key {key!r} is not a measurement name")
-        if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+        if key not in MEASUREMENT_KEYS:
+            hint = did_you_mean(key, MEASUREMENT_KEYS) if isinstance(key, str) else ""
+            raise InputError(f"{what}: key {key!r} is not a measurement name{hint}; "
+                             f"expected {', '.join(MEASUREMENT_KEYS)}")
+        if not (isinstance(value, int | float) and not isinstance(value, bool)
+                and math.isfinite(value) and value >= 0):
             raise InputError(f"{what}: {key}={value!r} must be a finite number ≥ 0")
     return dict(mapping)
 
@@ -119,9 +123,15 @@ class Noisy(_Wrapper):
     ----------
     plant : Plant
     std : dict of str to float
-        Standard deviation by key, e.g. ``{"position_mm": 0.01, "temperature_C": 0.2}``;
-        other keys pass unchanged.
+        Standard deviation by key of :data:`~sma_casadi.plants.MEASUREMENT_KEYS`, e.g.
+        ``{"position_mm": 0.01, "temperature_C": 0.2}``; the keys not given pass unchanged.
     seed : int
+
+    Raises
+    ------
+    InputError
+        For a key that is not a measurement name (a typo would add no noise) or a
+        standard deviation that is not a finite number ≥ 0.
     """
 
     def __init__(self, plant, std: dict, seed: int = 0):
@@ -155,7 +165,14 @@ class Quantised(_Wrapper):
     ----------
     plant : Plant
     step : dict of str to float
-        Resolution by key, e.g. ``{"position_mm": 0.005}``; 0 leaves a key unchanged.
+        Resolution by key of :data:`~sma_casadi.plants.MEASUREMENT_KEYS`, e.g.
+        ``{"position_mm": 0.005}``; 0 leaves a key unchanged.
+
+    Raises
+    ------
+    InputError
+        For a key that is not a measurement name or a resolution that is not a
+        finite number ≥ 0.
     """
 
     def __init__(self, plant, step: dict):
