@@ -16,10 +16,11 @@ import csv
 import fnmatch
 import io
 import math
+import warnings
 from dataclasses import asdict, fields
 from pathlib import Path
 
-from sma_casadi.data import finite_or_none
+from sma_casadi.data import ColumnWarning, finite_or_none
 from sma_casadi.parameters import Parameters
 
 from .inputs import FitInputError
@@ -113,6 +114,10 @@ _num = finite_or_none
 def fit_group(task: dict) -> dict:
     """Fit one group (a module-level function, run in a worker).
 
+    The logs' columns outside the contract raise no :class:`~sma_casadi.data.ColumnWarning`
+    here, in every worker: read the logs once before (``load_logs``, as ``fit --each``
+    does) to hear of them.
+
     Parameters
     ----------
     task : dict
@@ -129,8 +134,12 @@ def fit_group(task: dict) -> dict:
 
     settings = FitSettings(**{k: (tuple(v) if k == "initial_temperature_bounds" and v else v)
                               for k, v in task["settings"].items()})
-    result = fit(task["logs"], task["estimate"], base=Parameters(**task["base"]),
-                 settings=settings, supply=task["supply"])
+    with warnings.catch_warnings():
+        # A log's unknown columns are reported where the logs are first read (fit
+        # --each reads them all before it makes the tasks), not again by each worker.
+        warnings.simplefilter("ignore", ColumnWarning)
+        result = fit(task["logs"], task["estimate"], base=Parameters(**task["base"]),
+                     settings=settings, supply=task["supply"])
     return {"group": task["key"], "logs": task["logs"], "status": result.status,
             "message": result.message, "cost": _num(result.cost),
             "iterations": result.iterations,

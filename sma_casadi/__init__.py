@@ -18,7 +18,8 @@ __version__ = "0.1.0"
 #: ``import sma_casadi.cli`` loads no numpy before the command line has set its
 #: BLAS thread count (:mod:`sma_casadi.cli`).
 _EXPORTS = {
-    "DataError": "data", "ExperimentLog": "data", "read_log": "data", "write_csv": "data",
+    "DataError": "data", "ColumnWarning": "data", "ExperimentLog": "data", "read_log": "data",
+    "write_csv": "data",
     "ModelSettings": "model", "SMAModel": "model",
     "PRESETS": "parameters", "ParameterError": "parameters", "Parameters": "parameters",
     "load_parameters": "parameters", "preset": "parameters",

@@ -15,18 +15,19 @@ import json
 import math
 import os
 import tempfile
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import ColumnWarning, InputError, did_you_mean
 from .frames import dataframe_table, is_dataframe, optional_import
 
 __all__ = ["DataError", "ExperimentLog", "read_log", "load_logs", "log_from_table", "write_csv",
            "atomic_write", "atomic_write_text", "new_file_mode", "write_error", "write_json",
-           "non_finite_key", "finite_document", "json_text", "MEASUREMENT_COLUMNS",
-           "KNOWN_COLUMNS"]
+           "non_finite_key", "finite_document", "json_text", "unknown_columns_message",
+           "ColumnWarning", "MEASUREMENT_COLUMNS", "KNOWN_COLUMNS"]
 
 #: Measured channels a log may carry, in the order the fit uses them.
 MEASUREMENT_COLUMNS = ("temperature_C", "resistance_ohm", "position_mm", "current_A")
@@ -76,9 +77,10 @@ class ExperimentLog:
     meta : dict of str to str
         ``# key: value`` comment lines.
     ignored_columns : list of str
-        Columns not in the contract (ignored, with a notice by the CLI). With both
-        ``voltage_V`` and ``duty``, ``voltage_V`` is the input and ``duty`` is listed
-        here (giving a supply too is an error).
+        Columns not read: those not in the contract (a :class:`ColumnWarning` when
+        the log is read, :func:`unknown_columns_message`) and, with both
+        ``voltage_V`` and ``duty``, ``duty`` (``voltage_V`` is the input; giving a
+        supply too is an error).
     initial_temperature : float or None
         The wire's temperature at the first sample [°C] from a
         ``# initial_temperature_C: 31.5`` comment line, None without one.
@@ -149,6 +151,11 @@ class ExperimentLog:
         ------
         InputError
             If ``frame`` is not a pandas DataFrame; :class:`DataError` for its content.
+
+        Warns
+        -----
+        ColumnWarning
+            For columns outside the contract (a misspelled ``postion_mm``), not read.
         """
         if not is_dataframe(frame):
             optional_import("pandas", "ExperimentLog.from_dataframe()")
@@ -156,7 +163,7 @@ class ExperimentLog:
                              f"{type(frame).__name__}")
         source, header, rows, meta = dataframe_table(frame, KNOWN_COLUMNS, name)
         return log_from_table(source, header, rows, meta, supply=supply,
-                              require_measurement=require_measurement)
+                              require_measurement=require_measurement, from_dataframe=True)
 
 
 def _parse_float(text, path, row, column: str) -> float:
@@ -207,6 +214,12 @@ def read_log(path: str | Path, supply: float | None = None,
     ------
     DataError
         With a one-line message naming the file, row and column.
+
+    Warns
+    -----
+    ColumnWarning
+        For columns outside the contract (a misspelled ``postion_mm``), not read:
+        one line naming them, with the known name a typo probably meant.
     """
     if is_dataframe(path):
         return ExperimentLog.from_dataframe(path, supply, require_measurement=require_measurement)
@@ -257,9 +270,40 @@ def read_log(path: str | Path, supply: float | None = None,
                           require_measurement=require_measurement, header_line=header_line)
 
 
+def unknown_columns_message(source, ignored) -> str | None:
+    """The one line naming a log's columns outside the contract, or None when it has none.
+
+    ``LOG: ignored column(s) postion_mm (did you mean position_mm?); known: time_s, ...``:
+    what :func:`read_log` warns (:class:`ColumnWarning`) and the CLI prints after
+    ``warning:``. Known columns that are not used (``duty`` beside ``voltage_V``)
+    are not named.
+
+    Parameters
+    ----------
+    source : str or Path
+        The log (its file or DataFrame name).
+    ignored : sequence of str
+        Its ignored columns (:attr:`ExperimentLog.ignored_columns`).
+
+    Returns
+    -------
+    str or None
+    """
+    unknown = [c for c in ignored if c not in KNOWN_COLUMNS]
+    if not unknown:
+        return None
+    names = ", ".join(f"{c}{did_you_mean(c, KNOWN_COLUMNS)}" for c in unknown)
+    return f"{source}: ignored column(s) {names}; known: {', '.join(KNOWN_COLUMNS)}"
+
+
+def _meta_name(key: str, from_dataframe: bool) -> str:
+    """How a ``# key: value`` entry is named in errors: ``key comment`` or ``attrs['key']``."""
+    return f"attrs[{key!r}]" if from_dataframe else f"{key} comment"
+
+
 def log_from_table(source, header, rows, meta: dict, supply: float | None = None,
                    require_measurement: bool = False, header_line: int | None = None,
-                   ) -> ExperimentLog:
+                   from_dataframe: bool = False) -> ExperimentLog:
     """Validate a table of cells against the data contract and build its log.
 
     The one home of the contract's column and row checks, shared by the CSV
@@ -284,6 +328,9 @@ def log_from_table(source, header, rows, meta: dict, supply: float | None = None
         Raise if no measured channel is present.
     header_line : int, optional
         The header's line number, named by header errors (None: none named).
+    from_dataframe : bool
+        The table is a DataFrame's: errors name ``attrs["supply_V"]`` and the
+        ``supply`` argument instead of comment lines and ``--supply``.
 
     Returns
     -------
@@ -294,6 +341,12 @@ def log_from_table(source, header, rows, meta: dict, supply: float | None = None
     ------
     DataError
         With a one-line message naming the source, row and column.
+
+    Warns
+    -----
+    ColumnWarning
+        Once the table is valid, for columns outside the contract
+        (:func:`unknown_columns_message`).
     """
     path = source
     if "time_s" not in header:
@@ -329,8 +382,9 @@ def log_from_table(source, header, rows, meta: dict, supply: float | None = None
         # Documented precedence: the voltage column is the input, duty is ignored (and
         # listed); a supply given too would be silently unused, so it is refused.
         if supply is not None:
+            given = "supply=" if from_dataframe else "--supply"
             raise DataError(path, "both voltage_V and duty: voltage_V is the input, so the "
-                            "supply (--supply) would be unused; drop one column or the supply",
+                            f"supply ({given}) would be unused; drop one column or the supply",
                             header_line, "duty")
         ignored = [*ignored, "duty"]
     raw_input = np.asarray(values[input_column])
@@ -343,15 +397,17 @@ def log_from_table(source, header, rows, meta: dict, supply: float | None = None
     if input_column == "duty":
         if supply is None:
             if "supply_V" not in meta:
-                raise DataError(path, "duty given but no supply voltage: add a '# supply_V: 24'"
-                                " line or pass --supply", header_line, "duty")
+                how = ("set frame.attrs['supply_V'] = 24 or pass supply=24" if from_dataframe
+                       else "add a '# supply_V: 24' line or pass --supply")
+                raise DataError(path, f"duty given but no supply voltage: {how}",
+                                header_line, "duty")
             try:
                 supply = float(meta["supply_V"])
             except ValueError:
                 supply = math.nan
             if not (math.isfinite(supply) and supply > 0):
-                raise DataError(path, f"supply_V comment {meta['supply_V']!r}: expected a "
-                                "positive finite number [V]")
+                raise DataError(path, f"{_meta_name('supply_V', from_dataframe)} "
+                                f"{meta['supply_V']!r}: expected a positive finite number [V]")
         voltage = supply * np.sqrt(raw_input)
     else:
         voltage = raw_input
@@ -359,13 +415,19 @@ def log_from_table(source, header, rows, meta: dict, supply: float | None = None
     if require_measurement and not any(np.isfinite(c).any() for c in channels.values()):
         raise DataError(path, "no measured channel: need one of " + ", ".join(MEASUREMENT_COLUMNS),
                         header_line)
-    return ExperimentLog(path=Path(path), time=time, voltage=voltage, channels=channels,
-                         meta=meta, ignored_columns=ignored,
-                         initial_temperature=_initial_temperature(path, meta, header_line))
+    log = ExperimentLog(path=Path(path), time=time, voltage=voltage, channels=channels,
+                        meta=meta, ignored_columns=ignored,
+                        initial_temperature=_initial_temperature(path, meta, header_line,
+                                                                 from_dataframe))
+    message = unknown_columns_message(path, ignored)
+    if message is not None:
+        warnings.warn(message, ColumnWarning, stacklevel=2)
+    return log
 
 
-def _initial_temperature(path, meta: dict, header_line) -> float | None:
-    """The ``# initial_temperature_C:`` comment as a float (None without one)."""
+def _initial_temperature(path, meta: dict, header_line,
+                         from_dataframe: bool = False) -> float | None:
+    """The ``# initial_temperature_C:`` comment (``attrs`` entry) as a float (None without)."""
     text = meta.get("initial_temperature_C")
     if text is None:
         return None
@@ -374,8 +436,9 @@ def _initial_temperature(path, meta: dict, header_line) -> float | None:
     except ValueError:
         value = math.nan
     if not math.isfinite(value) or value < -273.15:
-        raise DataError(path, f"initial_temperature_C comment {text!r} is not a temperature "
-                        "(a finite number of °C)", None if header_line is None else 1)
+        raise DataError(path, f"{_meta_name('initial_temperature_C', from_dataframe)} "
+                        f"{text!r} is not a temperature (a finite number of °C)",
+                        None if header_line is None else 1)
     return value
 
 

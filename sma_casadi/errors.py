@@ -1,12 +1,17 @@
-"""The exception every user-input problem raises: the CLI prints it as one line, exit 2."""
+"""The exception every user-input problem raises (the CLI prints it as one line, exit 2),
+and the warning of input that is read only in part."""
 
 import difflib
 
-__all__ = ["InputError", "one_line", "did_you_mean"]
+__all__ = ["InputError", "ColumnWarning", "one_line", "did_you_mean"]
 
 
 class InputError(ValueError):
     """Bad user input (file, option or parameter); ``str(err)`` is one line."""
+
+
+class ColumnWarning(UserWarning):
+    """A log has columns outside the data contract (often a typo), which are not read."""
 
 
 def one_line(err: BaseException) -> str:

@@ -3,9 +3,13 @@ output options without their parent, ignored columns, message wording."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import pytest
 
 from sma_casadi.cli import build_parser
+from sma_casadi.data import ColumnWarning
 
 
 def parse(*argv):
@@ -120,11 +124,28 @@ def test_unknown_column_is_warned_even_with_quiet_and_suggests_the_name(tmp_path
     from sma_casadi.data import read_log
 
     path = write_log(tmp_path / "log.csv", "time_s,voltage_V,postion_mm")
-    notice_ignored_columns(read_log(path), quiet=True)
+    with pytest.warns(ColumnWarning):           # the library's own warning, same line
+        log = read_log(path)
+    notice_ignored_columns(log, quiet=True)
     err = capsys.readouterr().err
     assert err.startswith(f"warning: {path}: ignored column(s) postion_mm "
                           "(did you mean position_mm?); known: time_s, voltage_V")
     assert err.count("\n") == 1
+
+
+def test_unknown_column_is_printed_once_by_a_real_cli_process_even_with_quiet(tmp_path):
+    # The library warns too (ColumnWarning); the command prints its own line once, with
+    # --quiet, before the error. A real process: pytest records warnings instead of
+    # printing them, so a duplicate from the warning would not show in capsys.
+    typo = write_log(tmp_path / "b.csv", "time_s,voltage_V,temperature_C,postion_mm")
+    done = subprocess.run([sys.executable, "-m", "sma_casadi.cli", "fit", typo, "--estimate",
+                           "h0", "--offsets", "position_mm", "--out", str(tmp_path / "f.json"),
+                           "--quiet"], capture_output=True, text=True, cwd=tmp_path)
+    assert done.returncode == 2
+    lines = done.stderr.splitlines()
+    assert len(lines) == 2 and lines[1].startswith("error: --offsets: position_mm"), lines
+    assert lines[0].startswith(f"warning: {typo}: ignored column(s) postion_mm (did you mean "
+                               "position_mm?); known: time_s")
 
 
 def test_known_but_unused_column_is_a_notice_quiet_hides(tmp_path, capsys):

@@ -1,11 +1,19 @@
 """The CSV data contract (``read_log``), ``write_csv`` and atomic writes."""
 
 import math
+import warnings
 
 import numpy as np
 import pytest
 
-from sma_casadi.data import DataError, atomic_write_text, read_log, write_csv
+from sma_casadi.data import (
+    KNOWN_COLUMNS,
+    ColumnWarning,
+    DataError,
+    atomic_write_text,
+    read_log,
+    write_csv,
+)
 
 
 def write(tmp_path, text, name="log.csv"):
@@ -23,7 +31,8 @@ def test_happy_path(tmp_path):
                            "0.01,5,,0.1,\n"
                            "0.05,5,30.5,,late sample\n"
                            "0.3,0,41.0,2.0,x\n")
-    log = read_log(path)
+    with pytest.warns(ColumnWarning, match="ignored column"):
+        log = read_log(path)
     assert log.path == path and log.name == "log"
     assert log.meta == {"rig": "bench 2", "operator": "ana"}
     np.testing.assert_array_equal(log.time, [0.0, 0.01, 0.05, 0.3])   # non-uniform kept
@@ -34,6 +43,27 @@ def test_happy_path(tmp_path):
     assert math.isnan(log.channels["position_mm"][2])
     assert log.ignored_columns == ["notes"]
     assert log.n_samples == 4
+
+
+def test_misspelled_column_is_warned_once_with_the_name_it_meant(tmp_path):
+    # Was silent in the library (only the CLI said so): position was not fitted.
+    path = write(tmp_path, "time_s,voltage_V,postion_mm,notes\n0,0,0,a\n1,5,0.2,b\n")
+    with pytest.warns(ColumnWarning) as caught:
+        log = read_log(path)
+    assert [str(w.message) for w in caught] == [
+        f"{path}: ignored column(s) postion_mm (did you mean position_mm?), notes; "
+        f"known: {', '.join(KNOWN_COLUMNS)}"]
+    assert log.ignored_columns == ["postion_mm", "notes"] and log.channels == {}
+
+
+def test_known_unused_column_and_bad_log_raise_no_column_warning(tmp_path):
+    unused = write(tmp_path, "time_s,voltage_V,duty\n0,0,0\n1,5,1\n", "unused.csv")
+    bad = write(tmp_path, "time_s,voltage_V,postion_mm\n0,0,0\n0,5,1\n", "bad.csv")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ColumnWarning)
+        assert read_log(unused).ignored_columns == ["duty"]
+        with pytest.raises(DataError, match="strictly increasing"):
+            read_log(bad)           # the one error line, no warning before it
 
 
 def test_duty_with_supply_comment(tmp_path):

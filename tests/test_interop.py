@@ -11,10 +11,19 @@ import numpy as np
 import pytest
 
 from identification import load_logs
-from sma_casadi import DataError, ExperimentLog, SMAModel, preset, read_log, simulate
+from sma_casadi import (
+    ColumnWarning,
+    DataError,
+    ExperimentLog,
+    SMAModel,
+    preset,
+    read_log,
+    simulate,
+)
 from sma_casadi.bench import BenchResult, BenchRow, BenchSettings
 from sma_casadi.closedloop import ClosedLoopSettings, run_closed_loop
 from sma_casadi.controllers import ControllerLimits
+from sma_casadi.data import KNOWN_COLUMNS
 from sma_casadi.estimator import estimate_signals
 from sma_casadi.frames import optional_import
 from sma_casadi.interop import linearize, log_from_dataframe, operating_point, to_control
@@ -87,9 +96,13 @@ def test_dataframe_gives_the_csv_readers_log(tmp_path):
     path.write_text(CSV)
     frame = pd.read_csv(path, comment="#")
     frame.attrs["rig"] = "bench 2"
-    log = log_from_dataframe(frame, name="log")
-    _same_log(log, read_log(path))
+    with pytest.warns(ColumnWarning) as caught:     # its "notes" column, from both readers
+        log = log_from_dataframe(frame, name="log")
+        _same_log(log, read_log(path))
+    assert [str(w.message).split(": ", 1)[1] for w in caught] == [
+        "ignored column(s) notes; known: " + ", ".join(KNOWN_COLUMNS)] * 2
     assert log.name == "log"
+    warnings.simplefilter("ignore", ColumnWarning)
     # the classmethod, read_log and fit's loader take DataFrames too
     _same_log(ExperimentLog.from_dataframe(frame), log)
     _same_log(read_log(frame), log)
@@ -133,8 +146,6 @@ BAD = [
      "'inf' is not a finite number", "voltage_V"),
     ("time_s,duty\n0,0.5\n1,1.5\n", pd.DataFrame({"time_s": [0.0, 1.0], "duty": [0.5, 1.5]}),
      "duty 1.5 outside [0, 1]", "duty"),
-    ("time_s,duty\n0,0.5\n", pd.DataFrame({"time_s": [0.0], "duty": [0.5]}),
-     "duty given but no supply voltage", "duty"),
     ("time_s,voltage_V,voltage_V\n0,1,1\n",
      pd.DataFrame([[0.0, 1.0, 1.0]], columns=["time_s", "voltage_V", "voltage_V"]),
      "column appears twice", "voltage_V"),
@@ -158,6 +169,40 @@ def test_dataframe_errors_are_the_csv_readers(tmp_path, text, frame, message, co
     assert frame_message.startswith("rig")
     if column is not None:
         assert f"column {column}" in csv_message and f"column {column}" in frame_message
+
+
+def test_dataframe_errors_name_attrs_and_the_supply_argument_not_comment_lines():
+    duty = pd.DataFrame({"time_s": [0.0, 1.0], "duty": [0.5, 1.0]})
+    with pytest.raises(DataError) as err:
+        log_from_dataframe(duty, name="rig")
+    assert str(err.value) == ("rig, column duty: duty given but no supply voltage: set "
+                              "frame.attrs['supply_V'] = 24 or pass supply=24")
+    duty.attrs["supply_V"] = "24 V"
+    with pytest.raises(DataError, match=r"^rig: attrs\['supply_V'\] '24 V': expected a "
+                       r"positive finite number \[V\]$"):
+        log_from_dataframe(duty, name="rig")
+    both = pd.DataFrame({"time_s": [0.0], "voltage_V": [1.0], "duty": [0.5]})
+    with pytest.raises(DataError, match=r"so the supply \(supply=\) would be unused"):
+        log_from_dataframe(both, supply=12.0)
+    cold = pd.DataFrame({"time_s": [0.0], "voltage_V": [1.0], "position_mm": [0.0]})
+    cold.attrs["initial_temperature_C"] = "warm"
+    with pytest.raises(DataError, match=r"^dataframe: attrs\['initial_temperature_C'\] "
+                       r"'warm' is not a temperature"):
+        log_from_dataframe(cold)
+
+
+def test_dataframe_misspelled_column_is_warned_by_every_reader():
+    # from_dataframe, read_log and the fit's loader silently dropped it.
+    frame = pd.DataFrame({"time_s": [0.0, 1.0], "voltage_V": [0.0, 5.0],
+                          "temperature_C": [25.0, 30.0], "postion_mm": [0.0, 0.2]})
+    expected = ("rig: ignored column(s) postion_mm (did you mean position_mm?); known: "
+                "time_s, voltage_V")
+    frame.attrs["name"] = "rig"
+    for read in (lambda: ExperimentLog.from_dataframe(frame), lambda: log_from_dataframe(frame),
+                 lambda: read_log(frame), lambda: load_logs([frame])):   # load_logs: fit's
+        with pytest.warns(ColumnWarning) as caught:
+            read()
+        assert len(caught) == 1 and str(caught[0].message).startswith(expected)
 
 
 def test_dataframe_rows_are_named_by_index_label():

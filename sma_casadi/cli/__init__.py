@@ -29,7 +29,7 @@ import warnings
 for _variable in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 
-from ..errors import InputError  # noqa: E402
+from ..errors import ColumnWarning, InputError  # noqa: E402
 from . import signals  # noqa: E402
 from .options import (  # noqa: E402
     Parser,
@@ -137,6 +137,9 @@ def main(argv=None) -> int:
     try:
         with signals.handling(), warnings.catch_warnings():
             warnings.simplefilter("default")
+            # The commands print a log's unknown columns themselves, once, with the
+            # notice of its unused ones (options.notice_ignored_columns).
+            warnings.simplefilter("ignore", ColumnWarning)
             try:
                 return _run(argv)
             except Exception as err:

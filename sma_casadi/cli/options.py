@@ -210,9 +210,12 @@ def notice_ignored_columns(log, quiet: bool = False) -> None:
     A column whose name is not in the contract (:data:`~sma_casadi.data.KNOWN_COLUMNS`,
     often a typo such as ``postion_mm``) is a warning printed even with ``quiet``:
     ``warning: LOG: ignored column(s) postion_mm (did you mean position_mm?); known:
-    ...``. A known column that is not used (``duty`` beside ``voltage_V``) is a
-    notice, ``notice: LOG: ignored column(s) duty``, which ``quiet`` hides. Neither
-    is an error: a command that fails after it still prints one ``error:`` line.
+    ...``, the line of :func:`~sma_casadi.data.unknown_columns_message` (the library's
+    :class:`~sma_casadi.data.ColumnWarning`, which :func:`sma_casadi.cli.main`
+    silences so that the line is printed once). A known column that is not used
+    (``duty`` beside ``voltage_V``) is a notice, ``notice: LOG: ignored column(s)
+    duty``, which ``quiet`` hides. Neither is an error: a command that fails after
+    it still prints one ``error:`` line.
 
     Parameters
     ----------
@@ -220,19 +223,12 @@ def notice_ignored_columns(log, quiet: bool = False) -> None:
     quiet : bool
         Hide the notice of known columns (never the warning of unknown ones).
     """
-    import difflib
+    from ..data import KNOWN_COLUMNS, unknown_columns_message
 
-    from ..data import KNOWN_COLUMNS
-
-    unknown = [c for c in log.ignored_columns if c not in KNOWN_COLUMNS]
+    message = unknown_columns_message(log.path, log.ignored_columns)
+    if message is not None:
+        print(f"warning: {message}", file=sys.stderr)
     unused = [c for c in log.ignored_columns if c in KNOWN_COLUMNS]
-    if unknown:
-        names = []
-        for column in unknown:
-            close = difflib.get_close_matches(column, KNOWN_COLUMNS, n=1, cutoff=0.75)
-            names.append(f"{column} (did you mean {close[0]}?)" if close else column)
-        print(f"warning: {log.path}: ignored column(s) {', '.join(names)}; known: "
-              f"{', '.join(KNOWN_COLUMNS)}", file=sys.stderr)
     if unused and not quiet:
         print(f"notice: {log.path}: ignored column(s) {', '.join(unused)}", file=sys.stderr)
 
