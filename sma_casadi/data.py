@@ -14,6 +14,7 @@ import io
 import json
 import math
 import os
+import sys
 import tempfile
 import warnings
 from dataclasses import dataclass, field
@@ -421,8 +422,28 @@ def log_from_table(source, header, rows, meta: dict, supply: float | None = None
                                                                  from_dataframe))
     message = unknown_columns_message(path, ignored)
     if message is not None:
-        warnings.warn(message, ColumnWarning, stacklevel=2)
+        warnings.warn(message, ColumnWarning, stacklevel=_caller_stacklevel())
     return log
+
+
+#: Top-level packages of the project: a warning points past their frames.
+_PROJECT_PACKAGES = ("sma_casadi", "identification", "mpc")
+
+
+def _caller_stacklevel() -> int:
+    """The ``stacklevel`` (from the calling function) of the first frame outside the project.
+
+    So a warning names the user's line that read the log, not the reader's internals.
+    """
+    frame, level = sys._getframe(1), 1
+    while frame is not None and _module_package(frame) in _PROJECT_PACKAGES:
+        frame, level = frame.f_back, level + 1
+    return level
+
+
+def _module_package(frame) -> str:
+    """The top-level package of a frame's module (``sma_casadi`` for ``sma_casadi.data``)."""
+    return str(frame.f_globals.get("__name__", "")).partition(".")[0]
 
 
 def _initial_temperature(path, meta: dict, header_line,

@@ -54,6 +54,7 @@ def test_misspelled_column_is_warned_once_with_the_name_it_meant(tmp_path):
         f"{path}: ignored column(s) postion_mm (did you mean position_mm?), notes; "
         f"known: {', '.join(KNOWN_COLUMNS)}"]
     assert log.ignored_columns == ["postion_mm", "notes"] and log.channels == {}
+    assert caught[0].filename == __file__       # it points at the line that read the log
 
 
 def test_known_unused_column_and_bad_log_raise_no_column_warning(tmp_path):
