@@ -20,8 +20,14 @@ column            meaning
 ``stress_MPa``    applied stress [MPa], optional, constant within a file
 ================= =======================================================
 
-The direction of each point (heating or cooling) is the sign of the temperature
-change from the previous point, held through flat stretches.
+The direction of each point (heating or cooling) is that of the run it belongs to:
+a run ends at a turning point, an extreme after which the temperature moves back by
+more than 1 % of the file's temperature span. Sensor jitter smaller than that (a
+point a few hundredths of a degree warmer than the one before, on cooling) does not
+flip a point onto the other curve. A loaded wire's stress column is noisy (a few MPa
+around the nominal stress): a file is isobaric when the medians of its quarters, in
+test order, stay within 2 % (at least 1 MPa) of the file's median, whatever the
+scatter of single rows.
 """
 
 from __future__ import annotations
@@ -46,8 +52,11 @@ __all__ = ["QuasiStaticLoop", "read_loop", "is_loop_file", "LoopFitResult", "fit
 #: What a loop fit can estimate.
 LOOP_PARAMETERS = ("mu_plus", "sigma_plus", "mu_minus", "sigma_minus", "clausius_clapeyron")
 _SIGNALS = ("strain", "position_mm")
-#: Relative spread of stress_MPa within a file still taken as isobaric.
+#: Relative drift of stress_MPa (median of each quarter of the file against the file's
+#: median) still taken as isobaric; single rows may scatter more (load noise).
 _ISOBARIC_TOLERANCE = 0.02
+#: A reversal of the temperature by less than this fraction of the file's span is jitter.
+_TURN_FRACTION = 0.01
 
 
 @dataclass
@@ -130,22 +139,42 @@ def _number(text: str, path: Path, row: int, column: str) -> float:
     return value
 
 
-def _directions(temperature: np.ndarray) -> np.ndarray:
-    """Heating (True) or cooling per point: sign of the change, held through flat parts."""
-    change = np.diff(temperature)
-    direction = np.zeros(len(temperature), dtype=bool)
-    current = None
-    for k, d in enumerate(change, start=1):
-        if d != 0:
-            current = d > 0
-        if current is not None:
-            direction[k] = current
-    first = next((d > 0 for d in change if d != 0), True)
-    direction[0] = first
-    for k in range(1, len(direction)):
-        if not np.any(change[:k]):
-            direction[k] = first
-    return direction
+def _directions(temperature: np.ndarray, deadband: float) -> np.ndarray:
+    """Heating (True) or cooling per point: the direction of the run the point is on.
+
+    A run ends at a turning point, the running extreme after which the temperature
+    moves back by more than ``deadband``; the extreme belongs to the run that reached
+    it. Points before the first move larger than ``deadband`` take the first run's
+    direction, and a reversal smaller than ``deadband`` (jitter) does not start a run.
+    """
+    n = len(temperature)
+    heating = np.ones(n, dtype=bool)
+    low = high = 0
+    k = 1
+    while k < n and temperature[high] - temperature[low] <= deadband:
+        low = k if temperature[k] < temperature[low] else low
+        high = k if temperature[k] > temperature[high] else high
+        k += 1
+    if temperature[high] - temperature[low] <= deadband:
+        return heating          # never moves by more than the deadband: one run
+    rising = high > low
+    start, extreme = 0, max(high, low)
+    for k in range(extreme + 1, n):
+        beyond = temperature[k] > temperature[extreme] if rising else \
+            temperature[k] < temperature[extreme]
+        if beyond:
+            extreme = k
+        elif abs(temperature[k] - temperature[extreme]) > deadband:
+            heating[start:extreme + 1] = rising
+            start, extreme, rising = extreme + 1, k, not rising
+    heating[start:] = rising
+    return heating
+
+
+def _isobaric_drift(stress: np.ndarray) -> float:
+    """Largest distance [MPa] of a quarter's median (test order) from the file's median."""
+    median = float(np.median(stress))
+    return max(abs(float(np.median(part)) - median) for part in np.array_split(stress, 4))
 
 
 def read_loop(path: str | Path) -> QuasiStaticLoop:
@@ -166,7 +195,7 @@ def read_loop(path: str | Path) -> QuasiStaticLoop:
     DataError
         One line naming the file, row and column: missing column, empty or
         non-numeric cell, fewer than 8 points, no heating or no cooling part, a
-        stress that is not constant.
+        stress that drifts (a quarter of the rows off the file's median).
     """
     path = Path(path)
     if not path.is_file():
@@ -196,7 +225,8 @@ def read_loop(path: str | Path) -> QuasiStaticLoop:
     temperature = np.array(columns["temperature_C"])
     if len(temperature) < 8:
         raise DataError(path, f"{len(temperature)} points; a loop needs at least 8")
-    heating = _directions(temperature)
+    span = float(np.max(temperature) - np.min(temperature))
+    heating = _directions(temperature, _TURN_FRACTION * span)
     if heating.all() or not heating.any():
         raise DataError(path, "the temperature only rises or only falls: a loop needs a "
                         "heating and a cooling part", column="temperature_C")
@@ -204,9 +234,10 @@ def read_loop(path: str | Path) -> QuasiStaticLoop:
     if has_stress:
         values = np.array(columns["stress_MPa"])
         stress = float(np.median(values))
-        spread = float(np.max(np.abs(values - stress)))
-        if spread > _ISOBARIC_TOLERANCE * max(abs(stress), 1.0):
-            raise DataError(path, f"stress varies by {spread:.3g} MPa within the file; one "
+        drift = _isobaric_drift(values)
+        if drift > _ISOBARIC_TOLERANCE * max(abs(stress), 50.0):
+            raise DataError(path, f"stress varies by {drift:.3g} MPa within the file (median "
+                            "of a quarter of the rows against the file's median); one "
                             "isobaric loop per file", column="stress_MPa")
     return QuasiStaticLoop(path=path, temperature=temperature,
                            signal=np.array(columns[signal_name]), signal_name=signal_name,

@@ -114,3 +114,71 @@ def test_clausius_clapeyron_needs_two_stresses(tmp_path):
         fit_loops([loop], ["mu_plus", "clausius_clapeyron"], preset("paper"))
     with pytest.raises(InputError, match="cannot be fitted"):
         fit_loops([loop], ["h0"], preset("paper"))
+
+
+def write_rows(path, temperature, strain, stress=None):
+    """A loop file from given columns (stress_MPa when ``stress`` is given)."""
+    header = "temperature_C,strain" + ("" if stress is None else ",stress_MPa")
+    rows = [f"{t:.4f},{e:.8g}" + ("" if stress is None else f",{p:.4f}")
+            for t, e, p in zip(temperature, strain,
+                               stress if stress is not None else temperature, strict=True)]
+    path.write_text(header + "\n" + "\n".join(rows) + "\n")
+    return path
+
+
+def synthetic_branches(points=120, low=0.0, high=160.0):
+    """Temperatures up then down, the heating flags and a noiseless strain on them."""
+    up = np.linspace(low, high, points)
+    temperature = np.concatenate([up, up[::-1][1:]])
+    heating = np.arange(len(temperature)) < points
+    xi_h, xi_c = major_curves(temperature, TRUTH["mu_plus"], TRUTH["sigma_plus"],
+                              TRUTH["mu_minus"], TRUTH["sigma_minus"])
+    xi = np.where(heating, np.asarray(xi_h, float).ravel(), np.asarray(xi_c, float).ravel())
+    return temperature, heating, 0.04 * xi + 0.001
+
+
+def test_a_noisy_stress_column_is_isobaric_but_a_step_is_not(tmp_path):
+    # a load frame's stress: ±3 MPa of noise and a few spikes of ±16 MPa around 50 MPa
+    temperature, _, strain = synthetic_branches()
+    rng = np.random.default_rng(5)
+    stress = 50 + 3 * rng.standard_normal(len(temperature))
+    stress[[30, 150, 200]] = [66.2, 37.1, 63.0]
+    loop = read_loop(write_rows(tmp_path / "noisy.csv", temperature, strain, stress))
+    assert loop.stress_mpa == pytest.approx(50, abs=0.6)
+    # two isobaric loops in one file (50 then 60 MPa) are not one loop
+    stepped = np.where(np.arange(len(temperature)) < 120, 50.0, 60.0)
+    with pytest.raises(DataError, match="stress varies"):
+        read_loop(write_rows(tmp_path / "step.csv", temperature, strain, stepped))
+    # nor is a stress that drifts by 10 % over the test
+    drifting = np.linspace(190, 210, len(temperature))
+    with pytest.raises(DataError, match="stress varies"):
+        read_loop(write_rows(tmp_path / "drift.csv", temperature, strain, drifting))
+
+
+def test_temperature_jitter_does_not_move_a_point_to_the_other_curve(tmp_path):
+    # on cooling a point a few hundredths of a degree warmer than the one before (sensor
+    # jitter) stays on the cooling curve, in the band as at the cold end; so does a
+    # small initial dip before heating
+    temperature, heating, strain = synthetic_branches()
+    for k in (160, 230):                       # inside the cooling band, at the cold end
+        temperature[k] = temperature[k - 1] + 0.05
+    temperature[:3] = [1.0, 0.6, 0.3]          # a dip of 0.7 °C before heating
+    xi_h, xi_c = major_curves(temperature, TRUTH["mu_plus"], TRUTH["sigma_plus"],
+                              TRUTH["mu_minus"], TRUTH["sigma_minus"])
+    xi = np.where(heating, np.asarray(xi_h, float).ravel(), np.asarray(xi_c, float).ravel())
+    strain = 0.04 * xi + 0.001
+    loop = read_loop(write_rows(tmp_path / "jitter.csv", temperature, strain))
+    assert np.array_equal(loop.heating, heating)
+    result = fit_loops([loop], list(TRUTH), preset("flexinol_381um"))
+    for name, truth in TRUTH.items():
+        assert result.parameters[name]["value"] == pytest.approx(truth, abs=1e-4), name
+
+
+def test_a_loop_that_starts_hot_is_cooling_then_heating(tmp_path):
+    temperature, heating, strain = synthetic_branches()
+    cool_first = np.concatenate([temperature[119:], temperature[1:120]])
+    labels = np.concatenate([heating[119:], heating[1:120]])
+    values = np.concatenate([strain[119:], strain[1:120]])
+    loop = read_loop(write_rows(tmp_path / "hot.csv", cool_first, values))
+    assert not loop.heating[1:120].any() and loop.heating[120:].all()
+    assert np.array_equal(loop.heating[1:], labels[1:])
