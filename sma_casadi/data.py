@@ -292,8 +292,12 @@ def log_from_table(source, header, rows, meta: dict, supply: float | None = None
     """
     path = source
     if "time_s" not in header:
+        hint = ("; its one cell holds spaces, tabs or semicolons: the columns are "
+                "comma-separated (temperature_C, strain or position_mm without time_s "
+                "for a quasi-static loop)"
+                if len(header) == 1 and any(c in header[0] for c in " \t;") else "")
         raise DataError(path, "required column missing (header has: "
-                        + ", ".join(header) + ")", header_line, "time_s")
+                        + ", ".join(header) + ")" + hint, header_line, "time_s")
     if "voltage_V" not in header and "duty" not in header:
         raise DataError(path, "required column missing (or give duty with a supply)",
                         header_line, "voltage_V")

@@ -182,3 +182,15 @@ def test_a_loop_that_starts_hot_is_cooling_then_heating(tmp_path):
     loop = read_loop(write_rows(tmp_path / "hot.csv", cool_first, values))
     assert not loop.heating[1:120].any() and loop.heating[120:].all()
     assert np.array_equal(loop.heating[1:], labels[1:])
+
+
+def test_a_whitespace_separated_loop_file_is_told_to_use_commas(tmp_path):
+    # a published loop as it often comes: "Temperature Strain Stress", space-separated
+    from sma_casadi.data import read_log
+
+    path = tmp_path / "filtered_data_50MPa.txt"
+    path.write_text("Temperature Strain Stress\r\n30.1 0.041 50.2\r\n31.0 0.041 49.8\r\n")
+    assert not is_loop_file(path)
+    with pytest.raises(DataError, match="comma-separated") as err:
+        read_log(path)
+    assert "quasi-static loop" in str(err.value) and "\n" not in str(err.value)
