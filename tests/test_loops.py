@@ -194,3 +194,42 @@ def test_a_whitespace_separated_loop_file_is_told_to_use_commas(tmp_path):
     with pytest.raises(DataError, match="comma-separated") as err:
         read_log(path)
     assert "quasi-static loop" in str(err.value) and "\n" not in str(err.value)
+
+
+def _halfway_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "loop_halfway.py"
+    spec = importlib.util.spec_from_file_location("script_loop_halfway", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_half_way_check_reads_mu_and_the_stress_slope_off_synthetic_loops(tmp_path,
+                                                                              capsys):
+    import json
+
+    script = _halfway_script()
+    paths = [write_loop(tmp_path / f"loop_{s}.csv", stress_mpa=s, cc=CC, noise=0.0,
+                        points=400) for s in (50, 150, 250)]
+    for path, s in zip(paths, (50, 150, 250), strict=True):
+        loop = read_loop(path)
+        for branch, mu in ((True, "mu_plus"), (False, "mu_minus")):
+            got = script.halfway_temperature(loop.temperature[loop.heating == branch],
+                                             loop.signal[loop.heating == branch])
+            assert got["temperature"] == pytest.approx(TRUTH[mu] + CC * s * 1e6, abs=0.02)
+    fit = fit_loops([read_loop(p) for p in paths], [*TRUTH, "clausius_clapeyron"],
+                    preset("flexinol_381um"))
+    (tmp_path / "loops.json").write_text(json.dumps(fit.to_json()))
+    out = tmp_path / "out" / "halfway.json"
+    assert script.main([*map(str, paths), "--fit", str(tmp_path / "loops.json"),
+                        "--out", str(out)]) == 0
+    document = json.loads(out.read_text())
+    for key in ("heating_line", "cooling_line"):
+        assert document[key]["slope"] == pytest.approx(CC * 1e6, rel=1e-3)
+    row = document["loops"][0]
+    assert row["fit_mu_plus"] == pytest.approx(row["heating"], abs=0.05)
+    assert "MPa/°C" in capsys.readouterr().out
+    assert script.main([str(tmp_path / "missing.csv")]) == 2
