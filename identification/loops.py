@@ -42,6 +42,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from identification.diagnostics import block_sandwich_covariance, residual_diagnostics
+from identification.report import structured_warnings
 from sma_casadi.data import DataError
 from sma_casadi.hysteresis import major_curves, stress_shift
 from sma_casadi.parameters import Parameters
@@ -57,6 +59,9 @@ _SIGNALS = ("strain", "position_mm")
 _ISOBARIC_TOLERANCE = 0.02
 #: A reversal of the temperature by less than this fraction of the file's span is jitter.
 _TURN_FRACTION = 0.01
+#: What a structured-residual warning of a loop fit points to.
+_STRUCTURED_REMEDY = ("read std_robust / ci95_robust (block sandwich over each file's "
+                      "points in test order)")
 
 
 @dataclass
@@ -253,7 +258,8 @@ class LoopFitResult:
     status : str
         ``"converged"``, ``"max_iterations"`` or ``"failed"`` (as in FIT.json).
     parameters : dict
-        ``{name: {"value", "std", "ci95", "at_bound"}}`` of the estimated names.
+        ``{name: {"value", "std", "ci95", "std_robust", "ci95_robust", "at_bound"}}`` of
+        the estimated names (the robust ones None where the information is singular).
     params : Parameters
         The base parameters with the estimates in (``clausius_clapeyron`` too).
     loops : list of QuasiStaticLoop
@@ -271,7 +277,8 @@ class LoopFitResult:
     names : list of str
         Estimated names, in order.
     warnings : list of str
-        One line per estimate the loops do not constrain (:func:`loop_warnings`).
+        One line per estimate the loops do not constrain (:func:`loop_warnings`), then
+        one per file whose residuals are structured.
     """
 
     status: str
@@ -339,9 +346,11 @@ class LoopFitResult:
         """
         lines = [f"loop fit {self.status} after {self.iterations} iterations "
                  f"({self.wall_time_s:.2f} s), {len(self.loops)} file(s)",
-                 f"{'parameter':<22}{'value':>14}{'± std':>12}"]
+                 f"{'parameter':<22}{'value':>14}{'± std':>12}{'robust std':>12}"]
         for name, entry in self.parameters.items():
-            lines.append(f"{name:<22}{entry['value']:>14.6g}{entry['std']:>12.3g}")
+            robust = entry.get("std_robust")
+            robust = "n/a" if robust is None else f"{robust:.3g}"
+            lines.append(f"{name:<22}{entry['value']:>14.6g}{entry['std']:>12.3g}{robust:>12}")
         for name, extra in self.nuisance.items():
             stress = "" if extra["stress_MPa"] is None else f", {extra['stress_MPa']:g} MPa"
             lines.append(f"loop {name}{stress}: amplitude {extra['amplitude']:.4g}, "
@@ -431,8 +440,10 @@ def fit_loops(loops, estimate, base: Parameters, max_iterations: int = 200,
 
     Least squares over all points by Ipopt with the Gauss–Newton Hessian; each file
     has its own amplitude and zero (nuisance). The standard deviations are the
-    Fisher ones, σ² (JᵀJ)⁻¹ with σ² from the residuals: quasi-static residuals are
-    seldom white, so read them as a lower bound.
+    Fisher ones, σ² (JᵀJ)⁻¹ with σ² from the residuals, a lower bound when the
+    residuals are not white; ``std_robust`` is the block-sandwich one
+    (:func:`identification.diagnostics.block_sandwich_covariance`, each file's points
+    in test order), and a file whose residuals are structured is warned about.
 
     Parameters
     ----------
@@ -522,10 +533,23 @@ def fit_loops(loops, estimate, base: Parameters, max_iterations: int = 200,
     except np.linalg.LinAlgError:
         covariance = np.full((len(w_opt), len(w_opt)), np.nan)
     std = np.sqrt(np.clip(np.diag(covariance), 0, None))
+    rows = np.cumsum([0] + [len(loop.temperature) for loop in loops])
+    parts = [slice(int(a), int(b)) for a, b in zip(rows[:-1], rows[1:], strict=True)]
+    # each file's residuals in test order: structured ones make the Fisher std over-confident
+    robust = block_sandwich_covariance([j_opt[part] for part in parts],
+                                       [r_opt[part] for part in parts])
+    std_robust = np.sqrt(np.clip(np.diag(robust), 0, None))
+    diagnostics = residual_diagnostics({(loop.name, loop.signal_name): r_opt[part]
+                                        for loop, part in zip(loops, parts, strict=True)})
     estimates, changes = {}, {}
     for k, name in enumerate(names):
         value, s = float(w_opt[k]) * scale[k], float(std[k]) * scale[k]
+        sr = float(std_robust[k]) * scale[k]
+        sr = sr if math.isfinite(sr) else None
         estimates[name] = {"value": value, "std": s, "ci95": [value - 1.96 * s, value + 1.96 * s],
+                           "std_robust": sr,
+                           "ci95_robust": None if sr is None else [value - 1.96 * sr,
+                                                                   value + 1.96 * sr],
                            "at_bound": bool(w_opt[k] <= lbx[k] + 1e-9)}
         changes[name] = value
     for name in LOOP_PARAMETERS[:4]:
@@ -549,7 +573,9 @@ def fit_loops(loops, estimate, base: Parameters, max_iterations: int = 200,
         nuisance[loop.name]["rmse"] = float(np.sqrt(np.mean(error**2)))
         cost += 0.5 * float(error @ error)
     result.cost = cost
-    result.warnings = loop_warnings(estimates, loops, params.clausius_clapeyron)
+    result.warnings = (loop_warnings(estimates, loops, params.clausius_clapeyron)
+                       + structured_warnings(diagnostics, limit=len(diagnostics),
+                                             remedy=_STRUCTURED_REMEDY))
     result.wall_time_s = _time.perf_counter() - started
     return result
 

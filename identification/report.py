@@ -219,7 +219,9 @@ def _time_ordered_rows(problem) -> list[np.ndarray]:
     return out
 
 
-def structured_warnings(diagnostics: list[SeriesDiagnostic], limit: int = 3) -> list[str]:
+def structured_warnings(diagnostics: list[SeriesDiagnostic], limit: int = 3,
+                        remedy: str = "use std_robust / ci95_robust (block sandwich) or a "
+                                      "profile") -> list[str]:
     """One warning per structured series (the worst ``limit``), then a count of the others.
 
     Parameters
@@ -228,6 +230,8 @@ def structured_warnings(diagnostics: list[SeriesDiagnostic], limit: int = 3) -> 
         Residual diagnostics.
     limit : int
         Series named individually.
+    remedy : str
+        What the warning tells the reader to use instead of the Fisher std.
 
     Returns
     -------
@@ -241,7 +245,7 @@ def structured_warnings(diagnostics: list[SeriesDiagnostic], limit: int = 3) -> 
                    f"{d.effective_samples:.0f} effective of {d.samples} samples): the model "
                    "misses something there and the Fisher std, which assumes white residuals, "
                    f"is over-confident by ≈ √τ = {math.sqrt(d.integrated_time):.2g}×; "
-                   "use std_robust / ci95_robust (block sandwich) or a profile")
+                   + remedy)
     if len(bad) > limit:
         out.append(f"{len(bad) - limit} more residual series are structured (see \"residuals\")")
     return out

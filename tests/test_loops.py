@@ -233,3 +233,26 @@ def test_the_half_way_check_reads_mu_and_the_stress_slope_off_synthetic_loops(tm
     assert row["fit_mu_plus"] == pytest.approx(row["heating"], abs=0.05)
     assert "MPa/°C" in capsys.readouterr().out
     assert script.main([str(tmp_path / "missing.csv")]) == 2
+
+
+def test_a_shape_the_major_curves_miss_is_warned_and_widens_the_robust_std(tmp_path):
+    # martensite that keeps contracting with temperature (a slope the curves lack, as on
+    # a real wire) leaves lobes in the residuals: warned, and std_robust wider than std
+    temperature, _, strain = synthetic_branches()
+    rng = np.random.default_rng(7)
+    sloped = strain - 6e-5 * np.clip(TRUTH["mu_plus"] - temperature, 0, None) \
+        + 2e-5 * rng.standard_normal(len(strain))
+    loop = read_loop(write_rows(tmp_path / "sloped.csv", temperature, sloped))
+    result = fit_loops([loop], list(TRUTH), preset("flexinol_381um"))
+    assert any("sloped strain are structured" in w and "std_robust" in w
+               for w in result.warnings), result.warnings
+    mu = result.parameters["mu_plus"]
+    assert mu["std_robust"] > 1.5 * mu["std"]   # 1.8× here (5 blocks of 48 points)
+    assert mu["ci95_robust"] == pytest.approx([mu["value"] - 1.96 * mu["std_robust"],
+                                               mu["value"] + 1.96 * mu["std_robust"]])
+    # white noise around the curves themselves: no warning, the two std agree
+    white = fit_loops([read_loop(write_loop(tmp_path / "white.csv"))], list(TRUTH),
+                      preset("flexinol_381um"))
+    assert white.warnings == []
+    for entry in white.parameters.values():
+        assert 0.5 < entry["std_robust"] / entry["std"] < 2.0
