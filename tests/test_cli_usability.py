@@ -3,9 +3,13 @@ output options without their parent, ignored columns, message wording."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import pytest
 
 from sma_casadi.cli import build_parser
+from sma_casadi.data import ColumnWarning
 
 
 def parse(*argv):
@@ -120,11 +124,28 @@ def test_unknown_column_is_warned_even_with_quiet_and_suggests_the_name(tmp_path
     from sma_casadi.data import read_log
 
     path = write_log(tmp_path / "log.csv", "time_s,voltage_V,postion_mm")
-    notice_ignored_columns(read_log(path), quiet=True)
+    with pytest.warns(ColumnWarning):           # the library's own warning, same line
+        log = read_log(path)
+    notice_ignored_columns(log, quiet=True)
     err = capsys.readouterr().err
     assert err.startswith(f"warning: {path}: ignored column(s) postion_mm "
                           "(did you mean position_mm?); known: time_s, voltage_V")
     assert err.count("\n") == 1
+
+
+def test_unknown_column_is_printed_once_by_a_real_cli_process_even_with_quiet(tmp_path):
+    # The library warns too (ColumnWarning); the command prints its own line once, with
+    # --quiet, before the error. A real process: pytest records warnings instead of
+    # printing them, so a duplicate from the warning would not show in capsys.
+    typo = write_log(tmp_path / "b.csv", "time_s,voltage_V,temperature_C,postion_mm")
+    done = subprocess.run([sys.executable, "-m", "sma_casadi.cli", "fit", typo, "--estimate",
+                           "h0", "--offsets", "position_mm", "--out", str(tmp_path / "f.json"),
+                           "--quiet"], capture_output=True, text=True, cwd=tmp_path)
+    assert done.returncode == 2
+    lines = done.stderr.splitlines()
+    assert len(lines) == 2 and lines[1].startswith("error: --offsets: position_mm"), lines
+    assert lines[0].startswith(f"warning: {typo}: ignored column(s) postion_mm (did you mean "
+                               "position_mm?); known: time_s")
 
 
 def test_known_but_unused_column_is_a_notice_quiet_hides(tmp_path, capsys):
@@ -318,3 +339,46 @@ def test_plot_suffix_picks_the_format_and_must_be_a_figure_format(tmp_path, caps
     assert b"<svg" in (tmp_path / "s.svg").read_bytes()[:400]
     assert run_cli(capsys, *argv, "--plot", tmp_path / "s.PNG")[0] == 0
     assert (tmp_path / "s.PNG").read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize("make, argv, message", [
+    (lambda d: (d / "bin.jsonl").write_bytes(b"\xff\xfe"), ["--checkpoint", "bin.jsonl",
+     "--resume"], "bin.jsonl: not a text file (UTF-8); is this a checkpoint of run_tasks?"),
+    (lambda d: (d / "ckdir").mkdir(), ["--checkpoint", "ckdir"],
+     "ckdir: is a directory, not a checkpoint file"),
+    (lambda d: (d / "old.json").write_text('{"rows": []}\n'), ["--checkpoint", "old.json"],
+     "old.json: exists and is not a checkpoint of run_tasks: not overwritten (remove it or "
+     "choose another checkpoint file)"),
+    (None, ["--plant", ""], "--plant: empty (an unset variable?); expected FILE.py:FACTORY "
+     "or package.module:FACTORY"),
+    (None, ["--plant-params", " "], "--plant-params: empty (an unset variable?); expected a "
+     "parameter file"),
+    (None, ["--scheduler", ""], "--scheduler: empty; expected a Dask scheduler address "
+     "tcp://HOST:PORT"),
+    (None, ["--plant", "rig.py:make:extra"],
+     "plant 'rig.py:make:extra': expected FILE.py:FACTORY or package.module:FACTORY"),
+    (lambda d: (d / "steps.csv").write_text("time_s\n"), ["--plant", "steps.csv:make"],
+     "plant steps.csv:make: steps.csv is not a Python file (.py)"),
+])
+def test_bench_bad_checkpoint_or_plant_is_one_line_and_leaves_files_alone(
+        tmp_path, capsys, monkeypatch, make, argv, message):
+    monkeypatch.chdir(tmp_path)
+    if make:
+        make(tmp_path)
+    before = {p.name: (p.read_bytes() if p.is_file() else None) for p in tmp_path.iterdir()}
+    status, out, err = run_cli(capsys, "bench", "--controllers", "pid", "--freqs", "2",
+                               "--duration", "1", "--jobs", "1", "--quiet", "--out", "b.json",
+                               *argv)
+    assert (status, err) == (2, f"error: {message}\n")
+    after = {p.name: (p.read_bytes() if p.is_file() else None) for p in tmp_path.iterdir()}
+    assert after == before
+
+
+def test_bench_duration_shorter_than_a_period_warns_that_the_whole_run_is_scored(
+        tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    status, out, err = run_cli(capsys, "bench", "--controllers", "pid", "--freqs", "0.5,2",
+                               "--duration", "1", "--jobs", "1", "--quiet", "--out", "b.json")
+    assert status == 0
+    assert err == ("warning: --duration 1 s is shorter than one period at 0.5 Hz: those rows "
+                   "score the whole run, the start transient included\n")

@@ -114,3 +114,145 @@ def test_clausius_clapeyron_needs_two_stresses(tmp_path):
         fit_loops([loop], ["mu_plus", "clausius_clapeyron"], preset("paper"))
     with pytest.raises(InputError, match="cannot be fitted"):
         fit_loops([loop], ["h0"], preset("paper"))
+
+
+def write_rows(path, temperature, strain, stress=None):
+    """A loop file from given columns (stress_MPa when ``stress`` is given)."""
+    header = "temperature_C,strain" + ("" if stress is None else ",stress_MPa")
+    rows = [f"{t:.4f},{e:.8g}" + ("" if stress is None else f",{p:.4f}")
+            for t, e, p in zip(temperature, strain,
+                               stress if stress is not None else temperature, strict=True)]
+    path.write_text(header + "\n" + "\n".join(rows) + "\n")
+    return path
+
+
+def synthetic_branches(points=120, low=0.0, high=160.0):
+    """Temperatures up then down, the heating flags and a noiseless strain on them."""
+    up = np.linspace(low, high, points)
+    temperature = np.concatenate([up, up[::-1][1:]])
+    heating = np.arange(len(temperature)) < points
+    xi_h, xi_c = major_curves(temperature, TRUTH["mu_plus"], TRUTH["sigma_plus"],
+                              TRUTH["mu_minus"], TRUTH["sigma_minus"])
+    xi = np.where(heating, np.asarray(xi_h, float).ravel(), np.asarray(xi_c, float).ravel())
+    return temperature, heating, 0.04 * xi + 0.001
+
+
+def test_a_noisy_stress_column_is_isobaric_but_a_step_is_not(tmp_path):
+    # a load frame's stress: ±3 MPa of noise and a few spikes of ±16 MPa around 50 MPa
+    temperature, _, strain = synthetic_branches()
+    rng = np.random.default_rng(5)
+    stress = 50 + 3 * rng.standard_normal(len(temperature))
+    stress[[30, 150, 200]] = [66.2, 37.1, 63.0]
+    loop = read_loop(write_rows(tmp_path / "noisy.csv", temperature, strain, stress))
+    assert loop.stress_mpa == pytest.approx(50, abs=0.6)
+    # two isobaric loops in one file (50 then 60 MPa) are not one loop
+    stepped = np.where(np.arange(len(temperature)) < 120, 50.0, 60.0)
+    with pytest.raises(DataError, match="stress varies"):
+        read_loop(write_rows(tmp_path / "step.csv", temperature, strain, stepped))
+    # nor is a stress that drifts by 10 % over the test
+    drifting = np.linspace(190, 210, len(temperature))
+    with pytest.raises(DataError, match="stress varies"):
+        read_loop(write_rows(tmp_path / "drift.csv", temperature, strain, drifting))
+
+
+def test_temperature_jitter_does_not_move_a_point_to_the_other_curve(tmp_path):
+    # on cooling a point a few hundredths of a degree warmer than the one before (sensor
+    # jitter) stays on the cooling curve, in the band as at the cold end; so does a
+    # small initial dip before heating
+    temperature, heating, strain = synthetic_branches()
+    for k in (160, 230):                       # inside the cooling band, at the cold end
+        temperature[k] = temperature[k - 1] + 0.05
+    temperature[:3] = [1.0, 0.6, 0.3]          # a dip of 0.7 °C before heating
+    xi_h, xi_c = major_curves(temperature, TRUTH["mu_plus"], TRUTH["sigma_plus"],
+                              TRUTH["mu_minus"], TRUTH["sigma_minus"])
+    xi = np.where(heating, np.asarray(xi_h, float).ravel(), np.asarray(xi_c, float).ravel())
+    strain = 0.04 * xi + 0.001
+    loop = read_loop(write_rows(tmp_path / "jitter.csv", temperature, strain))
+    assert np.array_equal(loop.heating, heating)
+    result = fit_loops([loop], list(TRUTH), preset("flexinol_381um"))
+    for name, truth in TRUTH.items():
+        assert result.parameters[name]["value"] == pytest.approx(truth, abs=1e-4), name
+
+
+def test_a_loop_that_starts_hot_is_cooling_then_heating(tmp_path):
+    temperature, heating, strain = synthetic_branches()
+    cool_first = np.concatenate([temperature[119:], temperature[1:120]])
+    labels = np.concatenate([heating[119:], heating[1:120]])
+    values = np.concatenate([strain[119:], strain[1:120]])
+    loop = read_loop(write_rows(tmp_path / "hot.csv", cool_first, values))
+    assert not loop.heating[1:120].any() and loop.heating[120:].all()
+    assert np.array_equal(loop.heating[1:], labels[1:])
+
+
+def test_a_whitespace_separated_loop_file_is_told_to_use_commas(tmp_path):
+    # a published loop as it often comes: "Temperature Strain Stress", space-separated
+    from sma_casadi.data import read_log
+
+    path = tmp_path / "filtered_data_50MPa.txt"
+    path.write_text("Temperature Strain Stress\r\n30.1 0.041 50.2\r\n31.0 0.041 49.8\r\n")
+    assert not is_loop_file(path)
+    with pytest.raises(DataError, match="comma-separated") as err:
+        read_log(path)
+    assert "quasi-static loop" in str(err.value) and "\n" not in str(err.value)
+
+
+def _halfway_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "loop_halfway.py"
+    spec = importlib.util.spec_from_file_location("script_loop_halfway", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_half_way_check_reads_mu_and_the_stress_slope_off_synthetic_loops(tmp_path,
+                                                                              capsys):
+    import json
+
+    script = _halfway_script()
+    paths = [write_loop(tmp_path / f"loop_{s}.csv", stress_mpa=s, cc=CC, noise=0.0,
+                        points=400) for s in (50, 150, 250)]
+    for path, s in zip(paths, (50, 150, 250), strict=True):
+        loop = read_loop(path)
+        for branch, mu in ((True, "mu_plus"), (False, "mu_minus")):
+            got = script.halfway_temperature(loop.temperature[loop.heating == branch],
+                                             loop.signal[loop.heating == branch])
+            assert got["temperature"] == pytest.approx(TRUTH[mu] + CC * s * 1e6, abs=0.02)
+    fit = fit_loops([read_loop(p) for p in paths], [*TRUTH, "clausius_clapeyron"],
+                    preset("flexinol_381um"))
+    (tmp_path / "loops.json").write_text(json.dumps(fit.to_json()))
+    out = tmp_path / "out" / "halfway.json"
+    assert script.main([*map(str, paths), "--fit", str(tmp_path / "loops.json"),
+                        "--out", str(out)]) == 0
+    document = json.loads(out.read_text())
+    for key in ("heating_line", "cooling_line"):
+        assert document[key]["slope"] == pytest.approx(CC * 1e6, rel=1e-3)
+    row = document["loops"][0]
+    assert row["fit_mu_plus"] == pytest.approx(row["heating"], abs=0.05)
+    assert "MPa/°C" in capsys.readouterr().out
+    assert script.main([str(tmp_path / "missing.csv")]) == 2
+
+
+def test_a_shape_the_major_curves_miss_is_warned_and_widens_the_robust_std(tmp_path):
+    # martensite that keeps contracting with temperature (a slope the curves lack, as on
+    # a real wire) leaves lobes in the residuals: warned, and std_robust wider than std
+    temperature, _, strain = synthetic_branches()
+    rng = np.random.default_rng(7)
+    sloped = strain - 6e-5 * np.clip(TRUTH["mu_plus"] - temperature, 0, None) \
+        + 2e-5 * rng.standard_normal(len(strain))
+    loop = read_loop(write_rows(tmp_path / "sloped.csv", temperature, sloped))
+    result = fit_loops([loop], list(TRUTH), preset("flexinol_381um"))
+    assert any("sloped strain are structured" in w and "std_robust" in w
+               for w in result.warnings), result.warnings
+    mu = result.parameters["mu_plus"]
+    assert mu["std_robust"] > 1.5 * mu["std"]   # 1.8× here (5 blocks of 48 points)
+    assert mu["ci95_robust"] == pytest.approx([mu["value"] - 1.96 * mu["std_robust"],
+                                               mu["value"] + 1.96 * mu["std_robust"]])
+    # white noise around the curves themselves: no warning, the two std agree
+    white = fit_loops([read_loop(write_loop(tmp_path / "white.csv"))], list(TRUTH),
+                      preset("flexinol_381um"))
+    assert white.warnings == []
+    for entry in white.parameters.values():
+        assert 0.5 < entry["std_robust"] / entry["std"] < 2.0
