@@ -45,6 +45,7 @@ import numpy as np
 from identification.diagnostics import block_sandwich_covariance, residual_diagnostics
 from identification.report import structured_warnings
 from sma_casadi.data import DataError
+from sma_casadi.errors import did_you_mean
 from sma_casadi.hysteresis import major_curves, stress_shift
 from sma_casadi.parameters import Parameters
 
@@ -54,6 +55,11 @@ __all__ = ["QuasiStaticLoop", "read_loop", "is_loop_file", "LoopFitResult", "fit
 #: What a loop fit can estimate.
 LOOP_PARAMETERS = ("mu_plus", "sigma_plus", "mu_minus", "sigma_minus", "clausius_clapeyron")
 _SIGNALS = ("strain", "position_mm")
+#: Every column a loop file may have.
+_LOOP_COLUMNS = ("temperature_C", *_SIGNALS, "stress_MPa")
+#: A loop temperature above this [°C] is warned about as likely kelvin (NiTi alloys,
+#: the high-temperature ones included, transform well below it).
+KELVIN_SUSPECT_C = 250.0
 #: Relative drift of stress_MPa (median of each quarter of the file against the file's
 #: median) still taken as isobaric; single rows may scatter more (load noise).
 _ISOBARIC_TOLERANCE = 0.02
@@ -82,6 +88,8 @@ class QuasiStaticLoop:
         The file's stress [MPa] (median of the column), None without the column.
     heating : ndarray of bool
         Whether each point was reached by heating.
+    ignored_columns : tuple of str
+        Header columns that are not loop columns (a misspelling, an extra channel).
     """
 
     path: Path
@@ -90,6 +98,7 @@ class QuasiStaticLoop:
     signal_name: str
     stress_mpa: float | None = None
     heating: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    ignored_columns: tuple = ()
 
     @property
     def name(self) -> str:
@@ -100,7 +109,7 @@ class QuasiStaticLoop:
 def _cells(path: Path):
     """Header and data rows with their 1-based line numbers (comment lines skipped)."""
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")   # a BOM (Excel's "CSV UTF-8") dropped
     except UnicodeDecodeError:
         raise DataError(path, "not a text file") from None
     rows = []
@@ -130,8 +139,9 @@ def is_loop_file(path: str | Path) -> bool:
         header, _ = _cells(Path(path))
     except (DataError, OSError):
         return False
-    return ("time_s" not in header and "temperature_C" in header
-            and any(name in header for name in _SIGNALS))
+    # every time log has time_s: without it, a file with temperatures is meant as a loop
+    # (and a missing or misspelled strain column is told as such, not as time_s)
+    return "time_s" not in header and "temperature_C" in header
 
 
 def _number(text: str, path: Path, row: int, column: str) -> float:
@@ -211,7 +221,10 @@ def read_loop(path: str | Path) -> QuasiStaticLoop:
                         "has temperature_C and strain or position_mm)", 1)
     present = [name for name in _SIGNALS if name in header]
     if not present:
-        raise DataError(path, "required column strain or position_mm missing", 1)
+        others = [c for c in header if c not in _LOOP_COLUMNS]
+        hint = "".join(did_you_mean(c, _SIGNALS) for c in others)
+        raise DataError(path, "required column strain or position_mm missing"
+                        f"{hint} (header has: {', '.join(header)})", 1)
     if len(present) > 1:
         raise DataError(path, "both strain and position_mm: give one", 1)
     signal_name = present[0]
@@ -246,7 +259,8 @@ def read_loop(path: str | Path) -> QuasiStaticLoop:
                             "isobaric loop per file", column="stress_MPa")
     return QuasiStaticLoop(path=path, temperature=temperature,
                            signal=np.array(columns[signal_name]), signal_name=signal_name,
-                           stress_mpa=stress, heating=heating)
+                           stress_mpa=stress, heating=heating,
+                           ignored_columns=tuple(c for c in header if c not in _LOOP_COLUMNS))
 
 
 @dataclass
@@ -614,6 +628,15 @@ def loop_warnings(estimates: dict, loops, clausius_clapeyron: float = 0.0) -> li
     high = max(float(np.max(loop.temperature)) for loop in loops)
     span = high - low
     out = []
+    for loop in loops:
+        ignored = getattr(loop, "ignored_columns", ())
+        if ignored:
+            names = ", ".join(f"{c}{did_you_mean(c, _LOOP_COLUMNS)}" for c in ignored)
+            out.append(f"{loop.path}: ignored column(s) {names}; known: "
+                       f"{', '.join(_LOOP_COLUMNS)}")
+    if high > KELVIN_SUSPECT_C:
+        out.append(f"the loops' temperatures reach {high:.4g} °C: in kelvin? "
+                   "(temperature_C is in °C; subtract 273.15)")
     for name, entry in estimates.items():
         if name not in LOOP_PARAMETERS[:4]:
             continue

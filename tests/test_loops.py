@@ -256,3 +256,52 @@ def test_a_shape_the_major_curves_miss_is_warned_and_widens_the_robust_std(tmp_p
     assert white.warnings == []
     for entry in white.parameters.values():
         assert 0.5 < entry["std_robust"] / entry["std"] < 2.0
+
+
+def test_a_loop_file_from_excel_with_a_byte_order_mark_is_read(tmp_path):
+    plain = write_loop(tmp_path / "plain.csv", stress_mpa=50)
+    bom = tmp_path / "bom.csv"
+    bom.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
+    assert is_loop_file(bom)
+    assert np.array_equal(read_loop(bom).signal, read_loop(plain).signal)
+
+
+def test_a_misspelled_or_missing_strain_column_is_named_not_time_s(tmp_path):
+    text = write_loop(tmp_path / "good.csv").read_text()
+    (tmp_path / "strian.csv").write_text(text.replace("temperature_C,strain",
+                                                      "temperature_C,strian"))
+    assert is_loop_file(tmp_path / "strian.csv")   # no time_s: meant as a loop
+    with pytest.raises(DataError, match=r"required column strain or position_mm missing "
+                                        r"\(did you mean strain\?\) \(header has: "
+                                        r"temperature_C, strian\)"):
+        read_loop(tmp_path / "strian.csv")
+
+
+def test_extra_columns_and_kelvin_temperatures_are_warned(tmp_path):
+    text = write_loop(tmp_path / "good.csv").read_text().splitlines()
+    rows = [text[0], text[1] + ",load_N"] + [line + ",1.0" for line in text[2:]]
+    (tmp_path / "extra.csv").write_text("\n".join(rows) + "\n")
+    loop = read_loop(tmp_path / "extra.csv")
+    assert loop.ignored_columns == ("load_N",)
+    result = fit_loops([loop], ["mu_plus"], preset("flexinol_381um").replace(**TRUTH))
+    assert any("extra.csv: ignored column(s) load_N; known: temperature_C" in w
+               for w in result.warnings)
+    kelvin = [text[0], text[1]] + [
+        ",".join([f"{float(line.split(',')[0]) + 273.15:.4f}", *line.split(",")[1:]])
+        for line in text[2:]]
+    (tmp_path / "kelvin.csv").write_text("\n".join(kelvin) + "\n")
+    base = preset("flexinol_381um").replace(**{k: v + 273.15 if k.startswith("mu") else v
+                                               for k, v in TRUTH.items()})
+    result = fit_loops([read_loop(tmp_path / "kelvin.csv")], ["mu_plus"], base)
+    assert any("in kelvin?" in w for w in result.warnings)
+
+
+def test_a_missing_file_among_loop_files_is_said_to_be_missing(tmp_path):
+    from sma_casadi.cli.loops import loop_files
+
+    good = write_loop(tmp_path / "good.csv")
+    with pytest.raises(DataError, match=r"nofile.csv: file not found"):
+        loop_files([str(good), str(tmp_path / "nofile.csv")])
+    with pytest.raises(DataError, match=r"adir: is a directory"):
+        (tmp_path / "adir").mkdir()
+        loop_files([str(good), str(tmp_path / "adir")])

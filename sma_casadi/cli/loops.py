@@ -45,10 +45,16 @@ def loop_files(paths) -> bool:
     Raises
     ------
     InputError
-        One line when loop files and time logs are mixed.
+        One line when loop files and time logs are mixed, or a file is missing.
     """
-    from identification.loops import is_loop_file
+    from pathlib import Path
 
+    from identification.loops import is_loop_file
+    from sma_casadi.data import DataError
+
+    for path in paths:   # a file that is not there is neither kind: say so first
+        if not Path(path).is_file():
+            raise DataError(path, "is a directory" if Path(path).is_dir() else "file not found")
     kinds = {str(p): is_loop_file(p) for p in paths}
     loops = [p for p, k in kinds.items() if k]
     if loops and len(loops) < len(kinds):
