@@ -150,7 +150,7 @@ class BenchRow:
     controller : str
     freq_hz : float
     rmse_mm, max_abs_error_mm : float
-        Over the last full reference period.
+        Over the last full reference period (the whole run if it is shorter).
     max_temperature_C, energy_J : float
         Over the whole run.
     solve_time_ms : dict

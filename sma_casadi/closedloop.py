@@ -79,7 +79,7 @@ class Metrics:
     Attributes
     ----------
     rmse_mm, max_abs_error_mm : float
-        Over the last full reference period.
+        Over the last full reference period (the whole run if it is shorter).
     max_temperature_C : float
         Over the whole run.
     energy_J : float

@@ -114,9 +114,9 @@ def _warn_short_duration(duration, freqs) -> None:
 
 
 def _check_runs(args, controllers, freqs, plants: int = 1) -> None:
-    from ..reference import Sine
+    from ..reference import Sine, nyquist_frequency
 
-    nyquist = 0.5 / args.sample_time
+    nyquist = nyquist_frequency(args.sample_time)
     for f in freqs:
         if not f < nyquist:
             raise InputError(f"--freqs {f:g} Hz: at or above the Nyquist frequency "
