@@ -366,7 +366,7 @@ class LoopFitResult:
             robust = "n/a" if robust is None else f"{robust:.3g}"
             lines.append(f"{name:<22}{entry['value']:>14.6g}{entry['std']:>12.3g}{robust:>12}")
         for name, extra in self.nuisance.items():
-            stress = "" if extra["stress_MPa"] is None else f", {extra['stress_MPa']:g} MPa"
+            stress = "" if extra["stress_MPa"] is None else f", {extra['stress_MPa']:.4g} MPa"
             lines.append(f"loop {name}{stress}: amplitude {extra['amplitude']:.4g}, "
                          f"rmse {extra['rmse']:.3g}")
         lines.extend(f"warning: {w}" for w in self.warnings)
@@ -391,7 +391,8 @@ class LoopFitResult:
         colors = [f"C{k}" for k in range(10)]
         for k, loop in enumerate(self.loops):
             color = colors[k % 10]
-            label = loop.name + ("" if loop.stress_mpa is None else f" ({loop.stress_mpa:g} MPa)")
+            stress = "" if loop.stress_mpa is None else f" ({loop.stress_mpa:.4g} MPa)"
+            label = loop.name + stress
             ax.plot(loop.temperature, loop.signal, ".", color=color, ms=3, label=label)
             grid = np.linspace(loop.temperature.min(), loop.temperature.max(), 300)
             for heating, style in ((True, "-"), (False, "--")):

@@ -33,6 +33,9 @@ __all__ = ["DataError", "ExperimentLog", "read_log", "load_logs", "log_from_tabl
 #: Measured channels a log may carry, in the order the fit uses them.
 MEASUREMENT_COLUMNS = ("temperature_C", "resistance_ohm", "position_mm", "current_A")
 KNOWN_COLUMNS = ("time_s", "voltage_V", "duty", "martensite_fraction", *MEASUREMENT_COLUMNS)
+#: Columns of the project's own outputs that a log read back from them carries and the
+#: reader does not use (a bench trajectory's reference): ignored without a warning.
+OUTPUT_ONLY_COLUMNS = ("reference_mm",)
 #: ``# key: value`` comments the reader interprets (each may appear once in a log).
 READ_COMMENTS = ("initial_temperature_C", "supply_V")
 
@@ -316,7 +319,7 @@ def unknown_columns_message(source, ignored) -> str | None:
     -------
     str or None
     """
-    unknown = [c for c in ignored if c not in KNOWN_COLUMNS]
+    unknown = [c for c in ignored if c not in KNOWN_COLUMNS + OUTPUT_ONLY_COLUMNS]
     if not unknown:
         return None
     names = ", ".join(f"{c}{did_you_mean(c, KNOWN_COLUMNS)}" for c in unknown)
