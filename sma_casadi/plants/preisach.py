@@ -43,14 +43,12 @@ import casadi as ca
 import numpy as np
 
 from ..limits import check_sample_time
-from ..model import OUTPUT_NAMES, ModelSettings, SMAModel
+from ..model import ModelSettings, SMAModel
 from ..parameters import Parameters
 from ..stepsize import step_count
+from .simulated import measurement
 
 __all__ = ["PreisachPlant", "preisach_plant", "hysteron_thresholds"]
-
-_ROW = {name: OUTPUT_NAMES.index(name) for name in ("position_mm", "temperature_C", "current_A")}
-
 
 def _halton(n: int, base: int) -> np.ndarray:
     """The first ``n`` points (from index 1) of the van der Corput sequence in ``base``."""
@@ -198,8 +196,7 @@ class PreisachPlant:
         return 1.0 - float(np.count_nonzero(self.austenite)) / self.austenite.size
 
     def _measure(self, voltage: float) -> dict:
-        y = np.asarray(self._outputs(self.state, voltage, self._theta)).ravel()
-        return {name: float(y[row]) for name, row in _ROW.items()}
+        return measurement(self._outputs, self.state, voltage, self._theta)
 
     def reset(self) -> dict:
         """Return to the initial state (heated from cold to the initial temperature).

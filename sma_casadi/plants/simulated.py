@@ -12,12 +12,35 @@ from ..model import OUTPUT_NAMES, ModelSettings, SMAModel
 from ..parameters import Parameters
 from ..stepsize import step_count
 
-__all__ = ["ModelPlant", "model_plant", "SWITCHES"]
+__all__ = ["ModelPlant", "model_plant", "SWITCHES", "measurement"]
 
 #: ``smooth``: the model's tanh switch (what the controllers predict with);
 #: ``exact``: the branch chosen from the sign of Ṫ at every RK4 stage.
 SWITCHES = ("smooth", "exact")
 _ROW = {name: OUTPUT_NAMES.index(name) for name in ("position_mm", "temperature_C", "current_A")}
+
+
+def measurement(outputs: ca.Function, state, voltage: float, theta) -> dict:
+    """The measurement of a plant built on the model: ``position_mm``, ``temperature_C``,
+    ``current_A`` from the model's output Function at (state, voltage).
+
+    Parameters
+    ----------
+    outputs : casadi.Function
+        :attr:`SMAModel.outputs`.
+    state : array_like
+        (T, ξ).
+    voltage : float
+        [V]
+    theta : array_like
+        Parameter vector.
+
+    Returns
+    -------
+    dict of str to float
+    """
+    y = np.asarray(outputs(state, voltage, theta)).ravel()
+    return {name: float(y[row]) for name, row in _ROW.items()}
 
 
 @functools.lru_cache(maxsize=8)
@@ -111,8 +134,7 @@ class ModelPlant:
         self.state = self._x0.copy()
 
     def _measure(self, voltage: float) -> dict:
-        y = np.asarray(self._outputs(self.state, voltage, self._theta)).ravel()
-        return {name: float(y[row]) for name, row in _ROW.items()}
+        return measurement(self._outputs, self.state, voltage, self._theta)
 
     def reset(self) -> dict:
         """Return to the initial state.
