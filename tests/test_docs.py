@@ -184,3 +184,14 @@ if __name__ == "__main__":
             print(line)
     print(f"{total} gap(s)")
     sys.exit(1 if total else 0)
+
+
+def test_readme_layout_section_lists_every_module():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, str(root / "docs" / "readme_layout.py"), "--check"],
+                          capture_output=True, text=True, cwd=root)
+    assert done.returncode == 0, done.stdout + done.stderr
