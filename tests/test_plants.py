@@ -311,3 +311,26 @@ def test_checked_plant_takes_numbers_as_floats(value):
     checked.reset()
     measured = checked.step(1.0)["position_mm"]
     assert type(measured) is float and measured == float(value)
+
+
+def test_an_edited_plug_in_module_is_reloaded_and_fingerprinted_anew(tmp_path, monkeypatch):
+    import os
+    import sys
+
+    from sma_casadi.plants import load_plant
+
+    monkeypatch.syspath_prepend(str(tmp_path))
+    module = tmp_path / "edited_rig_module.py"
+    body = ("class P:\n    def __init__(self, t):\n        pass\n    def reset(self):\n"
+            "        return {'position_mm': VALUE, 'temperature_C': 25.0}\n"
+            "    def step(self, v):\n        return self.reset()\n\n"
+            "def make(sample_time):\n    return P(sample_time)\n")
+    module.write_text("VALUE = 1.0\n" + body)
+    first = load_plant("edited_rig_module:make")
+    assert first(0.01).reset()["position_mm"] == 1.0
+    module.write_text("VALUE = 2.0\n" + body)
+    os.utime(module, (1e9, 2e9))   # a new mtime: the import system's cache sees the edit
+    second = load_plant("edited_rig_module:make")
+    assert second.fingerprint != first.fingerprint
+    assert second(0.01).reset()["position_mm"] == 2.0
+    sys.modules.pop("edited_rig_module", None)

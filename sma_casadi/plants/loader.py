@@ -27,6 +27,9 @@ def _split(spec: str) -> tuple[str, str]:
     return source, attribute
 
 
+#: Source digest of each plug-in module when it was (re)loaded in this process.
+_MODULE_DIGESTS: dict[str, str] = {}
+
 #: Suffixes of files a user may pass by mistake (logs, parameter files).
 _DATA_SUFFIXES = (".csv", ".json", ".jsonl", ".toml", ".txt")
 
@@ -87,7 +90,14 @@ def _load_module(spec: str, source: str):
             raise InputError(f"plant {spec}: importing {source} raised {one_line(err)}") from err
         return module
     try:
-        return importlib.import_module(source)
+        module = importlib.import_module(source)
+        # imported before and edited since (a notebook session): reload it, so that the
+        # code that runs is the one the fingerprint hashes
+        digest = _source_digest(source)
+        if _MODULE_DIGESTS.setdefault(source, digest) != digest:
+            module = importlib.reload(module)
+            _MODULE_DIGESTS[source] = digest
+        return module
     except ModuleNotFoundError as err:
         raise InputError(f"plant {spec}: no module {err.name or source}") from err
     except Exception as err:
