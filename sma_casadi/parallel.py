@@ -435,8 +435,11 @@ def _checkpoint_lines(path: Path) -> list[str]:
     try:
         return path.read_text(encoding="utf-8").splitlines()
     except UnicodeDecodeError:
-        raise InputError(f"{path}: not a text file (UTF-8); is this a checkpoint of "
-                         "run_tasks?") from None
+        raise _not_text(path) from None
+
+
+def _not_text(path: Path) -> InputError:
+    return InputError(f"{path}: not a text file (UTF-8); is this a checkpoint of run_tasks?")
 
 
 def _refuse_foreign(path: Path) -> None:
@@ -444,7 +447,11 @@ def _refuse_foreign(path: Path) -> None:
     run starts afresh: its first line must be a checkpoint record."""
     if not path.exists():
         return
-    first = next((line for line in _checkpoint_lines(path) if line.strip()), None)
+    try:   # its first non-empty line only: a long checkpoint is not read whole
+        with open(path, encoding="utf-8") as stream:
+            first = next((line for line in stream if line.strip()), None)
+    except UnicodeDecodeError:
+        raise _not_text(path) from None
     if first is None:
         return
     try:
