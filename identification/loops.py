@@ -139,9 +139,11 @@ def is_loop_file(path: str | Path) -> bool:
         header, _ = _cells(Path(path))
     except (DataError, OSError):
         return False
-    # every time log has time_s: without it, a file with temperatures is meant as a loop
-    # (and a missing or misspelled strain column is told as such, not as time_s)
-    return "time_s" not in header and "temperature_C" in header
+    # every time log has time_s and an input: without both, a file with temperatures is
+    # meant as a loop (and a missing or misspelled strain column is told as such, not as
+    # time_s); a file with voltage_V or duty is a time log, whatever else it lacks
+    return ("time_s" not in header and "temperature_C" in header
+            and not any(name in header for name in ("voltage_V", "duty")))
 
 
 def _number(text: str, path: Path, row: int, column: str) -> float:

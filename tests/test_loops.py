@@ -271,6 +271,9 @@ def test_a_misspelled_or_missing_strain_column_is_named_not_time_s(tmp_path):
     (tmp_path / "strian.csv").write_text(text.replace("temperature_C,strain",
                                                       "temperature_C,strian"))
     assert is_loop_file(tmp_path / "strian.csv")   # no time_s: meant as a loop
+    # a time log that lacks time_s (its input column says what it is) is no loop
+    (tmp_path / "notime.csv").write_text("t,voltage_V,temperature_C,position_mm\n0,0,25,0\n")
+    assert not is_loop_file(tmp_path / "notime.csv")
     with pytest.raises(DataError, match=r"required column strain or position_mm missing "
                                         r"\(did you mean strain\?\) \(header has: "
                                         r"temperature_C, strian\)"):
