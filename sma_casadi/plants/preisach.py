@@ -46,7 +46,7 @@ from ..limits import check_sample_time
 from ..model import ModelSettings, SMAModel
 from ..parameters import Parameters
 from ..stepsize import step_count
-from .simulated import measurement
+from .simulated import measurement, plant_model
 
 __all__ = ["PreisachPlant", "preisach_plant", "hysteron_thresholds"]
 
@@ -112,7 +112,7 @@ def hysteron_thresholds(params: Parameters, hysterons: int = 4096,
 def _temperature_steps(settings: ModelSettings | None, sample_time: float, substeps: int):
     """The temperatures after each RK4 substep of one sample with ξ held over the sample
     (it enters Ṫ only through the resistance), and the load's shift at each."""
-    model = SMAModel(settings)
+    model = plant_model(settings)
     x = ca.SX.sym("x", model.n_states)
     v = ca.SX.sym("v")
     theta = ca.SX.sym("theta", model.n_parameters)
@@ -134,11 +134,6 @@ def _temperature_steps(settings: ModelSettings | None, sample_time: float, subst
         shifts.append(SMAModel.stress_shift(ca.vertcat(t, x[1]), p)[0])
     return ca.Function("preisach_temperatures", [x, v, theta],
                        [ca.vertcat(*temperatures), ca.vertcat(*shifts)])
-
-
-@functools.lru_cache(maxsize=1)
-def _OUTPUTS():
-    return SMAModel().outputs
 
 
 class PreisachPlant:
@@ -183,7 +178,7 @@ class PreisachPlant:
         self._steps = _temperature_steps(
             model_settings, self.sample_time,
             substeps or step_count(self.sample_time, settings.max_step))
-        self._outputs = SMAModel(model_settings).outputs if model_settings else _OUTPUTS()
+        self._outputs = plant_model(model_settings).outputs
         self._t0 = (params.ambient_temperature if initial_temperature is None
                     else float(initial_temperature))
         self.reset()

@@ -12,7 +12,7 @@ from ..model import OUTPUT_NAMES, ModelSettings, SMAModel
 from ..parameters import Parameters
 from ..stepsize import step_count
 
-__all__ = ["ModelPlant", "model_plant", "SWITCHES", "measurement"]
+__all__ = ["ModelPlant", "model_plant", "SWITCHES", "measurement", "plant_model"]
 
 #: ``smooth``: the model's tanh switch (what the controllers predict with);
 #: ``exact``: the branch chosen from the sign of Ṫ at every RK4 stage.
@@ -44,7 +44,18 @@ def measurement(outputs: ca.Function, state, voltage: float, theta) -> dict:
 
 
 @functools.lru_cache(maxsize=8)
-def _model(settings: ModelSettings | None) -> SMAModel:
+def plant_model(settings: ModelSettings | None) -> SMAModel:
+    """The model a model-based plant integrates, built once per settings and process.
+
+    Parameters
+    ----------
+    settings : ModelSettings or None
+        Numerical settings (None: the defaults).
+
+    Returns
+    -------
+    SMAModel
+    """
     return SMAModel(settings)
 
 
@@ -75,7 +86,7 @@ def _exact_step(model: SMAModel, sample_time: float, substeps: int) -> ca.Functi
 @functools.lru_cache(maxsize=32)
 def _step_function(settings: ModelSettings | None, sample_time: float, substeps: int | None,
                    switch: str) -> ca.Function:
-    model = _model(settings)
+    model = plant_model(settings)
     if switch == "smooth":
         return model.discrete_step(sample_time, substeps)
     n = substeps or step_count(sample_time, model.settings.max_step)
@@ -125,7 +136,7 @@ class ModelPlant:
         self.params = params
         self.sample_time = check_sample_time(sample_time, "ModelPlant")
         self._theta = params.to_vector()
-        model = _model(model_settings)
+        model = plant_model(model_settings)
         self._outputs = model.outputs
         self._step = _step_function(model_settings, self.sample_time, substeps, switch)
         if initial_state is None:
