@@ -86,3 +86,19 @@ def test_a_warm_start_is_on_the_heating_curve_and_the_factory_pickles():
     assert plant.state[1] == pytest.approx(0.5, abs=2.0 / 4096)
     again = pickle.loads(pickle.dumps(preisach_plant(PAPER, hysterons=100)))(0.01)
     assert again.alpha.size == 100
+
+
+@pytest.mark.parametrize("name", ["paper", "flexinol_381um", "paper_rho05", "paper_rho09",
+                                  "paper_low", "paper_high", "flexinol_381um_low",
+                                  "flexinol_381um_high"])
+def test_the_documented_preisach_plug_ins_load_and_run(name, monkeypatch):
+    from pathlib import Path
+
+    from sma_casadi.plants import load_plant
+
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])
+    plant = load_plant(f"experiments/plants/preisach.py:{name}", ("position_mm",))(0.01)
+    first = plant.reset()
+    assert first["temperature_C"] == pytest.approx(preset(name.split("_rho")[0].removesuffix(
+        "_low").removesuffix("_high")).ambient_temperature)
+    assert plant.step(5.0)["temperature_C"] >= first["temperature_C"]
