@@ -47,7 +47,7 @@ CONTROLLERS = ("nmpc", "nmpc_branch", "nmpc_of", "nmpc_of_branch", "nmpc_of_unaw
 EXPANSION = 1.1e-5  # NiTi, 1/K
 
 
-class _TrueTemperature:
+class TrueTemperature:
     """Innermost plant wrapper: records the true temperature of every sample."""
 
     def __init__(self, plant, record):
@@ -127,7 +127,7 @@ def run_case(case):
         record = []
 
         def factory(sample_time):
-            plant = _TrueTemperature(ModelPlant(plant_params, sample_time), record)
+            plant = TrueTemperature(ModelPlant(plant_params, sample_time), record)
             if scenario.startswith("params_"):
                 return plant
             plant = ThermalExpansion(plant, EXPANSION, length, plant_params.ambient_temperature)
